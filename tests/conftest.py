@@ -1,0 +1,64 @@
+"""Shared fixtures: tiny synthetic route directories built in the test."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mafs_tools.camera import Camera
+from mafs_tools.dataset import FrameTable, MapInfo, write_map_dir, write_telemetry_csv
+from mafs_tools.dataset.atomic import atomic_write_image
+from mafs_tools.dataset.camera_json import write_camera_json
+from mafs_tools.dataset.frames import write_gps_txt
+from mafs_tools.dataset.labels import write_label_png
+from mafs_tools.geo import MapGeoref, Tile
+
+HELSINKI_TILE = Tile(296_446, 148_152, 19)
+"""A zoom-19 tile in central Helsinki."""
+
+
+def tiny_route(root: Path, frames: int = 5, seed: int = 0) -> Path:
+    """Write a complete, valid route directory: 512x512 map, ``frames`` 64x36 PNG frames."""
+    rng = np.random.default_rng(seed)
+    georef = MapGeoref.from_tiles(HELSINKI_TILE, Tile(HELSINKI_TILE.x + 1, HELSINKI_TILE.y + 1, 19))
+    labels = np.zeros((georef.height, georef.width), dtype=np.uint8)
+    labels[50:200, 60:180] = 1
+    labels[:, 250:270] = 2
+    labels[300:480, 300:480] = 3
+    labels[400:, :100] = 6
+    image = rng.integers(0, 255, (georef.height, georef.width, 3), dtype=np.uint8)
+    write_map_dir(root / "map", MapInfo(georef), image=image, labels=labels)
+    cols = np.linspace(150, 350, frames)
+    rows = np.linspace(150, 350, frames)
+    lon, lat = georef.pixel_to_lonlat(cols, rows)
+    names = [f"{i:06d}.png" for i in range(frames)]
+    table = FrameTable.build(
+        names,
+        np.arange(frames) * 1.0,
+        lat,
+        lon,
+        np.full(frames, 120.0),
+        np.linspace(10, 50, frames),
+        {"yaw_source": ["srt"] * frames},
+    )
+    route = root / "route"
+    for _i, name in enumerate(names):
+        atomic_write_image(route / name, rng.integers(0, 255, (36, 64, 3), dtype=np.uint8))
+        write_label_png(route / "labels" / name, rng.integers(0, 7, (36, 64), dtype=np.uint8))
+    write_telemetry_csv(route / "telemetry.csv", table)
+    write_gps_txt(route / "gps.txt", table)
+    write_camera_json(route / "camera.json", Camera("test cam", 3840, 2160, 73.7))
+    return root
+
+
+@pytest.fixture
+def make_route(tmp_path: Path) -> Callable[..., Path]:
+    """Factory: ``make_route(name="r", frames=5)`` writes a valid route under tmp_path."""
+
+    def factory(name: str = "route", frames: int = 5, seed: int = 0) -> Path:
+        return tiny_route(tmp_path / name, frames=frames, seed=seed)
+
+    return factory
