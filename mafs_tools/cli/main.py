@@ -18,6 +18,7 @@ from mafs_tools.errors import MafsError
 
 SUBCOMMANDS: dict[str, str] = {
     "check": "mafs_tools.cli.check:check",
+    "osm": "mafs_tools.cli.osm:osm",
 }
 """Subcommand name -> ``module:attribute`` of its click command."""
 
