@@ -91,3 +91,34 @@ def camera_preset(name: str) -> Camera:
     except KeyError:
         choices = ", ".join(sorted(CAMERA_PRESETS))
         raise InputError(f"unknown camera preset {name!r}: choose one of {choices}") from None
+
+
+def frame_to_map_affine(
+    camera: Camera,
+    frame_width: int,
+    frame_height: int,
+    col: float,
+    row: float,
+    alt_m: float,
+    yaw_deg: float,
+    meters_per_pixel: float,
+) -> NDArray[np.float64]:
+    """(2, 3) affine taking frame pixel indices to map pixel indices (OpenCV convention).
+
+    The camera looks straight down from map position ``(col, row)`` (outer-corner
+    convention, as :class:`~mafs_tools.geo.MapGeoref` uses) at ``alt_m`` above the
+    ground, the top edge of the frame pointing at ``yaw_deg`` (clockwise from north).
+    ``meters_per_pixel`` is the map's ground resolution at the camera. The result maps
+    index space (pixel ``i`` centred at ``i``) and is what ``cv2.warpAffine`` wants with
+    ``WARP_INVERSE_MAP``.
+    """
+    footprint_px = float(camera.footprint_m(alt_m)[0]) / meters_per_pixel
+    scale = footprint_px / frame_width
+    yaw = math.radians(yaw_deg)
+    cos, sin = math.cos(yaw), math.sin(yaw)
+    # Frame right -> map (cos, sin); frame down -> map (-sin, cos) (rows grow southwards).
+    linear = scale * np.array([[cos, -sin], [sin, cos]], dtype=np.float64)
+    centre_frame = np.array([frame_width / 2 - 0.5, frame_height / 2 - 0.5])
+    centre_map = np.array([col - 0.5, row - 0.5])
+    offset = centre_map - linear @ centre_frame
+    return np.hstack([linear, offset[:, None]])

@@ -19,6 +19,7 @@ from mafs_tools.errors import MafsError
 SUBCOMMANDS: dict[str, str] = {
     "check": "mafs_tools.cli.check:check",
     "osm": "mafs_tools.cli.osm:osm",
+    "simulate": "mafs_tools.cli.simulate:simulate",
 }
 """Subcommand name -> ``module:attribute`` of its click command."""
 
