@@ -16,6 +16,8 @@ from mafs_tools.dataset.frames import write_gps_txt
 from mafs_tools.dataset.labels import write_label_png
 from mafs_tools.geo import MapGeoref, Tile
 
+REPO = Path(__file__).resolve().parents[1]
+HELSINKI = REPO / "data" / "osm" / "Helsinki.osm.pbf"
 HELSINKI_TILE = Tile(296_446, 148_152, 19)
 """A zoom-19 tile in central Helsinki."""
 
@@ -62,3 +64,27 @@ def make_route(tmp_path: Path) -> Callable[..., Path]:
         return tiny_route(tmp_path / name, frames=frames, seed=seed)
 
     return factory
+
+
+@pytest.fixture(scope="session")
+def helsinki_map(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The bundled Helsinki extract as a zoom-17 semantic map (0.59 m/px, 1.7k x 2.8k px)."""
+    from mafs_tools.osm import OSM_ATTRIBUTION, rasterize, read_osm
+
+    features = read_osm(HELSINKI)
+    georef = MapGeoref.from_bounds_at_zoom(features.extent, 17)
+    path = tmp_path_factory.mktemp("helsinki") / "map"
+    info = MapInfo(georef, attribution=(OSM_ATTRIBUTION,))
+    write_map_dir(path, info, labels=rasterize(features, georef))
+    return path
+
+
+@pytest.fixture(scope="session")
+def paper_route(helsinki_map: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 40-frame simulated flight (paper preset, 200 m) over the Helsinki map."""
+    from mafs_tools.cli.main import main
+
+    out = tmp_path_factory.mktemp("routes") / "paper"
+    args = ["simulate", str(helsinki_map), "--out", str(out), "--length", "400", "--quiet"]
+    assert main([*args, "--frame-width", "320", "--seed", "11"]) == 0
+    return out

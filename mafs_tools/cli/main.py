@@ -18,6 +18,7 @@ from mafs_tools.errors import MafsError
 
 SUBCOMMANDS: dict[str, str] = {
     "check": "mafs_tools.cli.check:check",
+    "localize": "mafs_tools.cli.localize:localize",
     "osm": "mafs_tools.cli.osm:osm",
     "simulate": "mafs_tools.cli.simulate:simulate",
 }
