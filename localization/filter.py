@@ -226,16 +226,16 @@ class ParticleFilter:
         return mean_cost > self.config.divergence_ratio * max(typical, 0.5)
 
     def _reseed(self, particles: Particles) -> tuple[Particles, int]:
-        """Replace a share of the particles with uniform ones (kidnapping, divergence)."""
-        n = len(particles)
-        count = round(self.config.reseed_share * n)
+        """Add ``reseed_share x particles`` uniform particles (kidnapping, divergence).
+
+        The current cloud is kept: if it was right after all, it wins again.
+        """
+        count = round(self.config.reseed_share * self.config.particles)
         fresh = init.uniform(count, self.map, self.config.altitude_range_m, self.generator)
-        keep = torch.randperm(n, generator=self.generator, device=self.device)[: n - count]
-        kept = particles.take(keep)
         self._was_converged = False
         self._converged_costs.clear()
-        self.count = max(self.count, self.config.particles)
-        return Particles.concat([kept, fresh]), count
+        self.count = self.config.particles
+        return Particles.concat([particles, fresh]), count
 
     def _resample(self, particles: Particles) -> Particles:
         c = self.config

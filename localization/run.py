@@ -34,6 +34,15 @@ from mafs_tools.errors import DatasetError, InputError
 from mafs_tools.geo import Pose
 
 Method = Literal["swa", "ncc", "hist", "mi", "orb"]
+METHODS: tuple[str, ...] = ("swa", "ncc", "hist", "mi", "orb")
+LIKELIHOOD_SCALE: dict[str, float] = {
+    "swa": 0.25,
+    "ncc": 0.02,
+    "hist": 0.01,
+    "mi": 0.02,
+    "orb": 0.02,
+}
+"""Cost per e-fold of the exponential likelihood, per method (cost units differ)."""
 MaskSource = Callable[[int], NDArray[np.uint8]]
 
 
@@ -171,7 +180,9 @@ def localize_route(
     else:
         from localization.models.measurement.baselines import baseline_cost_factory
 
-        cost_for_frame = baseline_cost_factory(options.method, route, semantic_map, camera, options)
+        cost_for_frame = baseline_cost_factory(
+            options.method, route, semantic_map, camera, options, sum(config.altitude_range_m) / 2
+        )
         if config.init == "semantic":
             raise InputError("semantic initialisation needs semantic masks (--method swa)")
 

@@ -75,6 +75,11 @@ def _parse_range(ctx: click.Context, param: click.Parameter, value: str) -> tupl
     show_default=True,
 )
 @click.option(
+    "--likelihood-scale",
+    type=click.FloatRange(min=1e-6),
+    help="Cost per e-fold of the exponential likelihood (default: per method).",
+)
+@click.option(
     "--resampler",
     type=click.Choice(["systematic", "stratified", "multinomial", "residual"]),
     default="systematic",
@@ -112,6 +117,7 @@ def localize(
     prior: Any,
     altitude_range: tuple[float, float],
     likelihood: str,
+    likelihood_scale: float | None,
     resampler: str,
     samples: int,
     map_resolution: float,
@@ -129,7 +135,7 @@ def localize(
     import json
 
     from localization.filter import FilterConfig
-    from localization.run import LocalizeOptions, localize_route, write_outputs
+    from localization.run import LIKELIHOOD_SCALE, LocalizeOptions, localize_route, write_outputs
     from mafs_tools.dataset import RouteDir
 
     if method == "swa" and use_masks == (model is not None):
@@ -151,6 +157,7 @@ def localize(
         init=init_method,  # type: ignore[arg-type]
         altitude_range_m=altitude_range,
         likelihood=likelihood,  # type: ignore[arg-type]
+        exp_scale=likelihood_scale or LIKELIHOOD_SCALE[method],
         resampler=resampler,
     )
     options = LocalizeOptions(

@@ -141,6 +141,19 @@ def _parse_settings(ctx: click.Context, param: click.Parameter, values: tuple[st
     default=None,
     help="Render map/img.png when the map has none (default: for maps up to 40 Mpx).",
 )
+@click.option(
+    "--kidnap-frame",
+    type=click.IntRange(1),
+    help="Kidnapped UAV: the true path jumps at this frame (odometry does not see it).",
+)
+@click.option(
+    "--kidnap-distance",
+    "kidnap_m",
+    type=click.FloatRange(min=0),
+    default=500.0,
+    show_default=True,
+    help="Length of the kidnapping jump, metres.",
+)
 @click.option("--force", is_flag=True, help="Delete OUT first when it holds something else.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def simulate(
@@ -161,6 +174,8 @@ def simulate(
     frame_width: int,
     frame_format: str,
     map_image: bool | None,
+    kidnap_frame: int | None,
+    kidnap_m: float,
     force: bool,
     quiet: bool,
 ) -> None:
@@ -191,6 +206,8 @@ def simulate(
         altitude_m=altitude,
         yaw_mode=yaw_mode,  # type: ignore[arg-type]
         margin_m=margin_m,
+        kidnap_frame=kidnap_frame,
+        kidnap_m=kidnap_m,
     )
     config = SimulationConfig(
         plan=plan,

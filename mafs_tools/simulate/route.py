@@ -104,6 +104,8 @@ class SimulationConfig:
                 "yaw_mode": plan.yaw_mode,
                 "margin_m": plan.margin_m,
                 "lane_spacing_m": plan.lane_spacing_m,
+                "kidnap_frame": plan.kidnap_frame,
+                "kidnap_m": plan.kidnap_m,
             },
             "camera": {
                 "model": self.camera.model,
@@ -267,9 +269,11 @@ def _frame_table(
     rng: np.random.Generator,
 ) -> FrameTable:
     lon, lat = georef.pixel_to_lonlat(traj.col, traj.row)
-    east, north = local_offsets_m(lon, lat, float(lon[0]), float(lat[0]))
-    odometry = odometry_columns(east, north, traj.alt_m, traj.yaw_deg, settings, rng)
-    speed = np.hypot(np.gradient(east, traj.time_s), np.gradient(north, traj.time_s))
+    _east, _north = local_offsets_m(lon, lat, float(lon[0]), float(lat[0]))
+    odom_lon, odom_lat = georef.pixel_to_lonlat(*traj.odometry_positions())
+    odom_east, odom_north = local_offsets_m(odom_lon, odom_lat, float(lon[0]), float(lat[0]))
+    odometry = odometry_columns(odom_east, odom_north, traj.alt_m, traj.yaw_deg, settings, rng)
+    speed = np.hypot(np.gradient(odom_east, traj.time_s), np.gradient(odom_north, traj.time_s))
     extra: dict[str, Any] = {
         "speed_mps": speed,
         **odometry,

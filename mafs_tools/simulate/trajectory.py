@@ -37,6 +37,10 @@ class FlightPlan:
     """Distance the path keeps from the map edge."""
     lane_spacing_m: float = 150.0
     """Distance between lawn-mower lanes."""
+    kidnap_frame: int | None = None
+    """Kidnapped UAV: from this frame on the true path jumps by ``kidnap_m`` metres, which
+    the odometry does not see."""
+    kidnap_m: float = 500.0
 
     def __post_init__(self) -> None:
         if self.length_m <= 0 or self.speed_mps <= 0 or self.rate_hz <= 0:
@@ -65,9 +69,21 @@ class Trajectory:
     row: NDArray[np.float64]
     alt_m: NDArray[np.float64]
     yaw_deg: NDArray[np.float64]
+    jump: tuple[int, float, float] | None = None
+    """(frame, dcol, drow) of a kidnapping: the path is displaced from ``frame`` on."""
 
     def __len__(self) -> int:
         return len(self.time_s)
+
+    def odometry_positions(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The path as the drone's odometry sees it (without the kidnapping jump)."""
+        if self.jump is None:
+            return self.col, self.row
+        frame, dcol, drow = self.jump
+        col, row = self.col.copy(), self.row.copy()
+        col[frame:] -= dcol
+        row[frame:] -= drow
+        return col, row
 
     def length_m(self, georef: MapGeoref) -> float:
         steps = np.hypot(np.diff(self.col), np.diff(self.row))
@@ -235,4 +251,45 @@ def plan_trajectory(
     else:
         raise InputError(f"unknown yaw mode {plan.yaw_mode!r}: use track or independent")
     time_s = np.arange(n) / plan.rate_hz
-    return Trajectory(time_s, cols, rows, alt, yaw)
+    jump = None
+    if plan.kidnap_frame is not None:
+        cols, rows, jump = _kidnap(cols, rows, plan, georef, rng)
+    return Trajectory(time_s, cols, rows, alt, yaw, jump)
+
+
+def _kidnap(
+    cols: NDArray[np.float64],
+    rows: NDArray[np.float64],
+    plan: FlightPlan,
+    georef: MapGeoref,
+    rng: np.random.Generator,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], tuple[int, float, float]]:
+    """Displace the path from ``plan.kidnap_frame`` on by ``plan.kidnap_m`` metres, in the
+    direction that keeps most of the displaced path on the map."""
+    frame = plan.kidnap_frame
+    if frame is None or not 0 < frame < len(cols):
+        raise InputError(
+            f"kidnap frame must be within the flight (1..{len(cols) - 1}), got {frame}"
+        )
+    distance = plan.kidnap_m / georef.meters_per_pixel
+    margin = plan.margin_m / georef.meters_per_pixel
+    best, best_inside = (0.0, 0.0), -1.0
+    start = rng.uniform(0, 2 * math.pi)
+    for k in range(24):
+        angle = start + k * 2 * math.pi / 24
+        dcol, drow = distance * math.cos(angle), distance * math.sin(angle)
+        c, r = cols[frame:] + dcol, rows[frame:] + drow
+        inside = float(
+            np.mean(
+                (c > margin)
+                & (c < georef.width - margin)
+                & (r > margin)
+                & (r < georef.height - margin)
+            )
+        )
+        if inside > best_inside:
+            best, best_inside = (dcol, drow), inside
+    cols, rows = cols.copy(), rows.copy()
+    cols[frame:] = np.clip(cols[frame:] + best[0], margin, georef.width - margin)
+    rows[frame:] = np.clip(rows[frame:] + best[1], margin, georef.height - margin)
+    return cols, rows, (frame, best[0], best[1])
