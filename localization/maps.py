@@ -57,9 +57,11 @@ def downsample_labels(labels: NDArray[np.uint8], factor: int) -> NDArray[np.uint
 class SemanticMap:
     """Distance fields of a semantic map on its working grid.
 
-    ``fields``: (C, H, W) uint8 tensor, working pixels to the nearest pixel of each
-    :data:`MODEL_CLASSES` class, clipped at ``clip_px``; ``labels``: (H, W) uint8 class ids
-    of the working grid (numpy, for initialisation); ``georef``: the working grid.
+    ``fields``: (C, H + 2, W + 2) uint8 tensor, working pixels to the nearest pixel of each
+    :data:`MODEL_CLASSES` class, clipped at ``clip_px``, with a one-pixel border holding
+    the cost of a point off the map (``outside_px``); pixel (i, j) of the map is
+    ``fields[:, j + 1, i + 1]``. ``labels``: (H, W) uint8 class ids of the working grid
+    (numpy, for initialisation); ``georef``: the working grid.
     """
 
     fields: torch.Tensor
@@ -67,6 +69,7 @@ class SemanticMap:
     georef: MapGeoref
     factor: int
     clip_px: int
+    outside_px: int
 
     @classmethod
     def build(
@@ -76,7 +79,12 @@ class SemanticMap:
         resolution_m: float = 0.5,
         clip_m: float = 25.0,
         device: str | torch.device = "cpu",
+        outside_penalty: float = 1.5,
     ) -> SemanticMap:
+        """Prepare ``labels`` (satellite class ids on ``georef``'s grid).
+
+        ``outside_penalty``: a view point off the map costs this many times ``clip_m``.
+        """
         import cv2
 
         if labels.shape != (georef.height, georef.width):
@@ -102,18 +110,25 @@ class SemanticMap:
                 georef.crs,
             )
         clip_px = int(min(255, max(2, round(clip_m / grid.meters_per_pixel))))
-        fields = np.empty((len(MODEL_CLASSES), *work.shape), dtype=np.uint8)
+        outside_px = int(min(255, round(clip_px * outside_penalty)))
+        height, width = work.shape
+        fields = np.full((len(MODEL_CLASSES), height + 2, width + 2), outside_px, dtype=np.uint8)
         for channel, klass in enumerate(MODEL_CLASSES):
             present = work == klass
             if not present.any():
-                fields[channel] = clip_px
+                fields[channel, 1:-1, 1:-1] = clip_px
                 continue
             distance = cv2.distanceTransform(
                 (~present).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
             )
             np.minimum(np.round(distance), clip_px, out=distance)
-            fields[channel] = distance.astype(np.uint8)
-        return cls(torch.from_numpy(fields).to(device), work, grid, factor, clip_px)
+            fields[channel, 1:-1, 1:-1] = distance.astype(np.uint8)
+        return cls(torch.from_numpy(fields).to(device), work, grid, factor, clip_px, outside_px)
+
+    @property
+    def interior(self) -> torch.Tensor:
+        """(C, H, W) view of the fields without the border."""
+        return self.fields[:, 1:-1, 1:-1]
 
     @property
     def meters_per_pixel(self) -> float:
@@ -125,5 +140,10 @@ class SemanticMap:
 
     def to(self, device: str | torch.device) -> SemanticMap:
         return SemanticMap(
-            self.fields.to(device), self.labels, self.georef, self.factor, self.clip_px
+            self.fields.to(device),
+            self.labels,
+            self.georef,
+            self.factor,
+            self.clip_px,
+            self.outside_px,
         )

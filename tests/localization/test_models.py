@@ -51,12 +51,12 @@ def _tiny_map() -> SemanticMap:
 
 def test_distance_fields_measure_distance_to_each_class() -> None:
     smap = _tiny_map()
-    building = smap.fields[1].numpy()
+    building = smap.interior[1].numpy()
     assert building[75, 85] == 0
     assert building[75, 130] == 11  # 11 px east of the building's last column (119)
-    road = smap.fields[2].numpy()
+    road = smap.interior[2].numpy()
     assert road[10, 190] == 10
-    water = smap.fields[4].numpy()
+    water = smap.interior[4].numpy()
     assert (water == smap.clip_px).all()  # no water on the map
 
 
@@ -100,3 +100,9 @@ def test_tempering_keeps_the_ess_target() -> None:
     assert ess_of(log_w + beta * ll) >= 0.3 * 1000 - 1
     assert temper(log_w, torch.zeros(1000), 0.3) == 1.0
     assert math.isclose(Particles(log_w, log_w, log_w, log_w, log_w).ess(), 1000, rel_tol=1e-6)
+
+
+def test_border_holds_the_off_map_cost() -> None:
+    smap = _tiny_map()
+    assert smap.fields.shape[1:] == (202, 302)
+    assert int(smap.fields[:, 0, :].min()) == smap.outside_px == round(1.5 * smap.clip_px)
