@@ -41,8 +41,13 @@ def _parse_bbox(ctx: click.Context, param: click.Parameter, value: str | None) -
     show_default=True,
     help="XYZ zoom level whose pixel size a new map gets.",
 )
+@click.option(
+    "--image",
+    is_flag=True,
+    help="Also write img.png: a textured stand-in for satellite imagery (for RGB baselines).",
+)
 @click.option("--force", is_flag=True, help="Replace an existing label.png.")
-def osm(osm_file: Path, map_dir: Path, bbox: object, zoom: int, force: bool) -> None:
+def osm(osm_file: Path, map_dir: Path, bbox: object, zoom: int, image: bool, force: bool) -> None:
     """Rasterise an OpenStreetMap extract into MAP_DIR/label.png (mafs-sat class ids).
 
     Buildings -> 1, roads -> 2, vegetation -> 3, water -> 6, everything else 0. Writes
@@ -77,7 +82,15 @@ def osm(osm_file: Path, map_dir: Path, bbox: object, zoom: int, force: bool) -> 
     georef = info.georef
     click.echo(f"rasterising {osm_file.name} onto {georef.width}x{georef.height} px", err=True)
     labels = rasterize(features, georef)
-    write_map_dir(map_dir, info, labels=labels)
+    rgb = None
+    if image:
+        from mafs_tools.simulate.render import render_map_image
+
+        rgb = render_map_image(labels, georef.meters_per_pixel)
+        info = replace(
+            info, extra={**info.extra, "image_source": "rendered from OpenStreetMap by mafs"}
+        )
+    write_map_dir(map_dir, info, image=rgb, labels=labels)
     small = max(1, max(georef.width, georef.height) // 2048)
     atomic_write_image(map_dir / "label_preview.png", colourise(labels[::small, ::small]))
     shares = class_shares(labels)

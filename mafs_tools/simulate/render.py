@@ -249,6 +249,16 @@ def render_rgb(
     return np.clip(noisy, 0, 255).astype(np.uint8)
 
 
+def render_map_image(labels: NDArray[np.uint8], meters_per_pixel: float) -> NDArray[np.uint8]:
+    """(H, W, 3) uint8 stand-in "satellite image" of a semantic map: the map itself
+    (no flight-day changes), textured as the simulated frames are."""
+    from mafs_tools.simulate.disagreement import Disagreement
+    from mafs_tools.simulate.world import build_world
+
+    world = build_world(labels, meters_per_pixel, Disagreement(), np.random.default_rng(0))
+    return render_map_rgb(world, meters_per_pixel)
+
+
 def render_map_rgb(
     world: World, meters_per_pixel: float, seed: int = 0, chunk_rows: int = 512
 ) -> NDArray[np.uint8]:

@@ -16,6 +16,7 @@ own child sequence, so a resumed run writes exactly what an uninterrupted one wo
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -45,7 +46,7 @@ from mafs_tools.simulate.disagreement import (
 from mafs_tools.simulate.render import (
     MapImage,
     ViewPose,
-    render_map_rgb,
+    render_map_image,
     render_rgb,
     render_view,
     warp_layer,
@@ -133,14 +134,23 @@ def _seed_sequences(seed: int) -> list[np.random.SeedSequence]:
     return np.random.SeedSequence(seed).spawn(4)
 
 
+def _link_or_copy(source: Path, target: Path) -> None:
+    """Hard-link ``source`` to ``target`` (maps are large and read-only), else copy."""
+    target.unlink(missing_ok=True)
+    try:
+        os.link(source, target)
+    except OSError:
+        shutil.copyfile(source, target)
+
+
 def _copy_map(source: MapDir, target: Path, world_rgb: NDArray[np.uint8] | None) -> None:
     target.mkdir(parents=True, exist_ok=True)
     for name in ("label.png", "detail.txt", "label_preview.png"):
         if (source.path / name).is_file():
-            shutil.copyfile(source.path / name, target / name)
+            _link_or_copy(source.path / name, target / name)
     info = source.info
     if source.image_path is not None:
-        shutil.copyfile(source.image_path, target / source.image_path.name)
+        _link_or_copy(source.image_path, target / source.image_path.name)
     else:
         if world_rgb is not None:
             atomic_write_image(target / "img.png", world_rgb)
@@ -196,7 +206,7 @@ def simulate_route(
     )
     rgb_map = None
     if source.image_path is None and wants_image and not (out / "map" / "img.png").is_file():
-        rgb_map = render_map_rgb(world, mpp, seed=config.seed)
+        rgb_map = render_map_image(map_labels, mpp)
     _copy_map(source, out / "map", rgb_map)
     del rgb_map
     map_rgb = MapImage(source.read_image()) if source.image_path is not None else None
@@ -230,7 +240,7 @@ def simulate_route(
             gsd = float(camera.footprint_m(pose.alt_m)[0]) / frame_size[0]
             mask = segmentation_errors(view.labels, pose.alt_m, gsd, settings, rng)
             blur = 0.5 * settings.blur_px_per_100m * pose.alt_m / 100.0
-            rgb = render_rgb(view, affine, frame_size, mpp, blur, rng, map_rgb, config.seed)
+            rgb = render_rgb(view, affine, frame_size, mpp, blur, rng, map_rgb)
             write_label_png(true_path, view.labels)
             write_label_png(mask_path, mask)
             atomic_write_image(frame_path, rgb, quality=92)

@@ -44,6 +44,16 @@ def _rotated_box(
     return np.round(box).astype(np.int32)
 
 
+def building_tones(count: int) -> NDArray[np.uint8]:
+    """(count,) colour index per building component: a hash of its id, so the map image
+    and every flight over the map agree on each roof's colour whatever the seed."""
+    ids = np.arange(count, dtype=np.uint64)
+    tones = ((ids * np.uint64(2654435761)) >> np.uint64(7)) % np.uint64(255) + np.uint64(1)
+    tones = tones.astype(np.uint8)
+    tones[0] = 0
+    return tones
+
+
 def build_world(
     map_labels: NDArray[np.uint8],
     meters_per_pixel: float,
@@ -68,8 +78,7 @@ def build_world(
     removed[0] = False
     level_of = rng.integers(1, len(levels) + 1, count).astype(np.uint8)
     level_of[0] = 0
-    tone_of = rng.integers(1, 256, count).astype(np.uint8)
-    tone_of[0] = 0
+    tone_of = building_tones(count)
     if removed.any():
         labels[removed[ids]] = SemanticClass.GROUND
     keep = (~removed)[ids] & (ids > 0)
