@@ -17,6 +17,7 @@ from mafs_tools import __version__
 from mafs_tools.errors import MafsError
 
 SUBCOMMANDS: dict[str, str] = {
+    "bench": "mafs_tools.cli.bench:bench",
     "check": "mafs_tools.cli.check:check",
     "localize": "mafs_tools.cli.localize:localize",
     "osm": "mafs_tools.cli.osm:osm",

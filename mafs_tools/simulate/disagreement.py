@@ -46,6 +46,9 @@ class Disagreement:
     building_height_m: tuple[float, float] = (0.0, 0.0)
     """Range of building heights; above zero, roofs are displaced away from the nadir
     point by perspective and the walls facing the camera show."""
+    appearance_change: float = 0.0
+    """Another day, another look: 0 textures the frames exactly like the map image; above
+    0 the fine texture differs and each colour channel is scaled by up to 10% x this."""
     # -- the segmenter gets the view wrong (labels/ vs labels_true/)
     confusion_share: float = 0.0
     """Share of the frame covered by blobs whose class is confused."""
@@ -114,6 +117,7 @@ PRESETS: dict[str, Disagreement] = {
         vegetation_change_m=-1.0,
         vehicles_per_hectare=15.0,
         building_height_m=(6.0, 30.0),
+        appearance_change=1.0,
         confusion_share=0.10,
         confusion_blob_m=15.0,
         boundary_jitter_m=0.2,
@@ -130,6 +134,7 @@ PRESETS: dict[str, Disagreement] = {
         vegetation_change_m=-3.0,
         vehicles_per_hectare=40.0,
         building_height_m=(10.0, 60.0),
+        appearance_change=2.0,
         confusion_share=0.2,
         confusion_blob_m=25.0,
         boundary_jitter_m=0.6,

@@ -234,8 +234,10 @@ def render_rgb(
     rng: np.random.Generator,
     map_image: MapImage | None = None,
     seed: int = 0,
+    gain: NDArray[np.float64] | None = None,
 ) -> NDArray[np.uint8]:
-    """(H, W, 3) uint8 RGB frame of ``view``: real imagery or texture, blur, sensor noise."""
+    """(H, W, 3) uint8 RGB frame of ``view``: real imagery or texture, blur, colour balance
+    (``gain`` per channel), sensor noise. ``seed`` 0 is the map image's texture."""
     import cv2
 
     if map_image is not None:
@@ -245,7 +247,10 @@ def render_rgb(
         rgb = texture_rgb(view.labels, view.tone, x_m, y_m, seed)
     if blur_sigma_px > 0.3:
         rgb = cv2.GaussianBlur(rgb, (0, 0), blur_sigma_px)
-    noisy = rgb.astype(np.float32) + rng.normal(0, 3.0, rgb.shape).astype(np.float32)
+    noisy = rgb.astype(np.float32)
+    if gain is not None:
+        noisy *= gain.astype(np.float32)
+    noisy += rng.normal(0, 3.0, rgb.shape).astype(np.float32)
     return np.clip(noisy, 0, 255).astype(np.uint8)
 
 

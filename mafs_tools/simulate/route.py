@@ -130,8 +130,8 @@ class SimulationResult:
 
 
 def _seed_sequences(seed: int) -> list[np.random.SeedSequence]:
-    """Independent streams: trajectory, world, sensors, and the parent of per-frame streams."""
-    return np.random.SeedSequence(seed).spawn(4)
+    """Independent streams: trajectory, world, sensors, per-frame parent, appearance."""
+    return np.random.SeedSequence(seed).spawn(5)
 
 
 def _link_or_copy(source: Path, target: Path) -> None:
@@ -192,7 +192,10 @@ def simulate_route(
             f"{out}: exists and is not a simulated route; choose another --out or pass --force"
         )
 
-    traj_seq, world_seq, sensor_seq, frames_seq = _seed_sequences(config.seed)
+    traj_seq, world_seq, sensor_seq, frames_seq, look_seq = _seed_sequences(config.seed)
+    look = np.random.default_rng(look_seq)
+    gain = 1.0 + 0.1 * settings.appearance_change * look.uniform(-1, 1, 3)
+    texture_seed = 1 if settings.appearance_change > 0 else 0
     traj = plan_trajectory(config.plan, georef, np.random.default_rng(traj_seq), track)
     frame_seqs = frames_seq.spawn(len(traj))
     mpp = georef.meters_per_pixel
@@ -240,7 +243,7 @@ def simulate_route(
             gsd = float(camera.footprint_m(pose.alt_m)[0]) / frame_size[0]
             mask = segmentation_errors(view.labels, pose.alt_m, gsd, settings, rng)
             blur = 0.5 * settings.blur_px_per_100m * pose.alt_m / 100.0
-            rgb = render_rgb(view, affine, frame_size, mpp, blur, rng, map_rgb)
+            rgb = render_rgb(view, affine, frame_size, mpp, blur, rng, map_rgb, texture_seed, gain)
             write_label_png(true_path, view.labels)
             write_label_png(mask_path, mask)
             atomic_write_image(frame_path, rgb, quality=92)

@@ -192,12 +192,20 @@ def test_bad_osm_input(tmp_path: Path, capsys) -> None:
 def test_image_flag_renders_a_stand_in_image(tmp_path: Path) -> None:
     bbox = "24.9440,60.1690,24.9480,60.1710"
     map_dir = tmp_path / "m"
-    assert main(["osm", str(HELSINKI), "--map", str(map_dir), "--bbox", bbox, "--zoom", "18", "--image"]) == 0
+    assert (
+        main(
+            ["osm", str(HELSINKI), "--map", str(map_dir), "--bbox", bbox, "--zoom", "18", "--image"]
+        )
+        == 0
+    )
     mapdir = MapDir.open(map_dir)
     rgb = mapdir.read_image()
     labels = mapdir.read_labels()
     assert rgb.shape == (*labels.shape, 3)
     # Vegetation renders greener than buildings.
     green = rgb[..., 1].astype(float) - rgb[..., 0]
-    assert green[labels == SemanticClass.VEGETATION].mean() > green[labels == SemanticClass.BUILDING].mean() + 20
+    assert (
+        green[labels == SemanticClass.VEGETATION].mean()
+        > green[labels == SemanticClass.BUILDING].mean() + 20
+    )
     assert json.loads((map_dir / "map.json").read_text())["image_source"].startswith("rendered")
