@@ -122,6 +122,11 @@ def _image_shape(path: Path, decode: bool) -> tuple[int, int, int]:
 def check_map(ctx: _Context) -> None:
     report = ctx.report
     map_path = report.root / "map"
+    if not map_path.is_dir():
+        report.warning(
+            map_path, "no map yet (add one with mafs osm or mafs tiles); positions not checked"
+        )
+        return
     try:
         ctx.map_dir = MapDir.open(map_path)
     except MafsError as exc:

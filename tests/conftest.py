@@ -18,14 +18,14 @@ from mafs_tools.geo import MapGeoref, Tile
 
 REPO = Path(__file__).resolve().parents[1]
 HELSINKI = REPO / "data" / "osm" / "Helsinki.osm.pbf"
-HELSINKI_TILE = Tile(296_446, 148_152, 19)
-"""A zoom-19 tile in central Helsinki."""
+TEST_TILE = Tile(296_446, 148_152, 19)
+"""A zoom-19 tile in southern Finland (61.38 N, 23.56 E)."""
 
 
 def tiny_route(root: Path, frames: int = 5, seed: int = 0) -> Path:
     """Write a complete, valid route directory: 512x512 map, ``frames`` 64x36 PNG frames."""
     rng = np.random.default_rng(seed)
-    georef = MapGeoref.from_tiles(HELSINKI_TILE, Tile(HELSINKI_TILE.x + 1, HELSINKI_TILE.y + 1, 19))
+    georef = MapGeoref.from_tiles(TEST_TILE, Tile(TEST_TILE.x + 1, TEST_TILE.y + 1, 19))
     labels = np.zeros((georef.height, georef.width), dtype=np.uint8)
     labels[50:200, 60:180] = 1
     labels[:, 250:270] = 2

@@ -19,6 +19,7 @@ from mafs_tools.errors import MafsError
 SUBCOMMANDS: dict[str, str] = {
     "bench": "mafs_tools.cli.bench:bench",
     "check": "mafs_tools.cli.check:check",
+    "extract": "mafs_tools.cli.extract:extract",
     "localize": "mafs_tools.cli.localize:localize",
     "osm": "mafs_tools.cli.osm:osm",
     "simulate": "mafs_tools.cli.simulate:simulate",

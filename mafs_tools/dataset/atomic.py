@@ -79,3 +79,17 @@ def atomic_write_image(
 ) -> Path:
     """Write an RGB or single-channel uint8 image atomically (PNG or JPEG by extension)."""
     return atomic_write_bytes(path, encode_image(path, image, quality))
+
+
+def link_or_copy(source: str | os.PathLike[str], target: str | os.PathLike[str]) -> Path:
+    """Hard-link ``source`` to ``target`` (large read-only rasters), or copy when the
+    file system refuses. Writers replace files by rename, so a link never gets edited."""
+    import shutil
+
+    target = Path(target)
+    target.unlink(missing_ok=True)
+    try:
+        os.link(source, target)
+    except OSError:
+        shutil.copyfile(source, target)
+    return target

@@ -182,7 +182,8 @@ class RouteDir:
 
 
 def is_route_dir(path: Path) -> bool:
-    return (path / "map").is_dir() and (path / "route").is_dir()
+    """A folder with ``route/`` (its ``map/`` may be added later)."""
+    return (path / "route").is_dir()
 
 
 def find_route_dirs(path: str | os.PathLike[str]) -> list[Path]:

@@ -16,8 +16,6 @@ own child sequence, so a resumed run writes exactly what an uninterrupted one wo
 from __future__ import annotations
 
 import json
-import os
-import shutil
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -28,7 +26,7 @@ from numpy.typing import NDArray
 from mafs_tools.camera import Camera, camera_preset, frame_to_map_affine
 from mafs_tools.classes import IGNORE_INDEX, UAV_SCHEMA, uav_to_sat_lut
 from mafs_tools.dataset import FrameTable, MapDir, RouteDir, write_gps_txt, write_telemetry_csv
-from mafs_tools.dataset.atomic import atomic_write_image, atomic_write_json
+from mafs_tools.dataset.atomic import atomic_write_image, atomic_write_json, link_or_copy
 from mafs_tools.dataset.camera_json import write_camera_json
 from mafs_tools.dataset.labels import read_label_png, write_label_png
 from mafs_tools.dataset.manifest import write_manifest
@@ -134,23 +132,14 @@ def _seed_sequences(seed: int) -> list[np.random.SeedSequence]:
     return np.random.SeedSequence(seed).spawn(5)
 
 
-def _link_or_copy(source: Path, target: Path) -> None:
-    """Hard-link ``source`` to ``target`` (maps are large and read-only), else copy."""
-    target.unlink(missing_ok=True)
-    try:
-        os.link(source, target)
-    except OSError:
-        shutil.copyfile(source, target)
-
-
 def _copy_map(source: MapDir, target: Path, world_rgb: NDArray[np.uint8] | None) -> None:
     target.mkdir(parents=True, exist_ok=True)
     for name in ("label.png", "detail.txt", "label_preview.png"):
         if (source.path / name).is_file():
-            _link_or_copy(source.path / name, target / name)
+            link_or_copy(source.path / name, target / name)
     info = source.info
     if source.image_path is not None:
-        _link_or_copy(source.image_path, target / source.image_path.name)
+        link_or_copy(source.image_path, target / source.image_path.name)
     else:
         if world_rgb is not None:
             atomic_write_image(target / "img.png", world_rgb)

@@ -188,3 +188,36 @@ def test_bad_input_gives_clear_errors(paper_route: Path, tmp_path: Path, capsys)
     assert "no frames listed" in capsys.readouterr().err
     # Neither --masks nor --model.
     assert main(["localize", str(paper_route), "--out", str(tmp_path / "o")]) == 2
+
+
+def test_fast_measurement_agrees_with_the_dense_formulation(paper_route: Path) -> None:
+    from scipy.stats import spearmanr
+
+    from localization import init
+    from localization.models.measurement.dense import dense_swa_costs
+
+    route = RouteDir.open(paper_route)
+    smap = SemanticMap.build(route.map.read_labels(), route.map.georef, 0.6)
+    mask = route.read_frame_labels(3)
+    g = torch.Generator()
+    g.manual_seed(0)
+    pose = route.frames.pose(3)
+    col, row = smap.georef.lonlat_to_pixel(pose.lon, pose.lat)
+    near = init.prior(
+        40,
+        float(col),
+        float(row),
+        pose.alt_m,
+        pose.yaw_deg,
+        smap.meters_per_pixel,
+        g,
+        torch.device("cpu"),
+        40,
+        30,
+        20,
+    )
+    particles = Particles.concat([init.uniform(40, smap, (150.0, 250.0), g), near])
+    fast = swa_costs(particles, observation_from_mask(mask, route.camera, 1024), smap).numpy()
+    dense = dense_swa_costs(particles, mask, route.camera, smap, view_width=200)
+    assert spearmanr(fast, dense).statistic > 0.97
+    assert np.mean(np.abs(fast - dense)) < 0.5
