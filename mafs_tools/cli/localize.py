@@ -171,7 +171,7 @@ def localize(
     )
     masks = None
     if model is not None and method == "swa":
-        from localization.segmenter import Segmenter
+        from mafs_tools.inference import Segmenter
 
         segmenter = Segmenter(model, device=device)
         masks = segmenter.route_masks(route)

@@ -19,10 +19,13 @@ from mafs_tools.errors import MafsError
 SUBCOMMANDS: dict[str, str] = {
     "bench": "mafs_tools.cli.bench:bench",
     "check": "mafs_tools.cli.check:check",
+    "export": "mafs_tools.cli.export:export",
     "extract": "mafs_tools.cli.extract:extract",
     "localize": "mafs_tools.cli.localize:localize",
     "osm": "mafs_tools.cli.osm:osm",
+    "segment": "mafs_tools.cli.segment:segment",
     "simulate": "mafs_tools.cli.simulate:simulate",
+    "train": "mafs_tools.cli.train:train",
 }
 """Subcommand name -> ``module:attribute`` of its click command."""
 
@@ -75,4 +78,8 @@ def main(args: Sequence[str] | None = None) -> int:
 
 def entry_point() -> None:
     """Console-script entry: ``sys.exit(main())``."""
+    sys.exit(main())
+
+
+if __name__ == "__main__":  # torchrun -m mafs_tools.cli.main train ...
     sys.exit(main())

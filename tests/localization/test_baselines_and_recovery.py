@@ -152,7 +152,7 @@ def _colour_model(path: Path) -> None:
 
 @pytest.mark.filterwarnings("ignore:You are using the legacy TorchScript-based ONNX export")
 def test_localize_with_an_onnx_model(paper_route: Path, tmp_path: Path) -> None:
-    from localization.segmenter import Segmenter
+    from mafs_tools.inference import Segmenter
     from mafs_tools.simulate.disagreement import confusion_matrix, mean_iou
 
     model = tmp_path / "colour.onnx"

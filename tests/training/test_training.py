@@ -1,0 +1,275 @@
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from mafs_tools.cli.main import main
+from training.config import StageConfig, TrainConfig, load_config
+from training.losses import segmentation_loss
+from training.models import SegFormer, UNetVGG16
+from training.models.segformer import load_hf_weights
+from training.models.unet_vgg16 import load_vgg16_weights
+from training.trainer import Trainer, set_encoder_frozen
+
+pytestmark = pytest.mark.filterwarnings("ignore::UserWarning", "ignore::DeprecationWarning")
+
+TORCHVISION_VGG16_KEYS = [
+    *(
+        f"features.{i}.{p}"
+        for i in (0, 2, 5, 7, 10, 12, 14, 17, 19, 21, 24, 26, 28)
+        for p in ("weight", "bias")
+    ),
+    *(f"classifier.{i}.{p}" for i in (0, 3, 6) for p in ("weight", "bias")),
+]
+"""The keys of torchvision's vgg16().state_dict() (configuration D, no batch norm)."""
+TORCHVISION_VGG16_BN_CONVS = (0, 3, 7, 10, 14, 17, 20, 24, 27, 30, 34, 37, 40)
+
+HF_MIT_B0_SAMPLE = [
+    "segformer.encoder.patch_embeddings.0.proj.weight",
+    "segformer.encoder.patch_embeddings.0.layer_norm.bias",
+    "segformer.encoder.patch_embeddings.3.proj.weight",
+    "segformer.encoder.block.0.0.layer_norm_1.weight",
+    "segformer.encoder.block.0.0.attention.self.query.weight",
+    "segformer.encoder.block.0.0.attention.self.key.bias",
+    "segformer.encoder.block.0.0.attention.self.value.weight",
+    "segformer.encoder.block.0.0.attention.self.sr.weight",
+    "segformer.encoder.block.0.0.attention.self.layer_norm.weight",
+    "segformer.encoder.block.0.0.attention.output.dense.weight",
+    "segformer.encoder.block.0.1.layer_norm_2.bias",
+    "segformer.encoder.block.1.1.mlp.dense1.weight",
+    "segformer.encoder.block.2.0.mlp.dwconv.dwconv.weight",
+    "segformer.encoder.block.3.1.mlp.dense2.bias",
+    "segformer.encoder.layer_norm.3.weight",
+    "decode_head.linear_c.0.proj.weight",
+    "decode_head.linear_c.3.proj.bias",
+    "decode_head.linear_fuse.weight",
+    "decode_head.batch_norm.running_mean",
+    "decode_head.classifier.weight",
+]
+"""Keys of Hugging Face's SegformerForSemanticSegmentation for nvidia/mit-b0 (typed from
+transformers' modeling_segformer naming)."""
+
+
+def _batch(size: int = 64, n: int = 2) -> tuple[torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(0)
+    return torch.randn(n, 3, size, size, generator=g), torch.randint(
+        0, 7, (n, size, size), generator=g
+    )
+
+
+@pytest.mark.parametrize(
+    "factory", [lambda: SegFormer(7), lambda: UNetVGG16(7)], ids=["segformer", "unet"]
+)
+def test_one_step_changes_the_loss(factory) -> None:
+    torch.manual_seed(0)
+    model = factory()
+    images, masks = _batch()
+    optimizer = torch.optim.AdamW(model.parameters(), lr=1e-3)
+    model.train()
+    before = segmentation_loss(model(images), masks)
+    before.backward()
+    optimizer.step()
+    model.eval()
+    with torch.no_grad():
+        after_eval = segmentation_loss(model(images), masks)
+    assert torch.isfinite(before) and torch.isfinite(after_eval)
+    assert abs(float(after_eval) - float(before)) > 1e-4
+    assert model(images).shape == (2, 7, 64, 64)
+
+
+def test_torchvision_vgg16_state_dicts_load(tmp_path: Path) -> None:
+    model = UNetVGG16(7)
+    shapes = {
+        f"features.{k.split('.', 2)[2]}": v.shape
+        for k, v in model.state_dict().items()
+        if k.startswith("encoder.features.")
+    }
+    assert sorted(shapes) == sorted(k for k in TORCHVISION_VGG16_KEYS if k.startswith("features."))
+    state = {
+        k: torch.randn(shapes[k]) if k in shapes else torch.randn(10, 10)
+        for k in TORCHVISION_VGG16_KEYS
+    }
+    torch.save(state, tmp_path / "vgg16.pth")
+    ignored = load_vgg16_weights(model, tmp_path / "vgg16.pth")
+    assert ignored == sorted(k for k in TORCHVISION_VGG16_KEYS if k.startswith("classifier."))
+    assert torch.equal(model.encoder.features[28].weight, state["features.28.weight"])
+    bn = UNetVGG16(7, batch_norm=True)
+    convs = [i for i, m in enumerate(bn.encoder.features) if isinstance(m, torch.nn.Conv2d)]
+    assert tuple(convs) == TORCHVISION_VGG16_BN_CONVS
+    torch.save({"features.0.weight": torch.zeros(1)}, tmp_path / "bad.pth")
+    with pytest.raises(ValueError, match="not a torchvision VGG16"):
+        load_vgg16_weights(model, tmp_path / "bad.pth")
+
+
+@pytest.mark.parametrize("suffix", [".safetensors", ".bin"])
+def test_hugging_face_mit_b0_checkpoints_load(tmp_path: Path, suffix: str) -> None:
+    from safetensors.torch import save_file
+
+    model = SegFormer(7)
+    own = model.state_dict()
+    assert all(k in own for k in HF_MIT_B0_SAMPLE)
+    assert sum(p.numel() for p in model.segformer.parameters()) == pytest.approx(
+        3.32e6, rel=0.01
+    )  # MiT-b0
+    # An ImageNet checkpoint: the encoder, plus a 1000-class classifier we do not use.
+    state = {k: torch.randn_like(v.float()) for k, v in own.items() if k.startswith("segformer.")}
+    state["classifier.weight"] = torch.randn(1000, 256)
+    path = tmp_path / f"mit-b0{suffix}"
+    if suffix == ".safetensors":
+        save_file(state, str(path))
+    else:
+        torch.save(state, path)
+    decoder, ignored = load_hf_weights(model, path)
+    assert decoder == [] and ignored == ["classifier.weight"]
+    key = "segformer.encoder.block.2.0.mlp.dwconv.dwconv.weight"
+    assert torch.equal(model.state_dict()[key], state[key])
+    del state[key]
+    save_file(state, str(tmp_path / "partial.safetensors"))
+    with pytest.raises(ValueError, match="encoder keys missing"):
+        load_hf_weights(model, tmp_path / "partial.safetensors")
+
+
+def test_frozen_stage_keeps_encoder_weights_and_batchnorm_statistics(
+    paper_route: Path, tmp_path: Path
+) -> None:
+    config = TrainConfig(
+        model="unet",
+        batch_norm=True,
+        input_size=64,
+        stages=[StageConfig("frozen", 1, 4, True)],
+        class_weights=False,
+    )
+    trainer = Trainer(config, paper_route, tmp_path / "run", device="cpu")
+    encoder_before = {k: v.clone() for k, v in trainer.model.encoder.state_dict().items()}
+    decoder_before = {k: v.clone() for k, v in trainer.model.up0.state_dict().items()}
+    trainer.fit()
+    for key, value in trainer.model.encoder.state_dict().items():
+        assert torch.equal(value, encoder_before[key]), key  # weights and running stats
+    assert any(
+        not torch.equal(v, decoder_before[k]) for k, v in trainer.model.up0.state_dict().items()
+    )
+    trainer.model.train()
+    set_encoder_frozen(trainer.model, False)
+    assert all(p.requires_grad for p in trainer.model.encoder.parameters())
+
+
+def _tiny(stages: list[StageConfig]) -> TrainConfig:
+    return TrainConfig(
+        model="segformer", input_size=64, stages=stages, lr=1e-3, val_every=1, seed=3
+    )
+
+
+def test_resume_continues_exactly(paper_route: Path, tmp_path: Path) -> None:
+    stages = [StageConfig("frozen", 1, 8, True), StageConfig("unfrozen", 2, 8, False)]
+    straight = Trainer(_tiny(stages), paper_route, tmp_path / "a", device="cpu")
+    straight.fit()
+    interrupted = Trainer(_tiny(stages), paper_route, tmp_path / "b", device="cpu")
+    interrupted.fit(stop_after=2)
+    resumed = Trainer(_tiny(stages), paper_route, tmp_path / "b", device="cpu")
+    resumed.resume(tmp_path / "b" / "last.pt")
+    assert resumed.epoch == 2
+    resumed.fit()
+    for (key, a), b in zip(
+        straight.model.state_dict().items(), resumed.model.state_dict().values(), strict=True
+    ):
+        assert torch.equal(a, b), key
+    losses = [r["train_loss"] for r in straight.history]
+    assert losses == [r["train_loss"] for r in resumed.history]
+    assert all(np.isfinite(losses))
+
+
+def test_cli_trains_both_stages_and_gets_better(paper_route: Path, tmp_path: Path, capsys) -> None:
+    out = tmp_path / "run"
+    stages = (
+        "[{name: frozen, epochs: 2, batch_size: 8, freeze_encoder: true},"
+        " {name: unfrozen, epochs: 4, batch_size: 4}]"
+    )
+    args = [
+        "train",
+        "segformer",
+        "--data",
+        str(paper_route),
+        "--out",
+        str(out),
+        "--set",
+        "input_size=96",
+    ]
+    assert (
+        main([*args, "--set", f"stages={stages}", "--set", "lr=1e-3", "--set", "val_every=1"]) == 0
+    )
+    log = (out / "log.csv").read_text().splitlines()
+    assert (
+        len(log) == 7 and log[1].split(",")[1] == "frozen" and log[-1].split(",")[1] == "unfrozen"
+    )
+    mious = [float(line.split(",")[4]) for line in log[1:]]
+    assert max(mious[-2:]) > mious[0] + 0.05, mious
+    state = torch.load(out / "best.pt", weights_only=False)
+    assert set(state) >= {"model", "optimizer", "scheduler", "scaler", "epoch", "config"}
+    assert "random initialisation" in capsys.readouterr().err
+
+
+def test_paper_configs_reproduce_the_paper() -> None:
+    seg = load_config(None, model="segformer")
+    assert seg.input_size == 512 and seg.lr == 1e-4 and seg.weight_decay == 1e-2
+    assert [(s.epochs, s.batch_size, s.freeze_encoder) for s in seg.stages] == [
+        (50, 32, True),
+        (200, 8, False),
+    ]
+    unet = load_config(None, model="unet")
+    assert unet.input_size == 256 and unet.model == "unet"
+    assert load_config(None, ["stages.1.epochs=3"], model="segformer").stages[1].epochs == 3
+
+
+def test_export_parity_and_segment(paper_route: Path, tmp_path: Path, capsys) -> None:
+    import shutil
+
+    from mafs_tools.dataset import RouteDir
+
+    config = _tiny([StageConfig("unfrozen", 1, 8, False)])
+    Trainer(config, paper_route, tmp_path / "run", device="cpu").fit()
+    checkpoint = tmp_path / "run" / "best.pt"
+    for fmt, suffix in (("onnx", ".onnx"), ("torchscript", ".pt")):
+        assert main(["export", str(checkpoint), "--format", fmt]) == 0
+        assert "output equals PyTorch within" in capsys.readouterr().out
+        meta = json.loads((tmp_path / "run" / f"best{suffix}").with_suffix(".json").read_text())
+        assert meta["max_abs_difference"] < 1e-4 and meta["input_size"] == [64, 64]
+    route = tmp_path / "route"
+    shutil.copytree(paper_route, route)
+    shutil.rmtree(route / "route" / "labels")
+    assert main(["segment", str(tmp_path / "run" / "best.onnx"), str(route)]) == 0
+    r = RouteDir.open(route)
+    assert r.read_frame_labels(0).shape == r.read_frame(0).shape[:2]
+    # A whole map, in overlapping tiles, with ONNX and TorchScript agreeing.
+    assert (
+        main(
+            [
+                "segment",
+                str(tmp_path / "run" / "best.onnx"),
+                str(route / "map"),
+                "--out",
+                str(tmp_path / "o1"),
+            ]
+        )
+        == 0
+    )
+    assert (
+        main(
+            [
+                "segment",
+                str(tmp_path / "run" / "best.pt"),
+                str(route / "map"),
+                "--out",
+                str(tmp_path / "o2"),
+            ]
+        )
+        == 0
+    )
+    import cv2
+
+    a = cv2.imread(str(tmp_path / "o1" / "label.png"), cv2.IMREAD_UNCHANGED)
+    b = cv2.imread(str(tmp_path / "o2" / "label.png"), cv2.IMREAD_UNCHANGED)
+    assert a.shape == r.map.read_labels().shape and np.mean(a == b) > 0.999
