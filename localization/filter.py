@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import torch
@@ -59,6 +59,12 @@ class FilterConfig:
     recovery: bool = True
     divergence_ratio: float = 2.5
     reseed_share: float = 0.5
+    shrink_after_convergence: bool = True
+    """Apply the shrinking schedule only once the estimate has converged (the paper shrinks
+    from the first step, which can starve the search of the right mode)."""
+    explore_share: float = 0.05
+    """While not converged, this share of the configured particles is drawn afresh
+    uniformly every frame, so a wrong early mode cannot lock the search."""
 
     def __post_init__(self) -> None:
         if self.particles < 10 or self.min_particles < 10:
@@ -144,6 +150,7 @@ class ParticleFilter:
         self.count = config.particles
         self._converged_costs: deque[float] = deque(maxlen=10)
         self._was_converged = False
+        self._previous: Estimate | None = None
 
     # -- initialisation
 
@@ -207,19 +214,42 @@ class ParticleFilter:
         reseeded = 0
         if c.recovery and self._diverged(mean_cost):
             particles, reseeded = self._reseed(particles)
-        result_estimate = estimate(
-            particles, mpp, self.generator, eps_m=c.dbscan_eps_m, converge_m=c.converge_m
+        result_estimate = self._stable(
+            estimate(particles, mpp, self.generator, eps_m=c.dbscan_eps_m, converge_m=c.converge_m),
+            odometry,
         )
         if result_estimate.converged and not reseeded:
             self._was_converged = True
             self._converged_costs.append(mean_cost)
         ess = particles.ess()
         if ess < c.resample_threshold * len(particles):
-            particles = self._resample(particles)
+            particles = self._resample(particles, result_estimate.converged)
+        if c.explore_share > 0 and not result_estimate.converged:
+            particles = self._explore(particles)
         self.particles = particles
         return StepResult(result_estimate, len(particles), ess, beta, mean_cost, reseeded)
 
+    def _stable(self, current: Estimate, odometry: Odometry | None) -> Estimate:
+        """Converged only when the cluster is tight now and was tight one frame ago at the
+        place the odometry predicts: a mode found in one frame and lost in the next is not
+        a fix."""
+        previous, self._previous = self._previous, current
+        if not current.converged or previous is None or not previous.converged:
+            return replace(current, converged=False) if current.converged else current
+        mpp = self.map.meters_per_pixel
+        col, row = previous.col, previous.row
+        if odometry is not None:
+            yaw = math.radians(previous.yaw)
+            east = odometry.forward_m * math.sin(yaw) + odometry.right_m * math.cos(yaw)
+            north = odometry.forward_m * math.cos(yaw) - odometry.right_m * math.sin(yaw)
+            col, row = col + east / mpp, row - north / mpp
+        jump_m = math.hypot(current.col - col, current.row - row) * mpp
+        return current if jump_m < self.config.converge_m else replace(current, converged=False)
+
     def _diverged(self, mean_cost: float) -> bool:
+        """The view stopped matching: the cost is far above the typical cost of the
+        trusted (converged, not diverged) frames. The reference survives re-seeding, so a
+        re-convergence onto a wrong place is caught as well."""
         if not self._was_converged or len(self._converged_costs) < 3:
             return False
         typical = sorted(self._converged_costs)[len(self._converged_costs) // 2]
@@ -233,13 +263,24 @@ class ParticleFilter:
         count = round(self.config.reseed_share * self.config.particles)
         fresh = init.uniform(count, self.map, self.config.altitude_range_m, self.generator)
         self._was_converged = False
-        self._converged_costs.clear()
         self.count = self.config.particles
         return Particles.concat([particles, fresh]), count
 
-    def _resample(self, particles: Particles) -> Particles:
+    def _explore(self, particles: Particles) -> Particles:
+        """Replace the lightest ``explore_share`` of the particles by uniform ones."""
+        count = min(len(particles) // 2, round(self.config.explore_share * self.config.particles))
+        if count == 0:
+            return particles
+        keep = torch.argsort(particles.log_w, descending=True)[: len(particles) - count]
+        fresh = init.uniform(count, self.map, self.config.altitude_range_m, self.generator)
+        fresh = fresh.replace(
+            log_w=torch.full((count,), float(particles.log_w[keep].min()), device=self.device)
+        )
+        return Particles.concat([particles.take_weighted(keep), fresh])
+
+    def _resample(self, particles: Particles, converged: bool) -> Particles:
         c = self.config
-        if c.adaptive == "shrink":
+        if c.adaptive == "shrink" and (converged or not c.shrink_after_convergence):
             self.count = adaptive.shrink(self.count, c.shrink_factor, c.min_particles)
         elif c.adaptive == "kld":
             self.count = adaptive.kld_count(

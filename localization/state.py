@@ -39,6 +39,12 @@ class Particles:
             torch.zeros(index.shape[0], dtype=self.log_w.dtype, device=self.device),
         )
 
+    def take_weighted(self, index: torch.Tensor) -> Particles:
+        """Particles at ``index``, keeping their weights."""
+        return Particles(
+            self.col[index], self.row[index], self.alt[index], self.yaw[index], self.log_w[index]
+        )
+
     def replace(self, **tensors: torch.Tensor) -> Particles:
         values = {
             "col": self.col,

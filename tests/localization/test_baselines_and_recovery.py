@@ -94,7 +94,10 @@ def test_kidnapped_uav_reconverges(helsinki_map: Path, tmp_path: Path) -> None:
     ]
     assert main([*args, "--kidnap-frame", "20", "--quiet", "--seed", "3"]) == 0
     route = RouteDir.open(out)
-    config = FilterConfig(particles=4000, min_particles=1000, altitude_range_m=(150.0, 250.0))
+    # The divergence re-seeding alone (exploration off), so this tests that mechanism.
+    config = FilterConfig(
+        particles=4000, min_particles=1000, altitude_range_m=(150.0, 250.0), explore_share=0.0
+    )
     result = localize_route(route, config, LocalizeOptions(seed=0), progress=False)
     lat = np.array([e.lat for e in result.estimates])
     lon = np.array([e.lon for e in result.estimates])
