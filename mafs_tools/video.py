@@ -142,6 +142,7 @@ def write_video(
     import av
 
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_name(f".{path.name}.part.mp4")
     container = av.open(str(partial), "w")
     stream = None

@@ -154,6 +154,12 @@ def _parse_settings(ctx: click.Context, param: click.Parameter, values: tuple[st
     show_default=True,
     help="Length of the kidnapping jump, metres.",
 )
+@click.option(
+    "--video",
+    "video_fps",
+    type=click.FloatRange(min=1),
+    help="Also write OUT/video/flight.mp4 at this frame rate, with a DJI-style flight.srt.",
+)
 @click.option("--force", is_flag=True, help="Delete OUT first when it holds something else.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def simulate(
@@ -176,6 +182,7 @@ def simulate(
     map_image: bool | None,
     kidnap_frame: int | None,
     kidnap_m: float,
+    video_fps: float | None,
     force: bool,
     quiet: bool,
 ) -> None:
@@ -221,7 +228,13 @@ def simulate(
     if force and out.exists():
         shutil.rmtree(out)
     result = simulate_route(
-        map_dir, out, config, track=recorded, map_image=map_image, progress=not quiet
+        map_dir,
+        out,
+        config,
+        track=recorded,
+        map_image=map_image,
+        progress=not quiet,
+        video_fps=video_fps,
     )
     click.echo(
         f"wrote {out}: {len(result.route.frames)} frames, preset {preset}, seed {seed}; "

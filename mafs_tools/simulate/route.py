@@ -155,6 +155,7 @@ def simulate_route(
     track: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
     map_image: bool | None = None,
     progress: bool = True,
+    video_fps: float | None = None,
 ) -> SimulationResult:
     """Simulate a flight over ``map_dir`` into the route directory ``out``.
 
@@ -256,6 +257,10 @@ def simulate_route(
         "mask_miou": round(mean_iou(mask_cm), 4),
         "map_view_miou": round(mean_iou(map_cm), 4),
     }
+    if video_fps:
+        write_flight_video(
+            out, world, traj, georef, camera, frame_size, settings, map_rgb, video_fps, progress
+        )
     atomic_write_json(spec_path, result)
     write_manifest(out)
     return SimulationResult(
@@ -282,3 +287,51 @@ def _frame_table(
         "yaw_source": ["simulated"] * len(names),
     }
     return FrameTable.build(names, traj.time_s, lat, lon, traj.alt_m, traj.yaw_deg, extra)
+
+
+def write_flight_video(
+    out: Path,
+    world: Any,
+    traj: Trajectory,
+    georef: Any,
+    camera: Camera,
+    frame_size: tuple[int, int],
+    settings: Disagreement,
+    map_rgb: MapImage | None,
+    fps: float,
+    progress: bool = True,
+) -> Path:
+    """``OUT/video/flight.mp4`` at ``fps`` along the trajectory (interpolated between its
+    samples) and ``OUT/video/flight.srt`` in the DJI Mavic 3 format with gimbal yaw, so
+    ``mafs extract`` can be run on a simulated flight. Returns the video path."""
+    from tqdm import tqdm
+
+    from mafs_tools.telemetry.srt import write_srt
+    from mafs_tools.video import write_video
+
+    mpp = georef.meters_per_pixel
+    times = np.arange(0.0, float(traj.time_s[-1]) + 1e-9, 1.0 / fps)
+    col = np.interp(times, traj.time_s, traj.col)
+    row = np.interp(times, traj.time_s, traj.row)
+    alt = np.interp(times, traj.time_s, traj.alt_m)
+    yaw = np.mod(
+        np.degrees(np.interp(times, traj.time_s, np.unwrap(np.radians(traj.yaw_deg)))), 360.0
+    )
+    rng = np.random.default_rng(0)
+    even = (frame_size[0] // 2 * 2, frame_size[1] // 2 * 2)  # H.264 wants even sizes
+
+    def frames() -> Any:
+        for i in tqdm(range(len(times)), desc="video", unit="frame", disable=not progress):
+            pose = ViewPose(float(col[i]), float(row[i]), float(alt[i]), float(yaw[i]))
+            view = render_view(world, camera, even, pose, mpp, settings.perspective)
+            affine = frame_to_map_affine(
+                camera, *even, pose.col, pose.row, pose.alt_m, pose.yaw_deg, mpp
+            )
+            yield render_rgb(
+                view, affine, even, mpp, 0.0, rng, map_rgb, 1 if settings.appearance_change else 0
+            )
+
+    video = write_video(out / "video" / "flight.mp4", frames(), fps)
+    lon, lat = georef.pixel_to_lonlat(col, row)
+    write_srt(out / "video" / "flight.srt", times, lat, lon, alt, gimbal_yaw_deg=yaw)
+    return video

@@ -217,3 +217,52 @@ def test_bad_simulate_input(helsinki_map: Path, tmp_path: Path, capsys) -> None:
         == 2
     )
     assert "confusion_share" in capsys.readouterr().err
+
+
+def test_video_and_srt_of_the_flight_extract_back(helsinki_map: Path, tmp_path: Path) -> None:
+    """simulate --video, then mafs extract on it: the frames come back where they were flown."""
+    out = tmp_path / "v"
+    assert (
+        main(
+            [
+                "simulate",
+                str(helsinki_map),
+                "--out",
+                str(out),
+                *SHORT,
+                "--preset",
+                "clean",
+                "--video",
+                "5",
+            ]
+        )
+        == 0
+    )
+    video = out / "video" / "flight.mp4"
+    assert video.is_file() and (out / "video" / "flight.srt").is_file()
+    extracted = tmp_path / "x"
+    args = [
+        "extract",
+        str(video),
+        "--out",
+        str(extracted),
+        "--every-s",
+        "2",
+        "--hfov",
+        "73.74",
+        "--quiet",
+    ]
+    assert main([*args, "--map", str(out / "map")]) == 0
+    route = RouteDir.open(extracted)
+    truth = RouteDir.open(out).frames
+    compared = 0
+    for i, t in enumerate(route.frames.time_s):
+        j = int(np.argmin(np.abs(truth.time_s - t)))
+        if abs(truth.time_s[j] - t) > 1e-3:
+            continue
+        compared += 1
+        e, n = local_offsets_m(route.frames.lon[i], route.frames.lat[i], truth.lon[j], truth.lat[j])
+        assert float(np.hypot(e, n)) < 0.5
+        assert abs(float(angle_difference_deg(route.frames.yaw_deg[i], truth.yaw_deg[j]))) < 0.5
+    assert compared >= 5
+    assert check_path(extracted).ok
