@@ -1,1 +1,1 @@
-"""annotations: EISeg annotations in, training masks out."""
+"""annotations: EISeg annotations in, training masks out (``mafs annotations convert``)."""
