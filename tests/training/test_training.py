@@ -273,3 +273,30 @@ def test_export_parity_and_segment(paper_route: Path, tmp_path: Path, capsys) ->
     a = cv2.imread(str(tmp_path / "o1" / "label.png"), cv2.IMREAD_UNCHANGED)
     b = cv2.imread(str(tmp_path / "o2" / "label.png"), cv2.IMREAD_UNCHANGED)
     assert a.shape == r.map.read_labels().shape and np.mean(a == b) > 0.999
+
+
+def test_trains_on_a_converted_annotation_dataset(tmp_path: Path) -> None:
+    from PIL import Image
+
+    folder = tmp_path / "photos"
+    (folder / "label").mkdir(parents=True)
+    (folder / "label" / "labels.txt").write_text("1 roof 230 120 60\n2 road 90 90 90\n")
+    rng = np.random.default_rng(0)
+    for i in range(3):
+        Image.fromarray(rng.integers(0, 255, (64, 64, 3), dtype=np.uint8)).save(
+            folder / f"p{i}.jpg"
+        )
+        Image.fromarray(rng.integers(0, 3, (64, 64), dtype=np.uint8)).save(
+            folder / "label" / f"p{i}.png"
+        )
+    assert main(["annotations", "convert", str(folder), "--out", str(tmp_path / "dataset")]) == 0
+    splits = json.loads((tmp_path / "dataset" / "splits.json").read_text())
+    assert len(splits["train"]) + len(splits["val"]) == 3
+    config = TrainConfig(
+        model="unet",
+        input_size=64,
+        stages=[StageConfig("unfrozen", 1, 2, False)],
+        class_weights=True,
+    )
+    result = Trainer(config, tmp_path / "dataset", tmp_path / "run", device="cpu").fit()
+    assert result["epochs"] == 1 and (tmp_path / "run" / "best.pt").is_file()
