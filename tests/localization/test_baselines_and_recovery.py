@@ -153,7 +153,7 @@ def _colour_model(path: Path) -> None:
     path.with_suffix(".json").write_text(json.dumps({"input_size": None, "schema": "mafs-uav"}))
 
 
-@pytest.mark.filterwarnings("ignore:You are using the legacy TorchScript-based ONNX export")
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
 def test_localize_with_an_onnx_model(paper_route: Path, tmp_path: Path) -> None:
     from mafs_tools.inference import Segmenter
     from mafs_tools.simulate.disagreement import confusion_matrix, mean_iou
