@@ -341,11 +341,25 @@ def update_document(path: Path, suite: Suite, markdown: str) -> None:
 
 _DOC_HEADER = """# Benchmarks
 
-Produced by `mafs bench SUITE --doc docs/benchmarks.md` (each section is regenerated in
-place). Maps: `mafs osm` on the bundled Helsinki extract; flights: `mafs simulate`
-(a frame every 50 m over 4 km, as MAFS-10); errors are horizontal, in metres, after
-convergence; fitting and finish times are processing (wall-clock) seconds, as in the
-paper's Table II. Performance, memory and agreement figures come from `benchmarks/`.
+Produced by `mafs bench SUITE --doc docs/benchmarks.md` (each section between its
+markers is regenerated in place). Maps: `mafs osm --zoom 18 --image` on the bundled
+Helsinki extract (0.30 m/px); flights: `mafs simulate` (4 km at 10 m/s, a frame every
+50 m as in MAFS-10, 480 x 270 px frames of a Mavic 3E wide camera); errors are horizontal,
+in metres, from the first converged frame on; fitting and finish times are processing
+(wall-clock) seconds on this 2-core machine, as in the paper's Table II. Each suite
+simulates its own routes per seed, so suites are not run on the same flights.
+
+Reading the tables:
+- *Converged* is the filter's own flag (a tight DBSCAN cluster holding most of the mass,
+  stable for two frames at the place the odometry predicts): it never looks at the truth.
+- The RGB baselines run against a **stand-in satellite image**: `mafs osm --image`
+  renders the map with the same class palette as the simulated frames (different fine
+  texture and colour balance on the flight day, but no shadows, sun angle, seasons or
+  sensor differences). That is far kinder to NCC, MI and ORB than real satellite-vs-UAV
+  imagery, where the paper measured them failing (RMSE 14-63 m); treat their figures
+  here as an upper bound.
+- The suites ran while other work shared the 2 cores, so times are pessimistic;
+  `benchmarks/` measures speed on a quiet machine.
 """
 
 
