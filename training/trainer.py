@@ -129,7 +129,12 @@ class Trainer:
         )
         self.model = build_model(config).to(self.device)
         if config.sync_bn and self.dist.world > 1:
-            self.model = nn.SyncBatchNorm.convert_sync_batchnorm(self.model)
+            if self.device.type == "cuda":
+                self.model = nn.SyncBatchNorm.convert_sync_batchnorm(self.model)
+            else:
+                warnings.warn(
+                    "sync_bn needs CUDA devices; BatchNorm stays per-process on CPU", stacklevel=2
+                )
         self.weights = (
             class_weights(self.train_set, config.num_classes).to(self.device)
             if config.class_weights

@@ -75,7 +75,7 @@ def _parse_settings(ctx: click.Context, param: click.Parameter, values: tuple[st
 @click.option(
     "--track",
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    help="telemetry.csv of a recorded flight, for --path track.",
+    help="telemetry.csv or DJI .SRT of a recorded flight, for --path track.",
 )
 @click.option(
     "--length",
@@ -202,8 +202,14 @@ def simulate(
         raise click.BadParameter("--path track needs --track FILE", param_hint="--track")
     recorded = None
     if track is not None:
-        table = read_telemetry_csv(track)
-        recorded = (table.lat, table.lon)
+        if track.suffix.lower() == ".srt":
+            from mafs_tools.telemetry.srt import parse_srt
+
+            series = parse_srt(track)
+            recorded = (series.lat, series.lon)
+        else:
+            table = read_telemetry_csv(track)
+            recorded = (table.lat, table.lon)
         length_m = 0.0
     plan = FlightPlan(
         kind=kind,  # type: ignore[arg-type]

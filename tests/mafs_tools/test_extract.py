@@ -288,3 +288,19 @@ def test_flight_log_supplies_yaw_for_an_srt_without_it(scene: dict, tmp_path: Pa
     expected = np.degrees(np.arctan2(70, -25 * 1.0)) % 360  # col +70 px/s, row +25 px/s
     assert set(table2.extra["yaw_source"]) <= {"track", "track-held"}
     assert abs(((table2.yaw_deg[1:-1] - expected + 180) % 360) - 180).max() < 3
+
+
+def test_h265_video_decodes_with_timestamps(tmp_path: Path) -> None:
+    from mafs_tools.video import decode, probe
+
+    rng = np.random.default_rng(1)
+    frames = [
+        cv2.GaussianBlur(rng.integers(0, 255, (96, 160, 3), dtype=np.uint8), (0, 0), 2)
+        for _ in range(12)
+    ]
+    video = write_video(tmp_path / "clip.mp4", iter(frames), 24.0, codec="libx265")
+    info = probe(video)
+    assert info.codec == "hevc" and (info.width, info.height) == (160, 96)
+    times = [f.time_s for f in decode(video)]
+    assert len(times) == 12
+    np.testing.assert_allclose(np.diff(times), 1 / 24, atol=1e-3)

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -300,3 +301,37 @@ def test_trains_on_a_converted_annotation_dataset(tmp_path: Path) -> None:
     )
     result = Trainer(config, tmp_path / "dataset", tmp_path / "run", device="cpu").fit()
     assert result["epochs"] == 1 and (tmp_path / "run" / "best.pt").is_file()
+
+
+def test_gradient_accumulation_and_focal_loss(paper_route: Path, tmp_path: Path) -> None:
+    """A stage batch larger than the device batch accumulates: same number of optimizer
+    steps as an unsplit batch."""
+    config = TrainConfig(
+        model="segformer",
+        input_size=64,
+        stages=[StageConfig("s", 1, 8, False)],
+        max_device_batch=2,
+        loss="focal+dice",
+    )
+    trainer = Trainer(config, paper_route, tmp_path / "acc", device="cpu")
+    result = trainer.fit()
+    steps = math.ceil(len(trainer.train_set) / 8)
+    assert trainer.scheduler.last_epoch == steps
+    assert np.isfinite(result["history"][0]["train_loss"])
+
+
+@pytest.mark.slow
+def test_distributed_training_with_torchrun(paper_route: Path, tmp_path: Path) -> None:
+    """Two CPU processes (gloo) under torchrun: one command, rank 0 writes the run."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "ddp"
+    command = [
+        sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "-m", "mafs_tools.cli.main",
+        "train", "unet", "--data", str(paper_route), "--out", str(out), "--set", "input_size=64",
+        "--set", "stages=[{name: s, epochs: 1, batch_size: 4}]", "--set", "sync_bn=true", "--device", "cpu",
+    ]  # fmt: skip
+    done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert (out / "best.pt").is_file() and len((out / "log.csv").read_text().splitlines()) == 2

@@ -266,3 +266,20 @@ def test_video_and_srt_of_the_flight_extract_back(helsinki_map: Path, tmp_path: 
         assert abs(float(angle_difference_deg(route.frames.yaw_deg[i], truth.yaw_deg[j]))) < 0.5
     assert compared >= 5
     assert check_path(extracted).ok
+
+
+def test_a_real_srt_track_is_flown_over_the_map(helsinki_map: Path, tmp_path: Path) -> None:
+    import gzip
+
+    srt = tmp_path / "p4_rtk.SRT"
+    data = Path(__file__).resolve().parents[2] / "data" / "srt" / "p4_rtk.SRT.gz"
+    srt.write_bytes(gzip.decompress(data.read_bytes()))
+    route = _simulate(
+        helsinki_map, tmp_path / "srt", "--path", "track", "--track", str(srt), "--rate", "1"
+    )
+    f = route.frames
+    e, n = local_offsets_m(f.lon, f.lat, float(f.lon[0]), float(f.lat[0]))
+    assert (
+        500 < float(np.hypot(np.diff(e), np.diff(n)).sum()) < 800
+    )  # the RTK flight is ~650 m long
+    assert route.map.georef.bounds.contains(f.lon, f.lat).all()
