@@ -305,11 +305,26 @@ class Trainer:
                 self.history.append(row)
                 _save(self.run_dir / "last.pt", self.state())
                 self._write_log()
+                self._tensorboard(row)
             if self.dist.world > 1:
                 import torch.distributed as dist
 
                 dist.barrier()
         return {"epochs": self.epoch, "best_miou": self.best, "history": self.history}
+
+    def _tensorboard(self, row: dict[str, Any]) -> None:
+        """Scalars to TensorBoard when the ``tensorboard`` package is installed."""
+        if getattr(self, "_board", None) is None:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError:
+                self._board = False
+                return
+            self._board = SummaryWriter(str(self.run_dir / "tensorboard"))
+        if self._board:
+            for key in ("train_loss", "val_miou", "val_pixel_accuracy", "lr"):
+                if key in row:
+                    self._board.add_scalar(key, row[key], row["epoch"])
 
     def _write_log(self) -> None:
         keys = ["epoch", "stage", "lr", "train_loss", "val_miou", "val_pixel_accuracy", "seconds"]
