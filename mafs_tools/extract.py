@@ -19,6 +19,7 @@ import json
 import math
 import shutil
 import warnings
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -120,6 +121,15 @@ def _encode(
     return encode_image(path, rgb, config.quality)
 
 
+def _write_frame(
+    path: Path, rgb: NDArray[np.uint8], config: ExtractConfig, lat: float, lon: float, alt: float
+) -> str:
+    """Encode and atomically write one frame; returns its sha256."""
+    data = _encode(path, rgb, config, lat, lon, alt)
+    atomic_write_bytes(path, data)
+    return hashlib.sha256(data).hexdigest()
+
+
 def sharpness(gray: NDArray[np.uint8]) -> float:
     """Variance of the Laplacian: low for blurred frames."""
     import cv2
@@ -211,6 +221,14 @@ def extract(
     def save_state() -> None:
         atomic_write_json(state_path, {"settings": settings, "frames": written})
 
+    pool = ThreadPoolExecutor(max_workers=1)
+    pending: list[tuple[str, Future[str]]] = []
+
+    def finish(job: tuple[str, Future[str]]) -> None:
+        written[job[0]] = job[1].result()
+        if len(written) % 10 == 0:
+            save_state()
+
     for frame in decode(video):
         bar.update()
         report.decoded += 1
@@ -259,11 +277,12 @@ def extract(
         ):
             report.reused += 1
         else:
-            data = _encode(path, frame.rgb(config.long_side), config, lat, lon, alt)
-            atomic_write_bytes(path, data)
-            written[name] = hashlib.sha256(data).hexdigest()
-            if len(written) % 10 == 0:
-                save_state()
+            # Encode and write in a worker thread, overlapping the decoder; at most a few
+            # frames are in flight, so memory stays bounded.
+            while len(pending) >= 3:
+                finish(pending.pop(0))
+            rgb = frame.rgb(config.long_side)
+            pending.append((name, pool.submit(_write_frame, path, rgb, config, lat, lon, alt)))
         source = yaw_source
         if defined is not None:
             source = (
@@ -283,6 +302,9 @@ def extract(
         if config.max_frames is not None and report.kept >= config.max_frames:
             break
     bar.close()
+    for job in pending:
+        finish(job)
+    pool.shutdown()
     save_state()
     if report.outside_telemetry:
         warnings.warn(
