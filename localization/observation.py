@@ -61,6 +61,17 @@ def grid_points(
     return gx.reshape(-1), gy.reshape(-1)
 
 
+def frame_offsets(
+    x: NDArray[np.float64], y: NDArray[np.float64], width: int, height: int, hfov_deg: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Ground offsets (right, forward) per metre of height of frame positions ``x``, ``y``
+    (pixel-edge units) in a ``width`` x ``height`` frame of a nadir camera."""
+    tan_half = math.tan(math.radians(hfov_deg) / 2)
+    right = (x / width - 0.5) * 2 * tan_half
+    forward = -(y / height - 0.5) * 2 * tan_half * height / width
+    return right, forward
+
+
 def _geometry(
     x: NDArray[np.float64],
     y: NDArray[np.float64],
@@ -69,9 +80,7 @@ def _geometry(
     camera: Camera,
     centre_weight: float,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
-    tan_half = math.tan(math.radians(camera.hfov_deg) / 2)
-    right = (x / width - 0.5) * 2 * tan_half
-    forward = -(y / height - 0.5) * 2 * tan_half * height / width
+    right, forward = frame_offsets(x, y, width, height, camera.hfov_deg)
     radius = np.hypot((x / width - 0.5) * 2, (y / height - 0.5) * 2) / math.sqrt(2)
     return right, forward, 1.0 + centre_weight * (1.0 - radius)
 

@@ -24,6 +24,7 @@ from localization.filter import FilterConfig, ParticleFilter, PriorPose, StepRes
 from localization.maps import SemanticMap
 from localization.metrics import Metrics, compute_metrics, horizontal_errors_m
 from localization.models.measurement.swa import swa_costs
+from localization.models.motion import Odometry
 from localization.observation import observation_from_mask
 from localization.odometry import odometry_sequence
 from mafs_tools.camera import Camera
@@ -111,9 +112,9 @@ def iterate_filter(
     options: LocalizeOptions,
     cost_for_frame: Callable[[int], Callable[[torch.Tensor], torch.Tensor]],
     centre_class: int | None,
+    odometry: list[Odometry | None],
 ) -> Iterator[tuple[int, StepResult, float]]:
     """Run the filter over the route's frames: yields (index, step result, seconds)."""
-    odometry, _ = odometry_sequence(route.frames)
     pf = ParticleFilter(config, semantic_map, seed=options.seed)
     prior = None
     if options.prior is not None:
@@ -154,7 +155,7 @@ def localize_route(
     semantic_map = SemanticMap.build(
         labels, route.map.georef, options.map_resolution_m, options.clip_m, options.device
     )
-    _, odometry_source = odometry_sequence(route.frames)
+    odometry, odometry_source = odometry_sequence(route.frames)
     centre_class = None
     if options.method == "swa":
         if masks is None:
@@ -188,7 +189,9 @@ def localize_route(
 
     estimates: list[FrameEstimate] = []
     total = 0.0
-    steps = iterate_filter(route, semantic_map, config, options, cost_for_frame, centre_class)
+    steps = iterate_filter(
+        route, semantic_map, config, options, cost_for_frame, centre_class, odometry
+    )
     bar = tqdm(
         steps,
         total=len(route.frames),

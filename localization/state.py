@@ -39,6 +39,14 @@ class Particles:
             torch.zeros(index.shape[0], dtype=self.log_w.dtype, device=self.device),
         )
 
+    def chunks(self, size: int) -> list[Particles]:
+        """Consecutive slices of at most ``size`` particles (views, no copies)."""
+        names = ("col", "row", "alt", "yaw", "log_w")
+        return [
+            Particles(*(getattr(self, n)[start : start + size] for n in names))
+            for start in range(0, len(self), size)
+        ]
+
     def take_weighted(self, index: torch.Tensor) -> Particles:
         """Particles at ``index``, keeping their weights."""
         return Particles(

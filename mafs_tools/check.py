@@ -124,7 +124,8 @@ def check_map(ctx: _Context) -> None:
     map_path = report.root / "map"
     if not map_path.is_dir():
         report.warning(
-            map_path, "no map yet (add one with mafs osm, or copy a map/ folder in); positions not checked"
+            map_path,
+            "no map yet (add one with mafs osm, or copy a map/ folder in); positions not checked",
         )
         return
     try:

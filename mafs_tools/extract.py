@@ -20,7 +20,7 @@ import math
 import shutil
 import warnings
 from concurrent.futures import Future, ThreadPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -141,13 +141,9 @@ def _camera_yaw(telemetry: Telemetry) -> tuple[Telemetry, str, NDArray[np.bool_]
     """Telemetry whose ``yaw_deg`` is the camera heading, where it came from, and (track
     headings only) which records had a defined heading."""
     if np.isfinite(telemetry.gimbal_yaw_deg).any():
-        from dataclasses import replace
-
         return replace(telemetry, yaw_deg=telemetry.camera_yaw_deg), "gimbal", None
     if np.isfinite(telemetry.yaw_deg).any():
         return telemetry, "drone", None
-    from dataclasses import replace
-
     heading, defined = track_heading(telemetry)
     if not np.isfinite(heading).any():
         raise InputError(

@@ -5,7 +5,6 @@ projects them (the inlier ratio). Cost: 1 - inlier ratio.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -13,7 +12,7 @@ import torch
 from numpy.typing import NDArray
 
 from localization.models.measurement.projection import project
-from localization.observation import Observation
+from localization.observation import Observation, frame_offsets
 from localization.state import Particles
 
 CHUNK = 2048
@@ -88,18 +87,17 @@ def match_frame(
     matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
     knn = matcher.knnMatch(desc, feature_map.descriptors, k=matches_per_point)
     height, width = gray.shape
-    tan_half = math.tan(math.radians(hfov_deg) / 2)
-    right, forward, targets = [], [], []
+    points, targets = [], []
     for kp, candidates in zip(kps, knn, strict=True):
         if len(candidates) < matches_per_point:
             continue
-        x, y = kp.pt[0] + 0.5, kp.pt[1] + 0.5
-        right.append((x / width - 0.5) * 2 * tan_half)
-        forward.append(-(y / height - 0.5) * 2 * tan_half * height / width)
+        points.append((kp.pt[0] + 0.5, kp.pt[1] + 0.5))
         targets.append([feature_map.points[m.trainIdx] for m in candidates])
-    if not right:
+    if not points:
         return None
-    k = len(right)
+    k = len(points)
+    xy = np.asarray(points, dtype=np.float64)
+    right, forward = frame_offsets(xy[:, 0], xy[:, 1], width, height, hfov_deg)
     obs = Observation(
         torch.tensor(right, dtype=torch.float32, device=device),
         torch.tensor(forward, dtype=torch.float32, device=device),
@@ -120,13 +118,7 @@ def feature_costs(
     particle projects them."""
     radius_px = radius_m / meters_per_pixel
     costs = []
-    for start in range(0, len(particles), CHUNK):
-        chunk = Particles(
-            *(
-                getattr(particles, n)[start : start + CHUNK]
-                for n in ("col", "row", "alt", "yaw", "log_w")
-            )
-        )
+    for chunk in particles.chunks(CHUNK):
         cols, rows = project(chunk, frame.obs, meters_per_pixel)
         dx = cols[:, :, None] - frame.matched[None, :, :, 0]
         dy = rows[:, :, None] - frame.matched[None, :, :, 1]

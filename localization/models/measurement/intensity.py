@@ -53,22 +53,13 @@ class GrayMap:
         return cls(torch.as_tensor(gray, dtype=torch.float32, device=device), meters_per_pixel)
 
 
-def _chunks(particles: Particles) -> list[Particles]:
-    return [
-        Particles(
-            *(getattr(particles, n)[s : s + CHUNK] for n in ("col", "row", "alt", "yaw", "log_w"))
-        )
-        for s in range(0, len(particles), CHUNK)
-    ]
-
-
 def sample_map(
     particles: Particles, obs: Observation, gray_map: GrayMap
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """(N, K) map gray levels under the observation's points, and (N, K) on-map mask."""
     height, width = gray_map.gray.shape
     values, masks = [], []
-    for chunk in _chunks(particles):
+    for chunk in particles.chunks(CHUNK):
         cols, rows = project(chunk, obs, gray_map.meters_per_pixel)
         index, inside = flat_index(cols, rows, width, height)
         values.append(torch.take(gray_map.gray.reshape(-1), index))
