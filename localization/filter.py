@@ -11,7 +11,6 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Literal
 
 import torch
 
@@ -20,12 +19,19 @@ from localization.estimate import Estimate, estimate
 from localization.likelihood import LIKELIHOODS, temper
 from localization.maps import SemanticMap
 from localization.models.motion import MotionNoise, Odometry, predict
+from localization.names import (
+    LIKELIHOOD_SCALE,
+    AdaptiveScheme,
+    InitMethod,
+    LikelihoodName,
+    Method,
+    ResamplerName,
+)
 from localization.resampling import RESAMPLERS
 from localization.state import Particles
 from mafs_tools.errors import ConfigError
 
 CostFunction = Callable[[Particles], torch.Tensor]
-InitMethod = Literal["uniform", "layered", "semantic", "prior"]
 
 
 @dataclass(frozen=True)
@@ -34,20 +40,21 @@ class FilterConfig:
 
     particles: int = 5000
     min_particles: int = 1000
-    adaptive: Literal["shrink", "kld", "fixed"] = "shrink"
+    adaptive: AdaptiveScheme = "shrink"
     shrink_factor: float = 0.8
     init: InitMethod = "uniform"
     altitude_range_m: tuple[float, float] = (100.0, 500.0)
     layers: int = 4
-    likelihood: Literal["inverse_square", "exponential"] = "exponential"
+    likelihood: LikelihoodName = "exponential"
     gamma: float = 1.0
     """Normalisation constant of the inverse-square likelihood (working pixels)."""
-    exp_scale: float = 0.25
-    """Cost (working pixels) per e-fold of the exponential likelihood."""
+    exp_scale: float | None = None
+    """Cost per e-fold of the exponential likelihood (the measurement model's cost units);
+    None: the model's own scale, :data:`localization.names.LIKELIHOOD_SCALE`."""
     ess_share: float = 0.3
     """Tempering keeps the effective sample size above this share of the particles."""
     resample_threshold: float = 0.6
-    resampler: str = "systematic"
+    resampler: ResamplerName = "systematic"
     roughening: float = 0.15
     """Gordon's roughening constant K: jitter sigma = K * spread * N^(-1/4)."""
     roughen_min_m: float = 0.5
@@ -66,7 +73,13 @@ class FilterConfig:
     """While not converged, this share of the configured particles is drawn afresh
     uniformly every frame, so a wrong early mode cannot lock the search."""
 
+    def likelihood_scale(self, method: Method = "swa") -> float:
+        """``exp_scale``, or ``method``'s scale when it is unset."""
+        return LIKELIHOOD_SCALE[method] if self.exp_scale is None else self.exp_scale
+
     def __post_init__(self) -> None:
+        if self.exp_scale is not None and not self.exp_scale > 0:
+            raise ConfigError(f"exp_scale must be positive, got {self.exp_scale}")
         if self.particles < 10 or self.min_particles < 10:
             raise ConfigError("the filter needs at least 10 particles")
         if self.resampler not in RESAMPLERS:
@@ -142,6 +155,7 @@ class ParticleFilter:
 
     def __init__(self, config: FilterConfig, semantic_map: SemanticMap, seed: int = 0) -> None:
         self.config = config
+        self._exp_scale = config.likelihood_scale()
         self.map = semantic_map
         self.device = semantic_map.fields.device
         self.generator = torch.Generator(device=self.device)
@@ -202,7 +216,7 @@ class ParticleFilter:
             particles = predict(particles, odometry, c.motion, mpp, self.generator)
         costs = cost_fn(particles)
         log_lik = LIKELIHOODS[c.likelihood](
-            costs, c.gamma if c.likelihood == "inverse_square" else c.exp_scale
+            costs, c.gamma if c.likelihood == "inverse_square" else self._exp_scale
         )
         beta = temper(particles.log_w, log_lik, c.ess_share)
         log_w = particles.log_w + beta * log_lik

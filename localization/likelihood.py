@@ -12,7 +12,11 @@ right hypotheses; once the cloud has converged ``beta`` is 1.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
+
+from localization.names import LikelihoodName
 
 
 def inverse_square(costs: torch.Tensor, gamma: float = 1.0) -> torch.Tensor:
@@ -25,7 +29,10 @@ def exponential(costs: torch.Tensor, scale: float = 1.0) -> torch.Tensor:
     return -costs / scale
 
 
-LIKELIHOODS = {"inverse_square": inverse_square, "exponential": exponential}
+LIKELIHOODS: dict[LikelihoodName, Callable[[torch.Tensor, float], torch.Tensor]] = {
+    "inverse_square": inverse_square,
+    "exponential": exponential,
+}
 
 
 def ess_of(log_w: torch.Tensor) -> float:

@@ -4,16 +4,14 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
+from localization.metrics import horizontal_errors_m
+from localization.types import LocalizeResult
 from mafs_tools.classes import colourise
 from mafs_tools.dataset import RouteDir
 from mafs_tools.dataset.atomic import atomic_write_bytes
-
-if TYPE_CHECKING:
-    from localization.run import LocalizeResult
 
 
 def _save(fig: object, path: Path) -> None:
@@ -23,8 +21,6 @@ def _save(fig: object, path: Path) -> None:
 
 
 def _errors(route: RouteDir, result: LocalizeResult) -> np.ndarray:
-    from localization.metrics import horizontal_errors_m
-
     n = len(result.estimates)
     truth = route.frames.take(np.arange(n))
     return horizontal_errors_m(

@@ -9,6 +9,8 @@ from collections.abc import Callable
 
 import torch
 
+from localization.names import ResamplerName
+
 Resampler = Callable[[torch.Tensor, int, torch.Generator], torch.Tensor]
 
 
@@ -51,7 +53,7 @@ def residual(weights: torch.Tensor, count: int, generator: torch.Generator) -> t
     return torch.cat([fixed, systematic(rest / rest.sum(), remaining, generator)])
 
 
-RESAMPLERS: dict[str, Resampler] = {
+RESAMPLERS: dict[ResamplerName, Resampler] = {
     "systematic": systematic,
     "stratified": stratified,
     "multinomial": multinomial,

@@ -12,9 +12,8 @@ import csv
 import io
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import replace
 from pathlib import Path
-from typing import Literal
 
 import numpy as np
 import torch
@@ -27,59 +26,36 @@ from localization.models.measurement.swa import swa_costs
 from localization.models.motion import Odometry
 from localization.observation import observation_from_mask
 from localization.odometry import odometry_sequence
+from localization.plots import plot_errors, plot_trajectory
+from localization.types import (
+    LIKELIHOOD_SCALE,
+    METHODS,
+    FrameEstimate,
+    LocalizeOptions,
+    LocalizeResult,
+    MaskSource,
+    Method,
+)
 from mafs_tools.camera import Camera
 from mafs_tools.classes import uav_to_sat_lut
 from mafs_tools.dataset import RouteDir
 from mafs_tools.dataset.atomic import atomic_write_json, atomic_write_text
 from mafs_tools.errors import DatasetError, InputError
-from mafs_tools.geo import Pose
 
-Method = Literal["swa", "ncc", "hist", "mi", "orb"]
-METHODS: tuple[str, ...] = ("swa", "ncc", "hist", "mi", "orb")
-LIKELIHOOD_SCALE: dict[str, float] = {
-    "swa": 0.25,
-    "ncc": 0.02,
-    "hist": 0.01,
-    "mi": 0.02,
-    "orb": 0.02,
-}
-"""Cost per e-fold of the exponential likelihood, per method (cost units differ)."""
-MaskSource = Callable[[int], NDArray[np.uint8]]
-
-
-@dataclass(frozen=True)
-class LocalizeOptions:
-    method: Method = "swa"
-    samples: int = 1024
-    map_resolution_m: float = 0.5
-    clip_m: float = 25.0
-    centre_weight: float = 1.0
-    seed: int = 0
-    device: str = "cpu"
-    prior: Pose | None = None
-    max_frames: int | None = None
-
-
-@dataclass(frozen=True)
-class FrameEstimate:
-    frame: str
-    time_s: float
-    lat: float
-    lon: float
-    alt_m: float
-    yaw_deg: float
-    converged: bool
-    spread_m: float
-    particles: int
-    processing_s: float
-
-
-@dataclass(frozen=True)
-class LocalizeResult:
-    estimates: list[FrameEstimate]
-    metrics: Metrics | None
-    semantic_map: SemanticMap
-    odometry_source: str
+__all__ = [
+    "LIKELIHOOD_SCALE",
+    "METHODS",
+    "FrameEstimate",
+    "LocalizeOptions",
+    "LocalizeResult",
+    "MaskSource",
+    "Method",
+    "localize_route",
+    "route_masks",
+    "score",
+    "trajectory_csv",
+    "write_outputs",
+]
 
 
 def route_masks(route: RouteDir) -> MaskSource:
@@ -140,8 +116,13 @@ def localize_route(
     masks: MaskSource | None = None,
     progress: bool = True,
 ) -> LocalizeResult:
-    """Localise every frame of ``route``. ``masks``: UAV masks per frame index (SWA)."""
+    """Localise every frame of ``route``. ``masks``: UAV masks per frame index (SWA).
+
+    An unset ``config.exp_scale`` takes the method's scale (``LIKELIHOOD_SCALE``).
+    """
     from tqdm import tqdm
+
+    config = replace(config, exp_scale=config.likelihood_scale(options.method))
 
     if route.camera is None:
         raise DatasetError(
@@ -242,12 +223,12 @@ def score(route: RouteDir, estimates: list[FrameEstimate]) -> Metrics | None:
     )
 
 
-def write_outputs(out: Path, route: RouteDir, result: LocalizeResult, plots: bool = True) -> None:
-    """``trajectory.csv``, ``metrics.json`` and the plots, each written atomically."""
+def trajectory_csv(estimates: list[FrameEstimate]) -> str:
+    """The text of ``trajectory.csv``: one row per frame (degrees, metres)."""
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(["frame", "time_s", "lat", "lon", "alt_m", "yaw_deg", "converged", "spread_m"])
-    for e in result.estimates:
+    for e in estimates:
         writer.writerow(
             [
                 e.frame,
@@ -260,7 +241,12 @@ def write_outputs(out: Path, route: RouteDir, result: LocalizeResult, plots: boo
                 f"{e.spread_m:.2f}",
             ]
         )
-    atomic_write_text(out / "trajectory.csv", buffer.getvalue())
+    return buffer.getvalue()
+
+
+def write_outputs(out: Path, route: RouteDir, result: LocalizeResult, plots: bool = True) -> None:
+    """``trajectory.csv``, ``metrics.json`` and the plots, each written atomically."""
+    atomic_write_text(out / "trajectory.csv", trajectory_csv(result.estimates))
     if result.metrics is not None:
         atomic_write_json(
             out / "metrics.json",
@@ -271,7 +257,5 @@ def write_outputs(out: Path, route: RouteDir, result: LocalizeResult, plots: boo
             },
         )
     if plots:
-        from localization.plots import plot_errors, plot_trajectory
-
         plot_trajectory(out / "trajectory.png", route, result)
         plot_errors(out / "error.png", route, result)

@@ -24,15 +24,19 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-from mafs_tools.classes import SemanticClass
-from mafs_tools.errors import FormatError, MissingFileError
+from mafs_tools.classes import SemanticClass, colourise
+from mafs_tools.dataset import MapInfo, read_map_json, write_map_dir
+from mafs_tools.dataset.atomic import atomic_write_image
+from mafs_tools.errors import FormatError, InputError, MissingFileError
 from mafs_tools.geo import Bounds, MapGeoref
+from mafs_tools.simulate.render import render_map_image
 
 OSM_ATTRIBUTION = "© OpenStreetMap contributors (ODbL)"
 
@@ -453,3 +457,60 @@ def class_shares(labels: NDArray[np.uint8]) -> dict[str, float]:
             SemanticClass.WATER,
         )
     }
+
+
+def map_info_for(
+    osm_file: Path, map_dir: Path, features: OsmFeatures, zoom: int, bbox: Bounds | None
+) -> MapInfo:
+    """The grid of the map to write: the existing ``map.json`` of ``map_dir`` (with the OSM
+    attribution added), or a new ``zoom`` grid over ``bbox`` (default: the extract's box)."""
+    if (map_dir / "map.json").is_file():
+        if bbox is not None:
+            raise InputError(f"{map_dir / 'map.json'}: the map already has a grid; drop --bbox")
+        info = read_map_json(map_dir / "map.json")
+        if OSM_ATTRIBUTION not in info.attribution:
+            info = replace(info, attribution=(*info.attribution, OSM_ATTRIBUTION))
+        return info
+    bounds = bbox or header_bounds(osm_file) or features.extent
+    return MapInfo(
+        MapGeoref.from_bounds_at_zoom(bounds, zoom),
+        attribution=(OSM_ATTRIBUTION,),
+        extra={"label_source": f"openstreetmap:{osm_file.name}"},
+    )
+
+
+def build_map_dir(
+    osm_file: str | os.PathLike[str],
+    map_dir: str | os.PathLike[str],
+    zoom: int = 19,
+    bbox: Bounds | None = None,
+    image: bool = False,
+    force: bool = False,
+    log: Callable[[str], None] | None = None,
+) -> tuple[MapInfo, NDArray[np.uint8]]:
+    """Rasterise ``osm_file`` into ``map_dir`` (``label.png``, ``label_preview.png``,
+    ``map.json``; with ``image``, a rendered stand-in ``img.png``).
+
+    Returns the map's info and its (H, W) uint8 ``mafs-sat`` labels. ``log`` receives a
+    line before the (long) rasterisation.
+    """
+    osm_file, map_dir = Path(osm_file), Path(map_dir)
+    label_path = map_dir / "label.png"
+    if label_path.exists() and not force:
+        raise InputError(f"{label_path}: already exists; pass --force to replace it")
+    features = read_osm(osm_file)
+    info = map_info_for(osm_file, map_dir, features, zoom, bbox)
+    georef = info.georef
+    if log is not None:
+        log(f"rasterising {osm_file.name} onto {georef.width}x{georef.height} px")
+    labels = rasterize(features, georef)
+    rgb = None
+    if image:
+        rgb = render_map_image(labels, georef.meters_per_pixel)
+        info = replace(
+            info, extra={**info.extra, "image_source": "rendered from OpenStreetMap by mafs"}
+        )
+    write_map_dir(map_dir, info, image=rgb, labels=labels)
+    small = max(1, max(georef.width, georef.height) // 2048)
+    atomic_write_image(map_dir / "label_preview.png", colourise(labels[::small, ::small]))
+    return info, labels

@@ -1,16 +1,23 @@
-"""Training configuration: typed dataclasses, loaded from YAML, overridable with key=value."""
+"""Training configuration: typed dataclasses, loaded from YAML, overridable with ``--set``
+(the grammar of :mod:`mafs_tools.config`)."""
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, is_dataclass
+from importlib.resources import files
+from importlib.resources.abc import Traversable
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 import yaml
 
+from mafs_tools.config import Configured, Setting, build, parse_set, read_yaml
 from mafs_tools.errors import ConfigError
 
-CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+ModelName = Literal["segformer", "unet"]
+"""SegFormer-B0 (UAV frames) or the VGG16 U-Net (satellite maps)."""
+MODEL_NAMES: tuple[ModelName, ...] = get_args(ModelName)
 
 
 @dataclass
@@ -25,7 +32,7 @@ class StageConfig:
 
 @dataclass
 class TrainConfig:
-    model: str = "segformer"
+    model: ModelName = "segformer"
     """``segformer`` (SegFormer-B0) or ``unet`` (VGG16 U-Net)."""
     num_classes: int = 7
     input_size: int = 512
@@ -75,59 +82,29 @@ class TrainConfig:
         return asdict(self)
 
 
-def _coerce(value: str) -> Any:
-    """YAML value of an override; numbers YAML 1.1 leaves as text (``1e-3``) become floats."""
-    parsed = yaml.safe_load(value)
-    if isinstance(parsed, str):
-        try:
-            return float(parsed)
-        except ValueError:
-            return parsed
-    return parsed
+def default_config_file(model: str | None) -> Traversable:
+    """The paper's settings for ``model`` (``training/configs/*.yaml``, installed with it)."""
+    name = "unet_vgg16_sat.yaml" if model == "unet" else "segformer_b0_uav.yaml"
+    return files("training").joinpath("configs", name)
 
 
-def apply_override(data: dict[str, Any], key: str, raw: str) -> None:
-    """Set ``data[a][b]...`` from ``a.b=value`` (list indices allowed: ``stages.0.epochs``)."""
-    parts = key.split(".")
-    target: Any = data
-    for part in parts[:-1]:
-        target = target[int(part)] if isinstance(target, list) else target.setdefault(part, {})
-    last = parts[-1]
-    if isinstance(target, list):
-        target[int(last)] = _coerce(raw)
-    else:
-        target[last] = _coerce(raw)
+def configure(
+    path: str | Path | None, overrides: Sequence[str] = (), model: str | None = None
+) -> Configured[TrainConfig]:
+    """A config from YAML (default: the model's paper settings), then ``model``, then the
+    ``KEY=VALUE`` overrides (``--set``), with the source of every value."""
+    source: Path | Traversable = Path(path) if path is not None else default_config_file(model)
+    settings = read_yaml(source)
+    if model is not None:
+        settings.append(Setting("model", model, "MODEL argument"))
+    return build(TrainConfig, [*settings, *parse_set(overrides)])
 
 
 def load_config(
-    path: str | Path | None, overrides: list[str] | tuple[str, ...] = (), model: str | None = None
+    path: str | Path | None, overrides: Sequence[str] = (), model: str | None = None
 ) -> TrainConfig:
-    """A config from YAML (or the model's default file), with ``key=value`` overrides."""
-    if path is None:
-        path = CONFIG_DIR / ("segformer_b0_uav.yaml" if model != "unet" else "unet_vgg16_sat.yaml")
-    path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8")) or {}
-    except (OSError, yaml.YAMLError) as exc:
-        raise ConfigError(f"{path}: cannot read config ({exc})") from None
-    for item in overrides:
-        key, sep, raw = item.partition("=")
-        if not sep:
-            raise ConfigError(f"override {item!r}: use key=value")
-        try:
-            apply_override(data, key.strip(), raw)
-        except (IndexError, ValueError, TypeError) as exc:
-            raise ConfigError(f"override {item!r}: {exc}") from None
-    if model is not None:
-        data["model"] = model
-    known = {f.name for f in fields(TrainConfig)}
-    unknown = sorted(set(data) - known)
-    if unknown:
-        raise ConfigError(f"{path}: unknown settings {', '.join(unknown)}")
-    try:
-        return TrainConfig(**data)
-    except TypeError as exc:
-        raise ConfigError(f"{path}: {exc}") from None
+    """:func:`configure`'s config alone."""
+    return configure(path, overrides, model).value
 
 
 def dump(config: TrainConfig) -> str:

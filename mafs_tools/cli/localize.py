@@ -7,6 +7,34 @@ from typing import Any
 
 import click
 
+from localization.names import (
+    ADAPTIVE_SCHEMES,
+    INIT_METHODS,
+    LIKELIHOOD_NAMES,
+    METHODS,
+    RESAMPLER_NAMES,
+)
+from mafs_tools.cli.settings import given_options, settings_options, show
+
+OPTION_KEYS = {
+    "method": "localize.method",
+    "particles": "filter.particles",
+    "min_particles": "filter.min_particles",
+    "adaptive": "filter.adaptive",
+    "init_method": "filter.init",
+    "prior": "localize.prior",
+    "altitude_range": "filter.altitude_range_m",
+    "likelihood": "filter.likelihood",
+    "likelihood_scale": "filter.exp_scale",
+    "resampler": "filter.resampler",
+    "samples": "localize.samples",
+    "map_resolution": "localize.map_resolution_m",
+    "seed": "localize.seed",
+    "device": "localize.device",
+    "max_frames": "localize.max_frames",
+}
+"""Each option's key in :class:`localization.types.RunConfig` (``--set`` reaches them all)."""
+
 
 def _parse_prior(ctx: click.Context, param: click.Parameter, value: str | None) -> Any:
     if value is None:
@@ -32,8 +60,18 @@ def _parse_range(ctx: click.Context, param: click.Parameter, value: str) -> tupl
 
 
 @click.command()
-@click.argument("route_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
-@click.option("--out", required=True, type=click.Path(file_okay=False, path_type=Path))
+@click.argument(
+    "route_dirs",
+    nargs=-1,
+    required=True,
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+)
+@click.option(
+    "--out",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Output folder; with several routes, OUT/<route folder name>/ for each.",
+)
 @click.option(
     "--masks", "use_masks", is_flag=True, help="Use the route's labels/*.png as the UAV masks."
 )
@@ -44,19 +82,19 @@ def _parse_range(ctx: click.Context, param: click.Parameter, value: str) -> tupl
 )
 @click.option(
     "--method",
-    type=click.Choice(["swa", "ncc", "hist", "mi", "orb"]),
+    type=click.Choice(METHODS),
     default="swa",
     show_default=True,
 )
 @click.option("--particles", type=click.IntRange(10), default=5000, show_default=True)
 @click.option("--min-particles", type=click.IntRange(10), default=1000, show_default=True)
 @click.option(
-    "--adaptive", type=click.Choice(["shrink", "kld", "fixed"]), default="shrink", show_default=True
+    "--adaptive", type=click.Choice(ADAPTIVE_SCHEMES), default="shrink", show_default=True
 )
 @click.option(
     "--init",
     "init_method",
-    type=click.Choice(["uniform", "layered", "semantic", "prior"]),
+    type=click.Choice(INIT_METHODS),
     default="uniform",
     show_default=True,
 )
@@ -70,7 +108,7 @@ def _parse_range(ctx: click.Context, param: click.Parameter, value: str) -> tupl
 )
 @click.option(
     "--likelihood",
-    type=click.Choice(["exponential", "inverse_square"]),
+    type=click.Choice(LIKELIHOOD_NAMES),
     default="exponential",
     show_default=True,
 )
@@ -81,7 +119,7 @@ def _parse_range(ctx: click.Context, param: click.Parameter, value: str) -> tupl
 )
 @click.option(
     "--resampler",
-    type=click.Choice(["systematic", "stratified", "multinomial", "residual"]),
+    type=click.Choice(RESAMPLER_NAMES),
     default="systematic",
     show_default=True,
 )
@@ -102,10 +140,25 @@ def _parse_range(ctx: click.Context, param: click.Parameter, value: str) -> tupl
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--device", default="cpu", show_default=True, help="cpu or cuda.")
 @click.option("--max-frames", type=click.IntRange(1), help="Stop after this many frames.")
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="YAML file of filter.* and localize.* settings (under the options and --set).",
+)
+@settings_options("filter.* or localize.* setting, e.g. --set filter.motion.position_m=3")
+@click.option(
+    "--jobs", type=click.IntRange(1), default=1, show_default=True, help="Local processes."
+)
+@click.option(
+    "--ray",
+    metavar="auto|ADDRESS|local",
+    help="One task per route on a Ray cluster (pip install 'mafs[ray]').",
+)
 @click.option("--no-plots", is_flag=True, help="Skip trajectory.png and error.png.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def localize(
-    route_dir: Path,
+    route_dirs: tuple[Path, ...],
     out: Path,
     use_masks: bool,
     model: Path | None,
@@ -124,23 +177,45 @@ def localize(
     seed: int,
     device: str,
     max_frames: int | None,
+    config_path: Path | None,
+    overrides: tuple[str, ...],
+    show_config: bool,
+    jobs: int,
+    ray: str | None,
     no_plots: bool,
     quiet: bool,
 ) -> None:
-    """Localise the UAV of ROUTE_DIR on its semantic map.
+    """Localise the UAV of each ROUTE_DIR on its semantic map.
 
     Writes OUT/trajectory.csv (every frame) and, scored against the route's telemetry,
-    OUT/metrics.json, OUT/trajectory.png and OUT/error.png.
+    OUT/metrics.json, OUT/trajectory.png and OUT/error.png. With several routes, each
+    goes to OUT/<route folder name>/, they run on --jobs processes (or --ray), and a
+    route finished with the same settings is skipped.
     """
     import json
+    from dataclasses import replace
 
-    from localization.filter import FilterConfig
-    from localization.run import LIKELIHOOD_SCALE, LocalizeOptions, localize_route, write_outputs
+    from localization.batch import RouteJob, is_finished, run_job
+    from localization.types import RunConfig
+    from mafs_tools.config import build, parse_set, read_yaml
     from mafs_tools.dataset import RouteDir
+    from mafs_tools.parallel import run_tasks
 
+    settings = [
+        *(read_yaml(config_path) if config_path is not None else []),
+        *given_options(click.get_current_context(), OPTION_KEYS),
+        *parse_set(overrides),
+    ]
+    configured = build(RunConfig, settings)
+    if show_config:
+        show(configured)
+        return
+    config, options = configured.value.filter, configured.value.localize
+    config = replace(config, min_particles=min(config.min_particles, config.particles))
+    method, device = options.method, options.device
     if method == "swa" and use_masks == (model is not None):
         raise click.UsageError("--method swa needs exactly one of --masks or --model")
-    if init_method == "prior" and prior is None:
+    if config.init == "prior" and options.prior is None:
         raise click.BadParameter(
             "--init prior needs --prior LAT,LON,ALT_M,YAW_DEG", param_hint="--prior"
         )
@@ -149,44 +224,29 @@ def localize(
 
         if not torch.cuda.is_available():
             raise click.BadParameter("CUDA is not available on this machine", param_hint="--device")
-    route = RouteDir.open(route_dir)
-    config = FilterConfig(
-        particles=particles,
-        min_particles=min(min_particles, particles),
-        adaptive=adaptive,  # type: ignore[arg-type]
-        init=init_method,  # type: ignore[arg-type]
-        altitude_range_m=altitude_range,
-        likelihood=likelihood,  # type: ignore[arg-type]
-        exp_scale=likelihood_scale or LIKELIHOOD_SCALE[method],
-        resampler=resampler,
-    )
-    options = LocalizeOptions(
-        method=method,  # type: ignore[arg-type]
-        samples=samples,
-        map_resolution_m=map_resolution,
-        seed=seed,
-        device=device,
-        prior=prior,
-        max_frames=max_frames,
-    )
-    masks = None
-    if model is not None and method == "swa":
-        from mafs_tools.inference import Segmenter
-
-        segmenter = Segmenter(model, device=device)
-        masks = segmenter.route_masks(route)
-    result = localize_route(route, config, options, masks=masks, progress=not quiet)
-    write_outputs(out, route, result, plots=not no_plots)
-    if result.metrics is not None:
-        m = result.metrics
-        click.echo(
-            json.dumps(
-                {
-                    "rmse_m": round(m.rmse_m, 2),
-                    "median_m": round(m.median_m, 2),
-                    "recall_at_10": round(m.recall_at_10, 4),
-                    "fitting_frame": m.fitting_frame,
-                    "finish_time_s": round(m.finish_time_s, 2),
-                }
-            )
+    names = [path.resolve().name for path in route_dirs]
+    if len(set(names)) != len(names):
+        raise click.BadParameter("two routes share a folder name", param_hint="ROUTE_DIR")
+    for path in route_dirs:
+        RouteDir.open(path)  # every route is valid before any work starts
+    settings = configured.show()
+    several = len(route_dirs) > 1
+    jobs_list = [
+        RouteJob(
+            path, out / name if several else out, config, options, settings, model, not no_plots
         )
+        for path, name in zip(route_dirs, names, strict=True)
+    ]
+    if several:
+        skipped = [job for job in jobs_list if is_finished(job)]
+        for job in skipped:
+            click.echo(f"{job.out}: finished with the same settings; skipped", err=True)
+        jobs_list = [job for job in jobs_list if job not in skipped]
+    if several:
+        outputs = run_tasks(run_job, jobs_list, jobs=jobs, ray=ray)
+    else:
+        outputs = iter([(0, run_job(replace(jobs_list[0], progress=not quiet)))])
+    for _, summary in outputs:
+        if not several:
+            summary = {k: v for k, v in summary.items() if k not in ("route", "out")}
+        click.echo(json.dumps(summary))

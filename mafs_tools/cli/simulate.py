@@ -7,6 +7,9 @@ from typing import Any
 
 import click
 
+from mafs_tools.cli.settings import settings_options, show
+from mafs_tools.configs import config_names
+
 
 def _parse_altitude(ctx: click.Context, param: click.Parameter, value: str) -> Any:
     try:
@@ -25,22 +28,6 @@ def _parse_altitude(ctx: click.Context, param: click.Parameter, value: str) -> A
         ) from None
 
 
-def _parse_settings(ctx: click.Context, param: click.Parameter, values: tuple[str, ...]) -> Any:
-    import json
-
-    parsed = []
-    for item in values:
-        key, sep, raw = item.partition("=")
-        if not sep or not key:
-            raise click.BadParameter(f"expected key=value, got {item!r}")
-        try:
-            value = json.loads(raw)
-        except json.JSONDecodeError:
-            raise click.BadParameter(f"{key}: value {raw!r} is not a number or list") from None
-        parsed.append((key.strip(), tuple(value) if isinstance(value, list) else value))
-    return tuple(parsed)
-
-
 @click.command()
 @click.argument("map_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @click.option(
@@ -51,19 +38,12 @@ def _parse_settings(ctx: click.Context, param: click.Parameter, values: tuple[st
 )
 @click.option(
     "--preset",
-    type=click.Choice(["clean", "paper", "hard"]),
+    type=click.Choice(config_names("presets")),
     default="paper",
     show_default=True,
-    help="Map/view disagreement preset.",
+    help="Map/view disagreement preset (mafs_tools/configs/presets/PRESET.yaml).",
 )
-@click.option(
-    "--set",
-    "overrides",
-    multiple=True,
-    callback=_parse_settings,
-    metavar="KEY=VALUE",
-    help="Override one disagreement setting (repeatable), e.g. --set confusion_share=0.2.",
-)
+@settings_options("disagreement setting, e.g. --set confusion_share=0.2")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option(
     "--path",
@@ -166,7 +146,8 @@ def simulate(
     map_dir: Path,
     out: Path,
     preset: str,
-    overrides: tuple[tuple[str, Any], ...],
+    overrides: tuple[str, ...],
+    show_config: bool,
     seed: int,
     kind: str,
     track: Path | None,
@@ -194,9 +175,16 @@ def simulate(
     import shutil
 
     from mafs_tools.camera import camera_preset
+    from mafs_tools.config import parse_set
     from mafs_tools.dataset import read_telemetry_csv
+    from mafs_tools.simulate.disagreement import preset as load_preset
     from mafs_tools.simulate.route import SimulationConfig, simulate_route
     from mafs_tools.simulate.trajectory import FlightPlan
+
+    disagreement = load_preset(preset, parse_set(overrides))
+    if show_config:
+        show(disagreement)
+        return
 
     if kind == "track" and track is None:
         raise click.BadParameter("--path track needs --track FILE", param_hint="--track")
@@ -225,7 +213,7 @@ def simulate(
     config = SimulationConfig(
         plan=plan,
         preset=preset,
-        overrides=overrides,
+        disagreement=disagreement.value,
         camera=camera_preset(camera_name),
         frame_width=frame_width,
         frame_format=frame_format,

@@ -6,9 +6,12 @@ from pathlib import Path
 
 import click
 
+from mafs_tools.cli.settings import settings_options, show
+from training.config import MODEL_NAMES
+
 
 @click.command()
-@click.argument("model", type=click.Choice(["segformer", "unet"]))
+@click.argument("model", type=click.Choice(MODEL_NAMES))
 @click.option(
     "--data",
     required=True,
@@ -21,13 +24,7 @@ import click
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
     help="YAML config (default: training/configs/<model>.yaml, the paper's settings).",
 )
-@click.option(
-    "--set",
-    "overrides",
-    multiple=True,
-    metavar="KEY=VALUE",
-    help="Override a setting, e.g. --set stages.0.epochs=2 --set input_size=256.",
-)
+@settings_options("training setting, e.g. --set stages.0.epochs=2 --set input_size=256")
 @click.option(
     "--out",
     required=True,
@@ -41,6 +38,7 @@ def train(
     data: Path,
     config_path: Path | None,
     overrides: tuple[str, ...],
+    show_config: bool,
     out: Path,
     resume: bool,
     device: str | None,
@@ -51,10 +49,14 @@ def train(
     """
     import warnings
 
-    from training.config import load_config
+    from training.config import configure
     from training.trainer import Trainer
 
-    config = load_config(config_path, overrides, model=model)
+    configured = configure(config_path, overrides, model=model)
+    if show_config:
+        show(configured)
+        return
+    config = configured.value
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         trainer = Trainer(config, data, out, device)

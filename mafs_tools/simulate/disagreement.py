@@ -13,13 +13,14 @@ Three sources, kept apart because they land in different files:
 
 Presets: ``clean`` (none of it: the view is the map crop), ``paper`` (calibrated so the
 masks score about 79% mIoU against the true view, the paper's SegFormer-B0 figure) and
-``hard`` (everything stronger, see :data:`PRESETS`).
+``hard`` (everything stronger), one YAML file each in ``mafs_tools/configs/presets/``.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields, replace
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, fields
 from typing import Any
 
 import numpy as np
@@ -27,6 +28,8 @@ from numpy.typing import NDArray
 from scipy.ndimage import gaussian_filter
 
 from mafs_tools.classes import IGNORE_INDEX, SemanticClass
+from mafs_tools.config import Configured, Setting, build, read_yaml
+from mafs_tools.configs import config_file, config_names
 from mafs_tools.errors import ConfigError
 
 
@@ -93,73 +96,20 @@ class Disagreement:
         obj["building_height_m"] = list(self.building_height_m)
         return obj
 
-    @classmethod
-    def from_json(cls, obj: dict[str, Any]) -> Disagreement:
-        known = {f.name for f in fields(cls)}
-        unknown = set(obj) - known
-        if unknown:
-            raise ConfigError(f"unknown disagreement settings: {', '.join(sorted(unknown))}")
-        values = dict(obj)
-        if "building_height_m" in values:
-            low, high = values["building_height_m"]
-            values["building_height_m"] = (float(low), float(high))
-        return cls(**values)
 
-    def with_overrides(self, **overrides: Any) -> Disagreement:
-        return replace(self, **overrides)
+PRESET_NAMES: tuple[str, ...] = config_names("presets")
+"""The presets, one YAML file each in ``mafs_tools/configs/presets/`` (the file says what it
+models and how it was calibrated)."""
 
 
-PRESETS: dict[str, Disagreement] = {
-    "clean": Disagreement(),
-    "paper": Disagreement(
-        buildings_removed=0.03,
-        buildings_added=0.03,
-        vegetation_change_m=-1.0,
-        vehicles_per_hectare=15.0,
-        building_height_m=(6.0, 30.0),
-        appearance_change=1.0,
-        confusion_share=0.10,
-        confusion_blob_m=15.0,
-        boundary_jitter_m=0.2,
-        blur_px_per_100m=0.3,
-        yaw_bias_deg=1.0,
-        yaw_noise_deg=0.5,
-        odometry_noise=0.03,
-        odometry_noise_m=0.5,
-        altitude_noise_m=0.5,
-    ),
-    "hard": Disagreement(
-        buildings_removed=0.10,
-        buildings_added=0.10,
-        vegetation_change_m=-3.0,
-        vehicles_per_hectare=40.0,
-        building_height_m=(10.0, 60.0),
-        appearance_change=2.0,
-        confusion_share=0.2,
-        confusion_blob_m=25.0,
-        boundary_jitter_m=0.6,
-        blur_px_per_100m=0.6,
-        yaw_bias_deg=4.0,
-        yaw_noise_deg=1.5,
-        odometry_noise=0.08,
-        odometry_noise_m=1.5,
-        altitude_noise_m=2.0,
-    ),
-}
-"""``paper`` is calibrated on the Helsinki map so that its masks score 0.792 mIoU against
-the true view at 200 m (mean of 8 flights, 0.771-0.817; detail fades with height, so it
-is lower at 400 m and above).
-``hard`` over ``paper``: three times the world change and four times the compass bias,
-2.5 times the confused area in larger blobs, three times the boundary jitter and blur,
-taller buildings (more roof displacement), about three times the sensor noise; its masks
-score about 0.51 mIoU at 200 m."""
+def preset_settings(name: str) -> list[Setting]:
+    """The settings of preset ``name``, with its file as their source."""
+    return read_yaml(config_file("presets", name), source=f"presets/{name}.yaml")
 
 
-def preset(name: str) -> Disagreement:
-    try:
-        return PRESETS[name]
-    except KeyError:
-        raise ConfigError(f"unknown preset {name!r}: use {', '.join(PRESETS)}") from None
+def preset(name: str, overrides: Sequence[Setting] = ()) -> Configured[Disagreement]:
+    """Preset ``name`` with ``overrides`` on top, and where each value came from."""
+    return build(Disagreement, [*preset_settings(name), *overrides])
 
 
 # ----------------------------------------------------------------------------- segmenter

@@ -63,7 +63,8 @@ class SimulationConfig:
 
     plan: FlightPlan = field(default_factory=FlightPlan)
     preset: str = "paper"
-    overrides: tuple[tuple[str, Any], ...] = ()
+    """The name of the preset ``disagreement`` started from (recorded in simulation.json)."""
+    disagreement: Disagreement = field(default_factory=lambda: preset("paper").value)
     camera: Camera = field(default_factory=lambda: camera_preset("mavic3e-wide"))
     frame_width: int = 480
     frame_format: str = "jpg"
@@ -74,14 +75,6 @@ class SimulationConfig:
             raise ConfigError(f"frame format must be jpg or png, got {self.frame_format!r}")
         if not 16 <= self.frame_width <= 8192:
             raise ConfigError(f"frame width must be in 16..8192, got {self.frame_width}")
-        self.disagreement  # noqa: B018 - validates preset and overrides
-
-    @property
-    def disagreement(self) -> Disagreement:
-        try:
-            return preset(self.preset).with_overrides(**dict(self.overrides))
-        except TypeError as exc:
-            raise ConfigError(f"bad disagreement override: {exc}") from None
 
     @property
     def frame_size(self) -> tuple[int, int]:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -13,12 +12,10 @@ from localization.maps import SemanticMap
 from localization.models.measurement.features import FeatureMap, feature_costs, match_frame
 from localization.models.measurement.intensity import GrayMap, hist_costs, mi_costs, ncc_costs
 from localization.observation import observation_from_gray
+from localization.types import LocalizeOptions
 from mafs_tools.camera import Camera
 from mafs_tools.dataset import RouteDir
 from mafs_tools.errors import MissingFileError
-
-if TYPE_CHECKING:
-    from localization.run import LocalizeOptions
 
 INTENSITY_MODELS = {"ncc": ncc_costs, "hist": hist_costs, "mi": mi_costs}
 FEATURE_DETECTORS = {"orb": "orb", "akaze": "akaze"}

@@ -1,10 +1,8 @@
-"""``mafs bench``: named suites of simulated routes x methods x seeds -> the paper's Table II.
+"""Runs -> the paper's Table II: ``runs.csv``, ``table.csv``, ``table.md`` and a section of
+``docs/benchmarks.md``.
 
-A suite builds one semantic map from the bundled Helsinki OpenStreetMap extract, then
-for every seed simulates a flight (``mafs simulate``) and localises it with every method.
-Results: one row per run (``runs.csv``), and per method the mean over seeds of fitting
-time, finish time, RMSE, Recall@10 and median error (``table.md``, ``table.csv``) in
-the layout of the paper's Table II.
+Per method, the mean over runs of fitting time, finish time, RMSE, Recall@10 and median
+error, in the layout of the paper's Table II, plus convergence statistics.
 """
 
 from __future__ import annotations
@@ -15,86 +13,25 @@ import math
 import platform
 import subprocess
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from localization.filter import FilterConfig
-from localization.metrics import horizontal_errors_m
-from localization.run import LIKELIHOOD_SCALE, LocalizeOptions, localize_route
-from mafs_tools.dataset import RouteDir
+from mafs_tools import __version__
+from mafs_tools.benchsuite.suites import Suite
 from mafs_tools.dataset.atomic import atomic_write_text
-from mafs_tools.errors import ConfigError
-
-REPO = Path(__file__).resolve().parents[1]
-HELSINKI = REPO / "data" / "osm" / "Helsinki.osm.pbf"
-
-
-@dataclass(frozen=True)
-class Suite:
-    """One benchmark scenario."""
-
-    name: str
-    description: str
-    zoom: int = 18
-    preset: str = "paper"
-    altitude: str = "200"
-    length_m: float = 4000.0
-    rate_hz: float = 0.2
-    """0.2 Hz at 10 m/s: a frame every 50 m, as MAFS-10 (76 frames over ~4 km)."""
-    frame_width: int = 480
-    kidnap_frame: int | None = None
-    methods: tuple[str, ...] = ("swa",)
-    filter: FilterConfig = field(default_factory=FilterConfig)
-    seeds: int = 20
-
-
-SUITES: dict[str, Suite] = {
-    "fixed200": Suite(
-        "fixed200",
-        "fixed altitude 200 m, 5,000 particles, global initialisation, SWA and every baseline",
-        methods=("swa", "ncc", "hist", "mi", "orb"),
-        filter=FilterConfig(particles=5000, altitude_range_m=(100.0, 300.0)),
-    ),
-    "variable": Suite(
-        "variable",
-        "variable altitude 150-500 m, 40,000 particles, global initialisation",
-        altitude="150-500",
-        filter=FilterConfig(particles=40000, min_particles=2000, altitude_range_m=(100.0, 550.0)),
-    ),
-    "kidnap": Suite(
-        "kidnap",
-        "kidnapped UAV: a 500 m jump at frame 40 that the odometry does not see",
-        kidnap_frame=40,
-        filter=FilterConfig(particles=5000, altitude_range_m=(100.0, 300.0)),
-    ),
-    "hard": Suite(
-        "hard",
-        "the hard preset at 200 m, 5,000 particles",
-        preset="hard",
-        filter=FilterConfig(particles=5000, altitude_range_m=(100.0, 300.0)),
-    ),
-    "smoke": Suite(
-        "smoke",
-        "a quick check of the machinery: zoom 17, short flights, two seeds",
-        zoom=17,
-        length_m=600.0,
-        rate_hz=0.5,
-        frame_width=240,
-        methods=("swa", "ncc"),
-        filter=FilterConfig(particles=1500, min_particles=500, altitude_range_m=(150.0, 250.0)),
-        seeds=2,
-    ),
-}
 
 
 @dataclass(frozen=True)
 class Run:
+    """One localised flight: a row of ``runs.csv`` (metres, seconds, degrees)."""
+
     suite: str
     method: str
     seed: int
+    """The route seed (which simulated flight)."""
+    filter_seed: int
     frames: int
     fitting_frame: int
     fitting_time_s: float
@@ -108,99 +45,6 @@ class Run:
     """Kidnap suite: frames from the jump to the first converged estimate within 10 m
     (-1: never; 0 for other suites)."""
 
-
-def prepare_map(work: Path, zoom: int) -> Path:
-    """The Helsinki semantic map (with stand-in image) at ``zoom``, built once."""
-    from mafs_tools.cli.main import main
-
-    map_dir = work / f"helsinki-z{zoom}" / "map"
-    if not (map_dir / "map.json").is_file() or not (map_dir / "img.png").is_file():
-        code = main(
-            ["osm", str(HELSINKI), "--map", str(map_dir), "--zoom", str(zoom), "--image", "--force"]
-        )
-        if code != 0:
-            raise ConfigError(f"could not build the benchmark map in {map_dir}")
-    return map_dir
-
-
-def simulate(suite: Suite, map_dir: Path, out: Path, seed: int) -> RouteDir:
-    from mafs_tools.cli.main import main
-
-    if not (out / "manifest.json").is_file():
-        args = [
-            "simulate", str(map_dir), "--out", str(out), "--preset", suite.preset,
-            "--altitude", suite.altitude, "--length", str(suite.length_m),
-            "--rate", str(suite.rate_hz), "--frame-width", str(suite.frame_width),
-            "--seed", str(seed), "--quiet", "--force",
-        ]  # fmt: skip
-        if suite.kidnap_frame is not None:
-            args += ["--kidnap-frame", str(suite.kidnap_frame)]
-        if main(args) != 0:
-            raise ConfigError(f"simulation failed for {out}")
-    return RouteDir.open(out)
-
-
-def run_one(suite: Suite, route: RouteDir, method: str, seed: int, device: str = "cpu") -> Run:
-    config = replace(suite.filter, exp_scale=LIKELIHOOD_SCALE[method])
-    options = LocalizeOptions(method=method, seed=seed, device=device)  # type: ignore[arg-type]
-    result = localize_route(route, config, options, progress=False)
-    m = result.metrics
-    assert m is not None  # a route with frames always scores
-    reconverge = 0
-    if suite.kidnap_frame is not None:
-        lat = np.array([e.lat for e in result.estimates])
-        lon = np.array([e.lon for e in result.estimates])
-        errors = horizontal_errors_m(lat, lon, route.frames.lat, route.frames.lon)
-        back = [
-            i
-            for i in range(suite.kidnap_frame, len(errors))
-            if result.estimates[i].converged and errors[i] <= 10.0
-        ]
-        reconverge = back[0] - suite.kidnap_frame if back else -1
-    return Run(
-        suite=suite.name,
-        method=method,
-        seed=seed,
-        frames=m.frames,
-        fitting_frame=m.fitting_frame,
-        fitting_time_s=m.fitting_time_s,
-        finish_time_s=m.finish_time_s,
-        rmse_m=m.rmse_m,
-        median_m=m.median_m,
-        recall_at_10=m.recall_at_10,
-        median_alt_error_m=m.median_alt_error_m,
-        median_yaw_error_deg=m.median_yaw_error_deg,
-        reconverge_frames=reconverge,
-    )
-
-
-def run_suite(
-    suite: Suite,
-    work: Path,
-    seeds: int | None = None,
-    methods: tuple[str, ...] | None = None,
-    progress: bool = True,
-    device: str = "cpu",
-) -> list[Run]:
-    from tqdm import tqdm
-
-    map_dir = prepare_map(work, suite.zoom)
-    count = seeds or suite.seeds
-    chosen = methods or suite.methods
-    runs: list[Run] = []
-    bar = tqdm(
-        total=count * len(chosen), desc=f"bench {suite.name}", unit="run", disable=not progress
-    )
-    for seed in range(count):
-        route = simulate(suite, map_dir, work / suite.name / f"seed{seed:02d}", seed)
-        for method in chosen:
-            runs.append(run_one(suite, route, method, seed, device))
-            bar.update()
-    bar.close()
-    return runs
-
-
-# ----------------------------------------------------------------------------- tables
 
 ROWS = (
     ("Fitting time (s)", "fitting_time_s", 1.0),
@@ -247,8 +91,13 @@ def markdown_table(suite: Suite, runs: list[Run]) -> str:
     methods = list(summary)
     out = io.StringIO()
     out.write(f"### `{suite.name}`: {suite.description}\n\n")
-    seeds = int(summary[methods[0]]["runs"])
-    out.write(f"{seeds} seeds; means over seeds (errors after convergence).\n\n")
+    mine = [r for r in runs if r.method == methods[0]]
+    routes = len({r.seed for r in mine})
+    per_route = len(mine) // max(routes, 1)
+    grid = (
+        f"{routes} seeds" if per_route == 1 else f"{routes} route seeds x {per_route} filter seeds"
+    )
+    out.write(f"{grid}; means over runs (errors after convergence).\n\n")
     out.write(
         "| | " + " | ".join(m.upper() if m != "swa" else "**SWA-PF**" for m in methods) + " |\n"
     )
@@ -302,16 +151,16 @@ def machine_line() -> str:
 
     try:
         commit = subprocess.run(
-            ["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"],
+            ["git", "-C", str(Path(__file__).parent), "rev-parse", "--short", "HEAD"],
             capture_output=True,
             text=True,
             check=True,
         ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
+    except (OSError, subprocess.CalledProcessError):  # an installed package: no repository
         commit = "unknown"
     cpu = platform.processor() or platform.machine()
     return (
-        f"commit {commit}, {time.strftime('%Y-%m-%d')}, {cpu}, {torch.get_num_threads()} "
+        f"mafs {__version__}, commit {commit}, {time.strftime('%Y-%m-%d')}, {cpu}, {torch.get_num_threads()} "
         f"torch threads, Python {platform.python_version()}, torch {torch.__version__}"
     )
 
@@ -361,7 +210,3 @@ Reading the tables:
 - The suites ran while other work shared the 2 cores, so times are pessimistic;
   `benchmarks/` measures speed on a quiet machine.
 """
-
-
-def describe() -> dict[str, Any]:
-    return {name: s.description for name, s in SUITES.items()}

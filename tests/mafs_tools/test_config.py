@@ -1,0 +1,180 @@
+"""The one ``--set`` grammar: dotted keys, YAML values, typed, with sources."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from localization.filter import FilterConfig
+from localization.types import RunConfig
+from mafs_tools.cli.main import main
+from mafs_tools.config import Setting, build, flatten, parse_set, read_yaml
+from mafs_tools.errors import ConfigError
+from training.config import TrainConfig, configure
+
+
+def test_dotted_keys_and_yaml_values_reach_nested_fields() -> None:
+    settings = parse_set(
+        [
+            "filter.particles=200",
+            "filter.altitude_range_m=[120, 300]",
+            "filter.motion.position_m=2.5",
+            "filter.exp_scale=1e-3",
+            "filter.recovery=false",
+            "localize.prior=null",
+            "localize.max_frames=7",
+        ]
+    )
+    configured = build(RunConfig, settings)
+    f = configured.value.filter
+    assert f.particles == 200
+    assert f.altitude_range_m == (120.0, 300.0)
+    assert f.motion.position_m == 2.5
+    assert f.exp_scale == 0.001
+    assert f.recovery is False
+    assert configured.value.localize.max_frames == 7
+    assert configured.sources["filter.motion.position_m"] == "--set"
+    assert configured.sources["filter.motion.yaw_deg"] == "default"
+
+
+def test_every_filter_field_is_a_key() -> None:
+    from dataclasses import fields
+
+    from localization.models.motion import MotionNoise
+
+    keys = set(build(RunConfig, []).sources)
+    for f in fields(FilterConfig):
+        if f.name == "motion":
+            assert {f"filter.motion.{m.name}" for m in fields(MotionNoise)} <= keys
+        else:
+            assert f"filter.{f.name}" in keys
+
+
+def test_later_layers_win_and_sources_follow(tmp_path: Path) -> None:
+    path = tmp_path / "mine.yaml"
+    path.write_text("filter:\n  particles: 300\n  layers: 2\n")
+    settings = [*read_yaml(path), *parse_set(["filter.particles=400"])]
+    configured = build(RunConfig, settings)
+    assert configured.value.filter.particles == 400
+    assert configured.value.filter.layers == 2
+    assert configured.sources["filter.particles"] == "--set"
+    assert configured.sources["filter.layers"] == "mine.yaml"
+
+
+def test_unknown_key_names_its_source_and_lists_valid_keys(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError) as raised:
+        build(FilterConfig, parse_set(["partcles=10"]))
+    message = str(raised.value)
+    assert message.startswith("--set: unknown setting 'partcles'; valid keys: particles, ")
+    assert "motion.position_m" in message and "\n" not in message
+    path = tmp_path / "typo.yaml"
+    path.write_text("filter:\n  partcles: 10\n")
+    with pytest.raises(ConfigError, match=r"^typo.yaml: unknown setting 'filter.partcles'"):
+        build(RunConfig, read_yaml(path))
+
+
+@pytest.mark.parametrize(
+    ("item", "message"),
+    [
+        ("particles=abc", "--set: particles: expected an integer, got 'abc'"),
+        ("recovery=3", "--set: recovery: expected true or false, got 3"),
+        ("altitude_range_m=[1, 2, 3]", "--set: altitude_range_m: expected a list of 2 values"),
+        ("resampler=nope", "--set: resampler: expected one of systematic, stratified"),
+        ("particles", "--set 'particles': expected KEY=VALUE"),
+        ("particles=[1", "--set 'particles=[1': the value is not valid YAML"),
+        ("particles=5", "--set: the filter needs at least 10 particles"),
+    ],
+)
+def test_bad_values_give_one_line(item: str, message: str) -> None:
+    with pytest.raises(ConfigError) as raised:
+        build(FilterConfig, parse_set([item]))
+    assert str(raised.value).startswith(message)
+
+
+def test_lists_of_dataclasses_index_and_grow() -> None:
+    data = {"stages": [{"name": "a", "epochs": 1}, {"name": "b", "epochs": 2}]}
+    configured = build(TrainConfig, [*flatten(data, "x.yaml"), *parse_set(["stages.1.epochs=9"])])
+    assert [s.epochs for s in configured.value.stages] == [1, 9]
+    assert configured.sources["stages.1.epochs"] == "--set"
+    assert configured.sources["stages.0.epochs"] == "x.yaml"
+    with pytest.raises(ConfigError, match=r"^--set: stages.4.epochs: stages has 1 entries"):
+        build(TrainConfig, parse_set(["stages.4.epochs=1"]))
+
+
+def test_show_lists_every_key_as_yaml_with_its_source() -> None:
+    configured = build(RunConfig, [Setting("filter.particles", 123, "--particles")])
+    text = configured.show()
+    lines = text.splitlines()
+    assert len(lines) == len(configured.sources)
+    assert "filter.particles:" in lines[0] and lines[0].endswith("# --particles")
+    parsed = yaml.safe_load(text)
+    assert parsed["filter.particles"] == 123
+    assert parsed["filter.altitude_range_m"] == [100.0, 500.0]
+    assert parsed["localize.prior"] is None
+
+
+def test_train_typo_blames_set_not_the_yaml_file(capsys: pytest.CaptureFixture[str]) -> None:
+    assert configure(None, ["stages.0.epochs=2"], model="segformer").value.stages[0].epochs == 2
+    code = main(["train", "segformer", "--data", ".", "--out", "/nonexistent/x", "--set", "lr_x=1"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert err.startswith("mafs: error: --set: unknown setting 'lr_x'; valid keys: model,")
+    assert err.count("\n") == 1
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["simulate", "MAP", "--out", "OUT"],
+        ["localize", "ROUTE", "--out", "OUT", "--masks"],
+        ["bench", "smoke"],
+    ],
+)
+def test_every_command_names_set_as_the_source_of_a_bad_key(
+    command: list[str], make_route, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = make_route()
+    args = [
+        {"MAP": str(root / "map"), "ROUTE": str(root), "OUT": str(tmp_path / "o")}.get(a, a)
+        for a in command
+    ]
+    assert main([*args, "--set", "bogus.key=1"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("mafs: error: --set: unknown setting 'bogus.key'; valid keys: ")
+    assert err.count("\n") == 1
+
+
+def test_show_config_on_localize_names_options_files_and_set(
+    make_route, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = make_route()
+    config = tmp_path / "run.yaml"
+    config.write_text("filter:\n  layers: 3\n  particles: 700\n")
+    args = ["localize", str(root), "--out", str(tmp_path / "o"), "--masks", "--show-config"]
+    extra = ["--config", str(config), "--particles", "900", "--set", "localize.samples=64"]
+    assert main([*args, *extra]) == 0
+    shown = {
+        line.split(":")[0]: line.rsplit("# ", 1)[1] for line in capsys.readouterr().out.splitlines()
+    }
+    assert shown["filter.layers"] == "run.yaml"
+    assert shown["filter.particles"] == "--particles"
+    assert shown["localize.samples"] == "--set"
+    assert shown["filter.roughening"] == "default"
+    assert not (tmp_path / "o").exists()
+
+
+def test_show_config_on_simulate_and_bench(
+    make_route, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    root = make_route()
+    args = ["simulate", str(root / "map"), "--out", str(tmp_path / "o"), "--preset", "hard"]
+    assert main([*args, "--set", "yaw_bias_deg=9", "--show-config"]) == 0
+    out = capsys.readouterr().out
+    assert "yaw_bias_deg:         9.0           # --set" in out
+    assert "confusion_share:      0.2           # presets/hard.yaml" in out
+    assert main(["bench", "smoke", "--seeds", "1", "--show-config"]) == 0
+    out = yaml.safe_load(capsys.readouterr().out)
+    assert out["seeds"] == 1 and out["filter.particles"] == 1500
+    assert out["methods"] == ["swa", "ncc"]
