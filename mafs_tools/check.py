@@ -46,6 +46,8 @@ class RouteReport:
     root: Path
     frames: int = 0
     findings: list[Finding] = field(default_factory=list)
+    map_only: bool = False
+    """``root`` is a map directory checked on its own."""
 
     def error(self, path: Path, message: str, line: int | None = None) -> None:
         self.findings.append(Finding("error", str(path), message, line))
@@ -80,6 +82,8 @@ class CheckReport:
         frames = sum(r.frames for r in self.routes)
         head = f"{len(self.routes)} route director{'y' if len(self.routes) == 1 else 'ies'}"
         head += f", {frames} frames"
+        if self.routes and all(r.map_only for r in self.routes):
+            head = f"map directory {self.routes[0].root}"
         if not self.routes:
             return "error: no route directory found (a route directory holds map/ and route/)"
         if self.errors == 0:
@@ -105,6 +109,8 @@ class _Context:
     map_dir: MapDir | None = None
     frames: FrameTable | None = None
     frame_sizes: dict[str, tuple[int, int]] = field(default_factory=dict)
+    map_only: bool = False
+    """The checked path is a map directory on its own (no route/)."""
 
 
 def _image_shape(path: Path, decode: bool) -> tuple[int, int, int]:
@@ -121,7 +127,7 @@ def _image_shape(path: Path, decode: bool) -> tuple[int, int, int]:
 
 def check_map(ctx: _Context) -> None:
     report = ctx.report
-    map_path = report.root / "map"
+    map_path = report.root if ctx.map_only else report.root / "map"
     if not map_path.is_dir():
         report.warning(
             map_path,
@@ -168,6 +174,33 @@ def check_map(ctx: _Context) -> None:
                     report.error(
                         path, f"values {bad} are not {map_dir.info.label_schema} class ids"
                     )
+    check_map_geotiffs(ctx, map_dir)
+
+
+def check_map_geotiffs(ctx: _Context, map_dir: MapDir) -> None:
+    """``img.tif`` and ``label.tif`` must have the grid of ``map.json`` (size, CRS, bounds);
+    ``label.tif`` must hold the class ids of ``label.png``."""
+    from mafs_tools.tiles.geotiff import georefs_agree, read_geotiff_georef, read_geotiff_pixels
+
+    for name in ("img.tif", "label.tif"):
+        path = map_dir.path / name
+        if not path.is_file():
+            continue
+        try:
+            georef = read_geotiff_georef(path)
+        except MafsError as exc:
+            ctx.report.error(path, str(exc).removeprefix(f"{path}: "))
+            continue
+        problem = georefs_agree(georef, map_dir.georef)
+        if problem is not None:
+            ctx.report.error(path, f"disagrees with map.json: {problem}")
+            continue
+        if name == "label.tif" and ctx.decode and map_dir.label_path is not None:
+            labels = read_geotiff_pixels(path)
+            if labels.shape != (georef.height, georef.width) or not np.array_equal(
+                labels, decode_image(map_dir.label_path)
+            ):
+                ctx.report.error(path, "class ids differ from label.png")
 
 
 # ----------------------------------------------------------------------------- route checks
@@ -344,8 +377,24 @@ def check_route(root: str | os.PathLike[str], decode: bool = True) -> RouteRepor
     return ctx.report
 
 
+def is_map_dir(path: Path) -> bool:
+    """A ``map/`` folder on its own: georeference or GeoTIFF, no ``route/``."""
+    return not (path / "route").is_dir() and any(
+        (path / name).is_file() for name in ("map.json", "detail.txt", "img.tif")
+    )
+
+
+def check_map_only(root: str | os.PathLike[str], decode: bool = True) -> RouteReport:
+    """Check a map directory on its own (what ``mafs tiles`` and ``mafs osm`` write)."""
+    ctx = _Context(RouteReport(Path(root), map_only=True), decode, map_only=True)
+    check_map(ctx)
+    return ctx.report
+
+
 def check_path(path: str | os.PathLike[str], decode: bool = True) -> CheckReport:
-    """Check ``path`` (a route directory, or a tree of them)."""
+    """Check ``path``: a route directory, a tree of them, or a map directory on its own."""
+    if is_map_dir(Path(path)):
+        return CheckReport([check_map_only(path, decode)])
     return CheckReport([check_route(root, decode) for root in find_route_dirs(path)])
 
 

@@ -26,6 +26,7 @@ SUBCOMMANDS: dict[str, str] = {
     "osm": "mafs_tools.cli.osm:osm",
     "segment": "mafs_tools.cli.segment:segment",
     "simulate": "mafs_tools.cli.simulate:simulate",
+    "tiles": "mafs_tools.cli.tiles:tiles",
     "train": "mafs_tools.cli.train:train",
 }
 """Subcommand name -> ``module:attribute`` of its click command."""

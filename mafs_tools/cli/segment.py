@@ -30,16 +30,20 @@ def segment(
 ) -> None:
     """Segment TARGET: an image, a folder of images, a route directory or a map directory.
 
+    A map gets label.png and label.tif (a GeoTIFF with the map's georeference).
+
     Frames are segmented whole (resized to the model's input); a map is segmented in
     overlapping tiles at its own resolution and blended (ONNX Runtime on the CPU by default).
     """
     from tqdm import tqdm
 
+    from mafs_tools.classes import SAT_SCHEMA, uav_to_sat_lut
     from mafs_tools.dataset import MapDir, RouteDir
     from mafs_tools.dataset.labels import decode_image, write_label_png
     from mafs_tools.dataset.route import is_route_dir
     from mafs_tools.errors import InputError
     from mafs_tools.inference import Segmenter
+    from mafs_tools.tiles.geotiff import write_geotiff
 
     segmenter = Segmenter(model, device=device)
     if (target / "map.json").is_file() or (target / "detail.txt").is_file():
@@ -50,8 +54,13 @@ def segment(
         labels = segmenter.segment_tiled(
             map_dir.read_image(), overlap=tile_overlap, batch=batch, progress=True
         )
+        if map_dir.info.label_schema == SAT_SCHEMA:
+            labels = uav_to_sat_lut()[labels]  # roof -> building, vehicle -> road
         write_label_png(destination, labels)
-        click.echo(f"wrote {destination} ({labels.shape[1]}x{labels.shape[0]} px)")
+        geotiff = write_geotiff(destination.with_name("label.tif"), labels, map_dir.georef)
+        click.echo(
+            f"wrote {destination} and {geotiff.name} ({labels.shape[1]}x{labels.shape[0]} px)"
+        )
         return
     if is_route_dir(target):
         route = RouteDir.open(target)

@@ -1,0 +1,264 @@
+"""``mafs tiles``: a georeferenced map from XYZ tiles, an orthophoto or a corner-placed image."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import click
+
+_SIZE = re.compile(r"^\s*([0-9.]+)\s*(m|km)?\s*(?:x\s*([0-9.]+)\s*(m|km)?)?\s*$", re.IGNORECASE)
+
+
+def _floats(option: str, text: str, count: int, what: str) -> list[float]:
+    from mafs_tools.errors import InputError
+
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != count:
+        raise InputError(f"{option} {text!r}: expected {what}")
+    return values
+
+
+def _size_m(text: str) -> tuple[float, float]:
+    from mafs_tools.errors import InputError
+
+    match = _SIZE.match(text)
+    if not match:
+        raise InputError(f"--size {text!r}: expected e.g. 2000m, 2km or 2000mx1500m")
+    scale = {"km": 1000.0}
+    width = float(match.group(1)) * scale.get((match.group(2) or "m").lower(), 1.0)
+    height = width
+    if match.group(3):
+        height = float(match.group(3)) * scale.get((match.group(4) or "m").lower(), 1.0)
+    if not (0 < width <= 100_000 and 0 < height <= 100_000):
+        raise InputError(f"--size {text!r}: must be positive and at most 100 km")
+    return width, height
+
+
+@click.command()
+@click.option(
+    "--route",
+    "route_dir",
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    help="Cover this route's track plus a margin (the camera footprint at its highest altitude).",
+)
+@click.option("--bbox", help="Cover WEST,SOUTH,EAST,NORTH (degrees).")
+@click.option("--center", help="Cover a box centred on LAT,LON (with --size).")
+@click.option("--size", "size", default="2000m", show_default=True, help="Box size for --center.")
+@click.option(
+    "--margin", type=float, help="Margin around a --route's track, metres (default: footprint)."
+)
+@click.option("--zoom", type=int, default=19, show_default=True, help="XYZ zoom level, 0..22.")
+@click.option(
+    "--source",
+    help="URL template (https://host/{z}/{x}/{y}.png; {s} {q} {-y}), a Z/X/Y tile folder, or "
+    "an .mbtiles file. You are responsible for the terms of the service you use.",
+)
+@click.option(
+    "--from-geotiff",
+    "from_geotiff",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Import an orthophoto in any CRS, reprojected to EPSG:3857.",
+)
+@click.option(
+    "--from-corners",
+    "from_corners",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Import an image placed by --corners.",
+)
+@click.option(
+    "--corners",
+    help="TL_LAT,TL_LON,BR_LAT,BR_LON (north-up) or four lat,lon pairs TL,TR,BR,BL.",
+)
+@click.option(
+    "--complete",
+    "complete",
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    help="Complete a map directory holding only a georeferenced img.tif (writes map.json, ...).",
+)
+@click.option(
+    "--resolution",
+    type=float,
+    help="Imports: ground metres per pixel of the result (default: the source's own).",
+)
+@click.option("--out", type=click.Path(path_type=Path), help="Map directory to write.")
+@click.option("--cache", type=click.Path(file_okay=False, path_type=Path), help="Tile cache.")
+@click.option("--concurrency", type=int, default=8, show_default=True)
+@click.option("--user-agent", help="User-Agent header of tile requests.")
+@click.option("--retries", type=int, default=5, show_default=True, help="Attempts per tile.")
+@click.option("--backoff", type=float, default=0.5, show_default=True, help="First back-off, s.")
+@click.option(
+    "--retry-after-max", type=float, default=60.0, show_default=True, help="Cap on Retry-After, s."
+)
+@click.option("--timeout", type=float, default=20.0, show_default=True, help="Per request, s.")
+@click.option(
+    "--allow-missing",
+    is_flag=True,
+    help="Fill tiles that cannot be had (--fill) and list them in map.json.",
+)
+@click.option("--fill", default="0,0,0", show_default=True, help="R,G,B of missing tiles.")
+@click.option("--cog", is_flag=True, help="Write img.tif as a Cloud-Optimised GeoTIFF.")
+@click.option("--attribution", multiple=True, help="Attribution line for map.json (repeatable).")
+@click.option("--force", is_flag=True, help="Replace an existing map in --out.")
+@click.option("--quiet", is_flag=True, help="No progress bars.")
+def tiles(
+    route_dir: Path | None,
+    bbox: str | None,
+    center: str | None,
+    size: str,
+    margin: float | None,
+    zoom: int,
+    source: str | None,
+    from_geotiff: Path | None,
+    from_corners: Path | None,
+    corners: str | None,
+    complete: Path | None,
+    resolution: float | None,
+    out: Path | None,
+    cache: Path | None,
+    concurrency: int,
+    user_agent: str | None,
+    retries: int,
+    backoff: float,
+    retry_after_max: float,
+    timeout: float,
+    allow_missing: bool,
+    fill: str,
+    cog: bool,
+    attribution: tuple[str, ...],
+    force: bool,
+    quiet: bool,
+) -> None:
+    """Write a map directory (img.png, img.tif in EPSG:3857, map.json, detail.txt).
+
+    From tiles: one of --route ROUTE_DIR, --bbox W,S,E,N or --center LAT,LON --size 2000m,
+    with --source and --zoom. Or import --from-geotiff ORTHO.tif, or --from-corners IMAGE
+    --corners ..., or --complete a MAP_DIR holding only img.tif.
+    """
+    from mafs_tools.errors import InputError
+    from mafs_tools.geo import Bounds
+
+    modes = [
+        name
+        for name, given in (
+            ("--route/--bbox/--center", bool(route_dir or bbox or center)),
+            ("--from-geotiff", from_geotiff is not None),
+            ("--from-corners", from_corners is not None),
+            ("--complete", complete is not None),
+        )
+        if given
+    ]
+    if len(modes) != 1 or sum(x is not None for x in (route_dir, bbox, center)) > 1:
+        raise InputError(
+            "give exactly one of --route, --bbox, --center, --from-geotiff, --from-corners "
+            f"or --complete (got {', '.join(modes) or 'none'})"
+        )
+    if resolution is not None and not resolution > 0:
+        raise InputError(f"--resolution {resolution}: must be positive metres per pixel")
+    if complete is not None:
+        from mafs_tools.tiles.build import complete_map_dir
+
+        info = complete_map_dir(complete, force=force)
+        click.echo(f"completed {complete}: {_summary(info)}")
+        return
+    if out is None:
+        raise InputError("--out MAP_DIR is required")
+    if from_geotiff is not None or from_corners is not None:
+        _import(from_geotiff, from_corners, corners, resolution, out, cog, attribution, force)
+        return
+    if source is None:
+        raise InputError("--source is required: a URL template, a tile folder or an .mbtiles file")
+    if not 0 <= zoom <= 22:
+        raise InputError(f"--zoom {zoom}: must be in 0..22")
+    from mafs_tools.errors import GeoreferenceError
+    from mafs_tools.tiles.build import TileJob, box_around, build_from_tiles, route_coverage
+    from mafs_tools.tiles.download import DEFAULT_USER_AGENT, DownloadConfig, RetryPolicy
+
+    if route_dir is not None:
+        bounds = route_coverage(route_dir, margin)
+    elif bbox is not None:
+        west, south, east, north = _floats("--bbox", bbox, 4, "WEST,SOUTH,EAST,NORTH in degrees")
+        try:
+            bounds = Bounds(west, south, east, north)
+        except GeoreferenceError as exc:
+            raise InputError(f"--bbox {bbox}: {exc}") from None
+    else:
+        assert center is not None
+        lat, lon = _floats("--center", center, 2, "LAT,LON in degrees")
+        if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+            raise InputError(f"--center {center}: outside the globe (LAT,LON)")
+        width_m, height_m = _size_m(size)
+        bounds = box_around(lat, lon, width_m, height_m)
+    fill_rgb = _floats("--fill", fill, 3, "R,G,B in 0..255")
+    if not all(0 <= v <= 255 for v in fill_rgb):
+        raise InputError(f"--fill {fill}: values must be in 0..255")
+    download = DownloadConfig(
+        concurrency=concurrency,
+        user_agent=user_agent or DEFAULT_USER_AGENT,
+        retry=RetryPolicy(retries, backoff, max(backoff, 30.0), retry_after_max, timeout),
+    )
+    job = TileJob(
+        bounds=bounds,
+        zoom=zoom,
+        source=source,
+        out=out,
+        cache=cache,
+        download=download,
+        allow_missing=allow_missing,
+        fill=(int(fill_rgb[0]), int(fill_rgb[1]), int(fill_rgb[2])),
+        cog=cog,
+        force=force,
+        attribution=attribution,
+        progress=not quiet,
+    )
+    info = build_from_tiles(job)
+    missing = info.extra.get("missing_tiles", [])
+    note = f", {len(missing)} missing tiles filled" if missing else ""
+    click.echo(f"wrote {out}: {_summary(info)}{note}")
+
+
+def _summary(info: object) -> str:
+    from mafs_tools.dataset import MapInfo
+
+    assert isinstance(info, MapInfo)
+    g = info.georef
+    return f"{g.width}x{g.height} px, {g.meters_per_pixel:.3f} m/px, {g.crs}"
+
+
+def _import(
+    from_geotiff: Path | None,
+    from_corners: Path | None,
+    corners: str | None,
+    resolution: float | None,
+    out: Path,
+    cog: bool,
+    attribution: tuple[str, ...],
+    force: bool,
+) -> None:
+    from mafs_tools.dataset.labels import decode_image
+    from mafs_tools.errors import InputError
+    from mafs_tools.tiles.build import check_out_dir, write_imported_map
+    from mafs_tools.tiles.geotiff import Corners, place_by_corners, reproject_to_mercator
+
+    source = from_geotiff if from_geotiff is not None else from_corners
+    assert source is not None
+    check_out_dir(out, force, [source])
+    if from_geotiff is not None:
+        raster = reproject_to_mercator(from_geotiff, resolution)
+        name = f"orthophoto {from_geotiff.name} reprojected to EPSG:3857"
+    else:
+        if corners is None:
+            raise InputError("--from-corners needs --corners")
+        placement = Corners.parse(corners)
+        image = decode_image(source)
+        if image.ndim == 3 and image.shape[2] == 4:
+            image = image[..., :3]
+        if image.dtype != "uint8":
+            raise InputError(f"{source}: an 8-bit image is needed, got {image.dtype}")
+        raster = place_by_corners(image, placement, resolution)
+        name = f"image {source.name} placed by its corners"
+    info = write_imported_map(raster, out, source_name=name, cog=cog, attribution=attribution)
+    click.echo(f"wrote {out}: {_summary(info)}")
