@@ -32,8 +32,8 @@ from mafs_tools.geo import (
 )
 
 if TYPE_CHECKING:
-    from rasterio.transform import Affine
     from rasterio.io import DatasetWriter
+    from rasterio.transform import Affine
 
 BLOCK_PX = 256
 """Block (internal tile) size of the GeoTIFFs written here."""
