@@ -1,0 +1,1 @@
+"""annotations: EISeg annotations in, training masks out (``mafs annotations convert``)."""

@@ -1,0 +1,1 @@
+"""localization: SWA-PF, the semantic-weighted adaptive particle filter, and its baselines."""

@@ -1,0 +1,46 @@
+"""How many particles the next step needs: the paper's shrinking schedule and KLD-sampling."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from localization.state import Particles
+
+
+def shrink(count: int, factor: float = 0.8, floor: int = 1000) -> int:
+    """The paper's schedule: x4/5 per step, never below ``floor``."""
+    return max(floor, round(count * factor))
+
+
+def kld_count(
+    particles: Particles,
+    meters_per_pixel: float,
+    bin_m: float = 10.0,
+    bin_alt_m: float = 20.0,
+    bin_yaw_deg: float = 10.0,
+    epsilon: float = 0.05,
+    z: float = 2.326,
+    floor: int = 500,
+    ceiling: int = 100_000,
+) -> int:
+    """KLD-sampling (Fox 2003): particles needed so that, with probability 1 - delta
+    (``z`` its upper quantile, 2.326 for delta = 0.01), the KL divergence between the
+    sample-based and the true posterior stays below ``epsilon``, given the number ``k`` of
+    occupied (x, y, altitude, yaw) bins."""
+    bins = torch.stack(
+        [
+            torch.floor(particles.col * meters_per_pixel / bin_m),
+            torch.floor(particles.row * meters_per_pixel / bin_m),
+            torch.floor(particles.alt / bin_alt_m),
+            torch.floor(particles.yaw / bin_yaw_deg),
+        ],
+        dim=1,
+    ).to(torch.int64)
+    k = int(torch.unique(bins, dim=0).shape[0])
+    if k <= 1:
+        return floor
+    a = 2.0 / (9.0 * (k - 1))
+    needed = (k - 1) / (2.0 * epsilon) * (1.0 - a + math.sqrt(a) * z) ** 3
+    return int(min(max(needed, floor), ceiling))

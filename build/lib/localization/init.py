@@ -1,0 +1,102 @@
+"""Initial particle sets: uniform, layered, semantic (aligned with the view centre), prior."""
+
+from __future__ import annotations
+
+import torch
+
+from localization.maps import SemanticMap
+from localization.state import Particles
+
+
+def _particles(
+    col: torch.Tensor, row: torch.Tensor, alt: torch.Tensor, yaw: torch.Tensor
+) -> Particles:
+    return Particles(col, row, alt, yaw, torch.zeros_like(col))
+
+
+def _uniform(
+    n: int, low: float, high: float, generator: torch.Generator, device: torch.device
+) -> torch.Tensor:
+    return low + (high - low) * torch.rand(n, generator=generator, device=device)
+
+
+def uniform(
+    n: int, semantic_map: SemanticMap, alt_range: tuple[float, float], generator: torch.Generator
+) -> Particles:
+    """Uniform over the map, the altitude range and all yaws."""
+    device = semantic_map.fields.device
+    g = semantic_map.georef
+    return _particles(
+        _uniform(n, 0, g.width, generator, device),
+        _uniform(n, 0, g.height, generator, device),
+        _uniform(n, *alt_range, generator, device),
+        _uniform(n, 0, 360, generator, device),
+    )
+
+
+def layered(
+    n: int,
+    semantic_map: SemanticMap,
+    alt_range: tuple[float, float],
+    generator: torch.Generator,
+    layers: int = 4,
+) -> Particles:
+    """One layer of positions and yaws repeated at ``layers`` evenly spaced altitudes."""
+    per_layer = max(1, n // layers)
+    base = uniform(per_layer, semantic_map, alt_range, generator)
+    low, high = alt_range
+    heights = torch.linspace(low, high, layers, device=base.device)
+    alt = heights.repeat_interleave(per_layer)
+    return _particles(
+        base.col.repeat(layers), base.row.repeat(layers), alt, base.yaw.repeat(layers)
+    )
+
+
+def semantic(
+    n: int,
+    semantic_map: SemanticMap,
+    alt_range: tuple[float, float],
+    generator: torch.Generator,
+    centre_class: int,
+) -> Particles:
+    """Uniform, but only where the map has the class seen at the centre of the first view."""
+    labels = torch.as_tensor(semantic_map.labels, device=semantic_map.fields.device)
+    if not (labels == centre_class).any():
+        return uniform(n, semantic_map, alt_range, generator)
+    kept: list[Particles] = []
+    total = 0
+    while total < n:
+        candidates = uniform(2 * n, semantic_map, alt_range, generator)
+        ci = candidates.col.long().clamp(0, labels.shape[1] - 1)
+        ri = candidates.row.long().clamp(0, labels.shape[0] - 1)
+        hit = labels[ri, ci] == centre_class
+        index = torch.nonzero(hit).reshape(-1)[: n - total]
+        kept.append(candidates.take(index))
+        total += int(index.shape[0])
+    return Particles.concat(kept)
+
+
+def prior(
+    n: int,
+    col: float,
+    row: float,
+    alt: float,
+    yaw: float,
+    meters_per_pixel: float,
+    generator: torch.Generator,
+    device: torch.device,
+    sigma_m: float = 30.0,
+    sigma_alt_m: float = 20.0,
+    sigma_yaw_deg: float = 15.0,
+) -> Particles:
+    """Gaussian around a given pose (position on the working grid)."""
+
+    def normal() -> torch.Tensor:
+        return torch.randn(n, generator=generator, device=device)
+
+    return _particles(
+        col + normal() * sigma_m / meters_per_pixel,
+        row + normal() * sigma_m / meters_per_pixel,
+        (alt + normal() * sigma_alt_m).clamp(min=10.0),
+        torch.remainder(yaw + normal() * sigma_yaw_deg, 360.0),
+    )

@@ -1,0 +1,63 @@
+"""Prediction: odometry applied in each particle's own frame, plus Gaussian noise.
+
+The noise is zero-mean (the reference code adds N(2, 15), a bias of 2 px per step).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from localization.state import Particles
+
+
+@dataclass(frozen=True)
+class Odometry:
+    """Motion since the previous frame: displacement in the body frame of the previous
+    frame (metres; forward = top edge of the image), yaw change (deg), height change (m)."""
+
+    forward_m: float = 0.0
+    right_m: float = 0.0
+    dyaw_deg: float = 0.0
+    dalt_m: float = 0.0
+
+
+@dataclass(frozen=True)
+class MotionNoise:
+    """1-sigma noise added per step. ``position_m`` 4 m is the paper's 15 px at 0.26 m/px."""
+
+    position_m: float = 4.0
+    relative: float = 0.05
+    """Extra position noise as a share of the step length."""
+    altitude_m: float = 2.0
+    yaw_deg: float = 2.0
+    min_alt_m: float = 10.0
+
+
+def predict(
+    particles: Particles,
+    odometry: Odometry,
+    noise: MotionNoise,
+    meters_per_pixel: float,
+    generator: torch.Generator,
+) -> Particles:
+    """Move every particle by ``odometry`` in its own yaw frame, then add noise."""
+    n = len(particles)
+    device = particles.device
+    yaw = torch.deg2rad(particles.yaw)
+    east = odometry.forward_m * torch.sin(yaw) + odometry.right_m * torch.cos(yaw)
+    north = odometry.forward_m * torch.cos(yaw) - odometry.right_m * torch.sin(yaw)
+    step = (odometry.forward_m**2 + odometry.right_m**2) ** 0.5
+    sigma_px = (noise.position_m + noise.relative * step) / meters_per_pixel
+
+    def normal() -> torch.Tensor:
+        return torch.randn(n, generator=generator, device=device, dtype=particles.col.dtype)
+
+    col = particles.col + east / meters_per_pixel + normal() * sigma_px
+    row = particles.row - north / meters_per_pixel + normal() * sigma_px
+    alt = (particles.alt + odometry.dalt_m + normal() * noise.altitude_m).clamp_(
+        min=noise.min_alt_m
+    )
+    new_yaw = torch.remainder(particles.yaw + odometry.dyaw_deg + normal() * noise.yaw_deg, 360.0)
+    return particles.replace(col=col, row=row, alt=alt, yaw=new_yaw)

@@ -1,0 +1,157 @@
+"""A UAV semantic mask turned into what the measurement models need: sample points.
+
+The mask is sampled on a regular grid of about ``samples`` points (a quadrature of the
+dense comparison over all view pixels). Each point carries its ground offset from the
+nadir point per metre of height, in the camera frame (``right``, ``forward``), its class
+channel and its weight: the class weight alpha times the centre weighting.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from localization.maps import MODEL_CLASSES, class_channel_lut
+from mafs_tools.camera import Camera
+from mafs_tools.classes import SemanticClass, uav_to_sat_lut
+from mafs_tools.errors import InputError
+
+DEFAULT_CLASS_WEIGHTS: dict[SemanticClass, float] = {
+    SemanticClass.GROUND: 0.6,
+    SemanticClass.BUILDING: 1.0,
+    SemanticClass.ROAD: 1.0,
+    SemanticClass.VEGETATION: 0.8,
+    SemanticClass.WATER: 1.0,
+}
+"""alpha per satellite class: open ground is the least distinctive."""
+
+
+@dataclass(frozen=True)
+class Observation:
+    """(K,) tensors: ``right``/``forward`` ground offsets per metre of height, ``channel``
+    (int64) into the map's fields, ``weight`` summing to 1; ``values``: (K,) float32 gray
+    levels of an RGB frame at the points (for the RGB baselines, else empty)."""
+
+    right: torch.Tensor
+    forward: torch.Tensor
+    channel: torch.Tensor
+    weight: torch.Tensor
+    values: torch.Tensor
+    coverage: float
+    """Share of the sampled points that carry a usable class (not ignore)."""
+
+    def __len__(self) -> int:
+        return int(self.right.shape[0])
+
+
+def grid_points(
+    width: int, height: int, samples: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Regular grid of about ``samples`` pixel positions (x, y; pixel-edge units) in a frame."""
+    nx = max(2, round(math.sqrt(samples * width / height)))
+    ny = max(2, round(samples / nx))
+    x = (np.arange(nx) + 0.5) / nx * width
+    y = (np.arange(ny) + 0.5) / ny * height
+    gx, gy = np.meshgrid(x, y)
+    return gx.reshape(-1), gy.reshape(-1)
+
+
+def frame_offsets(
+    x: NDArray[np.float64], y: NDArray[np.float64], width: int, height: int, hfov_deg: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Ground offsets (right, forward) per metre of height of frame positions ``x``, ``y``
+    (pixel-edge units) in a ``width`` x ``height`` frame of a nadir camera."""
+    tan_half = math.tan(math.radians(hfov_deg) / 2)
+    right = (x / width - 0.5) * 2 * tan_half
+    forward = -(y / height - 0.5) * 2 * tan_half * height / width
+    return right, forward
+
+
+def _geometry(
+    x: NDArray[np.float64],
+    y: NDArray[np.float64],
+    width: int,
+    height: int,
+    camera: Camera,
+    centre_weight: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    right, forward = frame_offsets(x, y, width, height, camera.hfov_deg)
+    radius = np.hypot((x / width - 0.5) * 2, (y / height - 0.5) * 2) / math.sqrt(2)
+    return right, forward, 1.0 + centre_weight * (1.0 - radius)
+
+
+def observation_from_mask(
+    mask: NDArray[np.uint8],
+    camera: Camera,
+    samples: int = 1024,
+    class_weights: Mapping[SemanticClass, float] | None = None,
+    centre_weight: float = 1.0,
+    device: str | torch.device = "cpu",
+) -> Observation:
+    """Sample points of a (H, W) UAV mask (``mafs-uav`` ids) seen by ``camera``."""
+    if mask.ndim != 2:
+        raise InputError(f"a UAV mask must be (H, W) class ids, got shape {mask.shape}")
+    height, width = mask.shape
+    if abs(height / width - camera.aspect) > 0.02:
+        raise InputError(
+            f"mask of {width}x{height} px does not match the camera's "
+            f"{camera.width}x{camera.height} aspect"
+        )
+    x, y = grid_points(width, height, samples)
+    ids = uav_to_sat_lut()[
+        mask[np.minimum(y.astype(int), height - 1), np.minimum(x.astype(int), width - 1)]
+    ]
+    channel = class_channel_lut()[ids]
+    usable = channel >= 0
+    right, forward, centre = _geometry(x, y, width, height, camera, centre_weight)
+    weights = class_weights or DEFAULT_CLASS_WEIGHTS
+    alpha = np.array([weights.get(c, 1.0) for c in MODEL_CLASSES])
+    w = np.where(usable, centre * alpha[np.maximum(channel, 0)], 0.0)
+    keep = usable & (w > 0)
+    if not keep.any():
+        raise InputError("the mask has no usable pixels (all ignore)")
+    w = w[keep] / w[keep].sum()
+
+    def tensor(values: NDArray[np.generic], dtype: torch.dtype) -> torch.Tensor:
+        return torch.as_tensor(np.ascontiguousarray(values), dtype=dtype, device=device)
+
+    return Observation(
+        tensor(right[keep], torch.float32),
+        tensor(forward[keep], torch.float32),
+        tensor(channel[keep], torch.int64),
+        tensor(w, torch.float32),
+        torch.empty(0, device=device),
+        float(keep.mean()),
+    )
+
+
+def observation_from_gray(
+    gray: NDArray[np.uint8],
+    camera: Camera,
+    samples: int = 1024,
+    centre_weight: float = 0.0,
+    device: str | torch.device = "cpu",
+) -> Observation:
+    """Sample points of a (H, W) grayscale frame for the RGB baselines (NCC, hist, MI)."""
+    import cv2
+
+    height, width = gray.shape
+    x, y = grid_points(width, height, samples)
+    nx = len(np.unique(x))
+    ny = len(x) // nx
+    # Area-average the frame onto the grid so each point sees its cell, not one pixel.
+    small = cv2.resize(gray.astype(np.float32), (nx, ny), interpolation=cv2.INTER_AREA).reshape(-1)
+    right, forward, centre = _geometry(x, y, width, height, camera, centre_weight)
+    return Observation(
+        torch.as_tensor(right, dtype=torch.float32, device=device),
+        torch.as_tensor(forward, dtype=torch.float32, device=device),
+        torch.zeros(len(x), dtype=torch.int64, device=device),
+        torch.as_tensor(centre / centre.sum(), dtype=torch.float32, device=device),
+        torch.as_tensor(small, dtype=torch.float32, device=device),
+        1.0,
+    )

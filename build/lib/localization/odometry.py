@@ -1,0 +1,49 @@
+"""Odometry per frame from a route's telemetry.
+
+Uses the ``odom_*`` columns when the route has them (a drone's VIO / IMU, or simulated
+sensors); otherwise derives the same quantities from consecutive telemetry positions,
+heights and yaws, as the paper does with GNSS deltas.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from localization.models.motion import Odometry
+from mafs_tools.dataset import FrameTable
+from mafs_tools.geo import angle_difference_deg, local_offsets_m
+
+ODOMETRY_COLUMNS = ("odom_forward_m", "odom_right_m", "odom_dyaw_deg", "odom_dalt_m")
+
+
+def has_odometry_columns(table: FrameTable) -> bool:
+    return all(name in table.extra for name in ODOMETRY_COLUMNS)
+
+
+def odometry_sequence(table: FrameTable) -> tuple[list[Odometry | None], str]:
+    """Odometry into each frame (None for the first) and where it came from."""
+    n = len(table)
+    if has_odometry_columns(table):
+        columns = [np.asarray(table.extra[name], dtype=np.float64) for name in ODOMETRY_COLUMNS]
+        forward, right, dyaw, dalt = (np.nan_to_num(c) for c in columns)
+        source = "odometry columns"
+    else:
+        east, north = local_offsets_m(
+            table.lon, table.lat, float(table.lon[0]), float(table.lat[0])
+        )
+        psi = np.radians(np.concatenate([table.yaw_deg[:1], table.yaw_deg[:-1]]))
+        de = np.diff(east, prepend=east[:1])
+        dn = np.diff(north, prepend=north[:1])
+        forward = de * np.sin(psi) + dn * np.cos(psi)
+        right = de * np.cos(psi) - dn * np.sin(psi)
+        dyaw = angle_difference_deg(
+            table.yaw_deg, np.concatenate([table.yaw_deg[:1], table.yaw_deg[:-1]])
+        )
+        dalt = np.diff(table.alt_m, prepend=table.alt_m[:1])
+        source = "telemetry position deltas"
+    sequence: list[Odometry | None] = [None]
+    for i in range(1, n):
+        sequence.append(
+            Odometry(float(forward[i]), float(right[i]), float(dyaw[i]), float(dalt[i]))
+        )
+    return sequence, source

@@ -1,0 +1,261 @@
+"""Localise a route: the glue between a route directory, a measurement model and the filter.
+
+Ground truth (the telemetry's lat/lon/alt/yaw) is read only to score the estimate after
+the run and to check the route lies on the map; the estimate never sees it. When the
+telemetry has no odometry columns, odometry is derived from consecutive positions, as
+the paper does with GNSS deltas (``odometry_source`` in ``metrics.json`` says which).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from numpy.typing import NDArray
+
+from localization.filter import FilterConfig, ParticleFilter, PriorPose, StepResult
+from localization.maps import SemanticMap
+from localization.metrics import Metrics, compute_metrics, horizontal_errors_m
+from localization.models.measurement.swa import swa_costs
+from localization.models.motion import Odometry
+from localization.observation import observation_from_mask
+from localization.odometry import odometry_sequence
+from localization.plots import plot_errors, plot_trajectory
+from localization.types import (
+    LIKELIHOOD_SCALE,
+    METHODS,
+    FrameEstimate,
+    LocalizeOptions,
+    LocalizeResult,
+    MaskSource,
+    Method,
+)
+from mafs_tools.camera import Camera
+from mafs_tools.classes import uav_to_sat_lut
+from mafs_tools.dataset import RouteDir
+from mafs_tools.dataset.atomic import atomic_write_json, atomic_write_text
+from mafs_tools.errors import DatasetError, InputError
+
+__all__ = [
+    "LIKELIHOOD_SCALE",
+    "METHODS",
+    "FrameEstimate",
+    "LocalizeOptions",
+    "LocalizeResult",
+    "MaskSource",
+    "Method",
+    "localize_route",
+    "route_masks",
+    "score",
+    "trajectory_csv",
+    "write_outputs",
+]
+
+
+def route_masks(route: RouteDir) -> MaskSource:
+    """Masks from the route's ``labels/<stem>.png``."""
+
+    def read(index: int) -> NDArray[np.uint8]:
+        return route.read_frame_labels(index)
+
+    if not route.label_path(0).is_file():
+        raise DatasetError(
+            f"{route.label_path(0)}: no frame masks (route/labels/); use --model to segment frames"
+        )
+    return read
+
+
+def _check_route_on_map(route: RouteDir) -> None:
+    col, row = route.map.georef.lonlat_to_pixel(route.frames.lon, route.frames.lat)
+    inside = route.map.georef.contains_pixel(col, row)
+    if not inside.any():
+        raise DatasetError(
+            f"{route.route_path / 'telemetry.csv'}: the route lies entirely outside the map "
+            f"{route.map.path}; is this the right map?"
+        )
+
+
+def iterate_filter(
+    route: RouteDir,
+    semantic_map: SemanticMap,
+    config: FilterConfig,
+    options: LocalizeOptions,
+    cost_for_frame: Callable[[int], Callable[[torch.Tensor], torch.Tensor]],
+    centre_class: int | None,
+    odometry: list[Odometry | None],
+) -> Iterator[tuple[int, StepResult, float]]:
+    """Run the filter over the route's frames: yields (index, step result, seconds)."""
+    pf = ParticleFilter(config, semantic_map, seed=options.seed)
+    prior = None
+    if options.prior is not None:
+        col, row = semantic_map.georef.lonlat_to_pixel(options.prior.lon, options.prior.lat)
+        prior = PriorPose(float(col), float(row), options.prior.alt_m, options.prior.yaw_deg)
+    pf.initialise(centre_class=centre_class, prior=prior)
+    count = (
+        len(route.frames)
+        if options.max_frames is None
+        else min(options.max_frames, len(route.frames))
+    )
+    for index in range(count):
+        start = time.perf_counter()
+        cost_fn = cost_for_frame(index)
+        result = pf.step(odometry[index], cost_fn)
+        yield index, result, time.perf_counter() - start
+
+
+def localize_route(
+    route: RouteDir,
+    config: FilterConfig,
+    options: LocalizeOptions,
+    masks: MaskSource | None = None,
+    progress: bool = True,
+) -> LocalizeResult:
+    """Localise every frame of ``route``. ``masks``: UAV masks per frame index (SWA).
+
+    An unset ``config.exp_scale`` takes the method's scale (``LIKELIHOOD_SCALE``).
+    """
+    from tqdm import tqdm
+
+    config = replace(config, exp_scale=config.likelihood_scale(options.method))
+
+    if route.camera is None:
+        raise DatasetError(
+            f"{route.route_path / 'camera.json'}: missing; the footprint needs the camera model"
+        )
+    camera: Camera = route.camera
+    if len(route.frames) == 0:
+        raise DatasetError(f"{route.route_path / 'telemetry.csv'}: no frames")
+    _check_route_on_map(route)
+    labels = route.map.read_labels()
+    semantic_map = SemanticMap.build(
+        labels, route.map.georef, options.map_resolution_m, options.clip_m, options.device
+    )
+    odometry, odometry_source = odometry_sequence(route.frames)
+    centre_class = None
+    if options.method == "swa":
+        if masks is None:
+            masks = route_masks(route)
+
+        def cost_for_frame(index: int) -> Callable[[torch.Tensor], torch.Tensor]:
+            mask = masks(index)
+            try:
+                obs = observation_from_mask(
+                    mask,
+                    camera,
+                    options.samples,
+                    centre_weight=options.centre_weight,
+                    device=options.device,
+                )
+            except InputError as exc:
+                raise InputError(f"{route.label_path(index)}: {exc}") from None
+            return lambda particles: swa_costs(particles, obs, semantic_map)
+
+        if config.init == "semantic":
+            first = masks(0)
+            centre_class = int(uav_to_sat_lut()[first[first.shape[0] // 2, first.shape[1] // 2]])
+    else:
+        from localization.models.measurement.baselines import baseline_cost_factory
+
+        cost_for_frame = baseline_cost_factory(
+            options.method, route, semantic_map, camera, options, sum(config.altitude_range_m) / 2
+        )
+        if config.init == "semantic":
+            raise InputError("semantic initialisation needs semantic masks (--method swa)")
+
+    estimates: list[FrameEstimate] = []
+    total = 0.0
+    steps = iterate_filter(
+        route, semantic_map, config, options, cost_for_frame, centre_class, odometry
+    )
+    bar = tqdm(
+        steps,
+        total=len(route.frames),
+        desc=f"localize ({options.method})",
+        unit="frame",
+        disable=not progress,
+    )
+    for index, result, seconds in bar:
+        total += seconds
+        e = result.estimate
+        lon, lat = semantic_map.georef.pixel_to_lonlat(e.col, e.row)
+        estimates.append(
+            FrameEstimate(
+                route.frames.frame[index],
+                float(route.frames.time_s[index]),
+                float(lat),
+                float(lon),
+                e.alt,
+                e.yaw,
+                e.converged,
+                e.spread_m,
+                result.particles,
+                total,
+            )
+        )
+        bar.set_postfix(spread=f"{e.spread_m:.0f}m", n=result.particles)
+    metrics = score(route, estimates)
+    return LocalizeResult(estimates, metrics, semantic_map, odometry_source)
+
+
+def score(route: RouteDir, estimates: list[FrameEstimate]) -> Metrics | None:
+    """Metrics against the telemetry's positions (after the run; None without estimates)."""
+    if not estimates:
+        return None
+    n = len(estimates)
+    truth = route.frames.take(np.arange(n))
+    lat = np.array([e.lat for e in estimates])
+    lon = np.array([e.lon for e in estimates])
+    errors = horizontal_errors_m(lat, lon, truth.lat, truth.lon)
+    return compute_metrics(
+        errors,
+        np.array([e.alt_m for e in estimates]) - truth.alt_m,
+        np.array([e.yaw_deg for e in estimates]),
+        truth.yaw_deg,
+        np.array([e.converged for e in estimates]),
+        truth.time_s,
+        np.array([e.processing_s for e in estimates]),
+    )
+
+
+def trajectory_csv(estimates: list[FrameEstimate]) -> str:
+    """The text of ``trajectory.csv``: one row per frame (degrees, metres)."""
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(["frame", "time_s", "lat", "lon", "alt_m", "yaw_deg", "converged", "spread_m"])
+    for e in estimates:
+        writer.writerow(
+            [
+                e.frame,
+                f"{e.time_s:.3f}",
+                f"{e.lat:.8f}",
+                f"{e.lon:.8f}",
+                f"{e.alt_m:.2f}",
+                f"{e.yaw_deg:.2f}",
+                int(e.converged),
+                f"{e.spread_m:.2f}",
+            ]
+        )
+    return buffer.getvalue()
+
+
+def write_outputs(out: Path, route: RouteDir, result: LocalizeResult, plots: bool = True) -> None:
+    """``trajectory.csv``, ``metrics.json`` and the plots, each written atomically."""
+    atomic_write_text(out / "trajectory.csv", trajectory_csv(result.estimates))
+    if result.metrics is not None:
+        atomic_write_json(
+            out / "metrics.json",
+            {
+                **result.metrics.to_json(),
+                "odometry_source": result.odometry_source,
+                "route": str(route.root),
+            },
+        )
+    if plots:
+        plot_trajectory(out / "trajectory.png", route, result)
+        plot_errors(out / "error.png", route, result)

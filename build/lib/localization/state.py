@@ -1,0 +1,83 @@
+"""The particle set: named tensors, never a matrix indexed by column number."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+
+@dataclass(frozen=True)
+class Particles:
+    """N particles on the working grid of a :class:`~localization.maps.SemanticMap`.
+
+    ``col``, ``row``: (N,) float32, map pixels of the working grid (outer-corner convention);
+    ``alt``: (N,) float32, metres above ground; ``yaw``: (N,) float32, degrees clockwise from
+    north in [0, 360); ``log_w``: (N,) float32, unnormalised log weights.
+    """
+
+    col: torch.Tensor
+    row: torch.Tensor
+    alt: torch.Tensor
+    yaw: torch.Tensor
+    log_w: torch.Tensor
+
+    def __len__(self) -> int:
+        return int(self.col.shape[0])
+
+    @property
+    def device(self) -> torch.device:
+        return self.col.device
+
+    def take(self, index: torch.Tensor) -> Particles:
+        """Particles at ``index`` (resampling), with equal weights."""
+        return Particles(
+            self.col[index],
+            self.row[index],
+            self.alt[index],
+            self.yaw[index],
+            torch.zeros(index.shape[0], dtype=self.log_w.dtype, device=self.device),
+        )
+
+    def chunks(self, size: int) -> list[Particles]:
+        """Consecutive slices of at most ``size`` particles (views, no copies)."""
+        names = ("col", "row", "alt", "yaw", "log_w")
+        return [
+            Particles(*(getattr(self, n)[start : start + size] for n in names))
+            for start in range(0, len(self), size)
+        ]
+
+    def take_weighted(self, index: torch.Tensor) -> Particles:
+        """Particles at ``index``, keeping their weights."""
+        return Particles(
+            self.col[index], self.row[index], self.alt[index], self.yaw[index], self.log_w[index]
+        )
+
+    def replace(self, **tensors: torch.Tensor) -> Particles:
+        values = {
+            "col": self.col,
+            "row": self.row,
+            "alt": self.alt,
+            "yaw": self.yaw,
+            "log_w": self.log_w,
+        }
+        values.update(tensors)
+        return Particles(**values)
+
+    @staticmethod
+    def concat(parts: list[Particles]) -> Particles:
+        return Particles(
+            *(
+                torch.cat([getattr(p, name) for p in parts])
+                for name in ("col", "row", "alt", "yaw", "log_w")
+            )
+        )
+
+    def normalised_weights(self) -> torch.Tensor:
+        """(N,) weights summing to 1."""
+        return torch.softmax(self.log_w.double(), dim=0).to(self.log_w.dtype)
+
+    def ess(self) -> float:
+        """Effective sample size, 1 .. N."""
+        w = torch.softmax(self.log_w.double(), dim=0)
+        return float(1.0 / torch.sum(w * w))

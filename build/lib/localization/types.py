@@ -1,0 +1,84 @@
+"""The value types of a localisation run, below every module that uses them.
+
+``run`` builds them, ``plots`` and ``models.measurement.baselines`` read them; keeping them
+here (and not in ``run``) is what keeps the import graph free of cycles.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "LIKELIHOOD_SCALE",
+    "METHODS",
+    "FrameEstimate",
+    "LocalizeOptions",
+    "LocalizeResult",
+    "MaskSource",
+    "Method",
+    "RunConfig",
+]
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from localization.filter import FilterConfig
+from localization.maps import SemanticMap
+from localization.metrics import Metrics
+from localization.names import LIKELIHOOD_SCALE, METHODS, Method
+from mafs_tools.geo import Pose
+
+MaskSource = Callable[[int], NDArray[np.uint8]]
+"""Frame index -> (H, W) uint8 UAV mask of that frame."""
+
+
+@dataclass(frozen=True)
+class LocalizeOptions:
+    """Everything of a run that is not the filter: the model, its sampling, the seed."""
+
+    method: Method = "swa"
+    samples: int = 1024
+    """Mask (or image) points per view."""
+    map_resolution_m: float = 0.5
+    """Working grid, metres per pixel."""
+    clip_m: float = 25.0
+    """Distance fields saturate at this many metres."""
+    centre_weight: float = 1.0
+    seed: int = 0
+    device: str = "cpu"
+    prior: Pose | None = None
+    max_frames: int | None = None
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Every setting of ``mafs localize``: the keys ``filter.*`` and ``localize.*``."""
+
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    localize: LocalizeOptions = field(default_factory=LocalizeOptions)
+
+
+@dataclass(frozen=True)
+class FrameEstimate:
+    """The filter's estimate at one frame (degrees, metres, seconds)."""
+
+    frame: str
+    time_s: float
+    lat: float
+    lon: float
+    alt_m: float
+    yaw_deg: float
+    converged: bool
+    spread_m: float
+    particles: int
+    processing_s: float
+    """Cumulative processing time up to and including this frame."""
+
+
+@dataclass(frozen=True)
+class LocalizeResult:
+    estimates: list[FrameEstimate]
+    metrics: Metrics | None
+    semantic_map: SemanticMap
+    odometry_source: str

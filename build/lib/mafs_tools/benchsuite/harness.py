@@ -1,0 +1,314 @@
+"""Run a suite: build the map once, simulate each route seed, localise each run of the grid.
+
+The grid is route seed x filter seed x method. Route seed ``r`` simulates its own flight;
+filter seed ``k`` of ``K`` runs the filter with seed ``r * K + k``, so with one filter
+seed per route the filter seed is the route seed, and every run of a grid has its own.
+
+Each finished run is kept on disk (``WORK/SUITE/runs-<fingerprint>/<run>/run.json``,
+written last and atomically, beside its ``trajectory.csv``) and skipped on a rerun, so
+an interrupted suite resumes; the fingerprint covers every setting but the grid's size,
+so a changed setting starts afresh. Runs go one after another, on a process pool
+(``jobs``) or on Ray; ``shard`` keeps the route seeds ``r`` with ``r % n == i``, and
+:func:`merge` joins the run folders of several shards into one table.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import json
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from localization.metrics import horizontal_errors_m
+from localization.run import localize_route, trajectory_csv
+from localization.types import LocalizeResult, Method
+from mafs_tools.benchsuite.suites import Suite, suite_from_tree
+from mafs_tools.benchsuite.tables import Run
+from mafs_tools.camera import camera_preset
+from mafs_tools.data import HELSINKI_OSM, bundled_file
+from mafs_tools.dataset import RouteDir
+from mafs_tools.dataset.atomic import atomic_write_json, atomic_write_text
+from mafs_tools.errors import InputError
+from mafs_tools.osm import build_map_dir
+from mafs_tools.parallel import run_tasks
+from mafs_tools.simulate.disagreement import preset
+from mafs_tools.simulate.route import SimulationConfig, simulate_route
+from mafs_tools.simulate.trajectory import FlightPlan
+
+GRID_KEYS = ("description", "seeds", "filter_seeds", "methods")
+"""Suite keys that size the grid (or only describe it): outside the fingerprint."""
+SUITE_FILE = "suite.json"
+RUN_FILE = "run.json"
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One cell of a suite's grid."""
+
+    method: Method
+    route_seed: int
+    filter_seed: int
+
+    @property
+    def key(self) -> str:
+        """The run's folder name."""
+        return f"{self.method}-r{self.route_seed:04d}-f{self.filter_seed:05d}"
+
+
+@dataclass(frozen=True)
+class Task:
+    """What a worker needs for one run: picklable, self-contained."""
+
+    suite: Suite
+    work: Path
+    spec: RunSpec
+    osm_file: Path | None = None
+
+
+@dataclass(frozen=True)
+class RunOutput:
+    run: Run
+    trajectory_csv: str
+
+
+def _tree(value: Any) -> Any:
+    return json.loads(json.dumps(asdict(value), default=list))
+
+
+def fingerprint(suite: Suite) -> str:
+    """12 hex digits of every setting that changes a run's result (not the grid's size)."""
+    tree = {k: v for k, v in _tree(suite).items() if k not in GRID_KEYS}
+    tree["localize"].pop("device", None)
+    text = json.dumps(tree, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def runs_dir(work: Path, suite: Suite) -> Path:
+    """Where the finished runs of ``suite`` are kept."""
+    return work / suite.name / f"runs-{fingerprint(suite)}"
+
+
+@contextmanager
+def _locked(path: Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``path`` (created) while the block runs: concurrent
+    workers wait for each other instead of building the same map or route twice."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a+") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def run_grid(suite: Suite) -> list[RunSpec]:
+    """Every run of ``suite``: route seeds x filter seeds x methods, in that order."""
+    per_route = suite.filter_seeds
+    return [
+        RunSpec(method, route_seed, route_seed * per_route + k)
+        for route_seed in range(suite.seeds)
+        for k in range(per_route)
+        for method in suite.methods
+    ]
+
+
+def prepare_map(work: Path, zoom: int, osm_file: Path | None = None) -> Path:
+    """The Helsinki semantic map (with stand-in image) at ``zoom`` under ``work``, built once.
+
+    ``osm_file``: another extract instead of the bundled one.
+    """
+    name = "helsinki" if osm_file is None else Path(osm_file).name.split(".")[0]
+    map_dir = work / f"{name}-z{zoom}" / "map"
+    with _locked(map_dir.parent / ".lock"):
+        if not (map_dir / "map.json").is_file() or not (map_dir / "img.png").is_file():
+            if osm_file is not None:
+                build_map_dir(osm_file, map_dir, zoom=zoom, image=True, force=True)
+            else:
+                with bundled_file(HELSINKI_OSM) as bundled:
+                    build_map_dir(bundled, map_dir, zoom=zoom, image=True, force=True)
+    return map_dir
+
+
+def simulation_config(suite: Suite, seed: int) -> SimulationConfig:
+    """The simulated flight of ``suite`` for route seed ``seed``."""
+    plan = FlightPlan(
+        length_m=suite.length_m,
+        rate_hz=suite.rate_hz,
+        altitude_m=suite.altitude_m,
+        kidnap_frame=suite.kidnap_frame,
+    )
+    return SimulationConfig(
+        plan=plan,
+        preset=suite.preset,
+        disagreement=preset(suite.preset).value,
+        camera=camera_preset("mavic3e-wide"),
+        frame_width=suite.frame_width,
+        seed=seed,
+    )
+
+
+def route_dir(work: Path, suite: Suite, seed: int) -> Path:
+    """The simulated flight of route seed ``seed`` (one folder per simulation setting)."""
+    spec = json.dumps(simulation_config(suite, 0).to_json(), sort_keys=True)
+    digest = hashlib.sha256(f"{suite.zoom}{spec}".encode()).hexdigest()[:8]
+    return work / suite.name / f"routes-{digest}" / f"seed{seed:04d}"
+
+
+def simulate(suite: Suite, map_dir: Path, out: Path, seed: int) -> RouteDir:
+    """The route of ``seed`` at ``out``: simulated unless a finished one is there."""
+    with _locked(out.parent / f".{out.name}.lock"):
+        if not (out / "manifest.json").is_file():
+            simulate_route(map_dir, out, simulation_config(suite, seed), progress=False)
+    return RouteDir.open(out)
+
+
+def reconverge_frames(suite: Suite, route: RouteDir, result: LocalizeResult) -> int:
+    """Kidnap suite: frames from the jump to the first converged estimate within 10 m
+    (-1: never; 0 for suites without a jump). Scored after the run."""
+    if suite.kidnap_frame is None:
+        return 0
+    lat = np.array([e.lat for e in result.estimates])
+    lon = np.array([e.lon for e in result.estimates])
+    errors = horizontal_errors_m(lat, lon, route.frames.lat, route.frames.lon)
+    back = [
+        i
+        for i in range(suite.kidnap_frame, len(errors))
+        if result.estimates[i].converged and errors[i] <= 10.0
+    ]
+    return back[0] - suite.kidnap_frame if back else -1
+
+
+def localize(suite: Suite, route: RouteDir, spec: RunSpec) -> LocalizeResult:
+    """Localise ``route`` for one run of the grid."""
+    options = replace(suite.localize, method=spec.method, seed=spec.filter_seed)
+    return localize_route(route, suite.filter, options, progress=False)
+
+
+def score_run(suite: Suite, route: RouteDir, spec: RunSpec, result: LocalizeResult) -> Run:
+    """One row of ``runs.csv``."""
+    m = result.metrics
+    if m is None:
+        raise ValueError(f"{route.root}: no frames were localised")
+    return Run(
+        suite=suite.name,
+        method=spec.method,
+        seed=spec.route_seed,
+        filter_seed=spec.filter_seed,
+        frames=m.frames,
+        fitting_frame=m.fitting_frame,
+        fitting_time_s=m.fitting_time_s,
+        finish_time_s=m.finish_time_s,
+        rmse_m=m.rmse_m,
+        median_m=m.median_m,
+        recall_at_10=m.recall_at_10,
+        median_alt_error_m=m.median_alt_error_m,
+        median_yaw_error_deg=m.median_yaw_error_deg,
+        reconverge_frames=reconverge_frames(suite, route, result),
+    )
+
+
+def execute(task: Task) -> RunOutput:
+    """One run of the grid, from the map to the scored row (what a worker does)."""
+    suite, spec = task.suite, task.spec
+    map_dir = prepare_map(task.work, suite.zoom, task.osm_file)
+    route = simulate(suite, map_dir, route_dir(task.work, suite, spec.route_seed), spec.route_seed)
+    result = localize(suite, route, spec)
+    return RunOutput(score_run(suite, route, spec, result), trajectory_csv(result.estimates))
+
+
+def store(folder: Path, spec: RunSpec, output: RunOutput) -> None:
+    """Keep a finished run: its trajectory, then (last, atomically) its ``run.json``."""
+    atomic_write_text(folder / spec.key / "trajectory.csv", output.trajectory_csv)
+    atomic_write_json(
+        folder / spec.key / RUN_FILE, {"spec": asdict(spec), "run": asdict(output.run)}
+    )
+
+
+def finished(folder: Path) -> dict[str, Run]:
+    """The runs kept in ``folder``, by key."""
+    runs: dict[str, Run] = {}
+    for path in sorted(folder.glob(f"*/{RUN_FILE}")):
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+            runs[path.parent.name] = Run(**data["run"])
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise InputError(f"{path}: not a finished run ({exc}); delete its folder") from None
+    return runs
+
+
+def select_shard(grid: Sequence[RunSpec], shard: tuple[int, int] | None) -> list[RunSpec]:
+    """The runs of shard ``(i, n)``: those of route seeds ``r`` with ``r % n == i``."""
+    if shard is None:
+        return list(grid)
+    index, count = shard
+    return [spec for spec in grid if spec.route_seed % count == index]
+
+
+def run_suite(
+    suite: Suite,
+    work: Path,
+    progress: bool = True,
+    osm_file: Path | None = None,
+    jobs: int = 1,
+    ray: str | None = None,
+    shard: tuple[int, int] | None = None,
+) -> list[Run]:
+    """Every run of the suite's grid (or of one shard), in grid order; finished runs on
+    disk are reused, the others run serially, on ``jobs`` processes or on Ray."""
+    from tqdm import tqdm
+
+    folder = runs_dir(work, suite)
+    atomic_write_json(
+        folder / SUITE_FILE, {"fingerprint": fingerprint(suite), "suite": _tree(suite)}
+    )
+    grid = select_shard(run_grid(suite), shard)
+    done = finished(folder)
+    todo = [spec for spec in grid if spec.key not in done]
+    if todo and ray is None and jobs == 1:
+        prepare_map(work, suite.zoom, osm_file)
+    tasks = [Task(suite, work, spec, osm_file) for spec in todo]
+    bar = tqdm(total=len(grid), initial=len(grid) - len(todo), desc=f"bench {suite.name}",
+               unit="run", disable=not progress)  # fmt: skip
+    for index, output in run_tasks(execute, tasks, jobs=jobs, ray=ray):
+        store(folder, todo[index], output)
+        done[todo[index].key] = output.run
+        bar.update()
+    bar.close()
+    return [done[spec.key] for spec in grid]
+
+
+def merge(folders: Sequence[Path]) -> tuple[Suite, list[Run]]:
+    """The suite and every run of its grid from the run folders of its shards (each a
+    ``runs-*`` folder, or a folder holding one, such as a shard's ``--work``)."""
+    found: list[Path] = []
+    for folder in folders:
+        files = [folder / SUITE_FILE] if (folder / SUITE_FILE).is_file() else []
+        files = files or sorted(folder.glob(f"**/runs-*/{SUITE_FILE}"))
+        if len(files) != 1:
+            what = "no" if not files else f"{len(files)}"
+            raise InputError(
+                f"{folder}: {what} suite run folders (runs-*/{SUITE_FILE}) found; pass one"
+            )
+        found.append(files[0])
+    first = json.loads(found[0].read_text(encoding="utf-8"))
+    runs: dict[str, Run] = {}
+    for path in found:
+        data = json.loads(path.read_text(encoding="utf-8"))
+        if data != first:
+            raise InputError(f"{path}: another suite or grid than {found[0]}; shards must match")
+        runs.update(finished(path.parent))
+    suite = suite_from_tree(first["suite"], str(found[0]))
+    grid = run_grid(suite)
+    missing = [spec.key for spec in grid if spec.key not in runs]
+    if missing:
+        raise InputError(
+            f"{found[0].parent}: {len(missing)} of {len(grid)} runs missing from the shards "
+            f"(first: {missing[0]}); run the missing shards or pass their folders"
+        )
+    return suite, [runs[spec.key] for spec in grid]

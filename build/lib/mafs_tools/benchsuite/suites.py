@@ -1,0 +1,63 @@
+"""The benchmark scenarios: one YAML file each in ``mafs_tools/configs/suites/``.
+
+A suite file sets any key of :class:`Suite` (``filter.*`` is every
+:class:`localization.filter.FilterConfig` field, ``localize.*`` the measurement options);
+``mafs bench SUITE --set KEY=VALUE`` overrides one, ``--show-config`` lists them all.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from localization.filter import FilterConfig
+from localization.types import LocalizeOptions, Method
+from mafs_tools.config import Configured, Setting, build, flatten, read_yaml
+from mafs_tools.configs import config_file, config_names
+
+SUITE_NAMES: tuple[str, ...] = config_names("suites")
+
+
+@dataclass(frozen=True)
+class Suite:
+    """One benchmark scenario: a map, a kind of flight, the methods and the seed grid."""
+
+    name: str = "suite"
+    description: str = ""
+    zoom: int = 18
+    """XYZ zoom of the Helsinki map's grid (18: 0.30 m/px)."""
+    preset: str = "paper"
+    """Disagreement preset of the simulated flights (``mafs_tools/configs/presets``)."""
+    altitude_m: float | tuple[float, float] = 200.0
+    """A fixed flight height, or a (low, high) range, metres."""
+    length_m: float = 4000.0
+    rate_hz: float = 0.2
+    """0.2 Hz at 10 m/s: a frame every 50 m, as MAFS-10 (76 frames over ~4 km)."""
+    frame_width: int = 480
+    kidnap_frame: int | None = None
+    methods: tuple[Method, ...] = ("swa",)
+    seeds: int = 20
+    """Route seeds: each simulates its own flight."""
+    filter_seeds: int = 1
+    """Filter seeds per route: independent runs of the filter on the same flight."""
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    localize: LocalizeOptions = field(default_factory=LocalizeOptions)
+    """Measurement options; ``method`` and ``seed`` are set per run of the grid."""
+
+
+def load_suite(name_or_path: str | Path, overrides: Sequence[Setting] = ()) -> Configured[Suite]:
+    """Suite ``name`` (a bundled one) or the suite file at a path, with ``overrides``."""
+    path = Path(name_or_path)
+    if path.suffix in (".yaml", ".yml"):
+        settings = read_yaml(path)
+        name = path.stem
+    else:
+        name = str(name_or_path)
+        settings = read_yaml(config_file("suites", name), source=f"suites/{name}.yaml")
+    return build(Suite, [*settings, *overrides], base=Suite(name=name))
+
+
+def suite_from_tree(tree: dict[str, object], source: str) -> Suite:
+    """A suite from its nested-mapping form (a results folder's ``suite.json``)."""
+    return build(Suite, flatten(tree, source)).value

@@ -1,0 +1,212 @@
+"""Runs -> the paper's Table II: ``runs.csv``, ``table.csv``, ``table.md`` and a section of
+``docs/benchmarks.md``.
+
+Per method, the mean over runs of fitting time, finish time, RMSE, Recall@10 and median
+error, in the layout of the paper's Table II, plus convergence statistics.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import platform
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mafs_tools import __version__
+from mafs_tools.benchsuite.suites import Suite
+from mafs_tools.dataset.atomic import atomic_write_text
+
+
+@dataclass(frozen=True)
+class Run:
+    """One localised flight: a row of ``runs.csv`` (metres, seconds, degrees)."""
+
+    suite: str
+    method: str
+    seed: int
+    """The route seed (which simulated flight)."""
+    filter_seed: int
+    frames: int
+    fitting_frame: int
+    fitting_time_s: float
+    finish_time_s: float
+    rmse_m: float
+    median_m: float
+    recall_at_10: float
+    median_alt_error_m: float
+    median_yaw_error_deg: float
+    reconverge_frames: int
+    """Kidnap suite: frames from the jump to the first converged estimate within 10 m
+    (-1: never; 0 for other suites)."""
+
+
+ROWS = (
+    ("Fitting time (s)", "fitting_time_s", 1.0),
+    ("Finish time (s)", "finish_time_s", 1.0),
+    ("RMSE (m)", "rmse_m", 1.0),
+    ("Recall@10 (%)", "recall_at_10", 100.0),
+    ("Median (m)", "median_m", 1.0),
+)
+
+
+def _mean(values: list[float]) -> float:
+    finite = [v for v in values if math.isfinite(v)]
+    return float(np.mean(finite)) if finite else float("nan")
+
+
+def summarise(runs: list[Run]) -> dict[str, dict[str, float]]:
+    """Per method: mean over seeds of each Table II row, plus convergence statistics."""
+    table: dict[str, dict[str, float]] = {}
+    for method in dict.fromkeys(r.method for r in runs):
+        mine = [r for r in runs if r.method == method]
+        row = {key: _mean([getattr(r, key) * scale for r in mine]) for _, key, scale in ROWS}
+        converged = [r.fitting_frame for r in mine if r.fitting_frame >= 0]
+        row["converged_runs"] = len(converged) / len(mine)
+        row["converged_within_10_frames"] = float(
+            np.mean([0 <= r.fitting_frame < 10 for r in mine])
+        )
+        row["median_fitting_frame"] = float(np.median(converged)) if converged else float("nan")
+        row["median_alt_error_m"] = float(np.median([r.median_alt_error_m for r in mine]))
+        row["median_yaw_error_deg"] = float(np.median([r.median_yaw_error_deg for r in mine]))
+        row["worst_rmse_m"] = float(np.max([r.rmse_m for r in mine]))
+        back = [r.reconverge_frames for r in mine]
+        row["reconverged_within_15_frames"] = float(np.mean([0 <= b <= 15 for b in back]))
+        row["runs"] = float(len(mine))
+        table[method] = row
+    return table
+
+
+def _fmt(value: float, digits: int = 2) -> str:
+    return "-" if not math.isfinite(value) else f"{value:.{digits}f}"
+
+
+def markdown_table(suite: Suite, runs: list[Run]) -> str:
+    summary = summarise(runs)
+    methods = list(summary)
+    out = io.StringIO()
+    out.write(f"### `{suite.name}`: {suite.description}\n\n")
+    mine = [r for r in runs if r.method == methods[0]]
+    routes = len({r.seed for r in mine})
+    per_route = len(mine) // max(routes, 1)
+    grid = (
+        f"{routes} seeds" if per_route == 1 else f"{routes} route seeds x {per_route} filter seeds"
+    )
+    out.write(f"{grid}; means over runs (errors after convergence).\n\n")
+    out.write(
+        "| | " + " | ".join(m.upper() if m != "swa" else "**SWA-PF**" for m in methods) + " |\n"
+    )
+    out.write("|---|" + "---|" * len(methods) + "\n")
+    for label, key, _ in ROWS:
+        out.write(f"| {label} | " + " | ".join(_fmt(summary[m][key]) for m in methods) + " |\n")
+    extra = (
+        ("Converged runs (%)", "converged_runs", 100.0),
+        ("Converged within 10 frames (%)", "converged_within_10_frames", 100.0),
+        ("Median fitting frame", "median_fitting_frame", 1.0),
+        ("Worst-seed RMSE (m)", "worst_rmse_m", 1.0),
+        ("Median altitude error (m)", "median_alt_error_m", 1.0),
+        ("Median yaw error (deg)", "median_yaw_error_deg", 1.0),
+    )
+    for label, key, scale in extra:
+        out.write(
+            f"| {label} | " + " | ".join(_fmt(summary[m][key] * scale) for m in methods) + " |\n"
+        )
+    if suite.kidnap_frame is not None:
+        out.write(
+            "| Re-converged within 15 frames (%) | "
+            + " | ".join(_fmt(summary[m]["reconverged_within_15_frames"] * 100) for m in methods)
+            + " |\n"
+        )
+    return out.getvalue()
+
+
+def runs_csv(runs: list[Run]) -> str:
+    out = io.StringIO()
+    fields = list(Run.__dataclass_fields__)
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(fields)
+    for r in runs:
+        writer.writerow([getattr(r, f) for f in fields])
+    return out.getvalue()
+
+
+def table_csv(runs: list[Run]) -> str:
+    summary = summarise(runs)
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    keys = list(next(iter(summary.values())))
+    writer.writerow(["method", *keys])
+    for method, row in summary.items():
+        writer.writerow([method, *(row[k] for k in keys)])
+    return out.getvalue()
+
+
+def machine_line() -> str:
+    import torch
+
+    try:
+        commit = subprocess.run(
+            ["git", "-C", str(Path(__file__).parent), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):  # an installed package: no repository
+        commit = "unknown"
+    cpu = platform.processor() or platform.machine()
+    return (
+        f"mafs {__version__}, commit {commit}, {time.strftime('%Y-%m-%d')}, {cpu}, {torch.get_num_threads()} "
+        f"torch threads, Python {platform.python_version()}, torch {torch.__version__}"
+    )
+
+
+def write_results(out: Path, suite: Suite, runs: list[Run]) -> str:
+    """Write ``runs.csv``, ``table.csv`` and ``table.md`` under ``out``; returns the Markdown."""
+    markdown = markdown_table(suite, runs) + f"\n_{machine_line()}_\n"
+    atomic_write_text(out / "runs.csv", runs_csv(runs))
+    atomic_write_text(out / "table.csv", table_csv(runs))
+    atomic_write_text(out / "table.md", markdown)
+    return markdown
+
+
+def update_document(path: Path, suite: Suite, markdown: str) -> None:
+    """Replace (or add) the suite's section of ``docs/benchmarks.md``."""
+    begin, end = f"<!-- bench:{suite.name}:begin -->", f"<!-- bench:{suite.name}:end -->"
+    text = path.read_text(encoding="utf-8") if path.is_file() else _DOC_HEADER
+    block = f"{begin}\n{markdown}{end}"
+    if begin in text and end in text:
+        head, rest = text.split(begin, 1)
+        _, tail = rest.split(end, 1)
+        text = head + block + tail
+    else:
+        text = text.rstrip("\n") + "\n\n" + block + "\n"
+    atomic_write_text(path, text)
+
+
+_DOC_HEADER = """# Benchmarks
+
+Produced by `mafs bench SUITE --doc docs/benchmarks.md` (each section between its
+markers is regenerated in place). Maps: `mafs osm --zoom 18 --image` on the bundled
+Helsinki extract (0.30 m/px); flights: `mafs simulate` (4 km at 10 m/s, a frame every
+50 m as in MAFS-10, 480 x 270 px frames of a Mavic 3E wide camera); errors are horizontal,
+in metres, from the first converged frame on; fitting and finish times are processing
+(wall-clock) seconds on this 2-core machine, as in the paper's Table II. Each suite
+simulates its own routes per seed, so suites are not run on the same flights.
+
+Reading the tables:
+- *Converged* is the filter's own flag (a tight DBSCAN cluster holding most of the mass,
+  stable for two frames at the place the odometry predicts): it never looks at the truth.
+- The RGB baselines run against a **stand-in satellite image**: `mafs osm --image`
+  renders the map with the same class palette as the simulated frames (different fine
+  texture and colour balance on the flight day, but no shadows, sun angle, seasons or
+  sensor differences). That is far kinder to NCC, MI and ORB than real satellite-vs-UAV
+  imagery, where the paper measured them failing (RMSE 14-63 m); treat their figures
+  here as an upper bound.
+- The suites ran while other work shared the 2 cores, so times are pessimistic;
+  `benchmarks/` measures speed on a quiet machine.
+"""

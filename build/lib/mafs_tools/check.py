@@ -1,0 +1,356 @@
+"""``mafs check``: validate route directories against the dataset layout contract.
+
+Each check is an independent function that appends :class:`Finding` objects; nothing stops
+at the first problem, so one run reports everything wrong with a dataset.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from mafs_tools.classes import UAV_SCHEMA
+from mafs_tools.dataset.camera_json import read_camera_json
+from mafs_tools.dataset.frames import FrameTable, parse_telemetry_csv, read_gps_txt
+from mafs_tools.dataset.labels import decode_image, image_size, label_values_outside
+from mafs_tools.dataset.manifest import MANIFEST_NAME, read_manifest, sha256_of
+from mafs_tools.dataset.route import FRAME_SUFFIXES, MapDir, find_route_dirs
+from mafs_tools.errors import MafsError
+
+Severity = Literal["error", "warning"]
+
+
+@dataclass(frozen=True)
+class Finding:
+    """One problem: its severity, the file, the line (1-based, header included) and what."""
+
+    severity: Severity
+    path: str
+    message: str
+    line: int | None = None
+
+    def format(self) -> str:
+        where = f"{self.path}:{self.line}" if self.line is not None else self.path
+        return f"{self.severity}: {where}: {self.message}"
+
+
+@dataclass
+class RouteReport:
+    """What checking one route directory found."""
+
+    root: Path
+    frames: int = 0
+    findings: list[Finding] = field(default_factory=list)
+
+    def error(self, path: Path, message: str, line: int | None = None) -> None:
+        self.findings.append(Finding("error", str(path), message, line))
+
+    def warning(self, path: Path, message: str, line: int | None = None) -> None:
+        self.findings.append(Finding("warning", str(path), message, line))
+
+
+@dataclass
+class CheckReport:
+    """The result of checking a path: one report per route directory found."""
+
+    routes: list[RouteReport]
+
+    @property
+    def findings(self) -> list[Finding]:
+        return [f for r in self.routes for f in r.findings]
+
+    @property
+    def errors(self) -> int:
+        return sum(f.severity == "error" for f in self.findings)
+
+    @property
+    def warnings(self) -> int:
+        return sum(f.severity == "warning" for f in self.findings)
+
+    @property
+    def ok(self) -> bool:
+        return self.errors == 0 and bool(self.routes)
+
+    def summary(self) -> str:
+        frames = sum(r.frames for r in self.routes)
+        head = f"{len(self.routes)} route director{'y' if len(self.routes) == 1 else 'ies'}"
+        head += f", {frames} frames"
+        if not self.routes:
+            return "error: no route directory found (a route directory holds map/ and route/)"
+        if self.errors == 0:
+            tail = f", {self.warnings} warnings" if self.warnings else ", no problems"
+            return f"OK: {head}{tail}"
+        return f"FAILED: {head}: {self.errors} errors, {self.warnings} warnings"
+
+    def to_json(self) -> dict[str, object]:
+        return {
+            "ok": self.ok,
+            "routes": [str(r.root) for r in self.routes],
+            "frames": sum(r.frames for r in self.routes),
+            "errors": self.errors,
+            "warnings": self.warnings,
+            "findings": [asdict(f) for f in self.findings],
+        }
+
+
+@dataclass
+class _Context:
+    report: RouteReport
+    decode: bool
+    map_dir: MapDir | None = None
+    frames: FrameTable | None = None
+    frame_sizes: dict[str, tuple[int, int]] = field(default_factory=dict)
+
+
+def _image_shape(path: Path, decode: bool) -> tuple[int, int, int]:
+    """(height, width, channels) of an image, decoding it fully when ``decode``."""
+    if decode:
+        array = decode_image(path)
+        return array.shape[0], array.shape[1], 1 if array.ndim == 2 else array.shape[2]
+    width, height = image_size(path)
+    return height, width, 0
+
+
+# ----------------------------------------------------------------------------- map checks
+
+
+def check_map(ctx: _Context) -> None:
+    report = ctx.report
+    map_path = report.root / "map"
+    if not map_path.is_dir():
+        report.warning(
+            map_path,
+            "no map yet (add one with mafs osm, or copy a map/ folder in); positions not checked",
+        )
+        return
+    try:
+        ctx.map_dir = MapDir.open(map_path)
+    except MafsError as exc:
+        report.error(map_path, str(exc).removeprefix(f"{map_path}: "))
+        return
+    map_dir = ctx.map_dir
+    g = map_dir.georef
+    if map_dir.legacy:
+        report.warning(map_path, "no map.json: georeference read from legacy detail.txt")
+    elif not (map_path / "detail.txt").is_file():
+        report.warning(
+            map_path / "detail.txt", "legacy detail.txt missing (written for compatibility)"
+        )
+    if map_dir.image_path is None:
+        report.error(map_path / "img.png", "satellite image missing (img.png or img.tif)")
+    for path, is_label in ((map_dir.image_path, False), (map_dir.label_path, True)):
+        if path is None:
+            continue
+        try:
+            array = decode_image(path) if ctx.decode or is_label else None
+        except MafsError as exc:
+            report.error(path, str(exc).removeprefix(f"{path}: "))
+            continue
+        height, width = array.shape[:2] if array is not None else image_size(path)[::-1]
+        if (width, height) != (g.width, g.height):
+            report.error(
+                path, f"size {width}x{height} does not match map georeference {g.width}x{g.height}"
+            )
+        if is_label and array is not None:
+            if array.ndim != 2 or array.dtype != np.uint8:
+                report.error(
+                    path,
+                    f"label image must be single-channel 8-bit, got {array.shape} {array.dtype}",
+                )
+            else:
+                bad = label_values_outside(array, map_dir.info.label_schema)
+                if bad:
+                    report.error(
+                        path, f"values {bad} are not {map_dir.info.label_schema} class ids"
+                    )
+
+
+# ----------------------------------------------------------------------------- route checks
+
+
+def check_frame_table(ctx: _Context) -> None:
+    report = ctx.report
+    route = report.root / "route"
+    telemetry = route / "telemetry.csv"
+    if telemetry.is_file():
+        table, issues = parse_telemetry_csv(telemetry)
+        for issue in issues:
+            report.error(telemetry, issue.message, issue.line)
+        ctx.frames = table
+        if not (route / "gps.txt").is_file():
+            report.warning(route / "gps.txt", "legacy gps.txt missing (written for compatibility)")
+    elif (route / "gps.txt").is_file():
+        try:
+            ctx.frames = read_gps_txt(route / "gps.txt")
+        except MafsError as exc:
+            report.error(route / "gps.txt", str(exc).removeprefix(f"{route / 'gps.txt'}: "))
+            return
+        for issue in ctx.frames.validation_issues():
+            if "time_s" not in issue.message:
+                report.error(route / "gps.txt", issue.message, issue.line - 1)
+    else:
+        report.error(telemetry, "missing (nor a legacy gps.txt)")
+    if ctx.frames is not None:
+        report.frames = len(ctx.frames)
+
+
+def check_camera(ctx: _Context) -> None:
+    route = ctx.report.root / "route"
+    path = route / "camera.json"
+    if not path.is_file():
+        if (route / "telemetry.csv").is_file():
+            ctx.report.error(path, "missing: the camera model is required with telemetry.csv")
+        else:
+            ctx.report.warning(path, "missing (legacy route): localisation needs --hfov")
+        return
+    try:
+        camera = read_camera_json(path)
+    except MafsError as exc:
+        ctx.report.error(path, str(exc).removeprefix(f"{path}: "))
+        return
+    for name, (width, height) in ctx.frame_sizes.items():
+        if abs(height / width - camera.aspect) > 0.01:
+            ctx.report.error(
+                route / name,
+                f"aspect {width}x{height} differs from camera.json {camera.width}x{camera.height}",
+            )
+            break
+
+
+def check_positions(ctx: _Context) -> None:
+    if ctx.frames is None or ctx.map_dir is None or len(ctx.frames) == 0:
+        return
+    table = ctx.frames
+    finite = np.isfinite(table.lat) & np.isfinite(table.lon)
+    col, row = ctx.map_dir.georef.lonlat_to_pixel(
+        np.where(finite, table.lon, 0), np.where(finite, table.lat, 0)
+    )
+    outside = finite & ~ctx.map_dir.georef.contains_pixel(col, row)
+    source = ctx.report.root / "route" / "telemetry.csv"
+    if not source.is_file():
+        source = ctx.report.root / "route" / "gps.txt"
+    offset = 2 if source.name == "telemetry.csv" else 1
+    for i in np.flatnonzero(outside):
+        ctx.report.error(
+            source,
+            f"position lat={table.lat[i]:.7f} lon={table.lon[i]:.7f} of {table.frame[i]} "
+            "is outside the map",
+            int(i) + offset,
+        )
+
+
+def check_frames(ctx: _Context) -> None:
+    report = ctx.report
+    route = report.root / "route"
+    listed = set(ctx.frames.frame) if ctx.frames is not None else set()
+    if ctx.frames is not None:
+        for name in ctx.frames.frame:
+            path = route / name
+            if not path.is_file():
+                report.error(path, "frame listed in the telemetry but missing on disk")
+                continue
+            try:
+                height, width, _ = _image_shape(path, ctx.decode)
+            except MafsError as exc:
+                report.error(path, str(exc).removeprefix(f"{path}: "))
+                continue
+            ctx.frame_sizes[name] = (width, height)
+    on_disk = sorted(
+        p.name for p in route.iterdir() if p.is_file() and p.suffix.lower() in FRAME_SUFFIXES
+    )
+    for name in on_disk:
+        if ctx.frames is not None and name not in listed:
+            report.error(route / name, "frame on disk but not listed in the telemetry")
+
+
+def check_frame_labels(ctx: _Context) -> None:
+    labels_dir = ctx.report.root / "route" / "labels"
+    if not labels_dir.is_dir():
+        return
+    by_stem = {Path(name).stem: name for name in ctx.frame_sizes}
+    listed_stems = {Path(n).stem for n in ctx.frames.frame} if ctx.frames is not None else set()
+    for path in sorted(labels_dir.glob("*.png")):
+        if path.stem not in listed_stems:
+            ctx.report.warning(path, "label of a frame that is not listed")
+        try:
+            labels = decode_image(path)
+        except MafsError as exc:
+            ctx.report.error(path, str(exc).removeprefix(f"{path}: "))
+            continue
+        if labels.ndim != 2 or labels.dtype != np.uint8:
+            ctx.report.error(path, f"label image must be single-channel 8-bit, got {labels.shape}")
+            continue
+        bad = label_values_outside(labels, UAV_SCHEMA)
+        if bad:
+            ctx.report.error(path, f"values {bad} are not {UAV_SCHEMA} class ids")
+        frame = by_stem.get(path.stem)
+        if frame is not None and ctx.frame_sizes[frame] != (labels.shape[1], labels.shape[0]):
+            w, h = ctx.frame_sizes[frame]
+            ctx.report.error(
+                path, f"size {labels.shape[1]}x{labels.shape[0]} differs from frame {w}x{h}"
+            )
+
+
+def check_manifest(ctx: _Context) -> None:
+    root = ctx.report.root
+    path = root / MANIFEST_NAME
+    if not path.is_file():
+        return
+    try:
+        entries = read_manifest(path)
+    except MafsError as exc:
+        ctx.report.error(path, str(exc).removeprefix(f"{path}: "))
+        return
+    named = set()
+    for entry in entries:
+        named.add(entry.path)
+        target = root / entry.path
+        if not target.is_file():
+            ctx.report.error(path, f"{entry.path}: listed in the manifest but missing")
+        elif target.stat().st_size != entry.size:
+            ctx.report.error(
+                target, f"size {target.stat().st_size} differs from manifest {entry.size}"
+            )
+        elif sha256_of(target) != entry.sha256:
+            ctx.report.error(target, "sha256 differs from manifest.json (file changed or corrupt)")
+    for file in sorted(p for p in root.rglob("*") if p.is_file()):
+        rel = file.relative_to(root).as_posix()
+        if rel != MANIFEST_NAME and rel not in named:
+            ctx.report.warning(file, "not listed in manifest.json")
+
+
+CHECKS: tuple[Callable[[_Context], None], ...] = (
+    check_map,
+    check_frame_table,
+    check_frames,
+    check_camera,
+    check_positions,
+    check_frame_labels,
+    check_manifest,
+)
+"""The checks, in the order they run (later ones use what earlier ones parsed)."""
+
+
+def check_route(root: str | os.PathLike[str], decode: bool = True) -> RouteReport:
+    """Run every check on one route directory."""
+    ctx = _Context(RouteReport(Path(root)), decode)
+    for check in CHECKS:
+        check(ctx)
+    return ctx.report
+
+
+def check_path(path: str | os.PathLike[str], decode: bool = True) -> CheckReport:
+    """Check ``path`` (a route directory, or a tree of them)."""
+    return CheckReport([check_route(root, decode) for root in find_route_dirs(path)])
+
+
+def iter_lines(report: CheckReport) -> Iterable[str]:
+    """Human-readable lines: every finding, then the one-line summary."""
+    for finding in report.findings:
+        yield finding.format()
+    yield report.summary()

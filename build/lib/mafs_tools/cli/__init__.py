@@ -1,0 +1,1 @@
+"""The ``mafs`` command: a click group with one module per subcommand."""

@@ -1,0 +1,174 @@
+"""``mafs bench``: benchmark suites -> the paper's Table II (Markdown and CSV).
+
+``mafs bench SUITE`` runs one suite (a bundled name or a suite YAML file);
+``mafs bench merge DIR...`` joins the runs of the shards of one suite into its table.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import click
+
+from mafs_tools.cli.settings import given_options, settings_options, show
+from mafs_tools.configs import config_names
+
+SUITE_HELP = {
+    "fixed200": "SWA-PF and every baseline at a fixed 200 m.",
+    "variable": "Variable altitude 150-500 m, 40,000 particles.",
+    "kidnap": "A 500 m jump mid-flight that the odometry does not see.",
+    "hard": "The hard disagreement preset.",
+    "smoke": "A quick check of the machinery.",
+}
+
+
+def _parse_shard(ctx: click.Context, param: click.Parameter, value: str | None) -> Any:
+    if value is None:
+        return None
+    from mafs_tools.parallel import parse_shard
+
+    try:
+        return parse_shard(value)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc)) from None
+
+
+def _doc_option(command: Callable[..., Any]) -> Callable[..., Any]:
+    return click.option(
+        "--doc",
+        type=click.Path(dir_okay=False, path_type=Path),
+        help="Markdown file whose section for this suite is regenerated (docs/benchmarks.md).",
+    )(command)
+
+
+def _run_command(suite: str) -> click.Command:
+    """The command that runs ``suite`` (a bundled name or a YAML path)."""
+
+    @click.command(name=suite, help=SUITE_HELP.get(suite, f"Run the suite {suite}."))
+    @click.option(
+        "--work",
+        type=click.Path(file_okay=False, path_type=Path),
+        default=Path("bench-work"),
+        show_default=True,
+        help="Where the map, the simulated routes and every finished run are kept.",
+    )
+    @click.option(
+        "--out",
+        type=click.Path(file_okay=False, path_type=Path),
+        help="Results folder (default: WORK/SUITE/results, or results-shard-I-of-N).",
+    )
+    @click.option("--seeds", type=click.IntRange(1), help="Route seeds (default: the suite's).")
+    @click.option("--methods", help="Comma-separated methods (default: the suite's).")
+    @_doc_option
+    @click.option("--device", default="cpu", show_default=True)
+    @click.option(
+        "--jobs", type=click.IntRange(1), default=1, show_default=True, help="Local processes."
+    )
+    @click.option(
+        "--ray",
+        metavar="auto|ADDRESS|local",
+        help="Run one task per run on a Ray cluster (pip install 'mafs[ray]').",
+    )
+    @click.option(
+        "--shard",
+        callback=_parse_shard,
+        metavar="I/N",
+        help="Run only route seeds r with r % N == I (0 <= I < N); join with bench merge.",
+    )
+    @settings_options("suite setting, e.g. --set filter.particles=2000 --set filter_seeds=3")
+    @click.option("--quiet", is_flag=True)
+    def run(
+        work: Path,
+        out: Path | None,
+        seeds: int | None,
+        methods: str | None,
+        doc: Path | None,
+        device: str,
+        jobs: int,
+        ray: str | None,
+        shard: tuple[int, int] | None,
+        overrides: tuple[str, ...],
+        show_config: bool,
+        quiet: bool,
+    ) -> None:
+        from mafs_tools.benchsuite.harness import run_suite
+        from mafs_tools.benchsuite.suites import load_suite
+        from mafs_tools.benchsuite.tables import update_document, write_results
+        from mafs_tools.config import parse_set
+
+        ctx = click.get_current_context()
+        if methods is not None:
+            ctx.params["methods"] = [m.strip() for m in methods.split(",") if m.strip()]
+        options = given_options(
+            ctx, {"seeds": "seeds", "methods": "methods", "device": "localize.device"}
+        )
+        configured = load_suite(suite, [*options, *parse_set(overrides)])
+        if show_config:
+            show(configured)
+            return
+        if ray is not None and jobs > 1 and ray != "local":
+            raise click.BadParameter("use --jobs with --ray local only", param_hint="--jobs")
+        chosen = configured.value
+        runs = run_suite(chosen, work, progress=not quiet, jobs=jobs, ray=ray, shard=shard)
+        default = "results" if shard is None else f"results-shard-{shard[0]}-of-{shard[1]}"
+        markdown = write_results(out or work / chosen.name / default, chosen, runs)
+        if doc is not None and shard is None:
+            update_document(doc, chosen, markdown)
+        click.echo(markdown)
+
+    return run
+
+
+@click.command(name="merge")
+@click.argument(
+    "folders",
+    nargs=-1,
+    required=True,
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+)
+@click.option(
+    "--out",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Results folder for the joined table.",
+)
+@_doc_option
+def merge(folders: tuple[Path, ...], out: Path, doc: Path | None) -> None:
+    """Join the runs of a suite's shards (their --work folders, or runs-* folders) into
+    the table an unsharded run writes."""
+    from mafs_tools.benchsuite.harness import merge as merge_runs
+    from mafs_tools.benchsuite.tables import update_document, write_results
+
+    suite, runs = merge_runs(folders)
+    markdown = write_results(out, suite, runs)
+    if doc is not None:
+        update_document(doc, suite, markdown)
+    click.echo(markdown)
+
+
+class BenchGroup(click.Group):
+    """Subcommands: one per bundled suite (or a suite YAML path), and ``merge``."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return [*config_names("suites"), "merge"]
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name == "merge":
+            return merge
+        if cmd_name in config_names("suites") or (
+            cmd_name.endswith((".yaml", ".yml")) and Path(cmd_name).is_file()
+        ):
+            return _run_command(cmd_name)
+        return None
+
+
+@click.group(cls=BenchGroup)
+def bench() -> None:
+    """Run a benchmark SUITE (simulated flights x methods x seeds -> Table II), or merge
+    the shards of one.
+
+    SUITE is a bundled suite (mafs_tools/configs/suites/SUITE.yaml) or a suite YAML file.
+    Finished runs are kept under --work and skipped on a rerun.
+    """

@@ -1,0 +1,33 @@
+"""``mafs check``: dataset integrity."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+
+@click.command()
+@click.argument("path", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+@click.option(
+    "--headers-only",
+    is_flag=True,
+    help="Read frame image headers instead of decoding every frame (faster, finds less).",
+)
+def check(path: Path, as_json: bool, headers_only: bool) -> int:
+    """Validate a route directory, or every route directory under PATH.
+
+    Reports every problem found (file and line) and exits 1 when any is an error.
+    """
+    import json
+
+    from mafs_tools.check import check_path, iter_lines
+
+    report = check_path(path, decode=not headers_only)
+    if as_json:
+        click.echo(json.dumps(report.to_json(), indent=2))
+    else:
+        for line in iter_lines(report):
+            click.echo(line)
+    return 0 if report.ok else 1

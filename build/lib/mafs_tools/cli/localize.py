@@ -1,0 +1,252 @@
+"""``mafs localize``: SWA-PF (or a baseline) on a route directory."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import click
+
+from localization.names import (
+    ADAPTIVE_SCHEMES,
+    INIT_METHODS,
+    LIKELIHOOD_NAMES,
+    METHODS,
+    RESAMPLER_NAMES,
+)
+from mafs_tools.cli.settings import given_options, settings_options, show
+
+OPTION_KEYS = {
+    "method": "localize.method",
+    "particles": "filter.particles",
+    "min_particles": "filter.min_particles",
+    "adaptive": "filter.adaptive",
+    "init_method": "filter.init",
+    "prior": "localize.prior",
+    "altitude_range": "filter.altitude_range_m",
+    "likelihood": "filter.likelihood",
+    "likelihood_scale": "filter.exp_scale",
+    "resampler": "filter.resampler",
+    "samples": "localize.samples",
+    "map_resolution": "localize.map_resolution_m",
+    "seed": "localize.seed",
+    "device": "localize.device",
+    "max_frames": "localize.max_frames",
+}
+"""Each option's key in :class:`localization.types.RunConfig` (``--set`` reaches them all)."""
+
+
+def _parse_prior(ctx: click.Context, param: click.Parameter, value: str | None) -> Any:
+    if value is None:
+        return None
+    from mafs_tools.errors import GeoreferenceError
+    from mafs_tools.geo import Pose
+
+    try:
+        lat, lon, alt, yaw = (float(v) for v in value.split(","))
+        return Pose(lat, lon, alt, yaw)
+    except (ValueError, GeoreferenceError) as exc:
+        raise click.BadParameter(f"expected LAT,LON,ALT_M,YAW_DEG ({exc})") from None
+
+
+def _parse_range(ctx: click.Context, param: click.Parameter, value: str) -> tuple[float, float]:
+    try:
+        low, high = (float(v) for v in value.split("-"))
+    except ValueError:
+        raise click.BadParameter(f"expected LOW-HIGH in metres, got {value!r}") from None
+    if not 0 < low <= high:
+        raise click.BadParameter(f"need 0 < LOW <= HIGH, got {value!r}")
+    return low, high
+
+
+@click.command()
+@click.argument(
+    "route_dirs",
+    nargs=-1,
+    required=True,
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+)
+@click.option(
+    "--out",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Output folder; with several routes, OUT/<route folder name>/ for each.",
+)
+@click.option(
+    "--masks", "use_masks", is_flag=True, help="Use the route's labels/*.png as the UAV masks."
+)
+@click.option(
+    "--model",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Segment frames with an exported model (.onnx from mafs export).",
+)
+@click.option(
+    "--method",
+    type=click.Choice(METHODS),
+    default="swa",
+    show_default=True,
+)
+@click.option("--particles", type=click.IntRange(10), default=5000, show_default=True)
+@click.option("--min-particles", type=click.IntRange(10), default=1000, show_default=True)
+@click.option(
+    "--adaptive", type=click.Choice(ADAPTIVE_SCHEMES), default="shrink", show_default=True
+)
+@click.option(
+    "--init",
+    "init_method",
+    type=click.Choice(INIT_METHODS),
+    default="uniform",
+    show_default=True,
+)
+@click.option("--prior", callback=_parse_prior, help="LAT,LON,ALT_M,YAW_DEG for --init prior.")
+@click.option(
+    "--altitude-range",
+    default="100-500",
+    callback=_parse_range,
+    show_default=True,
+    help="Initial altitude range, metres.",
+)
+@click.option(
+    "--likelihood",
+    type=click.Choice(LIKELIHOOD_NAMES),
+    default="exponential",
+    show_default=True,
+)
+@click.option(
+    "--likelihood-scale",
+    type=click.FloatRange(min=1e-6),
+    help="Cost per e-fold of the exponential likelihood (default: per method).",
+)
+@click.option(
+    "--resampler",
+    type=click.Choice(RESAMPLER_NAMES),
+    default="systematic",
+    show_default=True,
+)
+@click.option(
+    "--samples",
+    type=click.IntRange(16, 65536),
+    default=1024,
+    show_default=True,
+    help="Mask points per view.",
+)
+@click.option(
+    "--map-resolution",
+    type=click.FloatRange(min=0.05),
+    default=0.5,
+    show_default=True,
+    help="Working grid, metres per pixel.",
+)
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--device", default="cpu", show_default=True, help="cpu or cuda.")
+@click.option("--max-frames", type=click.IntRange(1), help="Stop after this many frames.")
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="YAML file of filter.* and localize.* settings (under the options and --set).",
+)
+@settings_options("filter.* or localize.* setting, e.g. --set filter.motion.position_m=3")
+@click.option(
+    "--jobs", type=click.IntRange(1), default=1, show_default=True, help="Local processes."
+)
+@click.option(
+    "--ray",
+    metavar="auto|ADDRESS|local",
+    help="One task per route on a Ray cluster (pip install 'mafs[ray]').",
+)
+@click.option("--no-plots", is_flag=True, help="Skip trajectory.png and error.png.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def localize(
+    route_dirs: tuple[Path, ...],
+    out: Path,
+    use_masks: bool,
+    model: Path | None,
+    method: str,
+    particles: int,
+    min_particles: int,
+    adaptive: str,
+    init_method: str,
+    prior: Any,
+    altitude_range: tuple[float, float],
+    likelihood: str,
+    likelihood_scale: float | None,
+    resampler: str,
+    samples: int,
+    map_resolution: float,
+    seed: int,
+    device: str,
+    max_frames: int | None,
+    config_path: Path | None,
+    overrides: tuple[str, ...],
+    show_config: bool,
+    jobs: int,
+    ray: str | None,
+    no_plots: bool,
+    quiet: bool,
+) -> None:
+    """Localise the UAV of each ROUTE_DIR on its semantic map.
+
+    Writes OUT/trajectory.csv (every frame) and, scored against the route's telemetry,
+    OUT/metrics.json, OUT/trajectory.png and OUT/error.png. With several routes, each
+    goes to OUT/<route folder name>/, they run on --jobs processes (or --ray), and a
+    route finished with the same settings is skipped.
+    """
+    import json
+    from dataclasses import replace
+
+    from localization.batch import RouteJob, is_finished, run_job
+    from localization.types import RunConfig
+    from mafs_tools.config import build, parse_set, read_yaml
+    from mafs_tools.dataset import RouteDir
+    from mafs_tools.parallel import run_tasks
+
+    settings = [
+        *(read_yaml(config_path) if config_path is not None else []),
+        *given_options(click.get_current_context(), OPTION_KEYS),
+        *parse_set(overrides),
+    ]
+    configured = build(RunConfig, settings)
+    if show_config:
+        show(configured)
+        return
+    config, options = configured.value.filter, configured.value.localize
+    config = replace(config, min_particles=min(config.min_particles, config.particles))
+    method, device = options.method, options.device
+    if method == "swa" and use_masks == (model is not None):
+        raise click.UsageError("--method swa needs exactly one of --masks or --model")
+    if config.init == "prior" and options.prior is None:
+        raise click.BadParameter(
+            "--init prior needs --prior LAT,LON,ALT_M,YAW_DEG", param_hint="--prior"
+        )
+    if device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise click.BadParameter("CUDA is not available on this machine", param_hint="--device")
+    names = [path.resolve().name for path in route_dirs]
+    if len(set(names)) != len(names):
+        raise click.BadParameter("two routes share a folder name", param_hint="ROUTE_DIR")
+    for path in route_dirs:
+        RouteDir.open(path)  # every route is valid before any work starts
+    settings = configured.show()
+    several = len(route_dirs) > 1
+    jobs_list = [
+        RouteJob(
+            path, out / name if several else out, config, options, settings, model, not no_plots
+        )
+        for path, name in zip(route_dirs, names, strict=True)
+    ]
+    if several:
+        skipped = [job for job in jobs_list if is_finished(job)]
+        for job in skipped:
+            click.echo(f"{job.out}: finished with the same settings; skipped", err=True)
+        jobs_list = [job for job in jobs_list if job not in skipped]
+    if several:
+        outputs = run_tasks(run_job, jobs_list, jobs=jobs, ray=ray)
+    else:
+        outputs = iter([(0, run_job(replace(jobs_list[0], progress=not quiet)))])
+    for _, summary in outputs:
+        if not several:
+            summary = {k: v for k, v in summary.items() if k not in ("route", "out")}
+        click.echo(json.dumps(summary))

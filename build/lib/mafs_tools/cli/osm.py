@@ -1,0 +1,77 @@
+"""``mafs osm``: a semantic map from OpenStreetMap."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import click
+
+if TYPE_CHECKING:
+    from mafs_tools.geo import Bounds
+
+
+def _parse_bbox(ctx: click.Context, param: click.Parameter, value: str | None) -> Bounds | None:
+    if value is None:
+        return None
+    from mafs_tools.errors import GeoreferenceError
+    from mafs_tools.geo import Bounds
+
+    try:
+        west, south, east, north = (float(v) for v in value.split(","))
+        return Bounds(west, south, east, north)
+    except (ValueError, GeoreferenceError) as exc:
+        raise click.BadParameter(f"expected WEST,SOUTH,EAST,NORTH in degrees ({exc})") from None
+
+
+@click.command()
+@click.argument("osm_file", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option(
+    "--map",
+    "map_dir",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Map directory: its map.json grid is used; without one, a new grid is made.",
+)
+@click.option(
+    "--bbox",
+    callback=_parse_bbox,
+    help="WEST,SOUTH,EAST,NORTH of a new map (default: the extract's bounding box).",
+)
+@click.option(
+    "--zoom",
+    type=click.IntRange(10, 23),
+    default=19,
+    show_default=True,
+    help="XYZ zoom level whose pixel size a new map gets.",
+)
+@click.option(
+    "--image",
+    is_flag=True,
+    help="Also write img.png: a textured stand-in for satellite imagery (for RGB baselines).",
+)
+@click.option("--force", is_flag=True, help="Replace an existing label.png.")
+def osm(
+    osm_file: Path, map_dir: Path, bbox: Bounds | None, zoom: int, image: bool, force: bool
+) -> None:
+    """Rasterise an OpenStreetMap extract into MAP_DIR/label.png (mafs-sat class ids).
+
+    Buildings -> 1, roads -> 2, vegetation -> 3, water -> 6, everything else 0. Writes
+    label.png, label_preview.png and map.json (with the ODbL attribution).
+    """
+    from mafs_tools.osm import build_map_dir, class_shares
+
+    info, labels = build_map_dir(
+        osm_file,
+        map_dir,
+        zoom=zoom,
+        bbox=bbox,
+        image=image,
+        force=force,
+        log=lambda line: click.echo(line, err=True),
+    )
+    shares = class_shares(labels)
+    summary = ", ".join(f"{name} {share:.1%}" for name, share in shares.items())
+    click.echo(
+        f"wrote {map_dir / 'label.png'} ({info.georef.meters_per_pixel:.3f} m/px): {summary}"
+    )

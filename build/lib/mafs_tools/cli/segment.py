@@ -1,0 +1,83 @@
+"""``mafs segment``: label images, a route's frames or a whole map with an exported model."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+
+@click.command()
+@click.argument("model", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("target", type=click.Path(exists=True, path_type=Path))
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Where label PNGs go (default: a route's route/labels/, a map's label.png).",
+)
+@click.option("--tile-overlap", type=click.IntRange(0), default=64, show_default=True)
+@click.option("--batch", type=click.IntRange(1), default=4, show_default=True)
+@click.option("--device", default="cpu", show_default=True)
+@click.option("--force", is_flag=True, help="Replace an existing map label.png.")
+def segment(
+    model: Path,
+    target: Path,
+    out: Path | None,
+    tile_overlap: int,
+    batch: int,
+    device: str,
+    force: bool,
+) -> None:
+    """Segment TARGET: an image, a folder of images, a route directory or a map directory.
+
+    Frames are segmented whole (resized to the model's input); a map is segmented in
+    overlapping tiles at its own resolution and blended (ONNX Runtime on the CPU by default).
+    """
+    from tqdm import tqdm
+
+    from mafs_tools.dataset import MapDir, RouteDir
+    from mafs_tools.dataset.labels import decode_image, write_label_png
+    from mafs_tools.dataset.route import is_route_dir
+    from mafs_tools.errors import InputError
+    from mafs_tools.inference import Segmenter
+
+    segmenter = Segmenter(model, device=device)
+    if (target / "map.json").is_file() or (target / "detail.txt").is_file():
+        map_dir = MapDir.open(target)
+        destination = (out / "label.png") if out else map_dir.path / "label.png"
+        if destination.exists() and not force:
+            raise InputError(f"{destination}: exists; pass --force to replace it")
+        labels = segmenter.segment_tiled(
+            map_dir.read_image(), overlap=tile_overlap, batch=batch, progress=True
+        )
+        write_label_png(destination, labels)
+        click.echo(f"wrote {destination} ({labels.shape[1]}x{labels.shape[0]} px)")
+        return
+    if is_route_dir(target):
+        route = RouteDir.open(target)
+        folder = out or route.route_path / "labels"
+        jobs = [
+            (route.frame_path(i), folder / (Path(route.frames.frame[i]).stem + ".png"))
+            for i in range(len(route.frames))
+        ]
+    else:
+        images = (
+            [target]
+            if target.is_file()
+            else sorted(
+                p for p in target.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png", ".tif")
+            )
+        )
+        if not images:
+            raise InputError(f"{target}: no images to segment")
+        folder = out or (target.parent if target.is_file() else target) / "labels"
+        jobs = [(p, folder / (p.stem + ".png")) for p in images]
+    for start in tqdm(range(0, len(jobs), batch), desc="segment", unit="batch"):
+        chunk = jobs[start : start + batch]
+        frames = []
+        for source, _ in chunk:
+            image = decode_image(source)
+            frames.append(image[..., :3] if image.ndim == 3 else image[..., None].repeat(3, 2))
+        for (_, destination), mask in zip(chunk, segmenter.segment(frames), strict=True):
+            write_label_png(destination, mask)
+    click.echo(f"wrote {len(jobs)} label PNGs to {folder}")

@@ -1,0 +1,247 @@
+"""``mafs simulate``: a synthetic flight over a semantic map."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import click
+
+from mafs_tools.cli.settings import settings_options, show
+from mafs_tools.configs import config_names
+
+
+def _parse_altitude(ctx: click.Context, param: click.Parameter, value: str) -> Any:
+    try:
+        if "-" in value.strip("-"):
+            low, high = (float(v) for v in value.split("-"))
+            if not 0 < low <= high:
+                raise ValueError
+            return (low, high)
+        height = float(value)
+        if height <= 0:
+            raise ValueError
+        return height
+    except ValueError:
+        raise click.BadParameter(
+            f"expected a height like 200 or a range like 150-500, got {value!r}"
+        ) from None
+
+
+@click.command()
+@click.argument("map_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option(
+    "--out",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Route directory to write.",
+)
+@click.option(
+    "--preset",
+    type=click.Choice(config_names("presets")),
+    default="paper",
+    show_default=True,
+    help="Map/view disagreement preset (mafs_tools/configs/presets/PRESET.yaml).",
+)
+@settings_options("disagreement setting, e.g. --set confusion_share=0.2")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option(
+    "--path",
+    "kind",
+    type=click.Choice(["smooth", "lawnmower", "track"]),
+    default="smooth",
+    show_default=True,
+)
+@click.option(
+    "--track",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="telemetry.csv or DJI .SRT of a recorded flight, for --path track.",
+)
+@click.option(
+    "--length",
+    "length_m",
+    type=click.FloatRange(min=1),
+    default=4000.0,
+    show_default=True,
+    help="Path length, metres.",
+)
+@click.option(
+    "--speed",
+    "speed_mps",
+    type=click.FloatRange(min=0.1),
+    default=10.0,
+    show_default=True,
+    help="Ground speed, m/s.",
+)
+@click.option(
+    "--rate",
+    "rate_hz",
+    type=click.FloatRange(min=0.01),
+    default=1.0,
+    show_default=True,
+    help="Frames per second.",
+)
+@click.option(
+    "--altitude",
+    default="200",
+    callback=_parse_altitude,
+    show_default=True,
+    help="Height above ground in metres, or a LOW-HIGH range.",
+)
+@click.option(
+    "--yaw",
+    "yaw_mode",
+    type=click.Choice(["track", "independent"]),
+    default="track",
+    show_default=True,
+)
+@click.option(
+    "--margin",
+    "margin_m",
+    type=click.FloatRange(min=0),
+    default=60.0,
+    show_default=True,
+    help="Distance kept from the map edge, metres.",
+)
+@click.option(
+    "--camera", "camera_name", default="mavic3e-wide", show_default=True, help="Camera preset."
+)
+@click.option(
+    "--frame-width",
+    type=click.IntRange(16, 8192),
+    default=480,
+    show_default=True,
+    help="Width of the written frames, px.",
+)
+@click.option(
+    "--format", "frame_format", type=click.Choice(["jpg", "png"]), default="jpg", show_default=True
+)
+@click.option(
+    "--map-image/--no-map-image",
+    default=None,
+    help="Render map/img.png when the map has none (default: for maps up to 40 Mpx).",
+)
+@click.option(
+    "--kidnap-frame",
+    type=click.IntRange(1),
+    help="Kidnapped UAV: the true path jumps at this frame (odometry does not see it).",
+)
+@click.option(
+    "--kidnap-distance",
+    "kidnap_m",
+    type=click.FloatRange(min=0),
+    default=500.0,
+    show_default=True,
+    help="Length of the kidnapping jump, metres.",
+)
+@click.option(
+    "--video",
+    "video_fps",
+    type=click.FloatRange(min=1),
+    help="Also write OUT/video/flight.mp4 at this frame rate, with a DJI-style flight.srt.",
+)
+@click.option("--force", is_flag=True, help="Delete OUT first when it holds something else.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def simulate(
+    map_dir: Path,
+    out: Path,
+    preset: str,
+    overrides: tuple[str, ...],
+    show_config: bool,
+    seed: int,
+    kind: str,
+    track: Path | None,
+    length_m: float,
+    speed_mps: float,
+    rate_hz: float,
+    altitude: Any,
+    yaw_mode: str,
+    margin_m: float,
+    camera_name: str,
+    frame_width: int,
+    frame_format: str,
+    map_image: bool | None,
+    kidnap_frame: int | None,
+    kidnap_m: float,
+    video_fps: float | None,
+    force: bool,
+    quiet: bool,
+) -> None:
+    """Simulate a flight over MAP_DIR and write it as a route directory.
+
+    Frames, segmenter masks (labels/), true views (labels_true/), telemetry with noisy
+    odometry, and the camera model; reproducible from --seed.
+    """
+    import shutil
+
+    from mafs_tools.camera import camera_preset
+    from mafs_tools.config import parse_set
+    from mafs_tools.dataset import read_telemetry_csv
+    from mafs_tools.simulate.disagreement import preset as load_preset
+    from mafs_tools.simulate.route import SimulationConfig, simulate_route
+    from mafs_tools.simulate.trajectory import FlightPlan
+
+    disagreement = load_preset(preset, parse_set(overrides))
+    if show_config:
+        show(disagreement)
+        return
+
+    if kind == "track" and track is None:
+        raise click.BadParameter("--path track needs --track FILE", param_hint="--track")
+    recorded = None
+    if track is not None:
+        if track.suffix.lower() == ".srt":
+            from mafs_tools.telemetry.srt import parse_srt
+
+            series = parse_srt(track)
+            recorded = (series.lat, series.lon)
+        else:
+            table = read_telemetry_csv(track)
+            recorded = (table.lat, table.lon)
+        length_m = 0.0
+    plan = FlightPlan(
+        kind=kind,  # type: ignore[arg-type]
+        length_m=length_m if recorded is None else _track_length(recorded),
+        speed_mps=speed_mps,
+        rate_hz=rate_hz,
+        altitude_m=altitude,
+        yaw_mode=yaw_mode,  # type: ignore[arg-type]
+        margin_m=margin_m,
+        kidnap_frame=kidnap_frame,
+        kidnap_m=kidnap_m,
+    )
+    config = SimulationConfig(
+        plan=plan,
+        preset=preset,
+        disagreement=disagreement.value,
+        camera=camera_preset(camera_name),
+        frame_width=frame_width,
+        frame_format=frame_format,
+        seed=seed,
+    )
+    if force and out.exists():
+        shutil.rmtree(out)
+    result = simulate_route(
+        map_dir,
+        out,
+        config,
+        track=recorded,
+        map_image=map_image,
+        progress=not quiet,
+        video_fps=video_fps,
+    )
+    click.echo(
+        f"wrote {out}: {len(result.route.frames)} frames, preset {preset}, seed {seed}; "
+        f"mask mIoU vs true view {result.mask_miou:.3f}, "
+        f"true view vs map {result.map_view_miou:.3f}"
+    )
+
+
+def _track_length(recorded: Any) -> float:
+    import numpy as np
+
+    from mafs_tools.geo import local_offsets_m
+
+    lat, lon = recorded
+    east, north = local_offsets_m(lon, lat, float(lon[0]), float(lat[0]))
+    return float(np.hypot(np.diff(east), np.diff(north)).sum()) or 1.0

@@ -1,0 +1,71 @@
+"""``mafs train``: train SegFormer-B0 (UAV frames) or the VGG16 U-Net (satellite maps)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from mafs_tools.cli.settings import settings_options, show
+from training.config import MODEL_NAMES
+
+
+@click.command()
+@click.argument("model", type=click.Choice(MODEL_NAMES))
+@click.option(
+    "--data",
+    required=True,
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    help="Dataset folder (images/ + masks/) or route directories with labels.",
+)
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="YAML config (default: training/configs/<model>.yaml, the paper's settings).",
+)
+@settings_options("training setting, e.g. --set stages.0.epochs=2 --set input_size=256")
+@click.option(
+    "--out",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Run directory: best.pt, last.pt, log.csv, config.yaml.",
+)
+@click.option("--resume", is_flag=True, help="Continue from OUT/last.pt exactly.")
+@click.option("--device", help="cpu, cuda or cuda:N (default: cuda when available).")
+def train(
+    model: str,
+    data: Path,
+    config_path: Path | None,
+    overrides: tuple[str, ...],
+    show_config: bool,
+    out: Path,
+    resume: bool,
+    device: str | None,
+) -> None:
+    """Train a segmentation model with the two-stage freeze/unfreeze schedule.
+
+    One command for one CPU, one GPU or many (torchrun --nproc-per-node N -m mafs_tools.cli.main train ...).
+    """
+    import warnings
+
+    from training.config import configure
+    from training.trainer import Trainer
+
+    configured = configure(config_path, overrides, model=model)
+    if show_config:
+        show(configured)
+        return
+    config = configured.value
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        trainer = Trainer(config, data, out, device)
+    for warning in caught:
+        click.echo(f"mafs: warning: {warning.message}", err=True)
+    if resume:
+        trainer.resume(out / "last.pt")
+    result = trainer.fit()
+    click.echo(
+        f"trained {config.model} for {result['epochs']} epochs: "
+        f"best validation mIoU {result['best_miou']:.4f} ({out / 'best.pt'})"
+    )

@@ -1,0 +1,87 @@
+"""Label PNGs: single-channel uint8 class ids (``map/label.png``, ``route/labels/*.png``)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mafs_tools.classes import SCHEMA_CLASSES, allowed_values
+from mafs_tools.dataset.atomic import atomic_write_image
+from mafs_tools.errors import DatasetError, MissingFileError
+
+
+def decode_image(path: str | os.PathLike[str]) -> NDArray[np.uint8]:
+    """Fully decode an image file with Pillow (truncated files raise). Returns (H, W[, C])."""
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    if not path.is_file():
+        raise MissingFileError(path, "image")
+    try:
+        with Image.open(path) as image:
+            image.load()
+            if image.mode == "P":
+                return np.asarray(image)  # palette indices are the values
+            if image.mode not in ("L", "RGB", "RGBA", "I;16", "I"):
+                image = image.convert("RGB")
+            return np.asarray(image)
+    except (UnidentifiedImageError, OSError, SyntaxError) as exc:
+        raise DatasetError(f"{path}: cannot decode image ({exc})") from None
+
+
+def image_size(path: str | os.PathLike[str]) -> tuple[int, int]:
+    """(width, height) from the image header, without decoding the pixels."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as image:
+            return image.size
+    except FileNotFoundError:
+        raise MissingFileError(path, "image") from None
+    except (UnidentifiedImageError, OSError) as exc:
+        raise DatasetError(f"{path}: cannot read image header ({exc})") from None
+
+
+def read_label_png(path: str | os.PathLike[str], schema: str | None = None) -> NDArray[np.uint8]:
+    """Read a label PNG as (H, W) uint8 class ids, optionally checking the values' schema."""
+    labels = decode_image(path)
+    if labels.ndim != 2 or labels.dtype != np.uint8:
+        raise DatasetError(
+            f"{path}: a label image must be single-channel 8-bit, got shape {labels.shape} "
+            f"{labels.dtype}"
+        )
+    if schema is not None:
+        bad = label_values_outside(labels, schema)
+        if bad:
+            raise DatasetError(f"{path}: values {bad} are not {schema} class ids")
+    return labels
+
+
+def label_values_outside(labels: NDArray[np.uint8], schema: str) -> list[int]:
+    """Sorted label values present in ``labels`` that ``schema`` does not allow."""
+    counts = np.bincount(labels.reshape(-1), minlength=256)
+    present = np.flatnonzero(counts)
+    table = allowed_values(schema)
+    return [int(v) for v in present if not table[v]]
+
+
+def write_label_png(path: str | os.PathLike[str], labels: NDArray[np.uint8]) -> Path:
+    """Write (H, W) uint8 class ids as a grayscale PNG atomically."""
+    if labels.ndim != 2 or labels.dtype != np.uint8:
+        raise DatasetError(
+            f"{path}: labels must be (H, W) uint8, got {labels.shape} {labels.dtype}"
+        )
+    return atomic_write_image(path, labels)
+
+
+__all__ = [
+    "SCHEMA_CLASSES",
+    "decode_image",
+    "image_size",
+    "label_values_outside",
+    "read_label_png",
+    "write_label_png",
+]

@@ -1,0 +1,56 @@
+"""``manifest.json``: sha256 and size of every file of a route directory, written last."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from mafs_tools.dataset.atomic import atomic_write_json
+from mafs_tools.errors import DatasetError
+
+MANIFEST_NAME = "manifest.json"
+
+
+@dataclass(frozen=True)
+class ManifestEntry:
+    path: str
+    sha256: str
+    size: int
+
+
+def sha256_of(path: str | os.PathLike[str], chunk: int = 1 << 20) -> str:
+    """Hex sha256 of a file, streamed."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        while block := handle.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def write_manifest(root: str | os.PathLike[str]) -> Path:
+    """Hash every file under ``root`` (except the manifest) into ``root/manifest.json``."""
+    root = Path(root)
+    files = {}
+    for path in sorted(p for p in root.rglob("*") if p.is_file()):
+        rel = path.relative_to(root).as_posix()
+        if rel == MANIFEST_NAME or path.name.endswith(".part"):
+            continue
+        files[rel] = {"sha256": sha256_of(path), "size": path.stat().st_size}
+    return atomic_write_json(root / MANIFEST_NAME, {"version": 1, "files": files})
+
+
+def read_manifest(path: str | os.PathLike[str]) -> list[ManifestEntry]:
+    """Parse ``manifest.json`` into entries."""
+    path = Path(path)
+    try:
+        obj = json.loads(path.read_text(encoding="utf-8"))
+        files = obj["files"]
+        return [
+            ManifestEntry(str(name), str(entry["sha256"]), int(entry["size"]))
+            for name, entry in files.items()
+        ]
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise DatasetError(f"{path}: malformed manifest ({exc})") from None

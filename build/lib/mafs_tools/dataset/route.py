@@ -1,0 +1,194 @@
+"""Route and map directories: the objects every tool takes instead of paths.
+
+A *route directory* holds ``map/`` and ``route/`` (see ``docs/dataset-format.md``).
+Opening one parses and validates its metadata once; pixels are read on demand.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mafs_tools.camera import Camera
+from mafs_tools.classes import UAV_SCHEMA
+from mafs_tools.dataset.atomic import atomic_write_image
+from mafs_tools.dataset.camera_json import read_camera_json
+from mafs_tools.dataset.frames import FrameTable, read_gps_txt, read_telemetry_csv
+from mafs_tools.dataset.labels import decode_image, image_size, read_label_png, write_label_png
+from mafs_tools.dataset.mapmeta import (
+    MapInfo,
+    read_detail_txt,
+    read_map_json,
+    write_detail_txt,
+    write_map_json,
+)
+from mafs_tools.errors import DatasetError, MissingFileError
+from mafs_tools.geo import MapGeoref
+
+MAP_IMAGE_NAMES = ("img.png", "img.tif", "img.tiff", "img.jpg")
+FRAME_SUFFIXES = (".jpg", ".jpeg", ".png")
+
+
+@dataclass(frozen=True)
+class MapDir:
+    """A ``map/`` folder: georeference, RGB mosaic and semantic labels."""
+
+    path: Path
+    info: MapInfo
+    legacy: bool = False
+    """True when the georeference came from ``detail.txt`` (no ``map.json``)."""
+
+    @classmethod
+    def open(cls, path: str | os.PathLike[str]) -> MapDir:
+        path = Path(path)
+        if not path.is_dir():
+            raise MissingFileError(path, "map directory")
+        if (path / "map.json").is_file():
+            return cls(path, read_map_json(path / "map.json"))
+        if (path / "detail.txt").is_file():
+            detail = read_detail_txt(path / "detail.txt")
+            raster = next(
+                (path / n for n in (*MAP_IMAGE_NAMES, "label.png") if (path / n).is_file()), None
+            )
+            if raster is None:
+                raise DatasetError(
+                    f"{path}: detail.txt but no img.png or label.png to size the map"
+                )
+            width, height = image_size(raster)
+            georef = MapGeoref(width, height, detail.bounds, crs="EPSG:4326")
+            return cls(path, MapInfo(georef), legacy=True)
+        raise MissingFileError(path / "map.json", "map.json (or legacy detail.txt)")
+
+    @property
+    def georef(self) -> MapGeoref:
+        return self.info.georef
+
+    @property
+    def image_path(self) -> Path | None:
+        return next((self.path / n for n in MAP_IMAGE_NAMES if (self.path / n).is_file()), None)
+
+    @property
+    def label_path(self) -> Path | None:
+        path = self.path / "label.png"
+        return path if path.is_file() else None
+
+    def read_labels(self) -> NDArray[np.uint8]:
+        """(H, W) uint8 class ids of ``label.png``, checked against the map size and schema."""
+        if self.label_path is None:
+            raise MissingFileError(
+                self.path / "label.png", "semantic map label.png (run 'mafs osm' or 'mafs segment')"
+            )
+        labels = read_label_png(self.label_path, self.info.label_schema)
+        self._check_size(self.label_path, labels)
+        return labels
+
+    def read_image(self) -> NDArray[np.uint8]:
+        """(H, W, 3) uint8 RGB mosaic."""
+        if self.image_path is None:
+            raise MissingFileError(self.path / "img.png", "satellite image img.png")
+        image = decode_image(self.image_path)
+        if image.ndim == 2:
+            image = np.repeat(image[..., None], 3, axis=2)
+        image = image[..., :3]
+        self._check_size(self.image_path, image)
+        return image
+
+    def _check_size(self, path: Path, array: NDArray[np.generic]) -> None:
+        g = self.georef
+        if array.shape[:2] != (g.height, g.width):
+            raise DatasetError(
+                f"{path}: size {array.shape[1]}x{array.shape[0]} does not match the georeference "
+                f"{g.width}x{g.height}"
+            )
+
+
+def write_map_dir(
+    path: str | os.PathLike[str],
+    info: MapInfo,
+    image: NDArray[np.uint8] | None = None,
+    labels: NDArray[np.uint8] | None = None,
+) -> MapDir:
+    """Write a ``map/`` folder: rasters first, then ``map.json`` and the legacy ``detail.txt``."""
+    path = Path(path)
+    g = info.georef
+    for name, array in (("img.png", image), ("label.png", labels)):
+        if array is not None and array.shape[:2] != (g.height, g.width):
+            raise DatasetError(
+                f"{path / name}: array of {array.shape[1]}x{array.shape[0]} for a "
+                f"{g.width}x{g.height} map"
+            )
+    if image is not None:
+        atomic_write_image(path / "img.png", image)
+    if labels is not None:
+        write_label_png(path / "label.png", labels)
+    write_map_json(path / "map.json", info)
+    write_detail_txt(path / "detail.txt", g)
+    return MapDir(path, info)
+
+
+@dataclass(frozen=True)
+class RouteDir:
+    """A route directory: its map, its frame table and its camera."""
+
+    root: Path
+    map: MapDir
+    frames: FrameTable
+    camera: Camera | None
+
+    @classmethod
+    def open(cls, root: str | os.PathLike[str]) -> RouteDir:
+        root = Path(root)
+        if not (root / "map").is_dir() or not (root / "route").is_dir():
+            raise DatasetError(f"{root}: not a route directory (needs map/ and route/)")
+        map_dir = MapDir.open(root / "map")
+        route = root / "route"
+        if (route / "telemetry.csv").is_file():
+            frames = read_telemetry_csv(route / "telemetry.csv")
+        elif (route / "gps.txt").is_file():
+            frames = read_gps_txt(route / "gps.txt")
+        else:
+            raise MissingFileError(route / "telemetry.csv", "telemetry.csv (or legacy gps.txt)")
+        camera = (
+            read_camera_json(route / "camera.json") if (route / "camera.json").is_file() else None
+        )
+        return cls(root, map_dir, frames, camera)
+
+    @property
+    def route_path(self) -> Path:
+        return self.root / "route"
+
+    def frame_path(self, index: int) -> Path:
+        return self.route_path / self.frames.frame[index]
+
+    def label_path(self, index: int) -> Path:
+        """``route/labels/<stem>.png`` of frame ``index`` (may not exist)."""
+        return self.route_path / "labels" / (Path(self.frames.frame[index]).stem + ".png")
+
+    def read_frame(self, index: int) -> NDArray[np.uint8]:
+        """(H, W, 3) uint8 RGB frame."""
+        image = decode_image(self.frame_path(index))
+        return np.repeat(image[..., None], 3, axis=2) if image.ndim == 2 else image[..., :3]
+
+    def read_frame_labels(self, index: int) -> NDArray[np.uint8]:
+        """(H, W) uint8 UAV class ids of frame ``index``."""
+        path = self.label_path(index)
+        if not path.is_file():
+            raise MissingFileError(path, "frame label (route/labels/<stem>.png)")
+        return read_label_png(path, UAV_SCHEMA)
+
+
+def is_route_dir(path: Path) -> bool:
+    """A folder with ``route/`` (its ``map/`` may be added later)."""
+    return (path / "route").is_dir()
+
+
+def find_route_dirs(path: str | os.PathLike[str]) -> list[Path]:
+    """``path`` itself when it is a route directory, else every route directory below it."""
+    path = Path(path)
+    if is_route_dir(path):
+        return [path]
+    return sorted(p for p in path.rglob("*") if p.is_dir() and is_route_dir(p))

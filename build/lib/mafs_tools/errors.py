@@ -1,0 +1,46 @@
+"""Exceptions raised by mafs.
+
+Every error a user can cause derives from :class:`MafsError` and also from the matching
+built-in exception, so callers may catch either. The CLI prints the message of a
+``MafsError`` on one line, without a traceback, and exits with its ``exit_code``.
+"""
+
+from __future__ import annotations
+
+
+class MafsError(Exception):
+    """Base class of all mafs errors. ``exit_code`` is what the CLI exits with."""
+
+    exit_code = 1
+
+
+class InputError(MafsError, ValueError):
+    """Bad input given by the user: a file, a value, an option. CLI exit code 2."""
+
+    exit_code = 2
+
+
+class DatasetError(InputError):
+    """A dataset file is missing, malformed or inconsistent with the layout contract."""
+
+
+class FormatError(InputError):
+    """A file could not be parsed as the format it claims to be."""
+
+
+class GeoreferenceError(InputError):
+    """A georeference is invalid, or a position lies outside a map."""
+
+
+class ConfigError(InputError):
+    """A configuration value or file is invalid."""
+
+
+class MissingFileError(MafsError, FileNotFoundError):
+    """A required file does not exist. CLI exit code 2."""
+
+    exit_code = 2
+
+    def __init__(self, path: object, what: str = "file") -> None:
+        super().__init__(f"{path}: {what} not found")
+        self.path = path

@@ -1,0 +1,179 @@
+"""Run an exported segmentation model on images: RGB in, class ids out.
+
+Shared by ``mafs segment`` (training) and ``mafs localize --model`` (localization), which
+do not import each other. Contract with ``mafs export``: ``MODEL.onnx`` (ONNX Runtime) or
+``MODEL.pt`` (TorchScript) takes (N, 3, H, W) float32 RGB normalised by
+``(x / 255 - mean) / std`` and returns (N, C, h, w) logits; a sidecar ``MODEL.json``
+gives ``input_size`` ([H, W], or null for any size), ``mean``, ``std`` and ``schema``.
+Without a sidecar, ImageNet statistics and 512 x 512 are assumed.
+
+Large images (a whole satellite map) go through :meth:`Segmenter.segment_tiled`: tiles
+with overlap, batched, their class probabilities blended with a window that fades
+towards tile edges.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mafs_tools.dataset import RouteDir
+from mafs_tools.errors import FormatError, MissingFileError
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+class Segmenter:
+    """An ONNX Runtime session (``.onnx``) or TorchScript module (``.pt``) with the
+    model's pre- and post-processing."""
+
+    def __init__(self, path: str | Path, device: str = "cpu", threads: int | None = None) -> None:
+        path = Path(path)
+        if not path.is_file():
+            raise MissingFileError(path, "model")
+        meta_path = path.with_suffix(".json")
+        meta = json.loads(meta_path.read_text(encoding="utf-8")) if meta_path.is_file() else {}
+        size = meta.get("input_size", [512, 512])
+        self.input_size: tuple[int, int] | None = tuple(size) if size else None  # type: ignore[assignment]
+        self.mean = np.asarray(meta.get("mean", IMAGENET_MEAN), dtype=np.float32)
+        self.std = np.asarray(meta.get("std", IMAGENET_STD), dtype=np.float32)
+        self.schema = meta.get("schema", "mafs-uav")
+        self.device = device
+        self.torchscript = None
+        if path.suffix == ".pt":
+            import torch
+
+            try:
+                self.torchscript = torch.jit.load(str(path), map_location=device).eval()
+            except (RuntimeError, ValueError) as exc:
+                raise FormatError(f"{path}: not a loadable TorchScript model ({exc})") from None
+            return
+        import onnxruntime as ort
+
+        options = ort.SessionOptions()
+        if threads:
+            options.intra_op_num_threads = threads
+        providers = ["CPUExecutionProvider"]
+        if device.startswith("cuda") and "CUDAExecutionProvider" in ort.get_available_providers():
+            providers.insert(0, "CUDAExecutionProvider")
+        try:
+            self.session = ort.InferenceSession(str(path), options, providers=providers)
+        except Exception as exc:  # onnxruntime raises its own exception types
+            raise FormatError(f"{path}: not a loadable ONNX model ({exc})") from None
+        self.input_name = self.session.get_inputs()[0].name
+
+    def preprocess(self, images: list[NDArray[np.uint8]]) -> NDArray[np.float32]:
+        """(N, 3, H, W) float32 batch of RGB images."""
+        import cv2
+
+        batch = []
+        for image in images:
+            if self.input_size is not None:
+                image = cv2.resize(
+                    image, (self.input_size[1], self.input_size[0]), interpolation=cv2.INTER_AREA
+                )
+            x = (image.astype(np.float32) / 255.0 - self.mean) / self.std
+            batch.append(x.transpose(2, 0, 1))
+        return np.ascontiguousarray(np.stack(batch))
+
+    def run(self, batch: NDArray[np.float32]) -> NDArray[np.float32]:
+        """(N, 3, H, W) normalised batch -> (N, C, h, w) logits."""
+        if self.torchscript is not None:
+            import torch
+
+            with torch.no_grad():
+                return self.torchscript(torch.from_numpy(batch).to(self.device)).cpu().numpy()
+        return self.session.run(None, {self.input_name: batch})[0]
+
+    def logits(self, images: list[NDArray[np.uint8]]) -> NDArray[np.float32]:
+        return self.run(self.preprocess(images))
+
+    def segment(self, images: list[NDArray[np.uint8]]) -> list[NDArray[np.uint8]]:
+        """Class ids per image, at each image's own size."""
+        import cv2
+
+        out = self.logits(images)
+        masks = []
+        for image, logit in zip(images, out, strict=True):
+            ids = np.argmax(logit, axis=0).astype(np.uint8)
+            masks.append(
+                cv2.resize(ids, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_NEAREST)
+            )
+        return masks
+
+    def segment_tiled(
+        self,
+        image: NDArray[np.uint8],
+        tile: int | None = None,
+        overlap: int = 64,
+        batch: int = 4,
+        progress: bool = False,
+    ) -> NDArray[np.uint8]:
+        """Class ids of an image of any size, by overlapping tiles at the model's input size
+        (no resizing: the map keeps its resolution), probabilities blended across tiles."""
+        from tqdm import tqdm
+
+        size = tile or (self.input_size[0] if self.input_size else 512)
+        overlap = min(overlap, size // 4)
+        height, width = image.shape[:2]
+        stride = size - overlap
+        ys = list(range(0, max(height - size, 0) + 1, stride))
+        xs = list(range(0, max(width - size, 0) + 1, stride))
+        if ys[-1] + size < height:
+            ys.append(height - size)
+        if xs[-1] + size < width:
+            xs.append(width - size)
+        ramp = np.minimum(np.arange(size) + 1, np.arange(size)[::-1] + 1).astype(np.float32)
+        window = np.minimum(np.outer(ramp, ramp) / max(overlap, 1), 1.0) + 1e-3
+        padded = image
+        if height < size or width < size:
+            padded = np.pad(
+                image,
+                ((0, max(size - height, 0)), (0, max(size - width, 0)), (0, 0)),
+                mode="reflect",
+            )
+        probs: NDArray[np.float32] | None = None
+        corners = [(y, x) for y in ys for x in xs]
+        bar = tqdm(total=len(corners), desc="segment tiles", unit="tile", disable=not progress)
+        for start in range(0, len(corners), batch):
+            chunk = corners[start : start + batch]
+            tiles = [padded[y : y + size, x : x + size] for y, x in chunk]
+            x_batch = np.ascontiguousarray(
+                np.stack(
+                    [
+                        ((t.astype(np.float32) / 255.0 - self.mean) / self.std).transpose(2, 0, 1)
+                        for t in tiles
+                    ]
+                )
+            )
+            out = self.run(x_batch)
+            out = np.exp(out - out.max(axis=1, keepdims=True))
+            out /= out.sum(axis=1, keepdims=True)
+            if probs is None:
+                probs = np.zeros((out.shape[1], *padded.shape[:2]), dtype=np.float32)
+            for (y, x), p in zip(chunk, out, strict=True):
+                if p.shape[-2:] != (size, size):
+                    import cv2
+
+                    p = np.stack(
+                        [cv2.resize(c, (size, size), interpolation=cv2.INTER_LINEAR) for c in p]
+                    )
+                probs[:, y : y + size, x : x + size] += p * window
+            bar.update(len(chunk))
+        bar.close()
+        if probs is None:  # no tile: cannot happen for a non-empty image
+            raise ValueError("segment_tiled needs a non-empty image")
+        return np.argmax(probs[:, :height, :width], axis=0).astype(np.uint8)
+
+    def route_masks(self, route: RouteDir) -> Callable[[int], NDArray[np.uint8]]:
+        """Mask source for :func:`localization.run.localize_route`: segment frame ``i``."""
+
+        def read(index: int) -> NDArray[np.uint8]:
+            return self.segment([route.read_frame(index)])[0]
+
+        return read

@@ -1,0 +1,112 @@
+"""Training configuration: typed dataclasses, loaded from YAML, overridable with ``--set``
+(the grammar of :mod:`mafs_tools.config`)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, is_dataclass
+from importlib.resources import files
+from importlib.resources.abc import Traversable
+from pathlib import Path
+from typing import Any, Literal, get_args
+
+import yaml
+
+from mafs_tools.config import Configured, Setting, build, parse_set, read_yaml
+from mafs_tools.errors import ConfigError
+
+ModelName = Literal["segformer", "unet"]
+"""SegFormer-B0 (UAV frames) or the VGG16 U-Net (satellite maps)."""
+MODEL_NAMES: tuple[ModelName, ...] = get_args(ModelName)
+
+
+@dataclass
+class StageConfig:
+    """One stage of the schedule: epochs, batch size, whether the encoder is frozen."""
+
+    name: str = "train"
+    epochs: int = 1
+    batch_size: int = 8
+    freeze_encoder: bool = False
+
+
+@dataclass
+class TrainConfig:
+    model: ModelName = "segformer"
+    """``segformer`` (SegFormer-B0) or ``unet`` (VGG16 U-Net)."""
+    num_classes: int = 7
+    input_size: int = 512
+    batch_norm: bool = False
+    """U-Net only: the vgg16_bn encoder."""
+    stages: list[StageConfig] = field(default_factory=lambda: [StageConfig()])
+    lr: float = 1e-4
+    weight_decay: float = 1e-2
+    warmup_epochs: float = 0.0
+    loss: str = "ce+dice"
+    class_weights: bool = True
+    val_every: int = 1
+    seed: int = 0
+    workers: int = 0
+    amp: bool = True
+    """Mixed precision on CUDA (ignored on CPU)."""
+    max_device_batch: int = 0
+    """Largest batch that fits on the device; larger stage batches accumulate gradients
+    (0: no limit)."""
+    sync_bn: bool = False
+    pretrained: str | None = None
+    """Path of ImageNet weights (torchvision VGG16 or Hugging Face mit-b0); none downloads."""
+    schema: str = "mafs-uav"
+
+    def __post_init__(self) -> None:
+        self.stages = [s if isinstance(s, StageConfig) else StageConfig(**s) for s in self.stages]
+        if self.model not in ("segformer", "unet"):
+            raise ConfigError(f"model must be segformer or unet, got {self.model!r}")
+        if not self.stages or any(s.epochs < 0 or s.batch_size < 1 for s in self.stages):
+            raise ConfigError("each stage needs epochs >= 0 and batch_size >= 1")
+        if self.input_size % 32:
+            raise ConfigError(f"input_size must be a multiple of 32, got {self.input_size}")
+
+    @property
+    def total_epochs(self) -> int:
+        return sum(s.epochs for s in self.stages)
+
+    def stage_at(self, epoch: int) -> StageConfig:
+        end = 0
+        for stage in self.stages:
+            end += stage.epochs
+            if epoch < end:
+                return stage
+        return self.stages[-1]
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def default_config_file(model: str | None) -> Traversable:
+    """The paper's settings for ``model`` (``training/configs/*.yaml``, installed with it)."""
+    name = "unet_vgg16_sat.yaml" if model == "unet" else "segformer_b0_uav.yaml"
+    return files("training").joinpath("configs", name)
+
+
+def configure(
+    path: str | Path | None, overrides: Sequence[str] = (), model: str | None = None
+) -> Configured[TrainConfig]:
+    """A config from YAML (default: the model's paper settings), then ``model``, then the
+    ``KEY=VALUE`` overrides (``--set``), with the source of every value."""
+    source: Path | Traversable = Path(path) if path is not None else default_config_file(model)
+    settings = read_yaml(source)
+    if model is not None:
+        settings.append(Setting("model", model, "MODEL argument"))
+    return build(TrainConfig, [*settings, *parse_set(overrides)])
+
+
+def load_config(
+    path: str | Path | None, overrides: Sequence[str] = (), model: str | None = None
+) -> TrainConfig:
+    """:func:`configure`'s config alone."""
+    return configure(path, overrides, model).value
+
+
+def dump(config: TrainConfig) -> str:
+    assert is_dataclass(config)
+    return yaml.safe_dump(config.to_dict(), sort_keys=False)

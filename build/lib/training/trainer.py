@@ -1,0 +1,335 @@
+"""The training loop: two-stage freeze schedule, validation, checkpoints, exact resume.
+
+One command for one CPU, one GPU or many: under ``torchrun`` (``WORLD_SIZE`` > 1) the
+model is wrapped in DistributedDataParallel, data is sharded by DistributedSampler, and
+rank 0 validates, logs and writes checkpoints.
+
+A checkpoint holds the model, optimizer, scheduler, AMP scaler, epoch, best score,
+config and RNG state; data order and augmentation are seeded per epoch, so resuming
+from ``last.pt`` continues exactly as if the run had not stopped.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import nn
+
+from mafs_tools.dataset.atomic import atomic_write_bytes, atomic_write_text
+from mafs_tools.errors import ConfigError, InputError
+from training.config import TrainConfig, dump
+from training.data import SegmentationDataset, class_weights, discover
+from training.losses import segmentation_loss
+from training.metrics import scores, update_confusion
+from training.models import SegFormer, UNetVGG16
+
+
+def build_model(config: TrainConfig) -> nn.Module:
+    """The model of ``config``, with ImageNet weights when ``config.pretrained`` names a file."""
+    if config.model == "segformer":
+        model: nn.Module = SegFormer(config.num_classes)
+    else:
+        model = UNetVGG16(config.num_classes, batch_norm=config.batch_norm)
+    if config.pretrained:
+        path = Path(config.pretrained)
+        if not path.is_file():
+            raise InputError(f"{path}: pretrained weights not found (nothing is downloaded)")
+        if config.model == "segformer":
+            from training.models.segformer import load_hf_weights
+
+            load_hf_weights(model, path)  # type: ignore[arg-type]
+        else:
+            from training.models.unet_vgg16 import load_vgg16_weights
+
+            load_vgg16_weights(model, path)  # type: ignore[arg-type]
+    else:
+        warnings.warn(
+            "no --pretrained weights: the encoder starts from random initialisation", stacklevel=2
+        )
+    return model
+
+
+def set_encoder_frozen(model: nn.Module, frozen: bool) -> None:
+    """Freeze (or unfreeze) the encoder's parameters; frozen BatchNorm layers stay in eval
+    mode so their running statistics do not move either."""
+    encoder = model.encoder  # type: ignore[attr-defined]
+    for parameter in encoder.parameters():
+        parameter.requires_grad_(not frozen)
+    for module in encoder.modules():
+        if isinstance(module, nn.modules.batchnorm._BatchNorm):
+            module.train(not frozen and model.training)
+
+
+def cosine_lambda(total_steps: int, warmup_steps: int):  # type: ignore[no-untyped-def]
+    def factor(step: int) -> float:
+        if warmup_steps and step < warmup_steps:
+            return (step + 1) / warmup_steps
+        progress = (step - warmup_steps) / max(1, total_steps - warmup_steps)
+        return 0.5 * (1 + math.cos(math.pi * min(progress, 1.0)))
+
+    return factor
+
+
+@dataclass
+class Distributed:
+    rank: int = 0
+    world: int = 1
+    local_rank: int = 0
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+
+def _distributed() -> Distributed:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return Distributed()
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return Distributed(dist.get_rank(), world, int(os.environ.get("LOCAL_RANK", "0")))
+
+
+def _save(path: Path, state: dict[str, Any]) -> None:
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+class Trainer:
+    """Runs a :class:`TrainConfig` on a data folder, writing into ``run_dir``."""
+
+    def __init__(
+        self, config: TrainConfig, data: str | Path, run_dir: str | Path, device: str | None = None
+    ) -> None:
+        self.config = config
+        self.run_dir = Path(run_dir)
+        self.dist = _distributed()
+        if device is None:
+            device = f"cuda:{self.dist.local_rank}" if torch.cuda.is_available() else "cpu"
+        self.device = torch.device(device)
+        torch.manual_seed(config.seed)
+        splits = discover(data)
+        self.train_set = SegmentationDataset(
+            splits["train"], config.input_size, True, config.seed, config.num_classes
+        )
+        self.val_set = SegmentationDataset(
+            splits["val"], config.input_size, False, config.seed, config.num_classes
+        )
+        self.model = build_model(config).to(self.device)
+        if config.sync_bn and self.dist.world > 1:
+            if self.device.type == "cuda":
+                self.model = nn.SyncBatchNorm.convert_sync_batchnorm(self.model)
+            else:
+                warnings.warn(
+                    "sync_bn needs CUDA devices; BatchNorm stays per-process on CPU", stacklevel=2
+                )
+        self.weights = (
+            class_weights(self.train_set, config.num_classes).to(self.device)
+            if config.class_weights
+            else None
+        )
+        self.optimizer = torch.optim.AdamW(
+            self.model.parameters(), lr=config.lr, weight_decay=config.weight_decay
+        )
+        steps = sum(self._steps_per_epoch(s.batch_size) * s.epochs for s in config.stages)
+        warmup = int(config.warmup_epochs * self._steps_per_epoch(config.stages[0].batch_size))
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer, cosine_lambda(steps, warmup)
+        )
+        self.amp = config.amp and self.device.type == "cuda"
+        self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
+        self.epoch = 0
+        self.best = -1.0
+        self.history: list[dict[str, Any]] = []
+        self.wrapped: nn.Module = self.model
+        if self.dist.world > 1:
+            self.wrapped = nn.parallel.DistributedDataParallel(
+                self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None
+            )
+
+    def _steps_per_epoch(self, batch_size: int) -> int:
+        return max(1, math.ceil(len(self.train_set) / self.dist.world / batch_size))
+
+    # -- checkpoints
+
+    def state(self) -> dict[str, Any]:
+        return {
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "scheduler": self.scheduler.state_dict(),
+            "scaler": self.scaler.state_dict(),
+            "epoch": self.epoch,
+            "best": self.best,
+            "history": self.history,
+            "config": self.config.to_dict(),
+            "torch_rng": torch.get_rng_state(),
+        }
+
+    def resume(self, path: str | Path) -> None:
+        path = Path(path)
+        if not path.is_file():
+            raise InputError(f"{path}: no checkpoint to resume from")
+        state = torch.load(path, map_location=self.device, weights_only=False)
+        if state["config"] != self.config.to_dict():
+            raise ConfigError(
+                f"{path}: was written with another config; resume with the same settings"
+            )
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.scaler.load_state_dict(state["scaler"])
+        self.epoch = int(state["epoch"])
+        self.best = float(state["best"])
+        self.history = list(state["history"])
+        torch.set_rng_state(state["torch_rng"].cpu())
+
+    # -- loop
+
+    def _loader(
+        self, dataset: SegmentationDataset, batch_size: int, train: bool
+    ) -> torch.utils.data.DataLoader:
+        generator = torch.Generator()
+        generator.manual_seed(self.config.seed * 1000 + self.epoch)
+        sampler: torch.utils.data.Sampler | None
+        if self.dist.world > 1 and train:
+            sampler = torch.utils.data.distributed.DistributedSampler(
+                dataset, seed=self.config.seed, shuffle=True
+            )
+            sampler.set_epoch(self.epoch)
+        else:
+            sampler = (
+                torch.utils.data.RandomSampler(dataset, generator=generator) if train else None
+            )
+        return torch.utils.data.DataLoader(
+            dataset,
+            batch_size=batch_size,
+            sampler=sampler,
+            num_workers=self.config.workers,
+            drop_last=False,
+        )
+
+    def train_epoch(self) -> float:
+        from tqdm import tqdm
+
+        stage = self.config.stage_at(self.epoch)
+        self.wrapped.train()
+        set_encoder_frozen(self.model, stage.freeze_encoder)
+        device_batch = stage.batch_size
+        if self.config.max_device_batch:
+            device_batch = min(device_batch, self.config.max_device_batch)
+        accumulate = math.ceil(stage.batch_size / device_batch)
+        self.train_set.set_epoch(self.epoch)
+        loader = self._loader(self.train_set, device_batch, train=True)
+        total, count = 0.0, 0
+        self.optimizer.zero_grad(set_to_none=True)
+        bar = tqdm(
+            loader,
+            desc=f"epoch {self.epoch + 1}/{self.config.total_epochs} ({stage.name})",
+            unit="batch",
+            disable=not self.dist.main,
+            leave=False,
+        )
+        for step, (images, masks) in enumerate(bar):
+            images, masks = images.to(self.device), masks.to(self.device)
+            with torch.autocast(self.device.type, dtype=torch.float16, enabled=self.amp):
+                logits = self.wrapped(images)
+                loss = segmentation_loss(logits.float(), masks, self.config.loss, self.weights)
+            self.scaler.scale(loss / accumulate).backward()
+            if (step + 1) % accumulate == 0 or step + 1 == len(loader):
+                self.scaler.step(self.optimizer)
+                self.scaler.update()
+                self.optimizer.zero_grad(set_to_none=True)
+                self.scheduler.step()
+            total += loss.item() * len(images)
+            count += len(images)
+            bar.set_postfix(loss=f"{loss.item():.3f}")
+        return total / max(count, 1)
+
+    @torch.no_grad()
+    def validate(self) -> dict[str, Any]:
+        self.model.eval()
+        matrix = torch.zeros(self.config.num_classes, self.config.num_classes, dtype=torch.int64)
+        for images, masks in self._loader(
+            self.val_set, max(1, self.config.stages[-1].batch_size), train=False
+        ):
+            logits = self.model(images.to(self.device))
+            matrix = update_confusion(matrix, logits.cpu(), masks)
+        return scores(matrix)
+
+    def fit(self, stop_after: int | None = None) -> dict[str, Any]:
+        """Train until the schedule ends (or ``stop_after`` epochs in this call)."""
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        if self.dist.main:
+            atomic_write_text(self.run_dir / "config.yaml", dump(self.config))
+        done = 0
+        while self.epoch < self.config.total_epochs:
+            if stop_after is not None and done >= stop_after:
+                break
+            start = time.perf_counter()
+            loss = self.train_epoch()
+            row: dict[str, Any] = {
+                "epoch": self.epoch + 1,
+                "stage": self.config.stage_at(self.epoch).name,
+                "lr": self.optimizer.param_groups[0]["lr"],
+                "train_loss": round(loss, 5),
+            }
+            self.epoch += 1
+            done += 1
+            validate = (
+                self.epoch % self.config.val_every == 0 or self.epoch == self.config.total_epochs
+            )
+            if self.dist.main:
+                if validate:
+                    result = self.validate()
+                    row.update(
+                        val_miou=round(result["miou"], 5),
+                        val_pixel_accuracy=round(result["pixel_accuracy"], 5),
+                    )
+                    row["val_iou"] = result["iou"]
+                    if result["miou"] > self.best:
+                        self.best = result["miou"]
+                        _save(self.run_dir / "best.pt", self.state())
+                row["seconds"] = round(time.perf_counter() - start, 2)
+                self.history.append(row)
+                _save(self.run_dir / "last.pt", self.state())
+                self._write_log()
+                self._tensorboard(row)
+            if self.dist.world > 1:
+                import torch.distributed as dist
+
+                dist.barrier()
+        return {"epochs": self.epoch, "best_miou": self.best, "history": self.history}
+
+    def _tensorboard(self, row: dict[str, Any]) -> None:
+        """Scalars to TensorBoard when the ``tensorboard`` package is installed."""
+        if getattr(self, "_board", None) is None:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError:
+                self._board = False
+                return
+            self._board = SummaryWriter(str(self.run_dir / "tensorboard"))
+        if self._board:
+            for key in ("train_loss", "val_miou", "val_pixel_accuracy", "lr"):
+                if key in row:
+                    self._board.add_scalar(key, row[key], row["epoch"])
+
+    def _write_log(self) -> None:
+        keys = ["epoch", "stage", "lr", "train_loss", "val_miou", "val_pixel_accuracy", "seconds"]
+        buffer = io.StringIO()
+        writer = csv.DictWriter(buffer, keys, extrasaction="ignore", lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(self.history)
+        atomic_write_text(self.run_dir / "log.csv", buffer.getvalue())
