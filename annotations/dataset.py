@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from annotations.eiseg import Label, class_mapping, read_annotation, read_label_list
+from annotations.eiseg import Label, class_mapping, find_label_list, read_annotation, read_coco
 from mafs_tools.classes import IGNORE_INDEX, SemanticClass
 from mafs_tools.dataset.atomic import atomic_write_json, link_or_copy
 from mafs_tools.dataset.labels import image_size, write_label_png
@@ -28,17 +28,15 @@ def convert_folder(
 ) -> dict[str, object]:
     """Convert every annotated image of ``image_dir``; returns the statistics written.
 
-    ``labels`` default to ``label/labels.txt`` (or ``image_dir/labels.txt``); EISeg id 0
+    ``labels`` default to what :func:`annotations.eiseg.find_label_list` finds; EISeg id 0
     (unlabelled) becomes 255 (``unlabelled='ignore'``) or ground (``'ground'``).
     """
     image_dir, out = Path(image_dir), Path(out)
     if labels is None:
-        for candidate in (image_dir / "label" / "labels.txt", image_dir / "labels.txt"):
-            if candidate.is_file():
-                labels = read_label_list(candidate)
-                break
-        else:
-            raise DatasetError(f"{image_dir}: no label list (label/labels.txt); pass --labels FILE")
+        labels, _source = find_label_list(image_dir)
+    coco = image_dir / "label" / "annotations.json"
+    if coco.is_file():
+        read_coco(coco)  # a broken shared file is an error, not a warning per image
     lut = class_mapping(labels, overrides)
     lut[0] = SemanticClass.GROUND if unlabelled == "ground" else IGNORE_INDEX
     images = sorted(

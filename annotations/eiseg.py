@@ -17,19 +17,24 @@ import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from mafs_tools.classes import IGNORE_INDEX, SemanticClass
+from mafs_tools.dataset.labels import check_image_pixels
 from mafs_tools.errors import FormatError, MissingFileError
 
 
 @dataclass(frozen=True)
 class Label:
+    """One EISeg label: the id painted into masks (1..255), its name and RGB colour
+    (None when the source lists names only, as LabelMe's ``labels.txt`` does)."""
+
     id: int
     name: str
-    colour: tuple[int, int, int]
+    colour: tuple[int, int, int] | None
 
 
 @dataclass(frozen=True)
@@ -41,33 +46,192 @@ class LabelledImage:
     source: str
 
 
+def _label(path: Path, where: str, label_id: object, name: object, colour: object) -> Label:
+    if not isinstance(label_id, int) or isinstance(label_id, bool) or not 1 <= label_id <= 255:
+        raise FormatError(f"{path}{where}: label id must be an integer in 1..255, got {label_id!r}")
+    if not isinstance(name, str) or not name.strip():
+        raise FormatError(f"{path}{where}: label name must be a non-empty string, got {name!r}")
+    if colour is None:
+        return Label(label_id, name, None)
+    if not (
+        isinstance(colour, (list, tuple))
+        and len(colour) == 3
+        and all(isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255 for c in colour)
+    ):
+        raise FormatError(f"{path}{where}: colour must be three integers in 0..255, got {colour!r}")
+    return Label(label_id, name, (colour[0], colour[1], colour[2]))
+
+
 def read_label_list(path: str | os.PathLike[str]) -> list[Label]:
-    """EISeg's label list: ``<id> <name> <r> <g> <b>`` per line."""
+    """EISeg's label list, in either format it writes:
+
+    * the saved label list: ``<id> <name> <r> <g> <b>`` per line;
+    * LabelMe's ``labels.txt``: ``__ignore__`` (and optionally ``_background_``), then one
+      name a line. It carries no ids: the names get ids 1..N in list order, which is
+      what EISeg assigns when labels are added one after another.
+    """
     path = Path(path)
     if not path.is_file():
         raise MissingFileError(path, "EISeg label list")
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError:
+        raise FormatError(f"{path}: not a UTF-8 text file") from None
+    lines = [(n, line) for n, line in enumerate(text.splitlines(), start=1) if line.strip()]
+    if not lines:
+        raise FormatError(f"{path}: empty label list")
+    if lines[0][1].strip() == "__ignore__" or all(len(line.split()) == 1 for _, line in lines):
+        names = [
+            line.strip() for _, line in lines if line.strip() not in ("__ignore__", "_background_")
+        ]
+        return [Label(i, name, None) for i, name in enumerate(names, start=1)]
     labels = []
-    for number, line in enumerate(path.read_text(encoding="utf-8-sig").splitlines(), start=1):
-        if not line.strip():
-            continue
+    for number, line in lines:
         parts = line.split()
         if len(parts) != 5:
             raise FormatError(
                 f"{path}:{number}: expected '<id> <name> <r> <g> <b>', got {line.strip()!r}"
             )
         try:
-            labels.append(
-                Label(int(parts[0]), parts[1], (int(parts[2]), int(parts[3]), int(parts[4])))
-            )
+            numbers = [int(parts[0]), int(parts[2]), int(parts[3]), int(parts[4])]
         except ValueError:
             raise FormatError(f"{path}:{number}: id and colour must be integers") from None
+        labels.append(_label(path, f":{number}", numbers[0], parts[1], numbers[1:]))
     return labels
+
+
+def read_coco(path: Path) -> dict[str, Any]:
+    """EISeg's COCO ``annotations.json``, validated: every image has an id, file name,
+    width and height; every annotation names a known image and (when the file lists
+    categories) a known category."""
+    try:
+        coco = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise FormatError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(coco, dict):
+        raise FormatError(f"{path}: a COCO file is a JSON object")
+    for key in ("images", "annotations", "categories"):
+        if not isinstance(coco.get(key, []), list):
+            raise FormatError(f"{path}: {key} must be a list")
+    ids = set()
+    for image in coco.get("images", []):
+        for key in ("id", "width", "height", "file_name"):
+            if not isinstance(image, dict) or key not in image:
+                raise FormatError(f"{path}: image {_name(image)} has no {key}")
+        if not all(isinstance(image[k], int) and image[k] > 0 for k in ("width", "height")):
+            raise FormatError(
+                f"{path}: image {_name(image)}: width and height must be positive integers"
+            )
+        ids.add(image["id"])
+    categories = {c.get("id") for c in coco.get("categories", []) if isinstance(c, dict)}
+    for ann in coco.get("annotations", []):
+        if not isinstance(ann, dict) or ann.get("image_id") not in ids:
+            raise FormatError(f"{path}: annotation {_name(ann)} names no listed image")
+        if categories and ann.get("category_id") not in categories:
+            raise FormatError(
+                f"{path}: annotation {_name(ann)} has category_id {ann.get('category_id')!r}, "
+                f"which no category lists (known: {sorted(categories)})"
+            )
+        segments = ann.get("segmentation", [])
+        if not isinstance(segments, list) or not all(
+            isinstance(seg, list) and all(isinstance(v, (int, float)) for v in seg)
+            for seg in segments
+        ):
+            raise FormatError(
+                f"{path}: annotation {_name(ann)}: segmentation must be polygon lists"
+            )
+    return coco
+
+
+def _name(item: object) -> str:
+    if isinstance(item, dict):
+        return repr(item.get("id", item.get("file_name", "?")))
+    return repr(item)
+
+
+def coco_labels(path: Path) -> list[Label]:
+    """The label list held by a COCO file's categories (id, name, colour)."""
+    categories = read_coco(path).get("categories", [])
+    return (
+        [
+            _label(path, f" category {_name(c)}", c.get("id"), c.get("name"), c.get("color"))
+            for c in categories
+            if isinstance(c, dict)
+        ]
+        if all(isinstance(c, dict) for c in categories)
+        else []
+    )
+
+
+def labelme_labels(folder: Path) -> list[Label]:
+    """Names of the shapes in LabelMe JSON files (``label/labelme/*.json``), ids 1..N in
+    the order they first appear (files sorted by name)."""
+    names: list[str] = []
+    for path in sorted(folder.glob("*.json")):
+        for shape in _labelme_shapes(path):
+            if shape["label"] not in names:
+                names.append(shape["label"])
+    return [Label(i, name, None) for i, name in enumerate(names, start=1)]
+
+
+def _labelme_shapes(path: Path) -> list[dict[str, Any]]:
+    try:
+        obj = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise FormatError(f"{path}: not valid JSON ({exc})") from None
+    shapes = obj.get("shapes") if isinstance(obj, dict) else None
+    if not isinstance(shapes, list) or not all(
+        isinstance(s, dict)
+        and isinstance(s.get("label"), str)
+        and isinstance(s.get("points"), list)
+        for s in shapes
+    ):
+        raise FormatError(f"{path}: a LabelMe file has a list of shapes with label and points")
+    return shapes
+
+
+def find_label_list(image_dir: Path) -> tuple[list[Label], Path]:
+    """The label list of an EISeg folder, from wherever EISeg left it (first found):
+    a saved ``<id> <name> <r> <g> <b>`` list (``label/labels.txt``, ``labels.txt``), the
+    categories of ``label/annotations.json``, a LabelMe ``labels.txt`` (names only), or
+    the shape names of ``label/labelme/*.json``. Returns the labels and their source."""
+    label_dir = image_dir / "label"
+    names_only: tuple[list[Label], Path] | None = None
+    for candidate in (label_dir / "labels.txt", image_dir / "labels.txt"):
+        if candidate.is_file():
+            labels = read_label_list(candidate)
+            if labels and all(label.colour is not None for label in labels):
+                return labels, candidate
+            names_only = names_only or (labels, candidate)
+    coco = label_dir / "annotations.json"
+    if coco.is_file():
+        labels = coco_labels(coco)
+        if labels:
+            return labels, coco
+    if names_only is not None and names_only[0]:
+        return names_only
+    labelme = label_dir / "labelme"
+    if (labelme / "labels.txt").is_file():
+        labels = read_label_list(labelme / "labels.txt")
+        if labels:
+            return labels, labelme / "labels.txt"
+    if labelme.is_dir():
+        labels = labelme_labels(labelme)
+        if labels:
+            return labels, labelme
+    raise MissingFileError(
+        label_dir / "labels.txt",
+        "EISeg label list (nor label/annotations.json categories, nor label/labelme/); "
+        "pass --labels FILE",
+    )
 
 
 def _from_pseudo(path: Path, labels: list[Label] | None) -> NDArray[np.uint8]:
     from PIL import Image
 
+    Image.MAX_IMAGE_PIXELS = None  # limited explicitly by check_image_pixels
     with Image.open(path) as image:
+        check_image_pixels(path, image.size)
         if image.mode == "P":  # PaddleSeg develop: pixel values are the ids; ignore the palette
             return np.asarray(image, dtype=np.uint8)
         rgb = np.asarray(image.convert("RGB"))
@@ -77,7 +241,13 @@ def _from_pseudo(path: Path, labels: list[Label] | None) -> NDArray[np.uint8]:
         )
     ids = np.zeros(rgb.shape[:2], dtype=np.uint8)
     matched = np.all(rgb == 0, axis=2)  # black is unlabelled
-    for label in labels:
+    coloured = [label for label in labels if label.colour is not None]
+    if not coloured:
+        raise FormatError(
+            f"{path}: the label list names no colours, so an RGB pseudo-colour mask cannot be "
+            "read; pass --labels with a saved EISeg label list"
+        )
+    for label in coloured:
         where = np.all(rgb == np.asarray(label.colour, dtype=np.uint8), axis=2)
         ids[where] = label.id
         matched |= where
@@ -142,20 +312,37 @@ def read_annotation(
     order = {label.id: index for index, label in enumerate(labels or [])}
     coco_path = folder / "annotations.json"
     if coco_path.is_file():
-        coco = json.loads(coco_path.read_text(encoding="utf-8"))
+        coco = read_coco(coco_path)
         found = _coco_polygons(coco, image.name, order)
         if found is not None:
             shape, polygons = found
             return LabelledImage(image, _fill(shape, polygons), "coco")
     native = folder / f"{stem}.json"
     if native.is_file():
-        items = json.loads(native.read_text(encoding="utf-8"))
-        if not isinstance(items, list):
+        try:
+            items = json.loads(native.read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise FormatError(f"{native}: not valid JSON ({exc})") from None
+        if not isinstance(items, list) or not all(
+            isinstance(i, dict) and isinstance(i.get("labelIdx"), int) and "points" in i
+            for i in items
+        ):
             raise FormatError(f"{native}: an EISeg 0.5 annotation is a JSON list of polygons")
         width, height = image_size(image)
         polygons = [(int(item["labelIdx"]), item["points"]) for item in items]
         polygons.sort(key=lambda item: order.get(item[0], item[0]))
         return LabelledImage(image, _fill((height, width), polygons), "eiseg-0.5-json")
+    labelme = folder / "labelme" / f"{stem}_labelme.json"
+    if labelme.is_file():
+        by_name = {label.name: label.id for label in labels or []}
+        polygons = []
+        for shape in _labelme_shapes(labelme):
+            if shape["label"] not in by_name:
+                raise FormatError(f"{labelme}: shape label {shape['label']!r} is in no label list")
+            polygons.append((by_name[shape["label"]], shape["points"]))
+        polygons.sort(key=lambda item: order.get(item[0], item[0]))
+        width, height = image_size(image)
+        return LabelledImage(image, _fill((height, width), polygons), "labelme")
     raise MissingFileError(folder / f"{stem}.png", f"EISeg annotation of {image.name}")
 
 

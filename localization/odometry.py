@@ -40,6 +40,9 @@ def odometry_sequence(table: FrameTable) -> tuple[list[Odometry | None], str]:
             table.yaw_deg, np.concatenate([table.yaw_deg[:1], table.yaw_deg[:-1]])
         )
         dalt = np.diff(table.alt_m, prepend=table.alt_m[:1])
+        # Unknown heading (yaw_source=unknown): the body-frame step and the turn are
+        # unknown too; they count as zero and the filter's yaw stays a free state.
+        forward, right, dyaw = (np.nan_to_num(c) for c in (forward, right, dyaw))
         source = "telemetry position deltas"
     sequence: list[Odometry | None] = [None]
     for i in range(1, n):

@@ -16,7 +16,7 @@ import numpy as np
 
 from mafs_tools.classes import UAV_SCHEMA
 from mafs_tools.dataset.camera_json import read_camera_json
-from mafs_tools.dataset.frames import FrameTable, parse_telemetry_csv, read_gps_txt
+from mafs_tools.dataset.frames import FrameTable, is_bare_name, parse_telemetry_csv, read_gps_txt
 from mafs_tools.dataset.labels import decode_image, image_size, label_values_outside
 from mafs_tools.dataset.manifest import MANIFEST_NAME, read_manifest, sha256_of
 from mafs_tools.dataset.route import FRAME_SUFFIXES, MapDir, find_route_dirs
@@ -148,7 +148,11 @@ def check_map(ctx: _Context) -> None:
             map_path / "detail.txt", "legacy detail.txt missing (written for compatibility)"
         )
     if map_dir.image_path is None:
-        report.error(map_path / "img.png", "satellite image missing (img.png or img.tif)")
+        report.warning(
+            map_path / "img.png",
+            "no satellite image (img.png or img.tif): a semantic-only map; SWA-PF runs on "
+            "label.png, the RGB baselines (--method ncc|hist|mi|orb) need an image",
+        )
     for path, is_label in ((map_dir.image_path, False), (map_dir.label_path, True)):
         if path is None:
             continue
@@ -230,6 +234,13 @@ def check_frame_table(ctx: _Context) -> None:
         report.error(telemetry, "missing (nor a legacy gps.txt)")
     if ctx.frames is not None:
         report.frames = len(ctx.frames)
+        unknown = int(ctx.frames.yaw_unknown.sum())
+        if unknown:
+            report.warning(
+                telemetry,
+                f"{unknown} of {len(ctx.frames)} frames have no yaw (yaw_source=unknown): "
+                "localisation starts with the heading unknown",
+            )
 
 
 def check_camera(ctx: _Context) -> None:
@@ -283,6 +294,8 @@ def check_frames(ctx: _Context) -> None:
     listed = set(ctx.frames.frame) if ctx.frames is not None else set()
     if ctx.frames is not None:
         for name in ctx.frames.frame:
+            if not is_bare_name(name):
+                continue  # reported with its telemetry line; never read outside route/
             path = route / name
             if not path.is_file():
                 report.error(path, "frame listed in the telemetry but missing on disk")
@@ -299,6 +312,17 @@ def check_frames(ctx: _Context) -> None:
     for name in on_disk:
         if ctx.frames is not None and name not in listed:
             report.error(route / name, "frame on disk but not listed in the telemetry")
+
+
+def check_temp_files(ctx: _Context) -> None:
+    """Stale ``*.part`` files: what an interrupted atomic write leaves behind."""
+    for path in sorted(ctx.report.root.rglob("*.part")):
+        if path.is_file():
+            ctx.report.warning(
+                path,
+                "stale temporary file of an interrupted write; rerun the command that wrote "
+                "this route (it cleans them) or delete it",
+            )
 
 
 def check_frame_labels(ctx: _Context) -> None:
@@ -353,7 +377,7 @@ def check_manifest(ctx: _Context) -> None:
             ctx.report.error(target, "sha256 differs from manifest.json (file changed or corrupt)")
     for file in sorted(p for p in root.rglob("*") if p.is_file()):
         rel = file.relative_to(root).as_posix()
-        if rel != MANIFEST_NAME and rel not in named:
+        if rel != MANIFEST_NAME and rel not in named and not file.name.endswith(".part"):
             ctx.report.warning(file, "not listed in manifest.json")
 
 
@@ -364,6 +388,7 @@ CHECKS: tuple[Callable[[_Context], None], ...] = (
     check_camera,
     check_positions,
     check_frame_labels,
+    check_temp_files,
     check_manifest,
 )
 """The checks, in the order they run (later ones use what earlier ones parsed)."""

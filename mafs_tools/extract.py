@@ -35,6 +35,8 @@ from mafs_tools.dataset.atomic import (
     link_or_copy,
 )
 from mafs_tools.dataset.camera_json import write_camera_json
+from mafs_tools.dataset.frames import YAW_UNKNOWN
+from mafs_tools.dataset.guard import remove_previous_run, remove_stale_temp_files
 from mafs_tools.dataset.manifest import write_manifest
 from mafs_tools.dataset.route import MapDir
 from mafs_tools.errors import ConfigError, InputError
@@ -146,11 +148,38 @@ def _camera_yaw(telemetry: Telemetry) -> tuple[Telemetry, str, NDArray[np.bool_]
         return telemetry, "drone", None
     heading, defined = track_heading(telemetry)
     if not np.isfinite(heading).any():
-        raise InputError(
-            f"{telemetry.source}: no yaw and the drone never moves, so the heading is unknown; "
-            "pass a flight log with --yaw-from"
+        warnings.warn(
+            f"{telemetry.source}: no yaw and the drone hardly moves, so the heading is unknown: "
+            "frames get an empty yaw_deg and yaw_source=unknown (localisation starts with "
+            "every heading possible; pass a flight log with --yaw-from to record it)",
+            stacklevel=3,
         )
+        return replace(telemetry, yaw_deg=np.full(len(telemetry.time_s), np.nan)), YAW_UNKNOWN, None
     return replace(telemetry, yaw_deg=heading), "track", defined
+
+
+def check_heights(telemetry: Telemetry, name: str) -> None:
+    """Refuse telemetry without a usable height above ground, before any frame is decoded.
+
+    A route's ``alt_m`` must be a finite height above the ground (``mafs check``'s rule);
+    the SRT's ``rel_alt`` and a flight log's height above take-off stand in for it. No
+    value is derived when it is missing or not above the take-off point: the footprint of
+    a frame would be wrong, so the extraction is refused with what to pass instead.
+    """
+    alt = np.asarray(telemetry.alt_m, dtype=np.float64)
+    if not np.isfinite(alt).any():
+        raise InputError(
+            f"{name}: no height column: the frames' height above ground is unknown; for a "
+            "flight log pass --columns alt_m=COLUMN (metres) or alt_ft=COLUMN (feet)"
+        )
+    bad = np.flatnonzero(~np.isfinite(alt) | (alt <= 0))
+    if len(bad):
+        i = int(bad[0])
+        raise InputError(
+            f"{name}: height {alt[i]:.1f} m above take-off at t={telemetry.time_s[i]:.2f} s "
+            f"({len(bad)} of {len(alt)} records not above the take-off point); mafs needs the "
+            "height above ground: use --telemetry with a flight log that has it"
+        )
 
 
 def check_overlap(telemetry: Telemetry, duration_s: float, name: str) -> None:
@@ -178,14 +207,16 @@ def extract(
 
     info = probe(video)
     check_overlap(telemetry, info.duration_s, telemetry_name)
+    check_heights(telemetry, telemetry_name)
     source_map = MapDir.open(map_dir) if map_dir is not None else None
     final = out / "route"
     if final.exists():
         if not force:
             raise InputError(f"{final}: exists; pass --force to replace it")
-        shutil.rmtree(final)
+        remove_previous_run(out, scratch=("route.partial",))
     staging = out / "route.partial"
     staging.mkdir(parents=True, exist_ok=True)
+    remove_stale_temp_files(out)
     settings = {
         "video": str(video.resolve()),
         "telemetry": telemetry_name,
@@ -252,6 +283,7 @@ def extract(
         if last_kept is not None and config.every_m is None:
             moved = math.hypot(float(e[0]) - last_kept[0], float(n[0]) - last_kept[1])
             turned = abs(float(angle_difference_deg(yaw, last_kept[2])))
+            turned = turned if math.isfinite(turned) else 0.0  # unknown heading: no turn seen
             if moved < config.hover_move_m and turned < config.hover_yaw_deg:
                 report.skipped_hover += 1
                 next_slot += step * max(1, math.floor((key - next_slot) / step) + 1)
@@ -322,6 +354,12 @@ def extract(
             for key in ("gimbal_yaw_deg", "video_frame", "laplacian_var", "yaw_source")
         },
     )
+    issues = table.validation_issues()
+    if issues:
+        raise InputError(
+            f"{telemetry_name}: the route would not pass mafs check (telemetry.csv line "
+            f"{issues[0].line}: {issues[0].message}); nothing was finished"
+        )
     for name in set(written) - set(table.frame):
         (staging / name).unlink(missing_ok=True)
     write_camera_json(staging / "camera.json", camera)

@@ -3,9 +3,10 @@
 Shared by ``mafs segment`` (training) and ``mafs localize --model`` (localization), which
 do not import each other. Contract with ``mafs export``: ``MODEL.onnx`` (ONNX Runtime) or
 ``MODEL.pt`` (TorchScript) takes (N, 3, H, W) float32 RGB normalised by
-``(x / 255 - mean) / std`` and returns (N, C, h, w) logits; a sidecar ``MODEL.json``
-gives ``input_size`` ([H, W], or null for any size), ``mean``, ``std`` and ``schema``.
-Without a sidecar, ImageNet statistics and 512 x 512 are assumed.
+``(x / 255 - mean) / std`` and returns (N, C, h, w) logits; its model card
+(:mod:`mafs_tools.modelcard`, ``MODEL.onnx.json``) gives ``input_size`` ([H, W], or null
+for any size), ``mean``, ``std`` and ``schema``. Without a card, ImageNet statistics and
+512 x 512 are assumed.
 
 Large images (a whole satellite map) go through :meth:`Segmenter.segment_tiled`: tiles
 with overlap, batched, their class probabilities blended with a window that fades
@@ -14,7 +15,6 @@ towards tile edges.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from pathlib import Path
 
@@ -23,9 +23,7 @@ from numpy.typing import NDArray
 
 from mafs_tools.dataset import RouteDir
 from mafs_tools.errors import FormatError, MissingFileError
-
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
+from mafs_tools.modelcard import read_model_card
 
 
 class Segmenter:
@@ -36,13 +34,11 @@ class Segmenter:
         path = Path(path)
         if not path.is_file():
             raise MissingFileError(path, "model")
-        meta_path = path.with_suffix(".json")
-        meta = json.loads(meta_path.read_text(encoding="utf-8")) if meta_path.is_file() else {}
-        size = meta.get("input_size", [512, 512])
-        self.input_size: tuple[int, int] | None = tuple(size) if size else None  # type: ignore[assignment]
-        self.mean = np.asarray(meta.get("mean", IMAGENET_MEAN), dtype=np.float32)
-        self.std = np.asarray(meta.get("std", IMAGENET_STD), dtype=np.float32)
-        self.schema = meta.get("schema", "mafs-uav")
+        self.card = read_model_card(path)
+        self.input_size: tuple[int, int] | None = self.card.input_size
+        self.mean = np.asarray(self.card.mean, dtype=np.float32)
+        self.std = np.asarray(self.card.std, dtype=np.float32)
+        self.schema = self.card.schema
         self.device = device
         self.torchscript = None
         if path.suffix == ".pt":

@@ -36,6 +36,7 @@ from mafs_tools.dataset import MapInfo, read_map_json, write_map_dir
 from mafs_tools.dataset.atomic import atomic_write_image
 from mafs_tools.errors import FormatError, InputError, MissingFileError
 from mafs_tools.geo import Bounds, MapGeoref
+from mafs_tools.resources import check_memory
 from mafs_tools.simulate.render import render_map_image
 
 OSM_ATTRIBUTION = "© OpenStreetMap contributors (ODbL)"
@@ -479,6 +480,13 @@ def map_info_for(
     )
 
 
+MAP_BYTES_PER_PIXEL = 6
+"""Peak memory per map pixel, bytes: label.png (1), the rasteriser's masks and the PNG
+encoder's copy."""
+IMAGE_BYTES_PER_PIXEL = 16
+"""More per pixel for ``--image``: the float RGB texture and its uint8 copy."""
+
+
 def build_map_dir(
     osm_file: str | os.PathLike[str],
     map_dir: str | os.PathLike[str],
@@ -487,12 +495,15 @@ def build_map_dir(
     image: bool = False,
     force: bool = False,
     log: Callable[[str], None] | None = None,
+    max_memory: int | None = None,
 ) -> tuple[MapInfo, NDArray[np.uint8]]:
     """Rasterise ``osm_file`` into ``map_dir`` (``label.png``, ``label_preview.png``,
     ``map.json``; with ``image``, a rendered stand-in ``img.png``).
 
     Returns the map's info and its (H, W) uint8 ``mafs-sat`` labels. ``log`` receives a
-    line before the (long) rasterisation.
+    line before the (long) rasterisation. The map's memory is estimated first
+    (:data:`MAP_BYTES_PER_PIXEL`) and refused over ``max_memory`` bytes (None: 80% of the
+    available RAM).
     """
     osm_file, map_dir = Path(osm_file), Path(map_dir)
     label_path = map_dir / "label.png"
@@ -501,6 +512,12 @@ def build_map_dir(
     features = read_osm(osm_file)
     info = map_info_for(osm_file, map_dir, features, zoom, bbox)
     georef = info.georef
+    per_pixel = MAP_BYTES_PER_PIXEL + (IMAGE_BYTES_PER_PIXEL if image else 0)
+    check_memory(
+        float(georef.width) * georef.height * per_pixel,
+        max_memory,
+        f"a {georef.width}x{georef.height} px map at zoom {georef.zoom}",
+    )
     if log is not None:
         log(f"rasterising {osm_file.name} onto {georef.width}x{georef.height} px")
     labels = rasterize(features, georef)

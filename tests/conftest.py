@@ -88,3 +88,43 @@ def paper_route(helsinki_map: Path, tmp_path_factory: pytest.TempPathFactory) ->
     args = ["simulate", str(helsinki_map), "--out", str(out), "--length", "400", "--quiet"]
     assert main([*args, "--frame-width", "320", "--seed", "11"]) == 0
     return out
+
+
+def input_hashes(paths: list[Path]) -> dict[str, str]:
+    """sha256 of every file under ``paths`` (files or folders), keyed by path."""
+    import hashlib
+
+    hashes: dict[str, str] = {}
+    for path in paths:
+        files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+        for file in files:
+            hashes[str(file)] = (
+                hashlib.sha256(file.read_bytes()).hexdigest() if file.exists() else "missing"
+            )
+    return hashes
+
+
+@pytest.fixture
+def refused(capsys: pytest.CaptureFixture[str]) -> Callable[..., str]:
+    """``refused(args, inputs, *names, code=2)``: run ``mafs ARGS`` in-process and assert it
+    exits ``code`` with one error line (warnings aside) that contains every one of
+    ``names``, leaving every file under ``inputs`` byte-identical. Returns the line."""
+    from mafs_tools.cli.main import main
+
+    def run(args: list[str], inputs: list[Path], *names: str, code: int = 2) -> str:
+        before = input_hashes(inputs)
+        result = main([str(a) for a in args])
+        captured = capsys.readouterr()
+        lines = [
+            line
+            for line in captured.err.splitlines()
+            if line.strip() and not line.startswith("mafs: warning")
+        ]
+        assert result == code, captured.err
+        assert len(lines) == 1, captured.err
+        for name in names:
+            assert str(name) in lines[0], lines[0]
+        assert input_hashes(inputs) == before
+        return lines[0]
+
+    return run

@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, is_dataclass
+from dataclasses import asdict, dataclass, field, fields, is_dataclass
 from importlib.resources import files
 from importlib.resources.abc import Traversable
 from pathlib import Path
@@ -58,13 +58,35 @@ class TrainConfig:
     schema: str = "mafs-uav"
 
     def __post_init__(self) -> None:
-        self.stages = [s if isinstance(s, StageConfig) else StageConfig(**s) for s in self.stages]
+        if not isinstance(self.stages, list) or not all(
+            isinstance(s, (StageConfig, dict)) for s in self.stages
+        ):
+            raise ConfigError(f"stages must be a list of stage mappings, got {self.stages!r}")
+        try:
+            self.stages = [
+                s if isinstance(s, StageConfig) else StageConfig(**s) for s in self.stages
+            ]
+        except TypeError as exc:
+            raise ConfigError(f"stages: {exc}") from None
+        for stage in self.stages:
+            _check_types(stage, "stages.")
+        _check_types(self)
         if self.model not in ("segformer", "unet"):
             raise ConfigError(f"model must be segformer or unet, got {self.model!r}")
         if not self.stages or any(s.epochs < 0 or s.batch_size < 1 for s in self.stages):
             raise ConfigError("each stage needs epochs >= 0 and batch_size >= 1")
-        if self.input_size % 32:
-            raise ConfigError(f"input_size must be a multiple of 32, got {self.input_size}")
+        if self.input_size < 32 or self.input_size % 32:
+            raise ConfigError(
+                f"input_size must be a positive multiple of 32, got {self.input_size}"
+            )
+        if not 1 <= self.num_classes <= 255:
+            raise ConfigError(f"num_classes must be in 1..255, got {self.num_classes}")
+        for name in ("lr", "val_every"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
+        for name in ("weight_decay", "warmup_epochs", "workers", "max_device_batch", "seed"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
 
     @property
     def total_epochs(self) -> int:
@@ -80,6 +102,28 @@ class TrainConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+_SCALARS: dict[str, tuple[type, ...]] = {
+    "int": (int,),
+    "float": (int, float),
+    "bool": (bool,),
+    "str": (str,),
+    "str | None": (str, type(None)),
+}
+
+
+def _check_types(config: object, prefix: str = "") -> None:
+    """Every scalar field of a config dataclass has its declared type (bool is not an int)."""
+    for f in fields(config):  # type: ignore[arg-type]
+        allowed = _SCALARS.get(str(f.type))
+        if allowed is None:
+            continue
+        value = getattr(config, f.name)
+        if (isinstance(value, bool) and bool not in allowed) or not isinstance(value, allowed):
+            raise ConfigError(f"{prefix}{f.name} must be of type {f.type}, got {value!r}")
+        if str(f.type) == "float":
+            setattr(config, f.name, float(value))
 
 
 def default_config_file(model: str | None) -> Traversable:

@@ -45,12 +45,34 @@ def _dataset_folder(root: Path) -> dict[str, list[Sample]]:
         raise DatasetError(f"{root}: no image/mask pairs in images/ and masks/")
     splits_path = root / "splits.json"
     if splits_path.is_file():
-        splits = json.loads(splits_path.read_text(encoding="utf-8"))
-        return {
-            name: [Sample(images[s], masks[s]) for s in splits.get(name, []) if s in masks]
-            for name in ("train", "val")
-        }
+        return _read_splits(splits_path, {s: Sample(images[s], masks[s]) for s in stems})
     return _split([Sample(images[s], masks[s]) for s in stems])
+
+
+def _read_splits(path: Path, samples: dict[str, Sample]) -> dict[str, list[Sample]]:
+    """``splits.json``: ``{"train": [stems], "val": [stems]}``, every stem an image/mask pair."""
+    try:
+        splits = json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DatasetError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(splits, dict) or not all(
+        isinstance(splits.get(name, []), list)
+        and all(isinstance(s, str) for s in splits.get(name, []))
+        for name in ("train", "val")
+    ):
+        raise DatasetError(f'{path}: expected {{"train": [stems], "val": [stems]}}')
+    result: dict[str, list[Sample]] = {}
+    for name in ("train", "val"):
+        unknown = [s for s in splits.get(name, []) if s not in samples]
+        if unknown:
+            raise DatasetError(
+                f"{path}: {name} names {len(unknown)} stems without an image/mask pair, "
+                f"e.g. {unknown[0]!r}"
+            )
+        result[name] = [samples[s] for s in splits.get(name, [])]
+    if not result["train"]:
+        raise DatasetError(f"{path}: the train split names no sample")
+    return result
 
 
 def _split(samples: list[Sample], val_share: float = 0.2) -> dict[str, list[Sample]]:

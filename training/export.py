@@ -3,11 +3,14 @@
 Both exports take any batch size and any input size (multiples of 32); the check runs
 the export and the PyTorch model on the same random sample and reports the largest
 absolute difference of the logits (it must be below ``tolerance``, 1e-4).
+
+Each format gets its own file and its own model card (:mod:`mafs_tools.modelcard`):
+``best.pt`` -> ``best.onnx`` + ``best.onnx.json``, or ``best.torchscript.pt`` +
+``best.torchscript.pt.json``. An export never writes onto its checkpoint.
 """
 
 from __future__ import annotations
 
-import json
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,11 +18,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mafs_tools.dataset.atomic import atomic_write_json
+from mafs_tools.dataset.guard import check_output_apart
 from mafs_tools.errors import InputError, MafsError
+from mafs_tools.modelcard import ModelCard, card_path, write_model_card
 from training.config import TrainConfig
 from training.data import MEAN, STD
-from training.trainer import build_model
+from training.trainer import build_model, read_checkpoint
+
+SUFFIXES = {"onnx": ".onnx", "torchscript": ".torchscript.pt"}
+"""File name ending of each export format, appended to the checkpoint's stem."""
 
 
 class ExportMismatchError(MafsError):
@@ -34,19 +41,30 @@ class ExportResult:
 
 
 def load_checkpoint(path: str | Path) -> tuple[torch.nn.Module, TrainConfig]:
+    """The model and config of a training checkpoint (loaded with ``weights_only=True``)."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: checkpoint not found")
+    state = read_checkpoint(path)
     try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
         config = TrainConfig(**{**state["config"], "pretrained": None})
-    except (KeyError, TypeError, RuntimeError) as exc:
+    except (TypeError, ValueError) as exc:
         raise InputError(f"{path}: not a mafs training checkpoint ({exc})") from None
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model = build_model(config)
-    model.load_state_dict(state["model"])
+    try:
+        model.load_state_dict(state["model"])
+    except RuntimeError as exc:
+        first = str(exc).strip().splitlines()[0]
+        raise InputError(f"{path}: weights do not fit the {config.model} model ({first})") from None
     return model.eval(), config
+
+
+def export_target(checkpoint: str | Path, fmt: str, out: str | Path | None = None) -> Path:
+    """Where ``export`` writes: ``out``, or the checkpoint's stem + the format's ending."""
+    if fmt not in SUFFIXES:
+        raise InputError(f"unknown export format {fmt!r}: use onnx or torchscript")
+    checkpoint = Path(checkpoint)
+    return Path(out) if out else checkpoint.with_name(checkpoint.stem + SUFFIXES[fmt])
 
 
 def export(
@@ -56,11 +74,14 @@ def export(
     tolerance: float = 1e-4,
     opset: int = 17,
 ) -> ExportResult:
-    """Write ``model.onnx`` or ``model.pt`` (+ ``.json`` sidecar) next to the checkpoint."""
-    model, config = load_checkpoint(checkpoint)
+    """Write ``STEM.onnx`` or ``STEM.torchscript.pt`` and its model card beside the
+    checkpoint (or at ``out``); refuses an output that is the checkpoint."""
     checkpoint = Path(checkpoint)
+    target = export_target(checkpoint, fmt, out)
+    check_output_apart(target, [checkpoint])
+    check_output_apart(card_path(target), [checkpoint])
     suffix = ".onnx" if fmt == "onnx" else ".pt"
-    target = Path(out) if out else checkpoint.with_name(checkpoint.stem + suffix)
+    model, config = load_checkpoint(checkpoint)
     size = config.input_size
     example = torch.randn(1, 3, size, size, generator=torch.Generator().manual_seed(0))
     partial = target.with_name(f".{target.name}.part{suffix}")
@@ -76,8 +97,6 @@ def export(
         with torch.no_grad():
             traced = torch.jit.trace(model, example, check_trace=False)
         traced.save(str(partial))
-    else:
-        raise InputError(f"unknown export format {fmt!r}: use onnx or torchscript")
     sample = torch.randn(2, 3, size, size, generator=torch.Generator().manual_seed(1))
     with torch.no_grad():
         expected = model(sample).numpy()
@@ -89,13 +108,11 @@ def export(
             f"{target}: export differs from PyTorch by {difference:.2e} (> {tolerance:.0e})"
         )
     partial.replace(target)
-    atomic_write_json(
-        target.with_suffix(".json"),
-        {
-            "model": config.model, "format": fmt, "input_size": [size, size], "mean": list(MEAN), "std": list(STD),
-            "num_classes": config.num_classes, "schema": config.schema, "max_abs_difference": difference,
-        },
+    card = ModelCard(
+        model=config.model, format=fmt, file=target.name, input_size=(size, size), mean=MEAN,
+        std=STD, num_classes=config.num_classes, schema=config.schema, max_abs_difference=difference,
     )  # fmt: skip
+    write_model_card(target, card)
     return ExportResult(target, difference, tolerance)
 
 
@@ -108,8 +125,3 @@ def _run_export(path: Path, fmt: str, batch: np.ndarray) -> np.ndarray:
     module = torch.jit.load(str(path))
     with torch.no_grad():
         return module(torch.from_numpy(batch)).numpy()
-
-
-def describe(path: str | Path) -> dict[str, object]:
-    meta = Path(path).with_suffix(".json")
-    return json.loads(meta.read_text(encoding="utf-8")) if meta.is_file() else {}

@@ -25,7 +25,7 @@ import torch
 from torch import nn
 
 from mafs_tools.dataset.atomic import atomic_write_bytes, atomic_write_text
-from mafs_tools.errors import ConfigError, InputError
+from mafs_tools.errors import ConfigError, InputError, MafsError
 from training.config import TrainConfig, dump
 from training.data import SegmentationDataset, class_weights, discover
 from training.losses import segmentation_loss
@@ -43,14 +43,22 @@ def build_model(config: TrainConfig) -> nn.Module:
         path = Path(config.pretrained)
         if not path.is_file():
             raise InputError(f"{path}: pretrained weights not found (nothing is downloaded)")
-        if config.model == "segformer":
-            from training.models.segformer import load_hf_weights
+        try:
+            if config.model == "segformer":
+                from training.models.segformer import load_hf_weights
 
-            load_hf_weights(model, path)  # type: ignore[arg-type]
-        else:
-            from training.models.unet_vgg16 import load_vgg16_weights
+                load_hf_weights(model, path)  # type: ignore[arg-type]
+            else:
+                from training.models.unet_vgg16 import load_vgg16_weights
 
-            load_vgg16_weights(model, path)  # type: ignore[arg-type]
+                load_vgg16_weights(model, path)  # type: ignore[arg-type]
+        except MafsError:
+            raise
+        except Exception as exc:  # torch and safetensors raise many types
+            reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise InputError(
+                f"{path}: not usable as pretrained weights ({reason.removeprefix(f'{path}: ')[:200]})"
+            ) from None
     else:
         warnings.warn(
             "no --pretrained weights: the encoder starts from random initialisation", stacklevel=2
@@ -99,6 +107,29 @@ def _distributed() -> Distributed:
     if not dist.is_initialized():
         dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
     return Distributed(dist.get_rank(), world, int(os.environ.get("LOCAL_RANK", "0")))
+
+
+def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """The state dict of a mafs checkpoint, loaded with ``weights_only=True``: tensors and
+    plain Python values only, so a crafted file cannot run code. Anything else (another
+    pickle, random bytes, an empty or truncated file) is a one-line :class:`InputError`."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: checkpoint not found")
+    if path.stat().st_size == 0:
+        raise InputError(f"{path}: empty file, not a mafs training checkpoint")
+    try:
+        state = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # torch raises many types for a bad file
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise InputError(
+            f"{path}: not a mafs training checkpoint (refused to load: {reason[:200]})"
+        ) from None
+    if not isinstance(state, dict) or not isinstance(state.get("config"), dict):
+        raise InputError(f"{path}: not a mafs training checkpoint (no config)")
+    if not isinstance(state.get("model"), dict):
+        raise InputError(f"{path}: not a mafs training checkpoint (no model weights)")
+    return state
 
 
 def _save(path: Path, state: dict[str, Any]) -> None:
@@ -154,10 +185,21 @@ class Trainer:
         self.best = -1.0
         self.history: list[dict[str, Any]] = []
         self.wrapped: nn.Module = self.model
-        if self.dist.world > 1:
+        self._trainable: tuple[bool, ...] | None = None
+
+    def _wrap(self) -> None:
+        """(Re)build the DistributedDataParallel wrapper whenever the set of trainable
+        parameters changed (a stage froze or unfroze the encoder): DDP registers its
+        gradient hooks for the parameters that require grad when it is built, so a wrapper
+        from one stage would wait forever for the frozen encoder's gradients in the next."""
+        if self.dist.world <= 1:
+            return
+        trainable = tuple(p.requires_grad for p in self.model.parameters())
+        if trainable != self._trainable:
             self.wrapped = nn.parallel.DistributedDataParallel(
                 self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None
             )
+            self._trainable = trainable
 
     def _steps_per_epoch(self, batch_size: int) -> int:
         return max(1, math.ceil(len(self.train_set) / self.dist.world / batch_size))
@@ -181,19 +223,23 @@ class Trainer:
         path = Path(path)
         if not path.is_file():
             raise InputError(f"{path}: no checkpoint to resume from")
-        state = torch.load(path, map_location=self.device, weights_only=False)
+        state = read_checkpoint(path, self.device)
         if state["config"] != self.config.to_dict():
             raise ConfigError(
                 f"{path}: was written with another config; resume with the same settings"
             )
-        self.model.load_state_dict(state["model"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.scheduler.load_state_dict(state["scheduler"])
-        self.scaler.load_state_dict(state["scaler"])
-        self.epoch = int(state["epoch"])
-        self.best = float(state["best"])
-        self.history = list(state["history"])
-        torch.set_rng_state(state["torch_rng"].cpu())
+        try:
+            self.model.load_state_dict(state["model"])
+            self.optimizer.load_state_dict(state["optimizer"])
+            self.scheduler.load_state_dict(state["scheduler"])
+            self.scaler.load_state_dict(state["scaler"])
+            self.epoch = int(state["epoch"])
+            self.best = float(state["best"])
+            self.history = list(state["history"])
+            torch.set_rng_state(state["torch_rng"].cpu())
+        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
+            reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            raise InputError(f"{path}: incomplete training checkpoint ({reason[:200]})") from None
 
     # -- loop
 
@@ -226,6 +272,7 @@ class Trainer:
         stage = self.config.stage_at(self.epoch)
         self.wrapped.train()
         set_encoder_frozen(self.model, stage.freeze_encoder)
+        self._wrap()
         device_batch = stage.batch_size
         if self.config.max_device_batch:
             device_batch = min(device_batch, self.config.max_device_batch)

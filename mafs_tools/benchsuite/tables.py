@@ -21,6 +21,7 @@ import numpy as np
 from mafs_tools import __version__
 from mafs_tools.benchsuite.suites import Suite
 from mafs_tools.dataset.atomic import atomic_write_text
+from mafs_tools.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -174,10 +175,26 @@ def write_results(out: Path, suite: Suite, runs: list[Run]) -> str:
     return markdown
 
 
+def check_document(path: Path, suite: Suite) -> str:
+    """The text of ``path`` (or the header of a new one) when the suite's markers are
+    usable: none, or one begin marker followed by one end marker. Anything else would
+    make regeneration delete the user's text, so it is refused."""
+    begin, end = f"<!-- bench:{suite.name}:begin -->", f"<!-- bench:{suite.name}:end -->"
+    text = path.read_text(encoding="utf-8") if path.is_file() else _DOC_HEADER
+    counts = (text.count(begin), text.count(end))
+    if counts != (0, 0) and (counts != (1, 1) or text.index(begin) > text.index(end)):
+        raise InputError(
+            f"{path}: the markers of suite {suite.name} are unbalanced ({counts[0]} '{begin}', "
+            f"{counts[1]} '{end}'); it needs one begin marker followed by one end marker, "
+            "or none: fix the file, nothing was written"
+        )
+    return text
+
+
 def update_document(path: Path, suite: Suite, markdown: str) -> None:
     """Replace (or add) the suite's section of ``docs/benchmarks.md``."""
     begin, end = f"<!-- bench:{suite.name}:begin -->", f"<!-- bench:{suite.name}:end -->"
-    text = path.read_text(encoding="utf-8") if path.is_file() else _DOC_HEADER
+    text = check_document(path, suite)
     block = f"{begin}\n{markdown}{end}"
     if begin in text and end in text:
         head, rest = text.split(begin, 1)

@@ -43,7 +43,9 @@ def convert(
     into OUT/images, OUT/masks (mafs class ids), splits.json and stats.json."""
     from annotations.dataset import convert_folder
     from annotations.eiseg import read_label_list
+    from mafs_tools.dataset.guard import check_output_apart, output_lock
 
+    check_output_apart(out, [image_dir, label_list])
     overrides = {}
     for item in mapping:
         name, sep, value = item.partition("=")
@@ -53,7 +55,8 @@ def convert(
             )
         overrides[name.lower()] = int(value)
     labels = read_label_list(label_list) if label_list else None
-    stats = convert_folder(image_dir, out, labels, overrides, unlabelled)
+    with output_lock(out):
+        stats = convert_folder(image_dir, out, labels, overrides, unlabelled)
     for problem in stats["problems"]:  # type: ignore[union-attr]
         click.echo(f"mafs: warning: {problem}", err=True)
     click.echo(

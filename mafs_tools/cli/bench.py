@@ -95,7 +95,7 @@ def _run_command(suite: str) -> click.Command:
     ) -> None:
         from mafs_tools.benchsuite.harness import run_suite
         from mafs_tools.benchsuite.suites import load_suite
-        from mafs_tools.benchsuite.tables import update_document, write_results
+        from mafs_tools.benchsuite.tables import check_document, update_document, write_results
         from mafs_tools.config import parse_set
 
         ctx = click.get_current_context()
@@ -111,6 +111,8 @@ def _run_command(suite: str) -> click.Command:
         if ray is not None and jobs > 1 and ray != "local":
             raise click.BadParameter("use --jobs with --ray local only", param_hint="--jobs")
         chosen = configured.value
+        if doc is not None and shard is None:
+            check_document(doc, chosen)  # before the long run, not after it
         runs = run_suite(chosen, work, progress=not quiet, jobs=jobs, ray=ray, shard=shard)
         default = "results" if shard is None else f"results-shard-{shard[0]}-of-{shard[1]}"
         markdown = write_results(out or work / chosen.name / default, chosen, runs)

@@ -86,7 +86,11 @@ import click
     is_flag=True,
     help="Accept a truncated SRT (its incomplete last record is dropped).",
 )
-@click.option("--force", is_flag=True, help="Replace an existing route/.")
+@click.option(
+    "--force",
+    is_flag=True,
+    help="Replace an earlier extraction in OUT (only the files its manifest lists are deleted).",
+)
 @click.option("--quiet", is_flag=True)
 def extract(
     video: Path,
@@ -115,6 +119,7 @@ def extract(
     from dataclasses import replace
 
     from mafs_tools.camera import camera_preset
+    from mafs_tools.dataset.guard import check_output_apart, output_lock
     from mafs_tools.errors import InputError
     from mafs_tools.extract import ExtractConfig
     from mafs_tools.extract import extract as run_extract
@@ -133,6 +138,7 @@ def extract(
         raise InputError(
             f"{video}: no telemetry: no .SRT with the same name beside it; pass --telemetry FILE"
         )
+    check_output_apart(out, [video, source, yaw_from, map_dir])
     mapping = parse_column_mapping(columns) if columns else None
     series = read_telemetry(source, mapping, time_offset)
     if series.truncated and not allow_truncated:
@@ -150,9 +156,10 @@ def extract(
     )  # fmt: skip
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        route, report = run_extract(
-            video, series, str(source), out, camera, config, map_dir, force, progress=not quiet
-        )
+        with output_lock(out):
+            route, report = run_extract(
+                video, series, str(source), out, camera, config, map_dir, force, progress=not quiet
+            )
     for warning in caught:
         click.echo(f"mafs: warning: {warning.message}", err=True)
     click.echo(

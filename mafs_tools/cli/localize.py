@@ -14,6 +14,7 @@ from localization.names import (
     METHODS,
     RESAMPLER_NAMES,
 )
+from mafs_tools.cli.limits import max_memory_option
 from mafs_tools.cli.settings import given_options, settings_options, show
 
 OPTION_KEYS = {
@@ -34,6 +35,11 @@ OPTION_KEYS = {
     "max_frames": "localize.max_frames",
 }
 """Each option's key in :class:`localization.types.RunConfig` (``--set`` reaches them all)."""
+
+PARTICLE_BYTES = 256
+"""Memory per particle, bytes, over a whole run: the (N, 4) float64 state and its
+resampled and propagated copies, weights, log-likelihoods and index arrays (measured
+temporaries are chunked, so they do not grow with N)."""
 
 
 def _parse_prior(ctx: click.Context, param: click.Parameter, value: str | None) -> Any:
@@ -157,6 +163,7 @@ def _parse_range(ctx: click.Context, param: click.Parameter, value: str) -> tupl
 )
 @click.option("--no-plots", is_flag=True, help="Skip trajectory.png and error.png.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
+@max_memory_option
 def localize(
     route_dirs: tuple[Path, ...],
     out: Path,
@@ -184,6 +191,7 @@ def localize(
     ray: str | None,
     no_plots: bool,
     quiet: bool,
+    max_memory: int | None,
 ) -> None:
     """Localise the UAV of each ROUTE_DIR on its semantic map.
 
@@ -199,7 +207,9 @@ def localize(
     from localization.types import RunConfig
     from mafs_tools.config import build, parse_set, read_yaml
     from mafs_tools.dataset import RouteDir
+    from mafs_tools.dataset.guard import check_output_apart, output_lock
     from mafs_tools.parallel import run_tasks
+    from mafs_tools.resources import check_memory
 
     settings = [
         *(read_yaml(config_path) if config_path is not None else []),
@@ -213,6 +223,8 @@ def localize(
     config, options = configured.value.filter, configured.value.localize
     config = replace(config, min_particles=min(config.min_particles, config.particles))
     method, device = options.method, options.device
+    check_output_apart(out, [*route_dirs, model])
+    check_memory(config.particles * PARTICLE_BYTES, max_memory, f"--particles {config.particles}")
     if method == "swa" and use_masks == (model is not None):
         raise click.UsageError("--method swa needs exactly one of --masks or --model")
     if config.init == "prior" and options.prior is None:
@@ -242,11 +254,12 @@ def localize(
         for job in skipped:
             click.echo(f"{job.out}: finished with the same settings; skipped", err=True)
         jobs_list = [job for job in jobs_list if job not in skipped]
-    if several:
-        outputs = run_tasks(run_job, jobs_list, jobs=jobs, ray=ray)
-    else:
-        outputs = iter([(0, run_job(replace(jobs_list[0], progress=not quiet)))])
-    for _, summary in outputs:
-        if not several:
-            summary = {k: v for k, v in summary.items() if k not in ("route", "out")}
-        click.echo(json.dumps(summary))
+    with output_lock(out):
+        if several:
+            outputs = run_tasks(run_job, jobs_list, jobs=jobs, ray=ray)
+        else:
+            outputs = iter([(0, run_job(replace(jobs_list[0], progress=not quiet)))])
+        for _, summary in outputs:
+            if not several:
+                summary = {k: v for k, v in summary.items() if k not in ("route", "out")}
+            click.echo(json.dumps(summary))

@@ -7,6 +7,8 @@ from typing import TYPE_CHECKING
 
 import click
 
+from mafs_tools.cli.limits import max_memory_option
+
 if TYPE_CHECKING:
     from mafs_tools.geo import Bounds
 
@@ -51,25 +53,36 @@ def _parse_bbox(ctx: click.Context, param: click.Parameter, value: str | None) -
     help="Also write img.png: a textured stand-in for satellite imagery (for RGB baselines).",
 )
 @click.option("--force", is_flag=True, help="Replace an existing label.png.")
+@max_memory_option
 def osm(
-    osm_file: Path, map_dir: Path, bbox: Bounds | None, zoom: int, image: bool, force: bool
+    osm_file: Path,
+    map_dir: Path,
+    bbox: Bounds | None,
+    zoom: int,
+    image: bool,
+    force: bool,
+    max_memory: int | None,
 ) -> None:
     """Rasterise an OpenStreetMap extract into MAP_DIR/label.png (mafs-sat class ids).
 
     Buildings -> 1, roads -> 2, vegetation -> 3, water -> 6, everything else 0. Writes
     label.png, label_preview.png and map.json (with the ODbL attribution).
     """
+    from mafs_tools.dataset.guard import check_output_apart, output_lock
     from mafs_tools.osm import build_map_dir, class_shares
 
-    info, labels = build_map_dir(
-        osm_file,
-        map_dir,
-        zoom=zoom,
-        bbox=bbox,
-        image=image,
-        force=force,
-        log=lambda line: click.echo(line, err=True),
-    )
+    check_output_apart(map_dir, [osm_file], option="--map")
+    with output_lock(map_dir):
+        info, labels = build_map_dir(
+            osm_file,
+            map_dir,
+            zoom=zoom,
+            bbox=bbox,
+            image=image,
+            force=force,
+            log=lambda line: click.echo(line, err=True),
+            max_memory=max_memory,
+        )
     shares = class_shares(labels)
     summary = ", ".join(f"{name} {share:.1%}" for name, share in shares.items())
     click.echo(

@@ -39,12 +39,15 @@ def segment(
 
     from mafs_tools.classes import SAT_SCHEMA, uav_to_sat_lut
     from mafs_tools.dataset import MapDir, RouteDir
+    from mafs_tools.dataset.guard import check_output_apart
     from mafs_tools.dataset.labels import decode_image, write_label_png
     from mafs_tools.dataset.route import is_route_dir
     from mafs_tools.errors import InputError
     from mafs_tools.inference import Segmenter
     from mafs_tools.tiles.geotiff import write_geotiff
 
+    if out is not None:
+        check_output_apart(out, [model, target])
     segmenter = Segmenter(model, device=device)
     if (target / "map.json").is_file() or (target / "detail.txt").is_file():
         map_dir = MapDir.open(target)

@@ -7,8 +7,16 @@ from typing import Any
 
 import click
 
+from mafs_tools.cli.limits import max_memory_option
 from mafs_tools.cli.settings import settings_options, show
 from mafs_tools.configs import config_names
+
+FRAME_STATE_BYTES = 512
+"""Memory per frame of the flight, bytes: trajectory, odometry and telemetry columns."""
+WORLD_BYTES_PER_PIXEL = 24
+"""Memory per map pixel, bytes: the label layers of the simulated world and its RGB map."""
+DISK_BYTES_PER_PIXEL = 2.0
+"""Disk per frame pixel, bytes (upper bound): the JPEG/PNG frame and two label PNGs."""
 
 
 def _parse_altitude(ctx: click.Context, param: click.Parameter, value: str) -> Any:
@@ -140,8 +148,13 @@ def _parse_altitude(ctx: click.Context, param: click.Parameter, value: str) -> A
     type=click.FloatRange(min=1),
     help="Also write OUT/video/flight.mp4 at this frame rate, with a DJI-style flight.srt.",
 )
-@click.option("--force", is_flag=True, help="Delete OUT first when it holds something else.")
+@click.option(
+    "--force",
+    is_flag=True,
+    help="Replace an earlier simulation in OUT (only the files its manifest lists are deleted).",
+)
 @click.option("--quiet", is_flag=True, help="No progress bar.")
+@max_memory_option
 def simulate(
     map_dir: Path,
     out: Path,
@@ -166,17 +179,17 @@ def simulate(
     video_fps: float | None,
     force: bool,
     quiet: bool,
+    max_memory: int | None,
 ) -> None:
     """Simulate a flight over MAP_DIR and write it as a route directory.
 
     Frames, segmenter masks (labels/), true views (labels_true/), telemetry with noisy
     odometry, and the camera model; reproducible from --seed.
     """
-    import shutil
-
     from mafs_tools.camera import camera_preset
     from mafs_tools.config import parse_set
     from mafs_tools.dataset import read_telemetry_csv
+    from mafs_tools.dataset.guard import check_output_apart, output_lock
     from mafs_tools.simulate.disagreement import preset as load_preset
     from mafs_tools.simulate.route import SimulationConfig, simulate_route
     from mafs_tools.simulate.trajectory import FlightPlan
@@ -185,7 +198,7 @@ def simulate(
     if show_config:
         show(disagreement)
         return
-
+    check_output_apart(out, [map_dir, track])
     if kind == "track" and track is None:
         raise click.BadParameter("--path track needs --track FILE", param_hint="--track")
     recorded = None
@@ -210,6 +223,7 @@ def simulate(
         kidnap_frame=kidnap_frame,
         kidnap_m=kidnap_m,
     )
+    _check_resources(plan, map_dir, out, frame_width, camera_name, max_memory)
     config = SimulationConfig(
         plan=plan,
         preset=preset,
@@ -219,22 +233,68 @@ def simulate(
         frame_format=frame_format,
         seed=seed,
     )
-    if force and out.exists():
-        shutil.rmtree(out)
-    result = simulate_route(
-        map_dir,
-        out,
-        config,
-        track=recorded,
-        map_image=map_image,
-        progress=not quiet,
-        video_fps=video_fps,
-    )
+    with output_lock(out):
+        if force:
+            _force(out, config)
+        result = simulate_route(
+            map_dir,
+            out,
+            config,
+            track=recorded,
+            map_image=map_image,
+            progress=not quiet,
+            video_fps=video_fps,
+        )
     click.echo(
         f"wrote {out}: {len(result.route.frames)} frames, preset {preset}, seed {seed}; "
         f"mask mIoU vs true view {result.mask_miou:.3f}, "
         f"true view vs map {result.map_view_miou:.3f}"
     )
+
+
+def _check_resources(
+    plan: Any, map_dir: Path, out: Path, frame_width: int, camera: str, max_memory: int | None
+) -> None:
+    """Refuse a flight whose frames would not fit in memory or on the disk."""
+    from mafs_tools.camera import camera_preset
+    from mafs_tools.dataset import MapDir
+    from mafs_tools.resources import check_disk, check_memory
+
+    frames = plan.frames
+    georef = MapDir.open(map_dir).georef
+    what = f"a flight of {frames:.3g} frames (--length {plan.length_m:g})"
+    memory = (
+        frames * FRAME_STATE_BYTES + float(georef.width) * georef.height * WORLD_BYTES_PER_PIXEL
+    )
+    check_memory(memory, max_memory, what)
+    height = frame_width * camera_preset(camera).aspect
+    check_disk(frames * frame_width * height * DISK_BYTES_PER_PIXEL, out, what)
+
+
+def _force(out: Path, config: Any) -> None:
+    """``--force``: remove the earlier simulation in ``out`` (its manifest's files only).
+
+    An unfinished earlier run with the same settings is resumed, not deleted; one with
+    other settings has no manifest yet, so nothing is deleted and the run is refused."""
+    import json
+
+    from mafs_tools.dataset.guard import remove_previous_run
+    from mafs_tools.errors import InputError
+    from mafs_tools.simulate.route import SIMULATION_FILE
+
+    spec = out / SIMULATION_FILE
+    if spec.is_file() and not (out / "manifest.json").is_file():
+        try:
+            previous = json.loads(spec.read_text(encoding="utf-8")).get("config")
+        except (UnicodeDecodeError, json.JSONDecodeError, AttributeError):
+            previous = None
+        if previous == config.to_json():
+            return
+        raise InputError(
+            f"{out}: holds an unfinished simulation with other settings and no manifest, so "
+            "--force deletes nothing: rerun it with its settings to finish it, or delete it yourself"
+        )
+    remove_previous_run(out)
 
 
 def _track_length(recorded: Any) -> float:

@@ -47,8 +47,10 @@ def train(
 
     One command for one CPU, one GPU or many (torchrun --nproc-per-node N -m mafs_tools.cli.main train ...).
     """
+    import contextlib
     import warnings
 
+    from mafs_tools.dataset.guard import check_output_apart, output_lock
     from training.config import configure
     from training.trainer import Trainer
 
@@ -56,15 +58,20 @@ def train(
     if show_config:
         show(configured)
         return
+    check_output_apart(out, [data, config_path])
     config = configured.value
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         trainer = Trainer(config, data, out, device)
     for warning in caught:
         click.echo(f"mafs: warning: {warning.message}", err=True)
-    if resume:
-        trainer.resume(out / "last.pt")
-    result = trainer.fit()
+    # Rank 0 writes the run (and holds its lock); the other ranks only train.
+    with output_lock(out) if trainer.dist.main else contextlib.nullcontext():
+        if resume:
+            trainer.resume(out / "last.pt")
+        result = trainer.fit()
+    if not trainer.dist.main:
+        return  # rank 0 validated, wrote and reports the run
     click.echo(
         f"trained {config.model} for {result['epochs']} epochs: "
         f"best validation mIoU {result['best_miou']:.4f} ({out / 'best.pt'})"

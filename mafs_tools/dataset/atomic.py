@@ -83,10 +83,14 @@ def atomic_write_image(
 
 def link_or_copy(source: str | os.PathLike[str], target: str | os.PathLike[str]) -> Path:
     """Hard-link ``source`` to ``target`` (large read-only rasters), or copy when the
-    file system refuses. Writers replace files by rename, so a link never gets edited."""
+    file system refuses. Writers replace files by rename, so a link never gets edited.
+    A target that already is ``source`` (the same path, or a link to it) is left alone:
+    unlinking it would delete the source."""
     import shutil
 
     target = Path(target)
+    if os.path.lexists(target) and os.path.exists(source) and os.path.samefile(source, target):
+        return target
     target.unlink(missing_ok=True)
     try:
         os.link(source, target)

@@ -17,6 +17,20 @@ from mafs_tools.dataset.atomic import atomic_write_text
 from mafs_tools.errors import DatasetError, MissingFileError
 from mafs_tools.geo import Pose
 
+YAW_UNKNOWN = "unknown"
+"""``yaw_source`` of a frame whose heading nobody recorded (``yaw_deg`` left empty)."""
+
+
+def is_bare_name(name: str) -> bool:
+    """A file name that stays inside its folder: no separators, not ``.``/``..``, no NUL."""
+    return (
+        bool(name)
+        and name not in (".", "..")
+        and not any(c in name for c in ("/", "\\", "\0"))
+        and not (len(name) > 1 and name[1] == ":")
+    )
+
+
 REQUIRED_COLUMNS = ("frame", "time_s", "lat", "lon", "alt_m", "yaw_deg")
 TEXT_COLUMNS = frozenset({"frame", "yaw_source"})
 """Columns kept as text; every other optional column is parsed as a float."""
@@ -104,16 +118,36 @@ class FrameTable:
             {k: v[idx] for k, v in self.extra.items()},
         )
 
+    @property
+    def yaw_unknown(self) -> NDArray[np.bool_]:
+        """(N,) True where the heading is unknown: ``yaw_source`` is ``unknown`` and
+        ``yaw_deg`` is empty (NaN). Such frames are valid; a localiser starts them with
+        every heading possible."""
+        sources = self.extra.get("yaw_source")
+        if sources is None:
+            return np.zeros(len(self), dtype=bool)
+        marked = np.asarray([str(v) == YAW_UNKNOWN for v in sources], dtype=bool)
+        return marked & ~np.isfinite(self.yaw_deg)
+
     def validation_issues(self) -> list[RowIssue]:
         """Semantic problems, with the file line of each row (header = line 1)."""
         issues: list[RowIssue] = []
         if len(self) == 0:
             issues.append(RowIssue(1, "no frames listed"))
         seen: dict[str, int] = {}
+        yaw_unknown = self.yaw_unknown
         for i, name in enumerate(self.frame):
             line = i + 2
             if not name:
                 issues.append(RowIssue(line, "empty frame name"))
+            elif not is_bare_name(name):
+                issues.append(
+                    RowIssue(
+                        line,
+                        f"frame name {name!r} is not a bare file name inside route/ "
+                        "(no folders, no '..')",
+                    )
+                )
             elif name in seen:
                 issues.append(
                     RowIssue(line, f"frame {name} listed twice (first on line {seen[name]})")
@@ -121,6 +155,8 @@ class FrameTable:
             else:
                 seen[name] = line
             for column in ("time_s", "lat", "lon", "alt_m", "yaw_deg"):
+                if column == "yaw_deg" and yaw_unknown[i]:
+                    continue
                 value = float(getattr(self, column)[i])
                 if not math.isfinite(value):
                     issues.append(RowIssue(line, f"{column} is not a finite number"))
@@ -128,7 +164,9 @@ class FrameTable:
                 issues.append(RowIssue(line, f"lat {self.lat[i]} outside [-90, 90]"))
             if not -180 <= self.lon[i] <= 180:
                 issues.append(RowIssue(line, f"lon {self.lon[i]} outside [-180, 180]"))
-            if not 0 <= self.yaw_deg[i] < 360:
+            if yaw_unknown[i]:
+                pass
+            elif not 0 <= self.yaw_deg[i] < 360:
                 issues.append(RowIssue(line, f"yaw_deg {self.yaw_deg[i]} outside [0, 360)"))
             if self.alt_m[i] <= 0:
                 issues.append(RowIssue(line, f"alt_m {self.alt_m[i]} is not above the ground"))
@@ -189,7 +227,9 @@ def parse_telemetry_csv(path: str | os.PathLike[str]) -> tuple[FrameTable | None
                 issues.append(RowIssue(line, f"{name} is not a number: {cell!r}"))
                 columns[name].append(math.nan)
             if not cell and name in REQUIRED_COLUMNS:
-                issues.append(RowIssue(line, f"{name} is empty"))
+                unknown_yaw = name == "yaw_deg" and _cell(header, row, "yaw_source") == YAW_UNKNOWN
+                if not unknown_yaw:
+                    issues.append(RowIssue(line, f"{name} is empty"))
     table = FrameTable.build(
         [str(f) for f in columns["frame"]],
         columns["time_s"],
@@ -202,6 +242,10 @@ def parse_telemetry_csv(path: str | os.PathLike[str]) -> tuple[FrameTable | None
     issues.extend(i for i in table.validation_issues() if "finite" not in i.message)
     issues.sort(key=lambda issue: issue.line)
     return table, issues
+
+
+def _cell(header: list[str], row: list[str], name: str) -> str:
+    return row[header.index(name)].strip() if name in header else ""
 
 
 def read_telemetry_csv(path: str | os.PathLike[str]) -> FrameTable:
@@ -267,7 +311,11 @@ def read_gps_txt(path: str | os.PathLike[str], frame_interval_s: float = 1.0) ->
             values.append([float(p) for p in parts[1:]])
         except ValueError:
             raise DatasetError(f"{path}:{line}: lon, lat, height and yaw must be numbers") from None
-        names.append(Path(parts[0]).name)
+        if not is_bare_name(parts[0]):
+            raise DatasetError(
+                f"{path}:{line}: frame name {parts[0]!r} is not a bare file name inside route/"
+            )
+        names.append(parts[0])
     if not names:
         raise DatasetError(f"{path}: no frames listed")
     arr = np.asarray(values, dtype=np.float64)

@@ -12,16 +12,39 @@ from mafs_tools.classes import SCHEMA_CLASSES, allowed_values
 from mafs_tools.dataset.atomic import atomic_write_image
 from mafs_tools.errors import DatasetError, MissingFileError
 
+DEFAULT_MAX_IMAGE_PIXELS = 1 << 28
+"""Largest image decoded, pixels (268 Mpx, e.g. 16384 x 16384; 805 MB as RGB). Raise it
+with the environment variable ``MAFS_MAX_IMAGE_PIXELS``."""
+
+
+def max_image_pixels() -> int:
+    """The pixel limit of :func:`decode_image`: ``MAFS_MAX_IMAGE_PIXELS`` or the default."""
+    value = os.environ.get("MAFS_MAX_IMAGE_PIXELS", "")
+    return int(value) if value.isdigit() else DEFAULT_MAX_IMAGE_PIXELS
+
+
+def check_image_pixels(path: Path, size: tuple[int, int]) -> None:
+    limit = max_image_pixels()
+    if size[0] * size[1] > limit:
+        raise DatasetError(
+            f"{path}: {size[0]}x{size[1]} px is over the image limit of {limit} px "
+            f"({size[0] * size[1] / 1e6:.0f} Mpx > {limit / 1e6:.0f} Mpx); set "
+            "MAFS_MAX_IMAGE_PIXELS to raise it"
+        )
+
 
 def decode_image(path: str | os.PathLike[str]) -> NDArray[np.uint8]:
-    """Fully decode an image file with Pillow (truncated files raise). Returns (H, W[, C])."""
+    """Fully decode an image file with Pillow (truncated files raise), refusing images over
+    :func:`max_image_pixels` before decoding. Returns (H, W[, C])."""
     from PIL import Image, UnidentifiedImageError
 
     path = Path(path)
     if not path.is_file():
         raise MissingFileError(path, "image")
+    Image.MAX_IMAGE_PIXELS = None  # the explicit limit below replaces Pillow's warning/error
     try:
         with Image.open(path) as image:
+            check_image_pixels(path, image.size)
             image.load()
             if image.mode == "P":
                 return np.asarray(image)  # palette indices are the values
@@ -36,6 +59,7 @@ def image_size(path: str | os.PathLike[str]) -> tuple[int, int]:
     """(width, height) from the image header, without decoding the pixels."""
     from PIL import Image, UnidentifiedImageError
 
+    Image.MAX_IMAGE_PIXELS = None  # sizes are read from the header; decode_image limits
     try:
         with Image.open(path) as image:
             return image.size
@@ -79,6 +103,7 @@ def write_label_png(path: str | os.PathLike[str], labels: NDArray[np.uint8]) -> 
 
 __all__ = [
     "SCHEMA_CLASSES",
+    "check_image_pixels",
     "decode_image",
     "image_size",
     "label_values_outside",

@@ -73,9 +73,18 @@ class MapInfo:
         except (TypeError, ValueError, GeoreferenceError) as exc:
             raise DatasetError(f"{source}: {exc}") from None
         schema = obj.get("label_schema", SAT_SCHEMA)
-        if schema not in SCHEMA_CLASSES:
-            raise DatasetError(f"{source}: unknown label_schema {schema!r}")
+        if not isinstance(schema, str) or schema not in SCHEMA_CLASSES:
+            known_schemas = ", ".join(SCHEMA_CLASSES)
+            raise DatasetError(
+                f"{source}: label_schema must be one of {known_schemas}, got {schema!r}"
+            )
         stated_mpp = obj.get("meters_per_pixel")
+        if stated_mpp is not None and (
+            isinstance(stated_mpp, bool)
+            or not isinstance(stated_mpp, (int, float))
+            or not math.isfinite(stated_mpp)
+        ):
+            raise DatasetError(f"{source}: meters_per_pixel must be a number, got {stated_mpp!r}")
         if stated_mpp is not None and not math.isclose(
             float(stated_mpp), georef.meters_per_pixel, rel_tol=0.02
         ):
@@ -86,6 +95,10 @@ class MapInfo:
         attribution = obj.get("attribution", [])
         if isinstance(attribution, str):
             attribution = [attribution]
+        if not isinstance(attribution, list) or not all(isinstance(a, str) for a in attribution):
+            raise DatasetError(
+                f"{source}: attribution must be a string or a list of strings, got {attribution!r}"
+            )
         known = {"crs", "width", "height", "bounds", "zoom", "meters_per_pixel", "label_schema"}
         known.add("attribution")
         extra = {k: v for k, v in obj.items() if k not in known}

@@ -17,7 +17,7 @@ from mafs_tools.camera import Camera
 from mafs_tools.classes import UAV_SCHEMA
 from mafs_tools.dataset.atomic import atomic_write_image
 from mafs_tools.dataset.camera_json import read_camera_json
-from mafs_tools.dataset.frames import FrameTable, read_gps_txt, read_telemetry_csv
+from mafs_tools.dataset.frames import FrameTable, is_bare_name, read_gps_txt, read_telemetry_csv
 from mafs_tools.dataset.labels import decode_image, image_size, read_label_png, write_label_png
 from mafs_tools.dataset.mapmeta import (
     MapInfo,
@@ -162,11 +162,17 @@ class RouteDir:
         return self.root / "route"
 
     def frame_path(self, index: int) -> Path:
-        return self.route_path / self.frames.frame[index]
+        """``route/<frame>``; a name that would leave ``route/`` is refused."""
+        name = self.frames.frame[index]
+        if not is_bare_name(name):
+            raise DatasetError(
+                f"{self.route_path}: frame name {name!r} is not a bare file name inside route/"
+            )
+        return self.route_path / name
 
     def label_path(self, index: int) -> Path:
         """``route/labels/<stem>.png`` of frame ``index`` (may not exist)."""
-        return self.route_path / "labels" / (Path(self.frames.frame[index]).stem + ".png")
+        return self.route_path / "labels" / (self.frame_path(index).stem + ".png")
 
     def read_frame(self, index: int) -> NDArray[np.uint8]:
         """(H, W, 3) uint8 RGB frame."""

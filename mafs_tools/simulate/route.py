@@ -28,6 +28,7 @@ from mafs_tools.classes import IGNORE_INDEX, UAV_SCHEMA, uav_to_sat_lut
 from mafs_tools.dataset import FrameTable, MapDir, RouteDir, write_gps_txt, write_telemetry_csv
 from mafs_tools.dataset.atomic import atomic_write_image, atomic_write_json, link_or_copy
 from mafs_tools.dataset.camera_json import write_camera_json
+from mafs_tools.dataset.guard import remove_stale_temp_files
 from mafs_tools.dataset.labels import read_label_png, write_label_png
 from mafs_tools.dataset.manifest import write_manifest
 from mafs_tools.dataset.mapmeta import write_map_json
@@ -165,8 +166,13 @@ def simulate_route(
     spec = config.to_json()
     spec_path = out / SIMULATION_FILE
     if spec_path.is_file():
-        previous = json.loads(spec_path.read_text(encoding="utf-8"))
-        if previous.get("config") != spec:
+        try:
+            previous = json.loads(spec_path.read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise InputError(
+                f"{spec_path}: not valid JSON ({exc}); delete {out} or choose another --out"
+            ) from None
+        if not isinstance(previous, dict) or previous.get("config") != spec:
             raise InputError(
                 f"{out}: holds a different simulation; choose another --out or pass --force"
             )
@@ -175,6 +181,7 @@ def simulate_route(
             f"{out}: exists and is not a simulated route; choose another --out or pass --force"
         )
 
+    remove_stale_temp_files(out)
     traj_seq, world_seq, sensor_seq, frames_seq, look_seq = _seed_sequences(config.seed)
     look = np.random.default_rng(look_seq)
     gain = 1.0 + 0.1 * settings.appearance_change * look.uniform(-1, 1, 3)

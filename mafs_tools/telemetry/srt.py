@@ -148,7 +148,7 @@ def parse_srt(path: str | os.PathLike[str]) -> Telemetry:
     if not blocks:
         raise FormatError(f"{path}: empty SRT file")
     records: list[_Record] = []
-    for block in blocks:
+    for number, block in enumerate(blocks, start=1):
         record = _Record()
         lines = list(block)
         if lines and lines[0].lstrip("\ufeff").isdigit():
@@ -158,7 +158,10 @@ def parse_srt(path: str | os.PathLike[str]) -> Telemetry:
             if time_match:
                 record.start_s = _seconds(*time_match.groups()[:4])
                 lines = lines[1:]
-        _parse_text(_TAG.sub(" ", " ".join(lines)), record)
+        try:
+            _parse_text(_TAG.sub(" ", " ".join(lines)), record)
+        except ValueError as exc:
+            raise FormatError(f"{path}: record {number}: invalid value ({exc})") from None
         records.append(record)
     if not any(r.fields or r.clock for r in records):
         raise FormatError(f"{path}: no DJI telemetry found (is this an SRT from a DJI drone?)")

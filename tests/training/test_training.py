@@ -208,7 +208,7 @@ def test_cli_trains_both_stages_and_gets_better(paper_route: Path, tmp_path: Pat
     )
     mious = [float(line.split(",")[4]) for line in log[1:]]
     assert max(mious[-2:]) > mious[0] + 0.05, mious
-    state = torch.load(out / "best.pt", weights_only=False)
+    state = torch.load(out / "best.pt", weights_only=True)
     assert set(state) >= {"model", "optimizer", "scheduler", "scaler", "epoch", "config"}
     assert "random initialisation" in capsys.readouterr().err
 
@@ -233,10 +233,10 @@ def test_export_parity_and_segment(paper_route: Path, tmp_path: Path, capsys) ->
     config = _tiny([StageConfig("unfrozen", 1, 8, False)])
     Trainer(config, paper_route, tmp_path / "run", device="cpu").fit()
     checkpoint = tmp_path / "run" / "best.pt"
-    for fmt, suffix in (("onnx", ".onnx"), ("torchscript", ".pt")):
+    for fmt, suffix in (("onnx", ".onnx"), ("torchscript", ".torchscript.pt")):
         assert main(["export", str(checkpoint), "--format", fmt]) == 0
         assert "output equals PyTorch within" in capsys.readouterr().out
-        meta = json.loads((tmp_path / "run" / f"best{suffix}").with_suffix(".json").read_text())
+        meta = json.loads((tmp_path / "run" / f"best{suffix}.json").read_text())
         assert meta["max_abs_difference"] < 1e-4 and meta["input_size"] == [64, 64]
     route = tmp_path / "route"
     shutil.copytree(paper_route, route)
@@ -261,7 +261,7 @@ def test_export_parity_and_segment(paper_route: Path, tmp_path: Path, capsys) ->
         main(
             [
                 "segment",
-                str(tmp_path / "run" / "best.pt"),
+                str(tmp_path / "run" / "best.torchscript.pt"),
                 str(route / "map"),
                 "--out",
                 str(tmp_path / "o2"),
@@ -321,17 +321,30 @@ def test_gradient_accumulation_and_focal_loss(paper_route: Path, tmp_path: Path)
 
 
 @pytest.mark.slow
-def test_distributed_training_with_torchrun(paper_route: Path, tmp_path: Path) -> None:
-    """Two CPU processes (gloo) under torchrun: one command, rank 0 writes the run."""
+@pytest.mark.parametrize("model", ["segformer", "unet"])
+def test_ddp_training_with_torchrun_covers_both_stages(
+    model: str, paper_route: Path, tmp_path: Path
+) -> None:
+    """Two CPU processes (gloo) under torchrun with the two-stage schedule: the frozen stage
+    and the unfrozen one both train (the DDP wrapper follows requires_grad), rank 0 writes
+    the run and is the only one to report it."""
     import subprocess
     import sys
 
     out = tmp_path / "ddp"
+    stages = (
+        "[{name: frozen, epochs: 1, batch_size: 4, freeze_encoder: true},"
+        " {name: unfrozen, epochs: 1, batch_size: 4}]"
+    )
     command = [
         sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "-m", "mafs_tools.cli.main",
-        "train", "unet", "--data", str(paper_route), "--out", str(out), "--set", "input_size=64",
-        "--set", "stages=[{name: s, epochs: 1, batch_size: 4}]", "--set", "sync_bn=true", "--device", "cpu",
+        "train", model, "--data", str(paper_route), "--out", str(out), "--set", "input_size=64",
+        "--set", f"stages={stages}", "--set", "sync_bn=true", "--device", "cpu",
     ]  # fmt: skip
-    done = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    done = subprocess.run(command, capture_output=True, text=True, timeout=900)
     assert done.returncode == 0, done.stderr[-2000:]
-    assert (out / "best.pt").is_file() and len((out / "log.csv").read_text().splitlines()) == 2
+    log = (out / "log.csv").read_text().splitlines()
+    assert [line.split(",")[1] for line in log[1:]] == ["frozen", "unfrozen"]
+    assert done.stdout.count("best validation mIoU") == 1 and "-1.0000" not in done.stdout
+    state = torch.load(out / "last.pt", weights_only=True)
+    assert state["epoch"] == 2 and state["best"] >= 0
