@@ -15,13 +15,20 @@ import click
 from mafs_tools.cli.settings import given_options, settings_options, show
 from mafs_tools.configs import config_names
 
-SUITE_HELP = {
-    "fixed200": "SWA-PF and every baseline at a fixed 200 m.",
-    "variable": "Variable altitude 150-500 m, 40,000 particles.",
-    "kidnap": "A 500 m jump mid-flight that the odometry does not see.",
-    "hard": "The hard disagreement preset.",
-    "smoke": "A quick check of the machinery.",
-}
+
+def _description(suite: str) -> str:
+    """The ``description`` of a suite file (its help line), read without the harness."""
+    import yaml
+
+    from mafs_tools.configs import config_file
+
+    path = Path(suite) if suite.endswith((".yaml", ".yml")) else config_file("suites", suite)
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError):
+        return f"Run the suite {suite}."
+    text = data.get("description") if isinstance(data, dict) else None
+    return f"{text[0].upper()}{text[1:]}." if isinstance(text, str) and text else suite
 
 
 def _parse_shard(ctx: click.Context, param: click.Parameter, value: str | None) -> Any:
@@ -46,7 +53,7 @@ def _doc_option(command: Callable[..., Any]) -> Callable[..., Any]:
 def _run_command(suite: str) -> click.Command:
     """The command that runs ``suite`` (a bundled name or a YAML path)."""
 
-    @click.command(name=suite, help=SUITE_HELP.get(suite, f"Run the suite {suite}."))
+    @click.command(name=suite, help=_description(suite))
     @click.option(
         "--work",
         type=click.Path(file_okay=False, path_type=Path),
