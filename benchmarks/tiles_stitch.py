@@ -4,7 +4,7 @@
 
 A 40 x 25 block of PNG tiles (10,240 x 6,400 px, the size of a 2.6 km x 1.6 km map at zoom
 19) is generated once from a smooth random image. Each variant runs in its own subprocess so
-that its peak resident memory (ru_maxrss) is its own:
+that its peak resident memory (VmHWM) is its own:
 
 * ``decode``: read and fully decode every tile (``mafs_tools.tiles.stitch.decode_tile``),
   keeping nothing: the physical floor of any stitcher.
@@ -109,7 +109,17 @@ def run_variant(
         geotiff_to_png(out / "img.tif", out / "img.png")
     seconds = time.perf_counter() - start
     g = plan.georef  # type: ignore[attr-defined]
-    return {"seconds": seconds, "tiles": len(tiles), "width": g.width, "height": g.height}
+    return {"seconds": seconds, "tiles": len(tiles), "width": g.width, "height": g.height,
+            "peak_rss_mb": peak_rss_mb()}  # fmt: skip
+
+
+def peak_rss_mb() -> float:
+    """This process's own peak resident memory (VmHWM: unlike ru_maxrss of a child, it
+    does not inherit the parent's size through fork and exec)."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    raise RuntimeError("no VmHWM in /proc/self/status (Linux only)")
 
 
 def measure(
@@ -123,13 +133,9 @@ def measure(
     )
     assert process.stdout is not None
     stdout = process.stdout.read()
-    _, status, usage = os.wait4(process.pid, 0)
-    process.returncode = os.waitstatus_to_exitcode(status)
-    if process.returncode != 0:
+    if process.wait() != 0:
         raise SystemExit(f"{variant} failed ({process.returncode})")
-    result = json.loads(stdout.decode().strip().splitlines()[-1])
-    result["peak_rss_mb"] = usage.ru_maxrss / 1024
-    return result
+    return json.loads(stdout.decode().strip().splitlines()[-1])
 
 
 def idle_rss_mb() -> float:
@@ -149,9 +155,9 @@ def write_doc(doc: Path, rows: list[dict[str, object]], meta: dict[str, object])
         f"{meta['width']} x {meta['height']} px map",
         "",
         f"`python benchmarks/tiles_stitch.py --repeats {meta['repeats']}` on {meta['machine']}; "
-        f"median of {meta['repeats']} runs, each in its own process (peak RSS includes the "
-        f"{meta['idle_rss_mb']:.0f} MB of an interpreter that has only imported the modules). "
-        f"The output image is {meta['image_mb']:.0f} MB of RGB.",
+        f"median of {meta['repeats']} runs, each in its own process; peak RSS is the process's "
+        "own high-water mark (VmHWM), interpreter and libraries included (rasterio/GDAL are "
+        f"loaded only by stitch and png). The output image is {meta['image_mb']:.0f} MB of RGB.",
         "",
         "| variant | workers | time (s) | tiles/s | vs decoding alone | peak RSS (MB) |",
         "|---|---|---|---|---|---|",
