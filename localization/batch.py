@@ -13,7 +13,14 @@ from pathlib import Path
 from typing import Any
 
 from localization.filter import FilterConfig
-from localization.run import localize_route, write_outputs
+from localization.plots import metrics_line
+from localization.run import localize_route, run_label, write_outputs
+from localization.snapshots import (
+    SNAPSHOT_FILE,
+    ParticleRecorder,
+    keeping_masks,
+    write_snapshots,
+)
 from localization.types import LocalizeOptions
 from mafs_tools.dataset import RouteDir
 from mafs_tools.dataset.atomic import atomic_write_text
@@ -33,6 +40,8 @@ class RouteJob:
     """An exported segmenter for the masks (None: the route's ``labels/``)."""
     plots: bool = True
     progress: bool = False
+    save_particles: bool = False
+    """Also write ``particles.npz`` (400 particles per frame) for ``mafs report``."""
 
 
 def is_finished(job: RouteJob) -> bool:
@@ -47,15 +56,33 @@ def run_job(job: RouteJob) -> dict[str, Any]:
     if job.model is not None and job.options.method == "swa":
         from mafs_tools.inference import Segmenter
 
-        masks = Segmenter(job.model, device=job.options.device).route_masks(route)
-    result = localize_route(route, job.config, job.options, masks=masks, progress=job.progress)
-    write_outputs(job.out, route, result, plots=job.plots)
+        segmenter = Segmenter(job.model, device=job.options.device)
+        masks = keeping_masks(segmenter.route_masks(route), route.frames.frame, job.out / "masks")
+    recorder = ParticleRecorder(seed=job.options.seed) if job.save_particles else None
+    result = localize_route(
+        route,
+        job.config,
+        job.options,
+        masks=masks,
+        progress=job.progress,
+        on_step=recorder.record if recorder is not None else None,
+    )
+    label = run_label(job.options.method, job.model)
+    details = {"model": str(job.model)} if job.model is not None else {}
+    write_outputs(job.out, route, result, plots=job.plots, label=label, details=details)
+    if recorder is not None:
+        write_snapshots(
+            job.out / SNAPSHOT_FILE, recorder.snapshots(route.frames.frame, result.semantic_map)
+        )
     atomic_write_text(job.out / DONE_FILE, job.settings)
     summary: dict[str, Any] = {"route": str(job.route), "out": str(job.out)}
     if result.metrics is not None:
         m = result.metrics
         summary |= {
+            "label": label,
+            "line": f"{label}: {metrics_line(m)}; {m.finish_time_s:.1f} s -> {job.out}",
             "rmse_m": round(m.rmse_m, 2),
+            "rmse_all_m": round(m.rmse_all_m, 2),
             "median_m": round(m.median_m, 2),
             "recall_at_10": round(m.recall_at_10, 4),
             "fitting_frame": m.fitting_frame,

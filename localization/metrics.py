@@ -36,6 +36,23 @@ class Metrics:
         return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in asdict(self).items()}
 
 
+METRIC_FIELDS: dict[str, str] = {
+    "frames": "frames localised",
+    "rmse_m": "RMSE of the horizontal error after convergence, metres: from the first "
+    "converged frame on (every frame when the run never converged), the paper's RMSE",
+    "median_m": "median horizontal error, metres, over the same frames as rmse_m",
+    "recall_at_10": "share of those frames within 10 m (0 when the run never converged)",
+    "fitting_frame": "index of the first converged frame (-1: never)",
+    "fitting_time_s": "processing (wall-clock) seconds until the first converged frame",
+    "fitting_flight_time_s": "flight seconds until the first converged frame",
+    "finish_time_s": "processing seconds for the whole route",
+    "median_alt_error_m": "median |altitude error|, metres, over the rmse_m frames",
+    "median_yaw_error_deg": "median |yaw error|, degrees, over the rmse_m frames",
+    "rmse_all_m": "RMSE of the horizontal error over every frame, convergence included",
+}
+"""What each :class:`Metrics` field of ``metrics.json`` means (written beside them)."""
+
+
 def horizontal_errors_m(
     lat: NDArray[np.float64],
     lon: NDArray[np.float64],

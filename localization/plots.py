@@ -1,26 +1,34 @@
-"""Pictures of a run: the trajectory over the map, and the error over time."""
+"""Pictures of a run: the trajectory over the map, and the error over time.
+
+Both carry the method's name and its metrics in the title, so two runs' pictures side by
+side say which is which.
+"""
 
 from __future__ import annotations
 
 import io
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-from localization.metrics import horizontal_errors_m
+from localization.metrics import Metrics, horizontal_errors_m
 from localization.types import LocalizeResult
 from mafs_tools.classes import colourise
 from mafs_tools.dataset import RouteDir
 from mafs_tools.dataset.atomic import atomic_write_bytes
 
+SCALE_BAR_STEPS_M: tuple[float, ...] = (10, 20, 50, 100, 200, 500, 1000, 2000, 5000)
 
-def _save(fig: object, path: Path) -> None:
+
+def _save(fig: Any, path: Path) -> None:
     buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight")  # type: ignore[attr-defined]
+    fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
     atomic_write_bytes(path, buffer.getvalue())
 
 
-def _errors(route: RouteDir, result: LocalizeResult) -> np.ndarray:
+def _errors(route: RouteDir, result: LocalizeResult) -> NDArray[np.float64]:
     n = len(result.estimates)
     truth = route.frames.take(np.arange(n))
     return horizontal_errors_m(
@@ -31,12 +39,34 @@ def _errors(route: RouteDir, result: LocalizeResult) -> np.ndarray:
     )
 
 
-def plot_trajectory(path: Path, route: RouteDir, result: LocalizeResult) -> None:
-    """Estimate (coloured by error) and truth over the semantic map."""
+def metrics_line(metrics: Metrics | None) -> str:
+    """One line: RMSE after convergence and over all frames, median, Recall@10, fix frame."""
+    if metrics is None:
+        return "no frames scored"
+    fix = (
+        f"converged at frame {metrics.fitting_frame}"
+        if metrics.fitting_frame >= 0
+        else "never converged"
+    )
+    return (
+        f"RMSE {metrics.rmse_m:.1f} m after convergence, {metrics.rmse_all_m:.1f} m all frames; "
+        f"median {metrics.median_m:.1f} m; Recall@10 {metrics.recall_at_10:.0%}; {fix}"
+    )
+
+
+def scale_bar_length_m(span_m: float) -> float:
+    """The largest round length (m) no longer than a fifth of ``span_m``."""
+    fitting = [s for s in SCALE_BAR_STEPS_M if s <= span_m / 5]
+    return fitting[-1] if fitting else SCALE_BAR_STEPS_M[0]
+
+
+def plot_trajectory(path: Path, route: RouteDir, result: LocalizeResult, label: str) -> None:
+    """Estimate (coloured by error) and truth over the semantic map, with a scale bar."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
     smap = result.semantic_map
     g = smap.georef
@@ -49,7 +79,7 @@ def plot_trajectory(path: Path, route: RouteDir, result: LocalizeResult) -> None
     errors = _errors(route, result)
     fig, ax = plt.subplots(figsize=(8, 8 * g.height / g.width if g.width >= g.height else 8))
     ax.imshow(background, extent=(0, g.width, g.height, 0), alpha=0.55)
-    ax.plot(tc, tr, "-", color="black", lw=1.5, label="truth")
+    ax.plot(tc, tr, "-", color="black", lw=1.5, label="truth (telemetry)")
     points = ax.scatter(
         ec,
         er,
@@ -58,21 +88,36 @@ def plot_trajectory(path: Path, route: RouteDir, result: LocalizeResult) -> None
         s=12,
         vmin=0,
         vmax=50,
-        label="estimate",
+        label="estimate (colour: error)",
         zorder=3,
     )
-    fig.colorbar(points, ax=ax, fraction=0.04, label="error (m, clipped at 50)")
+    fig.colorbar(points, ax=ax, fraction=0.04, label="horizontal error (m, clipped at 50)")
     ax.set_xlim(0, g.width)
     ax.set_ylim(g.height, 0)
-    ax.set_title(f"{route.root.name}: estimate vs truth")
-    ax.legend(loc="upper right")
-    ax.set_axis_off()
+    mpp = float(g.meters_per_pixel_at(float(np.mean(truth.lat)))) if n else g.meters_per_pixel
+    bar_m = scale_bar_length_m(g.width * mpp)
+    ax.add_artist(
+        AnchoredSizeBar(
+            ax.transData,
+            bar_m / mpp,
+            f"{bar_m:g} m",
+            "lower left",
+            pad=0.5,
+            color="black",
+            frameon=True,
+            size_vertical=max(1.0, g.height / 300),
+        )
+    )
+    ax.set_title(f"{route.root.name}: {label}\n{metrics_line(result.metrics)}", fontsize=9)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.01), ncol=2, fontsize=8, frameon=False)
+    ax.set_xticks([])
+    ax.set_yticks([])
     _save(fig, path)
     plt.close(fig)
 
 
-def plot_errors(path: Path, route: RouteDir, result: LocalizeResult) -> None:
-    """Horizontal error and spread per frame, with the convergence frame marked."""
+def plot_errors(path: Path, route: RouteDir, result: LocalizeResult, label: str) -> None:
+    """Horizontal error and spread per frame, the convergence frame and both RMSEs marked."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -81,16 +126,36 @@ def plot_errors(path: Path, route: RouteDir, result: LocalizeResult) -> None:
     errors = _errors(route, result)
     time_s = np.array([e.time_s for e in result.estimates])
     spread = np.array([e.spread_m for e in result.estimates])
-    fig, ax = plt.subplots(figsize=(9, 3.5))
+    fig, ax = plt.subplots(figsize=(9, 3.8))
     ax.semilogy(time_s, np.maximum(errors, 0.1), label="horizontal error (m)")
     ax.semilogy(time_s, np.maximum(spread, 0.1), "--", label="cluster spread (m)")
-    ax.axhline(10, color="grey", lw=0.8, ls=":", label="10 m")
+    ax.axhline(10, color="grey", lw=0.8, ls=":", label="10 m (Recall@10)")
     metrics = result.metrics
-    if metrics is not None and metrics.fitting_frame >= 0:
-        ax.axvline(time_s[metrics.fitting_frame], color="green", lw=1, label="converged")
+    if metrics is not None:
+        if metrics.fitting_frame >= 0:
+            ax.axvline(
+                time_s[metrics.fitting_frame],
+                color="green",
+                lw=1,
+                label=f"converged (frame {metrics.fitting_frame})",
+            )
+        ax.axhline(
+            max(metrics.rmse_m, 0.1),
+            color="tab:red",
+            lw=0.8,
+            label=f"RMSE after convergence {metrics.rmse_m:.1f} m",
+        )
+        ax.axhline(
+            max(metrics.rmse_all_m, 0.1),
+            color="tab:purple",
+            lw=0.8,
+            ls="-.",
+            label=f"RMSE all frames {metrics.rmse_all_m:.1f} m",
+        )
+    ax.set_title(f"{route.root.name}: {label}, error over the flight", fontsize=9)
     ax.set_xlabel("flight time (s)")
-    ax.set_ylabel("metres")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.set_ylabel("metres (log)")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     ax.grid(alpha=0.3, which="both")
     _save(fig, path)
     plt.close(fig)

@@ -11,22 +11,26 @@ from __future__ import annotations
 import csv
 import io
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 from numpy.typing import NDArray
 
 from localization.filter import FilterConfig, ParticleFilter, PriorPose, StepResult
+from localization.gis import write_gis
 from localization.maps import SemanticMap
-from localization.metrics import Metrics, compute_metrics, horizontal_errors_m
+from localization.metrics import METRIC_FIELDS, Metrics, compute_metrics, horizontal_errors_m
 from localization.models.measurement.swa import swa_costs
 from localization.models.motion import Odometry
 from localization.observation import observation_from_mask
 from localization.odometry import odometry_sequence
 from localization.plots import plot_errors, plot_trajectory
+from localization.scored import write_scored_csv
+from localization.state import Particles
 from localization.types import (
     LIKELIHOOD_SCALE,
     METHODS,
@@ -52,10 +56,20 @@ __all__ = [
     "Method",
     "localize_route",
     "route_masks",
+    "run_label",
     "score",
     "trajectory_csv",
     "write_outputs",
 ]
+
+METHOD_NAMES: dict[str, str] = {
+    "swa": "SWA-PF",
+    "ncc": "NCC baseline",
+    "hist": "histogram baseline",
+    "mi": "mutual-information baseline",
+    "orb": "ORB-feature baseline",
+}
+"""Human name of each method, for plot titles and reports."""
 
 
 def route_masks(route: RouteDir) -> MaskSource:
@@ -89,8 +103,10 @@ def iterate_filter(
     cost_for_frame: Callable[[int], Callable[[torch.Tensor], torch.Tensor]],
     centre_class: int | None,
     odometry: list[Odometry | None],
+    on_step: Callable[[int, Particles], None] | None = None,
 ) -> Iterator[tuple[int, StepResult, float]]:
-    """Run the filter over the route's frames: yields (index, step result, seconds)."""
+    """Run the filter over the route's frames: yields (index, step result, seconds).
+    ``on_step(index, particles)`` sees the particles after each frame (not timed)."""
     pf = ParticleFilter(config, semantic_map, seed=options.seed)
     prior = None
     if options.prior is not None:
@@ -106,7 +122,10 @@ def iterate_filter(
         start = time.perf_counter()
         cost_fn = cost_for_frame(index)
         result = pf.step(odometry[index], cost_fn)
-        yield index, result, time.perf_counter() - start
+        seconds = time.perf_counter() - start
+        if on_step is not None and pf.particles is not None:
+            on_step(index, pf.particles)
+        yield index, result, seconds
 
 
 def localize_route(
@@ -115,8 +134,11 @@ def localize_route(
     options: LocalizeOptions,
     masks: MaskSource | None = None,
     progress: bool = True,
+    on_step: Callable[[int, Particles], None] | None = None,
 ) -> LocalizeResult:
-    """Localise every frame of ``route``. ``masks``: UAV masks per frame index (SWA).
+    """Localise every frame of ``route``. ``masks``: UAV masks per frame index (SWA);
+    ``on_step(index, particles)``: called after each frame (e.g. a
+    :class:`~localization.snapshots.ParticleRecorder`).
 
     An unset ``config.exp_scale`` takes the method's scale (``LIKELIHOOD_SCALE``).
     """
@@ -171,11 +193,12 @@ def localize_route(
     estimates: list[FrameEstimate] = []
     total = 0.0
     steps = iterate_filter(
-        route, semantic_map, config, options, cost_for_frame, centre_class, odometry
+        route, semantic_map, config, options, cost_for_frame, centre_class, odometry, on_step
     )
+    frames = len(route.frames)
     bar = tqdm(
         steps,
-        total=len(route.frames),
+        total=frames if options.max_frames is None else min(options.max_frames, frames),
         desc=f"localize ({options.method})",
         unit="frame",
         disable=not progress,
@@ -200,7 +223,7 @@ def localize_route(
         )
         bar.set_postfix(spread=f"{e.spread_m:.0f}m", n=result.particles)
     metrics = score(route, estimates)
-    return LocalizeResult(estimates, metrics, semantic_map, odometry_source)
+    return LocalizeResult(estimates, metrics, semantic_map, odometry_source, options.method)
 
 
 def score(route: RouteDir, estimates: list[FrameEstimate]) -> Metrics | None:
@@ -244,18 +267,43 @@ def trajectory_csv(estimates: list[FrameEstimate]) -> str:
     return buffer.getvalue()
 
 
-def write_outputs(out: Path, route: RouteDir, result: LocalizeResult, plots: bool = True) -> None:
-    """``trajectory.csv``, ``metrics.json`` and the plots, each written atomically."""
+def run_label(method: str, model: Path | None) -> str:
+    """How plots and reports name a run: the method and where its masks came from."""
+    name = METHOD_NAMES.get(method, method)
+    if method != "swa":
+        return f"{name} (RGB)"
+    return f"{name} (model {model.name})" if model is not None else f"{name} (route masks)"
+
+
+def write_outputs(
+    out: Path,
+    route: RouteDir,
+    result: LocalizeResult,
+    plots: bool = True,
+    label: str | None = None,
+    details: Mapping[str, Any] | None = None,
+) -> None:
+    """Every output of a run, each written atomically: ``trajectory.csv`` (the estimate),
+    ``trajectory.geojson|gpx|kml``, ``scored.csv`` and ``metrics.json`` (against the
+    telemetry), ``trajectory.png`` and ``error.png``. ``label`` names the run in titles
+    (default: the method's name); ``details`` go into ``metrics.json`` as they are."""
+    label = label or METHOD_NAMES.get(result.method, result.method)
     atomic_write_text(out / "trajectory.csv", trajectory_csv(result.estimates))
+    write_gis(out, result.estimates, f"{route.root.name}: {label}")
     if result.metrics is not None:
+        write_scored_csv(out / "scored.csv", result.estimates, route.frames)
         atomic_write_json(
             out / "metrics.json",
             {
                 **result.metrics.to_json(),
                 "odometry_source": result.odometry_source,
                 "route": str(route.root),
+                "method": result.method,
+                "label": label,
+                **(details or {}),
+                "fields": METRIC_FIELDS,
             },
         )
     if plots:
-        plot_trajectory(out / "trajectory.png", route, result)
-        plot_errors(out / "error.png", route, result)
+        plot_trajectory(out / "trajectory.png", route, result, label)
+        plot_errors(out / "error.png", route, result, label)

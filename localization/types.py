@@ -82,3 +82,4 @@ class LocalizeResult:
     metrics: Metrics | None
     semantic_map: SemanticMap
     odometry_source: str
+    method: str = "swa"

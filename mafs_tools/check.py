@@ -6,6 +6,7 @@ at the first problem, so one run reports everything wrong with a dataset.
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
@@ -394,9 +395,34 @@ CHECKS: tuple[Callable[[_Context], None], ...] = (
 """The checks, in the order they run (later ones use what earlier ones parsed)."""
 
 
+SIMULATION_FILE = "simulation.json"
+"""Written by ``mafs simulate`` with ``"status": "incomplete"`` until the route is done."""
+
+
+def _incomplete_simulation(root: Path) -> Path | None:
+    """``simulation.json`` when it says the simulation did not finish, else None."""
+    path = root / SIMULATION_FILE
+    if not path.is_file():
+        return None
+    try:
+        status = json.loads(path.read_text(encoding="utf-8")).get("status")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return path if status == "incomplete" else None
+
+
 def check_route(root: str | os.PathLike[str], decode: bool = True) -> RouteReport:
-    """Run every check on one route directory."""
+    """Run every check on one route directory; an interrupted simulation is one finding
+    (its half-written files would otherwise each raise their own)."""
     ctx = _Context(RouteReport(Path(root)), decode)
+    marker = _incomplete_simulation(ctx.report.root)
+    if marker is not None:
+        ctx.report.error(
+            marker,
+            "incomplete simulation (interrupted); rerun the same mafs simulate command to "
+            "resume it, or pass --force to start over",
+        )
+        return ctx.report
     for check in CHECKS:
         check(ctx)
     return ctx.report

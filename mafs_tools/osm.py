@@ -31,11 +31,12 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from mafs_tools.classes import SemanticClass, colourise
+from mafs_tools.classes import SemanticClass
 from mafs_tools.dataset import MapInfo, read_map_json, write_map_dir
-from mafs_tools.dataset.atomic import atomic_write_image
+from mafs_tools.dataset.atomic import atomic_write_bytes
 from mafs_tools.errors import FormatError, InputError, MissingFileError
 from mafs_tools.geo import Bounds, MapGeoref
+from mafs_tools.preview import label_preview_png
 from mafs_tools.resources import check_memory
 from mafs_tools.simulate.render import render_map_image
 
@@ -528,6 +529,7 @@ def build_map_dir(
             info, extra={**info.extra, "image_source": "rendered from OpenStreetMap by mafs"}
         )
     write_map_dir(map_dir, info, image=rgb, labels=labels)
-    small = max(1, max(georef.width, georef.height) // 2048)
-    atomic_write_image(map_dir / "label_preview.png", colourise(labels[::small, ::small]))
+    atomic_write_bytes(
+        map_dir / "label_preview.png", label_preview_png(labels, title=osm_file.name)
+    )
     return info, labels

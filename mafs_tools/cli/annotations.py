@@ -2,14 +2,23 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import click
 
+from mafs_tools.cli.options import json_option
+
 
 @click.group()
 def annotations() -> None:
-    """Annotation tools (EISeg)."""
+    """Annotation tools (EISeg): convert annotations into a training set, or write them
+    from a simulated route.
+
+    \b
+    Example:
+      mafs annotations convert flight/frames --out dataset
+    """
 
 
 @annotations.command()
@@ -34,13 +43,29 @@ def annotations() -> None:
     help="Map an EISeg label name to a mafs class id (repeatable).",
 )
 @click.option(
-    "--unlabelled", type=click.Choice(["ignore", "ground"]), default="ignore", show_default=True
+    "--unlabelled",
+    type=click.Choice(["ignore", "ground"]),
+    default="ignore",
+    show_default=True,
+    help="What EISeg's unlabelled pixels (id 0) become: ignored in training, or ground.",
 )
+@json_option
 def convert(
-    image_dir: Path, out: Path, label_list: Path | None, mapping: tuple[str, ...], unlabelled: str
+    image_dir: Path,
+    out: Path,
+    label_list: Path | None,
+    mapping: tuple[str, ...],
+    unlabelled: str,
+    as_json: bool,
 ) -> None:
     """Convert EISeg annotations of IMAGE_DIR (grayscale, pseudo-colour, COCO or 0.5 JSON)
-    into OUT/images, OUT/masks (mafs class ids), splits.json and stats.json."""
+    into OUT/images, OUT/masks (mafs class ids), splits.json and stats.json.
+
+    \b
+    Example:
+      mafs annotations convert flight/frames --out dataset
+      mafs annotations convert frames --labels my_labels.txt --map wall=1 --out dataset
+    """
     from annotations.dataset import convert_folder
     from annotations.eiseg import read_label_list
     from mafs_tools.dataset.guard import check_output_apart, output_lock
@@ -59,6 +84,66 @@ def convert(
         stats = convert_folder(image_dir, out, labels, overrides, unlabelled)
     for problem in stats["problems"]:  # type: ignore[union-attr]
         click.echo(f"mafs: warning: {problem}", err=True)
-    click.echo(
-        f"wrote {out}: {stats['images']} images from {stats['sources']}; pixels {stats['pixels']}"
-    )
+    if as_json:
+        click.echo(json.dumps(stats))
+        return
+    sources = ", ".join(f"{count} {name}" for name, count in stats["sources"].items())  # type: ignore[union-attr]
+    pixels: dict[str, int] = stats["pixels"]  # type: ignore[assignment]
+    total = sum(pixels.values()) + int(stats["ignored_pixels"])  # type: ignore[call-overload]
+    shares = ", ".join(f"{name} {count / total:.1%}" for name, count in pixels.items())
+    ignored = int(stats["ignored_pixels"])  # type: ignore[call-overload]
+    click.echo(f"wrote {out}: {stats['images']} images ({sources})")
+    click.echo(f"  classes: {shares}; ignored {ignored / max(total, 1):.1%}")
+    problems = len(stats["problems"])  # type: ignore[arg-type]
+    if problems:
+        click.echo(f"  skipped {problems} images (see the warnings above)")
+
+
+@annotations.command("from-route")
+@click.argument("route_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
+@click.option(
+    "--out",
+    required=True,
+    type=click.Path(file_okay=False, path_type=Path),
+    help="Image folder to write: the frames, and EISeg's files in OUT/label/.",
+)
+@click.option(
+    "--every",
+    type=click.IntRange(1),
+    default=1,
+    show_default=True,
+    help="Annotate every Nth frame.",
+)
+@click.option("--max-frames", type=click.IntRange(1), help="Annotate at most this many frames.")
+@json_option
+def from_route(
+    route_dir: Path, out: Path, every: int, max_frames: int | None, as_json: bool
+) -> None:
+    """Write EISeg annotations of a simulated route's frames, as EISeg writes them.
+
+    The simulator's true views (ROUTE_DIR/route/labels_true/) stand in for an annotator:
+    for every Nth frame, OUT gets the frame and OUT/label/ the grayscale <stem>.png,
+    <stem>_pseudo.png, labels.txt and the COCO annotations.json, with an annotator's own
+    label ids (mafs annotations convert maps them by name).
+
+    \b
+    Example:
+      mafs annotations from-route sim/200m --every 4 --out sim/annotated
+      mafs annotations convert sim/annotated --out sim/dataset
+    """
+    from annotations.from_route import write_eiseg_annotations
+
+    if out.resolve().is_relative_to(route_dir.resolve()):
+        raise click.BadParameter(f"{out} is inside the route {route_dir}", param_hint="--out")
+    summary = write_eiseg_annotations(route_dir, out, every, max_frames)
+    if as_json:
+        click.echo(
+            json.dumps(
+                {"out": str(out), "frames": len(summary.frames), "polygons": summary.polygons}
+            )
+        )
+    else:
+        click.echo(
+            f"wrote {out}: {len(summary.frames)} frames with EISeg annotations "
+            f"({summary.polygons} polygons) in {out / 'label'}"
+        )

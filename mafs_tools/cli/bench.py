@@ -12,6 +12,7 @@ from typing import Any
 
 import click
 
+from mafs_tools.cli.options import device_option, resolve_device, verbosity_options
 from mafs_tools.cli.settings import given_options, settings_options, show
 from mafs_tools.configs import config_names
 
@@ -53,7 +54,9 @@ def _doc_option(command: Callable[..., Any]) -> Callable[..., Any]:
 def _run_command(suite: str) -> click.Command:
     """The command that runs ``suite`` (a bundled name or a YAML path)."""
 
-    @click.command(name=suite, help=_description(suite))
+    example = f"\n\n\b\nExample:\n  mafs bench {suite} --seeds 2 --doc docs/benchmarks.md"
+
+    @click.command(name=suite, help=_description(suite) + example)
     @click.option(
         "--work",
         type=click.Path(file_okay=False, path_type=Path),
@@ -69,7 +72,7 @@ def _run_command(suite: str) -> click.Command:
     @click.option("--seeds", type=click.IntRange(1), help="Route seeds (default: the suite's).")
     @click.option("--methods", help="Comma-separated methods (default: the suite's).")
     @_doc_option
-    @click.option("--device", default="cpu", show_default=True)
+    @device_option
     @click.option(
         "--jobs", type=click.IntRange(1), default=1, show_default=True, help="Local processes."
     )
@@ -85,7 +88,7 @@ def _run_command(suite: str) -> click.Command:
         help="Run only route seeds r with r % N == I (0 <= I < N); join with bench merge.",
     )
     @settings_options("suite setting, e.g. --set filter.particles=2000 --set filter_seeds=3")
-    @click.option("--quiet", is_flag=True)
+    @verbosity_options
     def run(
         work: Path,
         out: Path | None,
@@ -98,19 +101,22 @@ def _run_command(suite: str) -> click.Command:
         shard: tuple[int, int] | None,
         overrides: tuple[str, ...],
         show_config: bool,
+        verbose: int,
         quiet: bool,
     ) -> None:
         from mafs_tools.benchsuite.harness import run_suite
         from mafs_tools.benchsuite.suites import load_suite
         from mafs_tools.benchsuite.tables import check_document, update_document, write_results
-        from mafs_tools.config import parse_set
+        from mafs_tools.config import Setting, parse_set
 
         ctx = click.get_current_context()
+        ctx.params["device"] = resolve_device(device)
         if methods is not None:
             ctx.params["methods"] = [m.strip() for m in methods.split(",") if m.strip()]
-        options = given_options(
-            ctx, {"seeds": "seeds", "methods": "methods", "device": "localize.device"}
-        )
+        options = [
+            *given_options(ctx, {"seeds": "seeds", "methods": "methods"}),
+            Setting("localize.device", ctx.params["device"], "--device"),
+        ]
         configured = load_suite(suite, [*options, *parse_set(overrides)])
         if show_config:
             show(configured)
@@ -146,7 +152,12 @@ def _run_command(suite: str) -> click.Command:
 @_doc_option
 def merge(folders: tuple[Path, ...], out: Path, doc: Path | None) -> None:
     """Join the runs of a suite's shards (their --work folders, or runs-* folders) into
-    the table an unsharded run writes."""
+    the table an unsharded run writes.
+
+    \b
+    Example:
+      mafs bench merge work-0 work-1 --out results --doc docs/benchmarks.md
+    """
     from mafs_tools.benchsuite.harness import merge as merge_runs
     from mafs_tools.benchsuite.tables import update_document, write_results
 
@@ -180,4 +191,9 @@ def bench() -> None:
 
     SUITE is a bundled suite (mafs_tools/configs/suites/SUITE.yaml) or a suite YAML file.
     Finished runs are kept under --work and skipped on a rerun.
+
+    \b
+    Example:
+      mafs bench smoke
+      mafs bench fixed200 --seeds 20 --doc docs/benchmarks.md
     """

@@ -6,10 +6,12 @@ from pathlib import Path
 
 import click
 
+from mafs_tools.cli.options import json_option
+
 
 @click.command()
 @click.argument("path", type=click.Path(exists=True, file_okay=False, path_type=Path))
-@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+@json_option
 @click.option(
     "--headers-only",
     is_flag=True,
@@ -19,6 +21,11 @@ def check(path: Path, as_json: bool, headers_only: bool) -> int:
     """Validate a route directory, or every route directory under PATH.
 
     Reports every problem found (file and line) and exits 1 when any is an error.
+
+    \b
+    Example:
+      mafs check helsinki/200m
+      mafs check datasets/ --json
     """
     import json
 

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from mafs_tools.cli.options import json_option, verbosity_options
+
 
 @click.command()
 @click.argument("video", type=click.Path(exists=True, dir_okay=False, path_type=Path))
@@ -64,7 +66,7 @@ import click
     show_default=True,
     help="Reject frames whose Laplacian variance is below this (0: keep all).",
 )
-@click.option("--max-frames", type=click.IntRange(1))
+@click.option("--max-frames", type=click.IntRange(1), help="Stop after keeping this many frames.")
 @click.option(
     "--resize",
     "long_side",
@@ -72,7 +74,12 @@ import click
     help="Scale frames so the long side is this many pixels.",
 )
 @click.option(
-    "--format", "image_format", type=click.Choice(["jpg", "png"]), default="jpg", show_default=True
+    "--format",
+    "image_format",
+    type=click.Choice(["jpg", "png"]),
+    default="jpg",
+    show_default=True,
+    help="Image format of the frames.",
 )
 @click.option("--no-exif", is_flag=True, help="Do not write GPS EXIF tags into JPEGs.")
 @click.option(
@@ -91,7 +98,8 @@ import click
     is_flag=True,
     help="Replace an earlier extraction in OUT (only the files its manifest lists are deleted).",
 )
-@click.option("--quiet", is_flag=True)
+@json_option
+@verbosity_options
 def extract(
     video: Path,
     out: Path,
@@ -112,9 +120,21 @@ def extract(
     map_dir: Path | None,
     allow_truncated: bool,
     force: bool,
+    as_json: bool,
+    verbose: int,
     quiet: bool,
 ) -> None:
-    """Slice VIDEO into georeferenced frames: a route directory in the MAFS layout."""
+    """Slice VIDEO into georeferenced frames: a route directory in the MAFS layout.
+
+    Writes OUT/route/ (frames, telemetry.csv, gps.txt, camera.json, extract.json) and
+    OUT/manifest.json; an interrupted run resumes where it stopped.
+
+    \b
+    Example:
+      mafs extract DJI_0042.MP4 --every-s 1 --camera mavic3e-wide --out site/200m
+      mafs extract DJI_0042.MP4 --telemetry flight.csv --every-m 10 --out site/200m
+    """
+    import logging
     import warnings
     from dataclasses import replace
 
@@ -161,7 +181,24 @@ def extract(
                 video, series, str(source), out, camera, config, map_dir, force, progress=not quiet
             )
     for warning in caught:
-        click.echo(f"mafs: warning: {warning.message}", err=True)
+        logging.getLogger("mafs_tools.cli").warning("%s", warning.message)
+    if as_json:
+        import json
+
+        click.echo(
+            json.dumps(
+                {
+                    "out": str(route),
+                    "kept": report.kept,
+                    "reused": report.reused,
+                    "decoded": report.decoded,
+                    "rejected_blur": len(report.rejected_blur),
+                    "skipped_hover": report.skipped_hover,
+                    "yaw_source": report.yaw_source,
+                }
+            )
+        )
+        return
     click.echo(
         f"wrote {route}: {report.kept} frames ({report.reused} reused) from {report.decoded} decoded; "
         f"{len(report.rejected_blur)} blurred rejected, {report.skipped_hover} hover duplicates skipped; "

@@ -15,6 +15,7 @@ from localization.names import (
     RESAMPLER_NAMES,
 )
 from mafs_tools.cli.limits import max_memory_option
+from mafs_tools.cli.options import device_option, json_option, resolve_device, verbosity_options
 from mafs_tools.cli.settings import given_options, settings_options, show
 
 OPTION_KEYS = {
@@ -91,11 +92,28 @@ def _parse_range(ctx: click.Context, param: click.Parameter, value: str) -> tupl
     type=click.Choice(METHODS),
     default="swa",
     show_default=True,
+    help="swa: SWA-PF on semantic masks; ncc, hist, mi, orb: baselines on the RGB frames.",
 )
-@click.option("--particles", type=click.IntRange(10), default=5000, show_default=True)
-@click.option("--min-particles", type=click.IntRange(10), default=1000, show_default=True)
 @click.option(
-    "--adaptive", type=click.Choice(ADAPTIVE_SCHEMES), default="shrink", show_default=True
+    "--particles",
+    type=click.IntRange(10),
+    default=5000,
+    show_default=True,
+    help="Particles at the start (the paper uses 5,000 to 20,000).",
+)
+@click.option(
+    "--min-particles",
+    type=click.IntRange(10),
+    default=1000,
+    show_default=True,
+    help="Fewest particles the adaptive schedule shrinks to once converged.",
+)
+@click.option(
+    "--adaptive",
+    type=click.Choice(ADAPTIVE_SCHEMES),
+    default="shrink",
+    show_default=True,
+    help="Particle-count schedule: shrink after convergence, KLD-sampling, or fixed.",
 )
 @click.option(
     "--init",
@@ -103,6 +121,8 @@ def _parse_range(ctx: click.Context, param: click.Parameter, value: str) -> tupl
     type=click.Choice(INIT_METHODS),
     default="uniform",
     show_default=True,
+    help="Initial particles: uniform over the map, altitude-layered, on the class seen at "
+    "the image centre, or around --prior.",
 )
 @click.option("--prior", callback=_parse_prior, help="LAT,LON,ALT_M,YAW_DEG for --init prior.")
 @click.option(
@@ -117,6 +137,7 @@ def _parse_range(ctx: click.Context, param: click.Parameter, value: str) -> tupl
     type=click.Choice(LIKELIHOOD_NAMES),
     default="exponential",
     show_default=True,
+    help="Cost -> likelihood: exp(-cost/scale), or the paper's inverse square.",
 )
 @click.option(
     "--likelihood-scale",
@@ -128,6 +149,7 @@ def _parse_range(ctx: click.Context, param: click.Parameter, value: str) -> tupl
     type=click.Choice(RESAMPLER_NAMES),
     default="systematic",
     show_default=True,
+    help="Resampling scheme.",
 )
 @click.option(
     "--samples",
@@ -143,8 +165,14 @@ def _parse_range(ctx: click.Context, param: click.Parameter, value: str) -> tupl
     show_default=True,
     help="Working grid, metres per pixel.",
 )
-@click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--device", default="cpu", show_default=True, help="cpu or cuda.")
+@click.option(
+    "--seed",
+    type=int,
+    default=0,
+    show_default=True,
+    help="Seed of the filter's random generator (same seed, same trajectory).",
+)
+@device_option
 @click.option("--max-frames", type=click.IntRange(1), help="Stop after this many frames.")
 @click.option(
     "--config",
@@ -162,7 +190,13 @@ def _parse_range(ctx: click.Context, param: click.Parameter, value: str) -> tupl
     help="One task per route on a Ray cluster (pip install 'mafs[ray]').",
 )
 @click.option("--no-plots", is_flag=True, help="Skip trajectory.png and error.png.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@click.option(
+    "--save-particles",
+    is_flag=True,
+    help="Also write OUT/particles.npz: 400 particles per frame, for mafs report.",
+)
+@json_option
+@verbosity_options
 @max_memory_option
 def localize(
     route_dirs: tuple[Path, ...],
@@ -190,6 +224,9 @@ def localize(
     jobs: int,
     ray: str | None,
     no_plots: bool,
+    save_particles: bool,
+    as_json: bool,
+    verbose: int,
     quiet: bool,
     max_memory: int | None,
 ) -> None:
@@ -198,7 +235,15 @@ def localize(
     Writes OUT/trajectory.csv (every frame) and, scored against the route's telemetry,
     OUT/metrics.json, OUT/trajectory.png and OUT/error.png. With several routes, each
     goes to OUT/<route folder name>/, they run on --jobs processes (or --ray), and a
-    route finished with the same settings is skipped.
+    route finished with the same settings is skipped. Each OUT also gets the track as
+    trajectory.geojson, .gpx and .kml, and scored.csv (estimate, truth and error per
+    frame, scored after the run). Prints a one-line summary per route (--json: an object).
+
+    \b
+    Example:
+      mafs localize helsinki/200m --masks --particles 5000 --altitude-range 100-300 --out swa
+      mafs localize helsinki/200m --model runs/segformer/best.onnx --out swa-model
+      mafs localize helsinki/200m --method ncc --out ncc
     """
     import json
     from dataclasses import replace
@@ -222,7 +267,9 @@ def localize(
         return
     config, options = configured.value.filter, configured.value.localize
     config = replace(config, min_particles=min(config.min_particles, config.particles))
-    method, device = options.method, options.device
+    chosen = any(s.key == "localize.device" for s in settings)
+    options = replace(options, device=resolve_device(options.device if chosen else "auto"))
+    method = options.method
     check_output_apart(out, [*route_dirs, model])
     check_memory(config.particles * PARTICLE_BYTES, max_memory, f"--particles {config.particles}")
     if method == "swa" and use_masks == (model is not None):
@@ -231,11 +278,6 @@ def localize(
         raise click.BadParameter(
             "--init prior needs --prior LAT,LON,ALT_M,YAW_DEG", param_hint="--prior"
         )
-    if device.startswith("cuda"):
-        import torch
-
-        if not torch.cuda.is_available():
-            raise click.BadParameter("CUDA is not available on this machine", param_hint="--device")
     names = [path.resolve().name for path in route_dirs]
     if len(set(names)) != len(names):
         raise click.BadParameter("two routes share a folder name", param_hint="ROUTE_DIR")
@@ -245,7 +287,14 @@ def localize(
     several = len(route_dirs) > 1
     jobs_list = [
         RouteJob(
-            path, out / name if several else out, config, options, settings, model, not no_plots
+            path,
+            out / name if several else out,
+            config,
+            options,
+            settings,
+            model,
+            not no_plots,
+            save_particles=save_particles,
         )
         for path, name in zip(route_dirs, names, strict=True)
     ]
@@ -260,6 +309,9 @@ def localize(
         else:
             outputs = iter([(0, run_job(replace(jobs_list[0], progress=not quiet)))])
         for _, summary in outputs:
-            if not several:
-                summary = {k: v for k, v in summary.items() if k not in ("route", "out")}
-            click.echo(json.dumps(summary))
+            if as_json:
+                dropped = ("line",) if several else ("line", "route", "out")
+                summary = {k: v for k, v in summary.items() if k not in dropped}
+                click.echo(json.dumps(summary))
+            elif "line" in summary:
+                click.echo(summary["line"])

@@ -26,6 +26,7 @@ SUBCOMMANDS: dict[str, str] = {
     "extract": "mafs_tools.cli.extract:extract",
     "localize": "mafs_tools.cli.localize:localize",
     "osm": "mafs_tools.cli.osm:osm",
+    "report": "mafs_tools.cli.report:report",
     "segment": "mafs_tools.cli.segment:segment",
     "simulate": "mafs_tools.cli.simulate:simulate",
     "tiles": "mafs_tools.cli.tiles:tiles",
@@ -58,8 +59,16 @@ class MafsGroup(click.Group):
 def cli(debug: bool) -> None:
     """mafs: vision-based UAV localisation without GNSS (SWA-PF).
 
-    Build georeferenced datasets, semantic maps and simulated flights, and localise a UAV
-    on a semantic satellite map.
+    Build georeferenced datasets, semantic maps and simulated flights, train and export
+    the segmenters, localise a UAV on a semantic satellite map, and report on it. Every
+    subcommand's --help shows an example; `make demo` runs them all in sequence.
+
+    \b
+    Example:
+      mafs osm data/osm/Helsinki.osm.pbf --map helsinki/map --image
+      mafs simulate helsinki/map --out helsinki/200m --preset paper
+      mafs localize helsinki/200m --masks --out helsinki/swa
+      mafs report helsinki/swa --out report.html
     """
 
 

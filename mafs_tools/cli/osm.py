@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING
 import click
 
 from mafs_tools.cli.limits import max_memory_option
+from mafs_tools.cli.options import json_option, verbosity_options
 
 if TYPE_CHECKING:
     from mafs_tools.geo import Bounds
@@ -54,6 +55,8 @@ def _parse_bbox(ctx: click.Context, param: click.Parameter, value: str | None) -
 )
 @click.option("--force", is_flag=True, help="Replace an existing label.png.")
 @max_memory_option
+@json_option
+@verbosity_options
 def osm(
     osm_file: Path,
     map_dir: Path,
@@ -62,12 +65,23 @@ def osm(
     image: bool,
     force: bool,
     max_memory: int | None,
+    as_json: bool,
+    verbose: int,
+    quiet: bool,
 ) -> None:
     """Rasterise an OpenStreetMap extract into MAP_DIR/label.png (mafs-sat class ids).
 
     Buildings -> 1, roads -> 2, vegetation -> 3, water -> 6, everything else 0. Writes
-    label.png, label_preview.png and map.json (with the ODbL attribution).
+    label.png, label_preview.png (with a legend of the classes) and map.json (with the
+    ODbL attribution); --image also a rendered RGB img.png.
+
+    \b
+    Example:
+      mafs osm data/osm/Helsinki.osm.pbf --map helsinki/map --zoom 18 --image
     """
+    import json
+    import logging
+
     from mafs_tools.dataset.guard import check_output_apart, output_lock
     from mafs_tools.osm import build_map_dir, class_shares
 
@@ -80,11 +94,25 @@ def osm(
             bbox=bbox,
             image=image,
             force=force,
-            log=lambda line: click.echo(line, err=True),
+            log=logging.getLogger("mafs_tools.cli").info,
             max_memory=max_memory,
         )
     shares = class_shares(labels)
     summary = ", ".join(f"{name} {share:.1%}" for name, share in shares.items())
+    if as_json:
+        georef = info.georef
+        click.echo(
+            json.dumps(
+                {
+                    "label": str(map_dir / "label.png"),
+                    "width": georef.width,
+                    "height": georef.height,
+                    "meters_per_pixel": round(georef.meters_per_pixel, 4),
+                    "class_shares": {name: round(share, 4) for name, share in shares.items()},
+                }
+            )
+        )
+        return
     click.echo(
         f"wrote {map_dir / 'label.png'} ({info.georef.meters_per_pixel:.3f} m/px): {summary}"
     )

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from mafs_tools.cli.options import device_option, resolve_device
+
 
 @click.command()
 @click.argument("model", type=click.Path(exists=True, dir_okay=False, path_type=Path))
@@ -15,9 +17,21 @@ import click
     type=click.Path(file_okay=False, path_type=Path),
     help="Where label PNGs go (default: a route's route/labels/, a map's label.png).",
 )
-@click.option("--tile-overlap", type=click.IntRange(0), default=64, show_default=True)
-@click.option("--batch", type=click.IntRange(1), default=4, show_default=True)
-@click.option("--device", default="cpu", show_default=True)
+@click.option(
+    "--tile-overlap",
+    type=click.IntRange(0),
+    default=64,
+    show_default=True,
+    help="Overlap of the map tiles, px (blended).",
+)
+@click.option(
+    "--batch",
+    type=click.IntRange(1),
+    default=4,
+    show_default=True,
+    help="Images or tiles per model call.",
+)
+@device_option
 @click.option("--force", is_flag=True, help="Replace an existing map label.png.")
 def segment(
     model: Path,
@@ -33,7 +47,12 @@ def segment(
     A map gets label.png and label.tif (a GeoTIFF with the map's georeference).
 
     Frames are segmented whole (resized to the model's input); a map is segmented in
-    overlapping tiles at its own resolution and blended (ONNX Runtime on the CPU by default).
+    overlapping tiles at its own resolution and blended.
+
+    \b
+    Example:
+      mafs segment runs/segformer/best.onnx helsinki/200m     # -> route/labels/
+      mafs segment runs/unet/best.onnx helsinki/map --force   # -> map label.png
     """
     from tqdm import tqdm
 
@@ -48,7 +67,7 @@ def segment(
 
     if out is not None:
         check_output_apart(out, [model, target])
-    segmenter = Segmenter(model, device=device)
+    segmenter = Segmenter(model, device=resolve_device(device))
     if (target / "map.json").is_file() or (target / "detail.txt").is_file():
         map_dir = MapDir.open(target)
         destination = (out / "label.png") if out else map_dir.path / "label.png"

@@ -8,6 +8,7 @@ from typing import Any
 import click
 
 from mafs_tools.cli.limits import max_memory_option
+from mafs_tools.cli.options import json_option, verbosity_options
 from mafs_tools.cli.settings import settings_options, show
 from mafs_tools.configs import config_names
 
@@ -52,13 +53,20 @@ def _parse_altitude(ctx: click.Context, param: click.Parameter, value: str) -> A
     help="Map/view disagreement preset (mafs_tools/configs/presets/PRESET.yaml).",
 )
 @settings_options("disagreement setting, e.g. --set confusion_share=0.2")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option(
+    "--seed",
+    type=int,
+    default=0,
+    show_default=True,
+    help="Seed of every random choice (same seed, same route).",
+)
 @click.option(
     "--path",
     "kind",
     type=click.Choice(["smooth", "lawnmower", "track"]),
     default="smooth",
     show_default=True,
+    help="Flight path: a smooth random curve, a lawnmower survey, or a recorded --track.",
 )
 @click.option(
     "--track",
@@ -102,6 +110,7 @@ def _parse_altitude(ctx: click.Context, param: click.Parameter, value: str) -> A
     type=click.Choice(["track", "independent"]),
     default="track",
     show_default=True,
+    help="Camera yaw: along the flight direction, or turning on its own.",
 )
 @click.option(
     "--margin",
@@ -122,7 +131,12 @@ def _parse_altitude(ctx: click.Context, param: click.Parameter, value: str) -> A
     help="Width of the written frames, px.",
 )
 @click.option(
-    "--format", "frame_format", type=click.Choice(["jpg", "png"]), default="jpg", show_default=True
+    "--format",
+    "frame_format",
+    type=click.Choice(["jpg", "png"]),
+    default="jpg",
+    show_default=True,
+    help="Image format of the frames.",
 )
 @click.option(
     "--map-image/--no-map-image",
@@ -153,7 +167,8 @@ def _parse_altitude(ctx: click.Context, param: click.Parameter, value: str) -> A
     is_flag=True,
     help="Replace an earlier simulation in OUT (only the files its manifest lists are deleted).",
 )
-@click.option("--quiet", is_flag=True, help="No progress bar.")
+@json_option
+@verbosity_options
 @max_memory_option
 def simulate(
     map_dir: Path,
@@ -178,13 +193,21 @@ def simulate(
     kidnap_m: float,
     video_fps: float | None,
     force: bool,
+    as_json: bool,
+    verbose: int,
     quiet: bool,
     max_memory: int | None,
 ) -> None:
     """Simulate a flight over MAP_DIR and write it as a route directory.
 
     Frames, segmenter masks (labels/), true views (labels_true/), telemetry with noisy
-    odometry, and the camera model; reproducible from --seed.
+    odometry, and the camera model; reproducible from --seed. Rerunning the same command
+    resumes an interrupted simulation.
+
+    \b
+    Example:
+      mafs simulate helsinki/map --out helsinki/200m --preset paper --seed 0
+      mafs simulate helsinki/map --out flight --length 2000 --rate 0.2 --video 1
     """
     from mafs_tools.camera import camera_preset
     from mafs_tools.config import parse_set
@@ -245,6 +268,22 @@ def simulate(
             progress=not quiet,
             video_fps=video_fps,
         )
+    if as_json:
+        import json
+
+        click.echo(
+            json.dumps(
+                {
+                    "out": str(out),
+                    "frames": len(result.route.frames),
+                    "preset": preset,
+                    "seed": seed,
+                    "mask_miou": round(result.mask_miou, 4),
+                    "map_view_miou": round(result.map_view_miou, 4),
+                }
+            )
+        )
+        return
     click.echo(
         f"wrote {out}: {len(result.route.frames)} frames, preset {preset}, seed {seed}; "
         f"mask mIoU vs true view {result.mask_miou:.3f}, "

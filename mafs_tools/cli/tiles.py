@@ -86,7 +86,9 @@ def _size_m(text: str) -> tuple[float, float]:
 )
 @click.option("--out", type=click.Path(path_type=Path), help="Map directory to write.")
 @click.option("--cache", type=click.Path(file_okay=False, path_type=Path), help="Tile cache.")
-@click.option("--concurrency", type=int, default=8, show_default=True)
+@click.option(
+    "--concurrency", type=int, default=8, show_default=True, help="Tile downloads at once."
+)
 @click.option("--user-agent", help="User-Agent header of tile requests.")
 @click.option("--retries", type=int, default=5, show_default=True, help="Attempts per tile.")
 @click.option("--backoff", type=float, default=0.5, show_default=True, help="First back-off, s.")
@@ -137,6 +139,11 @@ def tiles(
     From tiles: one of --route ROUTE_DIR, --bbox W,S,E,N or --center LAT,LON --size 2000m,
     with --source and --zoom. Or import --from-geotiff ORTHO.tif, or --from-corners IMAGE
     --corners ..., or --complete a MAP_DIR holding only img.tif.
+
+    \b
+    Example:
+      mafs tiles --bbox 24.93,60.16,24.95,60.17 --source tiles/ --zoom 18 --out helsinki/map
+      mafs tiles --from-geotiff ortho.tif --out site/map
     """
     from mafs_tools.errors import InputError
     from mafs_tools.geo import Bounds

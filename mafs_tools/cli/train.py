@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from mafs_tools.cli.options import device_option, json_option, verbosity_options
 from mafs_tools.cli.settings import settings_options, show
 from training.config import MODEL_NAMES
 
@@ -22,7 +23,8 @@ from training.config import MODEL_NAMES
     "--config",
     "config_path",
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    help="YAML config (default: training/configs/<model>.yaml, the paper's settings).",
+    help="YAML config (default: training/configs/segformer_b0_uav.yaml or unet_vgg16_sat.yaml, "
+    "the paper's settings).",
 )
 @settings_options("training setting, e.g. --set stages.0.epochs=2 --set input_size=256")
 @click.option(
@@ -32,7 +34,9 @@ from training.config import MODEL_NAMES
     help="Run directory: best.pt, last.pt, log.csv, config.yaml.",
 )
 @click.option("--resume", is_flag=True, help="Continue from OUT/last.pt exactly.")
-@click.option("--device", help="cpu, cuda or cuda:N (default: cuda when available).")
+@device_option
+@json_option
+@verbosity_options
 def train(
     model: str,
     data: Path,
@@ -41,13 +45,24 @@ def train(
     show_config: bool,
     out: Path,
     resume: bool,
-    device: str | None,
+    device: str,
+    as_json: bool,
+    verbose: int,
+    quiet: bool,
 ) -> None:
     """Train a segmentation model with the two-stage freeze/unfreeze schedule.
 
     One command for one CPU, one GPU or many (torchrun --nproc-per-node N -m mafs_tools.cli.main train ...).
+    Writes OUT/best.pt, last.pt, log.csv (per epoch: stage, lr, train_loss, val_miou,
+    val_pixel_accuracy, seconds) and config.yaml.
+
+    \b
+    Example:
+      mafs train segformer --data dataset --out runs/segformer --set stages.0.epochs=5
+      mafs train segformer --data dataset --out runs/segformer --resume
     """
     import contextlib
+    import logging
     import warnings
 
     from mafs_tools.dataset.guard import check_output_apart, output_lock
@@ -62,9 +77,9 @@ def train(
     config = configured.value
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        trainer = Trainer(config, data, out, device)
+        trainer = Trainer(config, data, out, None if device == "auto" else device)
     for warning in caught:
-        click.echo(f"mafs: warning: {warning.message}", err=True)
+        logging.getLogger("mafs_tools.cli").warning("%s", warning.message)
     # Rank 0 writes the run (and holds its lock); the other ranks only train.
     with output_lock(out) if trainer.dist.main else contextlib.nullcontext():
         if resume:
@@ -72,6 +87,20 @@ def train(
         result = trainer.fit()
     if not trainer.dist.main:
         return  # rank 0 validated, wrote and reports the run
+    if as_json:
+        import json
+
+        click.echo(
+            json.dumps(
+                {
+                    "model": config.model,
+                    "epochs": result["epochs"],
+                    "best_miou": round(result["best_miou"], 5),
+                    "checkpoint": str(out / "best.pt"),
+                }
+            )
+        )
+        return
     click.echo(
         f"trained {config.model} for {result['epochs']} epochs: "
         f"best validation mIoU {result['best_miou']:.4f} ({out / 'best.pt'})"

@@ -9,7 +9,16 @@ import pytest
 
 from mafs_tools.cli.main import main
 
-FAST = ["--masks", "--particles", "200", "--min-particles", "100", "--no-plots", "--quiet"]
+FAST = [
+    "--masks",
+    "--particles",
+    "200",
+    "--min-particles",
+    "100",
+    "--no-plots",
+    "--quiet",
+    "--json",
+]
 
 
 def test_many_routes_with_jobs_equal_serial_and_resume(

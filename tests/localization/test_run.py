@@ -110,7 +110,9 @@ def test_estimate_ignores_ground_truth_columns(paper_route: Path, tmp_path: Path
 def test_cli_writes_every_output(paper_route: Path, tmp_path: Path, capsys) -> None:
     out = tmp_path / "out"
     args = ["localize", str(paper_route), "--masks", "--out", str(out), "--particles", "2000"]
-    assert main([*args, "--altitude-range", "150-250", "--quiet", "--max-frames", "15"]) == 0
+    assert (
+        main([*args, "--altitude-range", "150-250", "--quiet", "--max-frames", "15", "--json"]) == 0
+    )
     rows = list(csv.DictReader((out / "trajectory.csv").open()))
     assert len(rows) == 15
     assert list(rows[0]) == [
@@ -137,6 +139,23 @@ def test_cli_writes_every_output(paper_route: Path, tmp_path: Path, capsys) -> N
     assert (out / "error.png").stat().st_size > 5_000
     printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert printed["fitting_frame"] == metrics["fitting_frame"]
+    assert printed["rmse_all_m"] == pytest.approx(metrics["rmse_all_m"], abs=0.006)
+    assert metrics["method"] == "swa" and metrics["label"] == "SWA-PF (route masks)"
+    assert "after convergence" in metrics["fields"]["rmse_m"]
+    scored = list(csv.DictReader((out / "scored.csv").open()))
+    truth = read_telemetry_csv(paper_route / "route" / "telemetry.csv")
+    assert [r["frame"] for r in scored] == [r["frame"] for r in rows]
+    assert np.allclose([float(r["true_lat"]) for r in scored], truth.lat[:15], atol=1e-8)
+    errors = np.array([float(r["error_m"]) for r in scored])
+    after = np.array([r["after_convergence"] == "1" for r in scored])
+    assert after.sum() == 15 - max(metrics["fitting_frame"], 0)
+    assert np.sqrt(np.mean(errors[after] ** 2)) == pytest.approx(metrics["rmse_m"], abs=1e-2)
+    assert np.sqrt(np.mean(errors**2)) == pytest.approx(metrics["rmse_all_m"], abs=1e-2)
+    # The readable summary names both RMSEs.
+    assert main([*args, "--altitude-range", "150-250", "--quiet", "--max-frames", "15"]) == 0
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert line.startswith("SWA-PF (route masks): RMSE ")
+    assert "after convergence" in line and "all frames" in line
 
 
 def test_bad_input_gives_clear_errors(paper_route: Path, tmp_path: Path, capsys) -> None:

@@ -164,3 +164,15 @@ def test_legacy_mafs_release_passes_with_warnings(make_route) -> None:
     report = check_path(root)
     assert report.errors == 0, [f.format() for f in report.findings]
     assert report.warnings >= 1
+
+
+def test_interrupted_simulation_is_one_finding(make_route, capsys) -> None:
+    root = make_route(frames=8)
+    (root / "route" / "telemetry.csv").unlink()  # an interrupted run writes it last
+    (root / "simulation.json").write_text(json.dumps({"config": {}, "status": "incomplete"}))
+    assert main(["check", str(root)]) == 1
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 2 and out[0].count("incomplete simulation") == 1
+    assert out[0].startswith(f"error: {root / 'simulation.json'}")
+    (root / "simulation.json").write_text(json.dumps({"config": {}, "status": "complete"}))
+    assert "incomplete simulation" not in "".join(_messages(root))

@@ -1,0 +1,118 @@
+"""Options every subcommand shares, so that they mean the same everywhere.
+
+- ``--device``: ``auto`` (the default) is CUDA when available, else the CPU.
+- ``-v/--verbose`` and ``--quiet``: the level of the ``logging`` messages on stderr;
+  ``--quiet`` also hides progress bars.
+- ``--json``: print the results as one JSON object on stdout instead of a readable line.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import click
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+DEVICE_HELP = "auto (CUDA when available, else CPU), cpu, cuda or cuda:N."
+
+
+def resolve_device(value: str) -> str:
+    """``auto`` -> ``cuda`` when torch sees a GPU, else ``cpu``; checks an explicit ``cuda``."""
+    value = value.strip().lower()
+    if value not in ("auto", "cpu") and not value.startswith("cuda"):
+        raise click.BadParameter(
+            f"{value!r} is not a device: use auto, cpu, cuda or cuda:N", param_hint="--device"
+        )
+    if value == "cpu":
+        return value
+    import torch
+
+    if value == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if not torch.cuda.is_available():
+        raise click.BadParameter(
+            "CUDA is not available on this machine; use --device cpu or auto",
+            param_hint="--device",
+        )
+    return value
+
+
+def _device_callback(ctx: click.Context, param: click.Parameter, value: str) -> str:
+    resolve_device(value)  # refuse a bad name or an absent GPU before any work
+    return value.strip().lower()
+
+
+def device_option(func: F) -> F:
+    """``--device auto|cpu|cuda|cuda:N``, checked before the command runs; the command
+    passes it through :func:`resolve_device` (``train`` keeps ``auto`` so that each
+    torchrun process picks its own GPU)."""
+    return click.option(
+        "--device", default="auto", show_default=True, callback=_device_callback, help=DEVICE_HELP
+    )(func)
+
+
+def json_option(func: F) -> F:
+    """``--json``: results as one JSON object on stdout."""
+    return click.option(
+        "--json", "as_json", is_flag=True, help="Print the results as one JSON object on stdout."
+    )(func)
+
+
+class _Formatter(logging.Formatter):
+    """``mafs: warning: message`` (lower-case level names, as the CLI's other messages)."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        record.levelname = record.levelname.lower()
+        return super().format(record)
+
+
+def setup_logging(verbose: int, quiet: bool) -> None:
+    """Messages of the ``mafs_tools``, ``localization``, ``training`` and ``annotations``
+    loggers on stderr: warnings by default, info with ``-v``, debug with ``-vv``, errors only
+    with ``--quiet``."""
+    if quiet:
+        level = logging.ERROR
+    elif verbose >= 2:
+        level = logging.DEBUG
+    elif verbose == 1:
+        level = logging.INFO
+    else:
+        level = logging.WARNING
+    handler = logging.StreamHandler()
+    handler.setFormatter(_Formatter("mafs: %(levelname)s: %(message)s"))
+    for name in ("mafs_tools", "localization", "training", "annotations"):
+        logger = logging.getLogger(name)
+        logger.handlers = [handler]
+        logger.setLevel(level)
+        logger.propagate = False
+
+
+def _verbose_callback(ctx: click.Context, param: click.Parameter, value: int) -> int:
+    quiet = bool(ctx.params.get("quiet", False))
+    setup_logging(value, quiet)
+    return value
+
+
+def _quiet_callback(ctx: click.Context, param: click.Parameter, value: bool) -> bool:
+    setup_logging(int(ctx.params.get("verbose", 0) or 0), value)
+    return value
+
+
+def verbosity_options(func: F) -> F:
+    """``-v/--verbose`` (repeatable) and ``--quiet``, both configuring ``logging``."""
+    func = click.option(
+        "--quiet",
+        is_flag=True,
+        callback=_quiet_callback,
+        help="Only errors on stderr, and no progress bar.",
+    )(func)
+    return click.option(
+        "-v",
+        "--verbose",
+        count=True,
+        callback=_verbose_callback,
+        help="More messages on stderr (-v info, -vv debug).",
+    )(func)
