@@ -15,11 +15,13 @@ from typing import Literal
 
 import numpy as np
 
+from mafs_tools.camera import Camera
 from mafs_tools.classes import UAV_SCHEMA
 from mafs_tools.dataset.camera_json import read_camera_json
 from mafs_tools.dataset.frames import FrameTable, is_bare_name, parse_telemetry_csv, read_gps_txt
 from mafs_tools.dataset.labels import decode_image, image_size, label_values_outside
 from mafs_tools.dataset.manifest import MANIFEST_NAME, read_manifest, sha256_of
+from mafs_tools.dataset.mapmeta import paper_height_to_pix, read_detail_txt
 from mafs_tools.dataset.route import FRAME_SUFFIXES, MapDir, find_route_dirs
 from mafs_tools.errors import MafsError
 
@@ -112,6 +114,7 @@ class _Context:
     frame_sizes: dict[str, tuple[int, int]] = field(default_factory=dict)
     map_only: bool = False
     """The checked path is a map directory on its own (no route/)."""
+    camera: Camera | None = None
 
 
 def _image_shape(path: Path, decode: bool) -> tuple[int, int, int]:
@@ -258,6 +261,7 @@ def check_camera(ctx: _Context) -> None:
     except MafsError as exc:
         ctx.report.error(path, str(exc).removeprefix(f"{path}: "))
         return
+    ctx.camera = camera
     for name, (width, height) in ctx.frame_sizes.items():
         if abs(height / width - camera.aspect) > 0.01:
             ctx.report.error(
@@ -265,6 +269,33 @@ def check_camera(ctx: _Context) -> None:
                 f"aspect {width}x{height} differs from camera.json {camera.width}x{camera.height}",
             )
             break
+
+
+def check_paper_detail(ctx: _Context) -> None:
+    """``map/detail.txt`` in either form: the public release's, or mafs's (with
+    ``map_pixels_per_m``). Where the route has ``camera.json`` and frames, its
+    ``height_to_pix`` should be the paper code's window scale for them (within 2 %)."""
+    if ctx.map_dir is None or ctx.map_dir.legacy:
+        return  # a legacy map was read from detail.txt already
+    path = ctx.map_dir.path / "detail.txt"
+    if not path.is_file():
+        return
+    try:
+        detail = read_detail_txt(path)
+    except MafsError as exc:
+        ctx.report.error(path, str(exc).removeprefix(f"{path}: "))
+        return
+    if ctx.camera is None or not ctx.frame_sizes or detail.height_to_pix is None:
+        return
+    frame_size = next(iter(ctx.frame_sizes.values()))
+    expected = paper_height_to_pix(ctx.camera, frame_size, ctx.map_dir.georef.meters_per_pixel)
+    if abs(detail.height_to_pix / expected - 1) > 0.02:
+        ctx.report.warning(
+            path,
+            f"height_to_pix {detail.height_to_pix:g} is not the paper code's window scale for "
+            f"this route's camera and {frame_size[0]}x{frame_size[1]} frames ({expected:.4f}): "
+            "the paper's code would compare the wrong ground (see docs/paper-code.md)",
+        )
 
 
 def check_positions(ctx: _Context) -> None:
@@ -387,6 +418,7 @@ CHECKS: tuple[Callable[[_Context], None], ...] = (
     check_frame_table,
     check_frames,
     check_camera,
+    check_paper_detail,
     check_positions,
     check_frame_labels,
     check_temp_files,
@@ -439,6 +471,7 @@ def check_map_only(root: str | os.PathLike[str], decode: bool = True) -> RouteRe
     """Check a map directory on its own (what ``mafs tiles`` and ``mafs osm`` write)."""
     ctx = _Context(RouteReport(Path(root), map_only=True), decode, map_only=True)
     check_map(ctx)
+    check_paper_detail(ctx)
     return ctx.report
 
 

@@ -38,7 +38,7 @@ from mafs_tools.dataset.camera_json import write_camera_json
 from mafs_tools.dataset.frames import YAW_UNKNOWN
 from mafs_tools.dataset.guard import remove_previous_run, remove_stale_temp_files
 from mafs_tools.dataset.manifest import write_manifest
-from mafs_tools.dataset.route import MapDir
+from mafs_tools.dataset.route import MapDir, write_route_detail
 from mafs_tools.errors import ConfigError, InputError
 from mafs_tools.geo import angle_difference_deg, local_offsets_m
 from mafs_tools.telemetry.series import Telemetry, interpolate, track_heading
@@ -377,5 +377,7 @@ def extract(
             if item.is_file():
                 link_or_copy(item, target / item.name)
     staging.rename(final)
+    if source_map is not None:
+        write_route_detail(out)
     write_manifest(out)
     return out, report

@@ -16,7 +16,13 @@ from mafs_tools.dataset.mapmeta import (
     write_detail_txt,
     write_map_json,
 )
-from mafs_tools.dataset.route import MapDir, RouteDir, find_route_dirs, write_map_dir
+from mafs_tools.dataset.route import (
+    MapDir,
+    RouteDir,
+    find_route_dirs,
+    write_map_dir,
+    write_route_detail,
+)
 
 __all__ = [
     "FrameTable",
@@ -36,5 +42,6 @@ __all__ = [
     "write_label_png",
     "write_map_dir",
     "write_map_json",
+    "write_route_detail",
     "write_telemetry_csv",
 ]

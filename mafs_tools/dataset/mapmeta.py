@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mafs_tools.camera import Camera, camera_preset
 from mafs_tools.classes import SAT_SCHEMA, SCHEMA_CLASSES
 from mafs_tools.dataset.atomic import atomic_write_json, atomic_write_text
 from mafs_tools.errors import DatasetError, GeoreferenceError, MissingFileError
@@ -125,18 +126,54 @@ def write_map_json(path: str | os.PathLike[str], info: MapInfo) -> Path:
 # ----------------------------------------------------------------------------- detail.txt
 
 _DETAIL_KEYS = ("longitude_min", "longitude_max", "latitude_min", "latitude_max")
+_DETAIL_NUMBERS = (*_DETAIL_KEYS, "height_to_pix", "map_pixels_per_m")
 _DETAIL_LINE = re.compile(r"^\s*([A-Za-z_]+)\s*[:=]?\s*(\S+)\s*$")
+
+PAPER_DETAIL_KEYS = (*_DETAIL_KEYS, "height_to_pix", "jw_to_pix_x", "jw_to_pix_y", "bei")
+"""The keys the paper's code looks for. It finds each as a *substring* of a line (the first
+key a line contains wins), so no other line of a ``detail.txt`` may contain any of them."""
+
+PAPER_CAM_VIEW = 2.0
+"""The paper code's fixed factor: its map window is ``alt_m * cam_view * height_to_pix`` map
+pixels on a side."""
+
+ASSUMED_CAMERA_PRESET = "mavic3e-wide"
+"""The camera a map without a route assumes for its paper-code ``height_to_pix``."""
+
+
+def paper_height_to_pix(
+    camera: Camera, frame_size: tuple[int, int], meters_per_pixel: float
+) -> float:
+    """The ``height_to_pix`` with which the paper's code compares like with like.
+
+    That code compares the UAV mask's centre crop (side ``min(H, W) / sqrt(2)`` frame pixels)
+    with a map window of side ``alt_m * cam_view * height_to_pix`` map pixels
+    (``cam_view = 2``). A frame ``W`` pixels wide covers ``2 alt tan(hfov / 2)`` metres, so
+    the two cover the same ground when ``height_to_pix = min(H, W) / (sqrt(2) W) *
+    tan(hfov / 2) / meters_per_pixel`` (docs/dataset-format.md). ``frame_size`` is
+    (width, height) of the frames in ``route/``; the altitude cancels out.
+    """
+    width, height = frame_size
+    if width <= 0 or height <= 0:
+        raise DatasetError(f"frame size must be positive, got {width}x{height}")
+    if not meters_per_pixel > 0:
+        raise DatasetError(f"map resolution must be positive, got {meters_per_pixel} m/px")
+    half_fov = math.radians(camera.hfov_deg) / 2
+    return min(width, height) / (math.sqrt(2) * width) * math.tan(half_fov) / meters_per_pixel
 
 
 @dataclass(frozen=True)
 class DetailTxt:
-    """The legacy MAFS ``detail.txt``: lon/lat extent and ``height_to_pix`` (px per metre)."""
+    """The legacy MAFS ``detail.txt``: lon/lat extent, the paper code's ``height_to_pix``
+    (a window scale, see :func:`paper_height_to_pix`) and, when mafs wrote it,
+    ``map_pixels_per_m`` (map pixels per ground metre)."""
 
     longitude_min: float
     longitude_max: float
     latitude_min: float
     latitude_max: float
     height_to_pix: float | None = None
+    map_pixels_per_m: float | None = None
     other: dict[str, str] = field(default_factory=dict, compare=False)
 
     @property
@@ -145,7 +182,8 @@ class DetailTxt:
 
 
 def read_detail_txt(path: str | os.PathLike[str]) -> DetailTxt:
-    """Parse a legacy ``detail.txt`` (``key value`` lines; ``:`` or ``=`` also accepted)."""
+    """Parse a legacy ``detail.txt`` (``key value`` lines; ``:`` or ``=`` also accepted;
+    ``#`` lines are comments). Only the extent is used as a georeference."""
     path = Path(path)
     if not path.is_file():
         raise MissingFileError(path, "detail.txt")
@@ -165,7 +203,7 @@ def read_detail_txt(path: str | os.PathLike[str]) -> DetailTxt:
     if missing:
         raise DatasetError(f"{path}: missing {', '.join(missing)}")
     numbers: dict[str, float] = {}
-    for key in (*_DETAIL_KEYS, "height_to_pix"):
+    for key in _DETAIL_NUMBERS:
         if key in values:
             try:
                 numbers[key] = float(values[key])
@@ -177,6 +215,7 @@ def read_detail_txt(path: str | os.PathLike[str]) -> DetailTxt:
         numbers["latitude_min"],
         numbers["latitude_max"],
         numbers.get("height_to_pix"),
+        numbers.get("map_pixels_per_m"),
         {k: v for k, v in values.items() if k not in numbers},
     )
     try:
@@ -186,21 +225,49 @@ def read_detail_txt(path: str | os.PathLike[str]) -> DetailTxt:
     return detail
 
 
-def write_detail_txt(path: str | os.PathLike[str], georef: MapGeoref) -> Path:
-    """Write a legacy ``detail.txt`` for a map, as the MAFS reference code reads it.
+def write_detail_txt(
+    path: str | os.PathLike[str],
+    georef: MapGeoref,
+    camera: Camera | None = None,
+    frame_size: tuple[int, int] | None = None,
+) -> Path:
+    """Write a legacy ``detail.txt`` that the paper's code reads correctly.
 
-    ``height_to_pix`` is map pixels per ground metre; ``jw_to_pix_x``/``jw_to_pix_y`` are
-    written as the map width/height in pixels and ``bei`` (a scale factor) as 1.
+    ``height_to_pix`` is :func:`paper_height_to_pix` for ``camera`` and ``frame_size``
+    ((width, height) of the route's frames). Without them (a map with no route) it assumes
+    the :data:`ASSUMED_CAMERA_PRESET` camera at its native size and a comment line says so.
+    ``map_pixels_per_m`` keeps map pixels per ground metre; ``jw_to_pix_x``/``jw_to_pix_y``
+    are the map width/height in pixels and ``bei`` (a scale factor the code ignores) is 1.
+    The paper's eight lines come first, in its order; the lines after them contain none of
+    :data:`PAPER_DETAIL_KEYS` (the paper's parser matches keys as substrings).
     """
+    if camera is None:
+        camera = camera_preset(ASSUMED_CAMERA_PRESET)
+        frame_size = (camera.width, camera.height)
+        note = (
+            f"# line 5 assumes a camera: {camera.hfov_deg:g} deg horizontal field of view, "
+            f"{camera.width}x{camera.height} frames (no route here); a route directory "
+            "written by mafs has the value for its own camera.json and frames"
+        )
+    else:
+        if frame_size is None:
+            frame_size = (camera.width, camera.height)
+        note = (
+            f"# line 5 is for this route: {camera.hfov_deg:g} deg horizontal field of view, "
+            f"{frame_size[0]}x{frame_size[1]} frames, the paper code's window rule"
+        )
     b = georef.bounds
     lines = [
         f"longitude_min {b.west:.8f}",
         f"longitude_max {b.east:.8f}",
         f"latitude_min {b.south:.8f}",
         f"latitude_max {b.north:.8f}",
-        f"height_to_pix {1.0 / georef.meters_per_pixel:.6f}",
+        f"height_to_pix {paper_height_to_pix(camera, frame_size, georef.meters_per_pixel):.6f}",
         f"jw_to_pix_x {georef.width}",
         f"jw_to_pix_y {georef.height}",
         "bei 1",
+        f"map_pixels_per_m {1.0 / georef.meters_per_pixel:.6f}",
+        note,
+        "# map_pixels_per_m is map pixels per ground metre (the georeference is map.json)",
     ]
     return atomic_write_text(path, "\n".join(lines) + "\n")

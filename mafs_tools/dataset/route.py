@@ -187,6 +187,26 @@ class RouteDir:
         return read_label_png(path, UAV_SCHEMA)
 
 
+def write_route_detail(root: str | os.PathLike[str]) -> Path:
+    """(Re)write ``ROOT/map/detail.txt`` for the route in ``ROOT``: the paper code's
+    ``height_to_pix`` from ``route/camera.json`` and the size of the first frame listed in
+    the telemetry (see :func:`~mafs_tools.dataset.mapmeta.paper_height_to_pix`).
+
+    Every writer of a route directory (``mafs simulate``, ``mafs extract``, ``mafs tiles
+    --route``) calls this once ``map/`` and ``route/`` (frames, telemetry, camera.json) are
+    in place, before the manifest. The file is replaced atomically, so a ``detail.txt``
+    hard-linked from a source map is never modified. Returns the path written.
+    """
+    route = RouteDir.open(root)
+    if route.camera is None:
+        raise MissingFileError(route.route_path / "camera.json", "camera.json (for detail.txt)")
+    if len(route.frames) == 0:
+        raise DatasetError(f"{route.route_path}: no frames to size detail.txt's height_to_pix")
+    frame_size = image_size(route.frame_path(0))
+    target = route.map.path / "detail.txt"
+    return write_detail_txt(target, route.map.georef, route.camera, frame_size)
+
+
 def is_route_dir(path: Path) -> bool:
     """A folder with ``route/`` (its ``map/`` may be added later)."""
     return (path / "route").is_dir()

@@ -32,6 +32,7 @@ from mafs_tools.dataset.guard import remove_stale_temp_files
 from mafs_tools.dataset.labels import read_label_png, write_label_png
 from mafs_tools.dataset.manifest import write_manifest
 from mafs_tools.dataset.mapmeta import write_map_json
+from mafs_tools.dataset.route import write_route_detail
 from mafs_tools.errors import ConfigError, InputError
 from mafs_tools.geo import local_offsets_m
 from mafs_tools.simulate.disagreement import (
@@ -261,6 +262,7 @@ def simulate_route(
         write_flight_video(
             out, world, traj, georef, camera, frame_size, settings, map_rgb, video_fps, progress
         )
+    write_route_detail(out)
     atomic_write_json(spec_path, result)
     write_manifest(out)
     return SimulationResult(

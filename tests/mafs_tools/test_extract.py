@@ -12,7 +12,7 @@ import pytest
 from mafs_tools.camera import Camera, frame_to_map_affine
 from mafs_tools.check import check_path
 from mafs_tools.cli.main import main
-from mafs_tools.dataset import MapInfo, RouteDir, write_map_dir
+from mafs_tools.dataset import MapInfo, RouteDir, read_detail_txt, write_map_dir
 from mafs_tools.geo import MapGeoref, Tile, angle_difference_deg, local_offsets_m
 from mafs_tools.telemetry.srt import write_srt
 from mafs_tools.video import write_video
@@ -92,6 +92,12 @@ def test_extracted_frames_match_the_trajectory_and_the_crops(scene: dict, tmp_pa
         assert error < 5, i  # H.264 at crf 12
         assert error < 0.5 * np.abs(frame - off.astype(float)[10:-10, 10:-10]).mean(), i
     assert route.camera.hfov_deg == 60.0 and (route.camera.width, route.camera.height) == FRAME
+    # map/detail.txt carries the paper code's window scale for this camera and frame size.
+    detail = read_detail_txt(out / "map" / "detail.txt")
+    mpp = route.map.georef.meters_per_pixel
+    expected = min(FRAME) / (2**0.5 * FRAME[0]) * np.tan(np.radians(30.0)) / mpp
+    assert detail.height_to_pix == pytest.approx(expected, rel=1e-5)
+    assert read_detail_txt(scene["map"] / "detail.txt").height_to_pix != detail.height_to_pix
     assert check_path(out).ok
     assert (out / "manifest.json").is_file() and not (out / "route.partial").exists()
 

@@ -103,7 +103,8 @@ def test_detail_txt_round_trip_and_errors(tmp_path: Path) -> None:
     write_detail_txt(tmp_path / "detail.txt", georef)
     detail = read_detail_txt(tmp_path / "detail.txt")
     assert detail.bounds == georef.bounds
-    assert detail.height_to_pix == pytest.approx(1 / georef.meters_per_pixel, rel=1e-5)
+    assert detail.map_pixels_per_m == pytest.approx(1 / georef.meters_per_pixel, rel=1e-5)
+    assert detail.height_to_pix is not None and detail.height_to_pix < detail.map_pixels_per_m
     (tmp_path / "detail.txt").write_text("longitude_min 120.33\nlatitude_min abc\n")
     with pytest.raises(DatasetError, match="missing longitude_max"):
         read_detail_txt(tmp_path / "detail.txt")
