@@ -44,3 +44,27 @@ def kld_count(
     a = 2.0 / (9.0 * (k - 1))
     needed = (k - 1) / (2.0 * epsilon) * (1.0 - a + math.sqrt(a) * z) ** 3
     return int(min(max(needed, floor), ceiling))
+
+
+def mode_budget(
+    masses: list[float], total: int, floor_share: float, keep: list[bool] | None = None
+) -> list[int]:
+    """Particles per group when resampling group by group: each group gets its mass
+    share of ``total``, but every group of positive mass (and flagged in ``keep``, when
+    given) gets at least ``floor_share x total`` (a weak mode is kept alive, not
+    starved); groups of zero mass get none. The counts sum to ``total``."""
+    if total <= 0 or not masses:
+        return [0] * len(masses)
+    floors = keep if keep is not None else [True] * len(masses)
+    wanted = [
+        (max(m, floor_share) if k else m) if m > 0 else 0.0
+        for m, k in zip(masses, floors, strict=True)
+    ]
+    scale = sum(wanted)
+    if scale <= 0:
+        return [0] * len(masses)
+    counts = [math.floor(total * w / scale) for w in wanted]
+    order = sorted(range(len(masses)), key=lambda i: -(total * wanted[i] / scale - counts[i]))
+    for i in order[: total - sum(counts)]:
+        counts[i] += 1
+    return counts

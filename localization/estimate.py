@@ -1,7 +1,9 @@
-"""The pose estimate: DBSCAN drops outliers, the heaviest cluster's mean is the estimate.
+"""The pose estimate: DBSCAN finds the modes, the heaviest cluster's mean is the estimate.
 
 Never reads ground truth: the cluster chosen is the one with most particle mass (the
-reference code picks the cluster nearest the true position).
+reference code picks the cluster nearest the true position). Every cluster found is a
+:class:`Mode`; the estimate carries them all, so the filter can tell one fix from a
+choice between look-alike places.
 """
 
 from __future__ import annotations
@@ -11,16 +13,37 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from numpy.typing import NDArray
 
 from localization.resampling import systematic
 from localization.state import Particles
 
 
 @dataclass(frozen=True)
+class Mode:
+    """One DBSCAN cluster: mean ``col``/``row`` (working px), ``alt`` (m), ``yaw`` (deg),
+    ``spread_m`` (RMS horizontal distance of its particles from the mean, metres) and
+    ``mass`` (share of the particle mass, 0..1)."""
+
+    col: float
+    row: float
+    alt: float
+    yaw: float
+    spread_m: float
+    mass: float
+    plausible: bool = True
+    """Whether the view at the mode's centre fits about as well as at the best mode's
+    (judged by the filter; True until then)."""
+
+
+@dataclass(frozen=True)
 class Estimate:
     """Pose estimate on the working grid: ``col``/``row`` px, ``alt`` m, ``yaw`` deg;
     ``spread_m``: RMS horizontal distance of the cluster's particles from its mean;
-    ``mass``: share of the particle mass in the cluster."""
+    ``mass``: share of the particle mass in the cluster; ``modes``: every cluster,
+    heaviest first (the estimate is the first); ``converged``: one tight mode holds most
+    of the mass and no rival holds ``rival_share`` or more (the filter also asks this to
+    last, see ``ParticleFilter``)."""
 
     col: float
     row: float
@@ -29,11 +52,77 @@ class Estimate:
     spread_m: float
     mass: float
     converged: bool
+    modes: tuple[Mode, ...] = ()
+    rival_share: float = 0.05
+
+    @property
+    def mode_count(self) -> int:
+        """Clusters holding at least the rival share of the mass."""
+        return sum(m.mass >= self.rival_share for m in self.modes)
+
+    @property
+    def top_two_ratio(self) -> float:
+        """Mass of the second mode over the mass of the first (0: a single mode)."""
+        return mode_ratio(self.modes)
 
 
 def circular_mean_deg(angles: np.ndarray) -> float:
     rad = np.radians(angles)
     return float(np.degrees(np.arctan2(np.sin(rad).mean(), np.cos(rad).mean())) % 360.0)
+
+
+def cluster_modes(
+    xy_m: NDArray[np.float64],
+    alt_m: NDArray[np.float64],
+    yaw_deg: NDArray[np.float64],
+    labels: NDArray[np.int64],
+    meters_per_pixel: float,
+) -> list[Mode]:
+    """Every cluster of equally weighted sample points as a :class:`Mode`, heaviest first.
+
+    ``xy_m``: (K, 2) metres; ``alt_m``, ``yaw_deg``: (K,); ``labels``: (K,) DBSCAN labels
+    (-1: noise, which belongs to no mode but counts in the total mass).
+    """
+    count = len(labels)
+    modes: list[Mode] = []
+    for label in np.unique(labels[labels >= 0]):
+        members = labels == label
+        centre = xy_m[members].mean(axis=0)
+        spread = math.sqrt(float(np.mean(np.sum((xy_m[members] - centre) ** 2, axis=1))))
+        modes.append(
+            Mode(
+                col=float(centre[0] / meters_per_pixel),
+                row=float(centre[1] / meters_per_pixel),
+                alt=float(alt_m[members].mean()),
+                yaw=circular_mean_deg(yaw_deg[members]),
+                spread_m=spread,
+                mass=float(members.sum()) / count,
+            )
+        )
+    modes.sort(key=lambda m: -m.mass)
+    return modes
+
+
+def mode_ratio(modes: tuple[Mode, ...] | list[Mode]) -> float:
+    """Mass of the second-heaviest mode over the heaviest (0 with fewer than two)."""
+    if len(modes) < 2 or modes[0].mass <= 0:
+        return 0.0
+    return modes[1].mass / modes[0].mass
+
+
+def single_mode(
+    modes: tuple[Mode, ...] | list[Mode],
+    converge_m: float = 15.0,
+    converge_mass: float = 0.5,
+    rival_share: float = 0.05,
+) -> bool:
+    """One fix: the heaviest mode is tight (``spread_m < converge_m``), holds at least
+    ``converge_mass`` of the mass, and no other mode holds ``rival_share`` or more."""
+    if not modes:
+        return False
+    best = modes[0]
+    rivals = [m for m in modes[1:] if m.mass >= rival_share]
+    return best.spread_m < converge_m and best.mass >= converge_mass and not rivals
 
 
 def estimate(
@@ -45,8 +134,13 @@ def estimate(
     max_points: int = 2000,
     converge_m: float = 15.0,
     converge_mass: float = 0.5,
+    rival_share: float = 0.05,
 ) -> Estimate:
-    """Cluster a weight-resampled subsample of the particles in (x, y, altitude) metres."""
+    """Cluster a weight-resampled subsample of the particles in (x, y, altitude) metres.
+
+    Clusters are DBSCAN's (``eps_m`` radius, at least ``min_share`` of the subsample per
+    core point), so two modes are always more than ``eps_m`` apart.
+    """
     from sklearn.cluster import DBSCAN
 
     count = min(len(particles), max_points)
@@ -60,21 +154,28 @@ def estimate(
     yaw = sample.yaw.cpu().numpy().astype(np.float64)
     features = np.column_stack([xy, alt])
     labels = DBSCAN(eps=eps_m, min_samples=max(5, int(min_share * count))).fit_predict(features)
-    clustered = labels >= 0
-    if clustered.any():
-        best = np.bincount(labels[clustered]).argmax()
-        members = labels == best
+    modes = cluster_modes(xy, alt, yaw, labels, meters_per_pixel)
+    if modes:
+        best = modes[0]
     else:
-        members = np.ones(count, dtype=bool)
-    centre = xy[members].mean(axis=0)
-    spread = math.sqrt(float(np.mean(np.sum((xy[members] - centre) ** 2, axis=1))))
-    mass = float(members.mean())
+        centre = xy.mean(axis=0)
+        spread = math.sqrt(float(np.mean(np.sum((xy - centre) ** 2, axis=1))))
+        best = Mode(
+            float(centre[0] / meters_per_pixel),
+            float(centre[1] / meters_per_pixel),
+            float(alt.mean()),
+            circular_mean_deg(yaw),
+            spread,
+            1.0,
+        )
     return Estimate(
-        col=float(centre[0] / meters_per_pixel),
-        row=float(centre[1] / meters_per_pixel),
-        alt=float(alt[members].mean()),
-        yaw=circular_mean_deg(yaw[members]),
-        spread_m=spread,
-        mass=mass,
-        converged=spread < converge_m and mass >= converge_mass,
+        col=best.col,
+        row=best.row,
+        alt=best.alt,
+        yaw=best.yaw,
+        spread_m=best.spread_m,
+        mass=best.mass,
+        converged=single_mode(modes, converge_m, converge_mass, rival_share),
+        modes=tuple(modes),
+        rival_share=rival_share,
     )

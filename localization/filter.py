@@ -8,17 +8,23 @@ functions of the other modules.
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import torch
 
 from localization import adaptive, init
-from localization.estimate import Estimate, estimate
+from localization.consistency import ConsistencyMonitor, plausible
+from localization.estimate import Estimate, Mode, estimate, single_mode
 from localization.likelihood import LIKELIHOODS, temper
 from localization.maps import SemanticMap
-from localization.models.motion import MotionNoise, Odometry, predict
+from localization.models.motion import (
+    MotionNoise,
+    Odometry,
+    altitude_window,
+    clamp_altitude,
+    predict,
+)
 from localization.names import (
     LIKELIHOOD_SCALE,
     AdaptiveScheme,
@@ -61,11 +67,45 @@ class FilterConfig:
     roughen_min_alt_m: float = 0.5
     roughen_min_yaw_deg: float = 0.3
     motion: MotionNoise = field(default_factory=MotionNoise)
+    altitude_noise_m: float | None = 1.0
+    """Altitude follows the odometry's height deltas (a barometer): this is their assumed
+    1-sigma error per frame, used as the altitude noise of the prediction and as the cap
+    of the altitude roughening, so a particle cannot drift to whatever height makes a
+    wrong place fit. None: the motion noise and free roughening (the paper's way)."""
+    altitude_bounded: bool = True
+    """Keep every particle inside ``altitude_range_m`` shifted by the odometry's measured
+    climb (and widened by its accumulated error): the range is a prior on the whole
+    flight, not only on the first frame."""
     dbscan_eps_m: float = 12.0
     converge_m: float = 15.0
+    rival_share: float = 0.05
+    """A second DBSCAN cluster holding this share of the mass is a competing mode: no
+    convergence is declared while one exists."""
+    converge_frames: int = 3
+    """Convergence is declared once a single tight mode has held this many consecutive
+    frames, each where the odometry predicts it."""
+    mode_floor_share: float = 0.1
+    """While modes compete, every mode that still explains the view (see
+    ``rival_cost_ratio``) holds at least this share of the mass, and resampling is done
+    mode by mode with at least this share of the particles each: a look-alike place is
+    not dropped on the luck of a few frames."""
+    rival_cost_ratio: float = 1.5
+    """A mode explains the view while the cost at its centre is within this multiple of
+    the best mode's."""
     recovery: bool = True
     divergence_ratio: float = 2.5
+    """A frame whose cost at the estimate is over this multiple of the running reference
+    (median of the recent consistent tracked frames) is inconsistent."""
+    divergence_floor: float = 0.1
+    """The reference is never taken below this cost (working px)."""
+    divergence_frames: int = 3
+    """Consecutive inconsistent frames that start a recovery."""
+    recovery_cooldown: int = 6
+    """Frames after a recovery before the next may start (the search needs them)."""
     reseed_share: float = 0.5
+    reseed_candidates: int = 4
+    """A recovery draws this many uniform candidates per fresh particle and keeps the
+    best-fitting ones."""
     shrink_after_convergence: bool = True
     """Apply the shrinking schedule only once the estimate has converged (the paper shrinks
     from the first step, which can starve the search of the right mode)."""
@@ -97,12 +137,18 @@ class FilterConfig:
 
 @dataclass(frozen=True)
 class StepResult:
+    """One frame's outcome. ``inconsistent``: the cost at the estimate was far above the
+    running reference; ``reseeded``: particles added by a recovery this frame."""
+
     estimate: Estimate
     particles: int
     ess: float
     beta: float
     mean_cost: float
     reseeded: int
+    estimate_cost: float = float("nan")
+    """Observation cost at the estimate (NaN before the filter first tracked a mode)."""
+    inconsistent: bool = False
 
 
 @dataclass(frozen=True)
@@ -127,16 +173,22 @@ def roughen(
     meters_per_pixel: float,
     minimum: tuple[float, float, float],
     generator: torch.Generator,
+    max_alt: float | None = None,
 ) -> Particles:
-    """Add jitter proportional to the cloud's spread in each dimension (after resampling)."""
+    """Add jitter proportional to the cloud's spread in each dimension (after resampling);
+    the altitude jitter is at most ``max_alt`` metres when given."""
     n = len(particles)
     factor = constant * n ** (-1 / 4)
     min_m, min_alt, min_yaw = minimum
+    if n < 2:
+        return particles
     sigma_xy = max(
         factor * float(torch.std(particles.col) + torch.std(particles.row)) / 2,
         min_m / meters_per_pixel,
     )
     sigma_alt = max(factor * float(torch.std(particles.alt)), min_alt)
+    if max_alt is not None:
+        sigma_alt = min(sigma_alt, max_alt)
     sigma_yaw = max(factor * _circular_std_deg(particles.yaw), min_yaw)
 
     def normal() -> torch.Tensor:
@@ -162,9 +214,21 @@ class ParticleFilter:
         self.generator.manual_seed(seed)
         self.particles: Particles | None = None
         self.count = config.particles
-        self._converged_costs: deque[float] = deque(maxlen=10)
-        self._was_converged = False
+        self.monitor = ConsistencyMonitor(
+            ratio=config.divergence_ratio,
+            floor=config.divergence_floor,
+            frames=config.divergence_frames,
+            cooldown=config.recovery_cooldown,
+        )
+        self._streak = 0
         self._previous: Estimate | None = None
+        self._frame = 0
+        self._track_start = 0
+        self._on_trial: int | None = None
+        """Start frame of the track that held through a recovery's global re-seeding."""
+        self._last_recovery = -1
+        self._climb_m = 0.0
+        self._steps = 0
 
     # -- initialisation
 
@@ -213,43 +277,145 @@ class ParticleFilter:
         mpp = self.map.meters_per_pixel
         particles = self.particles
         if odometry is not None:
-            particles = predict(particles, odometry, c.motion, mpp, self.generator)
+            motion = c.motion
+            if c.altitude_noise_m is not None:
+                motion = replace(motion, altitude_m=c.altitude_noise_m)
+            particles = predict(particles, odometry, motion, mpp, self.generator)
+            self._climb_m += odometry.dalt_m
+            self._steps += 1
+        if c.altitude_bounded:
+            particles = clamp_altitude(particles, self.altitude_window())
+        prior_log_w = particles.log_w - torch.logsumexp(particles.log_w, dim=0)
         costs = cost_fn(particles)
-        log_lik = LIKELIHOODS[c.likelihood](
-            costs, c.gamma if c.likelihood == "inverse_square" else self._exp_scale
-        )
-        beta = temper(particles.log_w, log_lik, c.ess_share)
-        log_w = particles.log_w + beta * log_lik
-        log_w = log_w - log_w.max()
-        particles = particles.replace(log_w=log_w)
+        log_lik = self._log_likelihood(costs)
+        beta = temper(prior_log_w, log_lik, c.ess_share)
+        log_w = prior_log_w + beta * log_lik
+        particles = particles.replace(log_w=log_w - log_w.max())
         weights = particles.normalised_weights()
         mean_cost = float(torch.sum(weights * costs))
 
-        reseeded = 0
-        if c.recovery and self._diverged(mean_cost):
-            particles, reseeded = self._reseed(particles)
-        result_estimate = self._stable(
-            estimate(particles, mpp, self.generator, eps_m=c.dbscan_eps_m, converge_m=c.converge_m),
-            odometry,
+        raw = estimate(
+            particles,
+            mpp,
+            self.generator,
+            eps_m=c.dbscan_eps_m,
+            converge_m=c.converge_m,
+            rival_share=c.rival_share,
         )
-        if result_estimate.converged and not reseeded:
-            self._was_converged = True
-            self._converged_costs.append(mean_cost)
+        mode_costs: list[float] = []
+        if len(raw.modes) >= 2:
+            log_w, raw, mode_costs = self._keep_rivals(particles, log_w, raw, cost_fn)
+            particles = particles.replace(log_w=log_w - log_w.max())
+        tracking = self._track(raw, odometry)
+        self._confirm(tracking)
+        estimate_cost = float("nan")
+        inconsistent = recover = False
+        if tracking or self.monitor.reference() is not None:
+            estimate_cost = (
+                mode_costs[0] if mode_costs else float(cost_fn(_pose_particle(raw, self.device))[0])
+            )
+            inconsistent, recover = self.monitor.update(estimate_cost, tracking)
+        result_estimate = replace(raw, converged=tracking and not inconsistent)
+        reseeded = 0
+        if c.recovery and recover:
+            particles, reseeded = self._reseed(particles, log_w, beta, cost_fn)
+            self._last_recovery = self._frame
+            self._on_trial = self._track_start if tracking else None
+        self._frame += 1
         ess = particles.ess()
-        if ess < c.resample_threshold * len(particles):
-            particles = self._resample(particles, result_estimate.converged)
+        if reseeded or ess < c.resample_threshold * len(particles):
+            particles = self._resample(particles, result_estimate)
         if c.explore_share > 0 and not result_estimate.converged:
             particles = self._explore(particles)
         self.particles = particles
-        return StepResult(result_estimate, len(particles), ess, beta, mean_cost, reseeded)
+        return StepResult(
+            result_estimate,
+            len(particles),
+            ess,
+            beta,
+            mean_cost,
+            reseeded,
+            estimate_cost,
+            inconsistent,
+        )
 
-    def _stable(self, current: Estimate, odometry: Odometry | None) -> Estimate:
-        """Converged only when the cluster is tight now and was tight one frame ago at the
-        place the odometry predicts: a mode found in one frame and lost in the next is not
-        a fix."""
+    def _keep_rivals(
+        self,
+        particles: Particles,
+        log_w: torch.Tensor,
+        current: Estimate,
+        cost_fn: CostFunction,
+    ) -> tuple[torch.Tensor, Estimate, list[float]]:
+        """Lift every mode that still explains the view to at least ``mode_floor_share``
+        of the mass; returns the log weights, the estimate with the new masses (heaviest
+        first) and the cost at each mode's centre in that order."""
+        c = self.config
+        modes = current.modes
+        centres = Particles.concat([_pose_particle(m, self.device) for m in modes])
+        costs = [float(v) for v in cost_fn(centres)]
+        alive = plausible(costs, c.rival_cost_ratio, c.divergence_floor)
+        groups = assign_modes(particles, modes, self.map.meters_per_pixel, 3 * c.dbscan_eps_m)
+        weights = torch.softmax(log_w.double(), dim=0)
+        log_w = log_w.clone()
+        for k, keep in enumerate(alive):
+            mass = float(weights[groups == k].sum())
+            if keep and 0 < mass < c.mode_floor_share:
+                log_w[groups == k] += math.log(c.mode_floor_share / mass)
+        weights = torch.softmax(log_w.double(), dim=0)
+        masses = [float(weights[groups == k].sum()) for k in range(len(modes))]
+        order = sorted(range(len(modes)), key=lambda k: -masses[k])
+        lifted = tuple(replace(modes[k], mass=masses[k], plausible=alive[k]) for k in order)
+        best = lifted[0]
+        updated = replace(
+            current,
+            col=best.col,
+            row=best.row,
+            alt=best.alt,
+            yaw=best.yaw,
+            spread_m=best.spread_m,
+            mass=best.mass,
+            modes=lifted,
+            converged=single_mode(lifted, c.converge_m, rival_share=c.rival_share),
+        )
+        return log_w, updated, [costs[k] for k in order]
+
+    def altitude_window(self) -> tuple[float, float]:
+        """Altitudes (m) a particle may hold now: the configured range moved by the
+        odometry's climb so far (the range itself when the range is no flight-long bound)."""
+        c = self.config
+        if not c.altitude_bounded:
+            return c.altitude_range_m
+        noise = c.altitude_noise_m if c.altitude_noise_m is not None else c.motion.altitude_m
+        return altitude_window(c.altitude_range_m, self._climb_m, self._steps, noise)
+
+    def _log_likelihood(self, costs: torch.Tensor) -> torch.Tensor:
+        c = self.config
+        return LIKELIHOODS[c.likelihood](
+            costs, c.gamma if c.likelihood == "inverse_square" else self._exp_scale
+        )
+
+    def _confirm(self, tracking: bool) -> None:
+        """A track that held through a recovery (the global re-seed found nothing better)
+        and through a second alarm on it is the best place there is: the view's cost
+        level changed (new terrain), so the monitor restarts its reference from it."""
+        if self._on_trial is None or not tracking or self._track_start != self._on_trial:
+            return
+        if self._frame - self._last_recovery >= self.config.converge_frames:
+            self.monitor.restart()
+            self._on_trial = None
+
+    def _track(self, current: Estimate, odometry: Odometry | None) -> bool:
+        """Whether the filter tracks one mode: a single tight mode (``current.converged``)
+        for ``converge_frames`` frames in a row, each found where the odometry predicted
+        the previous one. A mode found in one frame and lost in the next is not a fix."""
         previous, self._previous = self._previous, current
-        if not current.converged or previous is None or not previous.converged:
-            return replace(current, converged=False) if current.converged else current
+        if not current.converged:
+            self._streak = 0
+            return False
+        if previous is None or not previous.converged:
+            self._streak = 1
+            self._track_start = self._frame
+            return self._streak >= self.config.converge_frames
         mpp = self.map.meters_per_pixel
         col, row = previous.col, previous.row
         if odometry is not None:
@@ -258,27 +424,45 @@ class ParticleFilter:
             north = odometry.forward_m * math.cos(yaw) - odometry.right_m * math.sin(yaw)
             col, row = col + east / mpp, row - north / mpp
         jump_m = math.hypot(current.col - col, current.row - row) * mpp
-        return current if jump_m < self.config.converge_m else replace(current, converged=False)
+        if jump_m < self.config.converge_m:
+            self._streak += 1
+        else:
+            self._streak = 1
+            self._track_start = self._frame
+        return self._streak >= self.config.converge_frames
 
-    def _diverged(self, mean_cost: float) -> bool:
-        """The view stopped matching: the cost is far above the typical cost of the
-        trusted (converged, not diverged) frames. The reference survives re-seeding, so a
-        re-convergence onto a wrong place is caught as well."""
-        if not self._was_converged or len(self._converged_costs) < 3:
-            return False
-        typical = sorted(self._converged_costs)[len(self._converged_costs) // 2]
-        return mean_cost > self.config.divergence_ratio * max(typical, 0.5)
+    def _reseed(
+        self,
+        particles: Particles,
+        log_w: torch.Tensor,
+        beta: float,
+        cost_fn: CostFunction,
+    ) -> tuple[Particles, int]:
+        """Recovery: add ``reseed_share x particles`` fresh particles, weighed by this
+        frame's view like the others and holding as much prior mass as the current cloud.
 
-    def _reseed(self, particles: Particles) -> tuple[Particles, int]:
-        """Add ``reseed_share x particles`` uniform particles (kidnapping, divergence).
-
-        The current cloud is kept: if it was right after all, it wins again.
+        The fresh particles are the best-fitting ``1 / reseed_candidates`` of uniform
+        candidates over the whole map (more of them land near the true place). The current
+        cloud is kept: if it was right after all, it wins again, and the false alarm cost
+        one frame of extra particles.
         """
-        count = round(self.config.reseed_share * self.config.particles)
-        fresh = init.uniform(count, self.map, self.config.altitude_range_m, self.generator)
-        self._was_converged = False
-        self.count = self.config.particles
-        return Particles.concat([particles, fresh]), count
+        c = self.config
+        count = round(c.reseed_share * c.particles)
+        candidates = init.uniform(
+            count * c.reseed_candidates, self.map, self.altitude_window(), self.generator
+        )
+        candidate_costs = cost_fn(candidates)
+        best = torch.topk(candidate_costs, count, largest=False).indices
+        fresh = candidates.take(best)
+        fresh_log_w = beta * self._log_likelihood(candidate_costs[best]) - math.log(count)
+        shift = torch.maximum(log_w.max(), fresh_log_w.max())
+        self.count = c.particles
+        return (
+            Particles.concat(
+                [particles.replace(log_w=log_w - shift), fresh.replace(log_w=fresh_log_w - shift)]
+            ),
+            count,
+        )
 
     def _explore(self, particles: Particles) -> Particles:
         """Replace the lightest ``explore_share`` of the particles by uniform ones."""
@@ -286,29 +470,90 @@ class ParticleFilter:
         if count == 0:
             return particles
         keep = torch.argsort(particles.log_w, descending=True)[: len(particles) - count]
-        fresh = init.uniform(count, self.map, self.config.altitude_range_m, self.generator)
+        fresh = init.uniform(count, self.map, self.altitude_window(), self.generator)
         fresh = fresh.replace(
             log_w=torch.full((count,), float(particles.log_w[keep].min()), device=self.device)
         )
         return Particles.concat([particles.take_weighted(keep), fresh])
 
-    def _resample(self, particles: Particles, converged: bool) -> Particles:
+    def _resample(self, particles: Particles, current: Estimate) -> Particles:
         c = self.config
-        if c.adaptive == "shrink" and (converged or not c.shrink_after_convergence):
+        if c.adaptive == "shrink" and (current.converged or not c.shrink_after_convergence):
             self.count = adaptive.shrink(self.count, c.shrink_factor, c.min_particles)
         elif c.adaptive == "kld":
             self.count = adaptive.kld_count(
                 particles, self.map.meters_per_pixel, floor=c.min_particles, ceiling=c.particles
             )
-        index = RESAMPLERS[c.resampler](particles.normalised_weights(), self.count, self.generator)
-        resampled = particles.take(index)
+        if len(current.modes) < 2:
+            index = RESAMPLERS[c.resampler](
+                particles.normalised_weights(), self.count, self.generator
+            )
+            return self._roughen(particles.take(index))
+        groups = assign_modes(
+            particles, current.modes, self.map.meters_per_pixel, 3 * c.dbscan_eps_m
+        )
+        weights = particles.normalised_weights()
+        masses = [float(weights[groups == g].sum()) for g in range(len(current.modes) + 1)]
+        background = round(masses[-1] * self.count)
+        budget = [
+            *adaptive.mode_budget(
+                masses[:-1],
+                self.count - background,
+                c.mode_floor_share,
+                [m.plausible for m in current.modes],
+            ),
+            background,
+        ]
+        parts: list[Particles] = []
+        for g, n in enumerate(budget):
+            members = torch.nonzero(groups == g).reshape(-1)
+            if n == 0 or len(members) == 0 or masses[g] <= 0:
+                continue
+            local = weights[members] / masses[g]
+            index = members[RESAMPLERS[c.resampler](local, n, self.generator)]
+            part = self._roughen(particles.take(index))
+            parts.append(part.replace(log_w=torch.full_like(part.log_w, math.log(masses[g] / n))))
+        return Particles.concat(parts)
+
+    def _roughen(self, particles: Particles) -> Particles:
+        c = self.config
         return roughen(
-            resampled,
+            particles,
             c.roughening,
             self.map.meters_per_pixel,
             (c.roughen_min_m, c.roughen_min_alt_m, c.roughen_min_yaw_deg),
             self.generator,
+            max_alt=c.altitude_noise_m,
         )
+
+
+def _pose_particle(pose: Estimate | Mode, device: torch.device) -> Particles:
+    """A one-particle set at ``pose`` (to ask a cost function about the estimate)."""
+
+    def one(value: float) -> torch.Tensor:
+        return torch.tensor([value], dtype=torch.float32, device=device)
+
+    return Particles(one(pose.col), one(pose.row), one(pose.alt), one(pose.yaw), one(0.0))
+
+
+def assign_modes(
+    particles: Particles, modes: tuple[Mode, ...], meters_per_pixel: float, radius_m: float
+) -> torch.Tensor:
+    """(N,) int64 index of the mode each particle belongs to: the nearest mode centre in
+    (x, y, altitude) metres, when within ``radius_m`` or three times the mode's spread;
+    ``len(modes)`` for particles near none (the background)."""
+    col = torch.tensor([m.col for m in modes], device=particles.device)
+    row = torch.tensor([m.row for m in modes], device=particles.device)
+    alt = torch.tensor([m.alt for m in modes], device=particles.device)
+    reach = torch.tensor([max(radius_m, 3 * m.spread_m) for m in modes], device=particles.device)
+    d2 = (
+        ((particles.col[:, None] - col[None]) * meters_per_pixel) ** 2
+        + ((particles.row[:, None] - row[None]) * meters_per_pixel) ** 2
+        + (particles.alt[:, None] - alt[None]) ** 2
+    )
+    nearest = torch.argmin(d2, dim=1)
+    inside = d2.gather(1, nearest[:, None]).reshape(-1) <= reach[nearest] ** 2
+    return torch.where(inside, nearest, torch.full_like(nearest, len(modes)))
 
 
 def spread_m(particles: Particles, meters_per_pixel: float) -> float:

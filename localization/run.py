@@ -219,6 +219,9 @@ def localize_route(
                 e.spread_m,
                 result.particles,
                 total,
+                e.mode_count,
+                e.top_two_ratio,
+                result.inconsistent,
             )
         )
         bar.set_postfix(spread=f"{e.spread_m:.0f}m", n=result.particles)
@@ -250,7 +253,21 @@ def trajectory_csv(estimates: list[FrameEstimate]) -> str:
     """The text of ``trajectory.csv``: one row per frame (degrees, metres)."""
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(["frame", "time_s", "lat", "lon", "alt_m", "yaw_deg", "converged", "spread_m"])
+    writer.writerow(
+        [
+            "frame",
+            "time_s",
+            "lat",
+            "lon",
+            "alt_m",
+            "yaw_deg",
+            "converged",
+            "spread_m",
+            "modes",
+            "top_two_ratio",
+            "inconsistent",
+        ]
+    )
     for e in estimates:
         writer.writerow(
             [
@@ -262,6 +279,9 @@ def trajectory_csv(estimates: list[FrameEstimate]) -> str:
                 f"{e.yaw_deg:.2f}",
                 int(e.converged),
                 f"{e.spread_m:.2f}",
+                e.modes,
+                f"{e.top_two_ratio:.3f}",
+                int(e.inconsistent),
             ]
         )
     return buffer.getvalue()

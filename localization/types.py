@@ -74,6 +74,12 @@ class FrameEstimate:
     particles: int
     processing_s: float
     """Cumulative processing time up to and including this frame."""
+    modes: int = 1
+    """DBSCAN clusters holding at least the rival share of the mass (0: none)."""
+    top_two_ratio: float = 0.0
+    """Mass of the second mode over the first (0: a single mode)."""
+    inconsistent: bool = False
+    """The view's cost at the estimate was far above the recent consistent frames'."""
 
 
 @dataclass(frozen=True)

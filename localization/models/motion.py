@@ -61,3 +61,21 @@ def predict(
     )
     new_yaw = torch.remainder(particles.yaw + odometry.dyaw_deg + normal() * noise.yaw_deg, 360.0)
     return particles.replace(col=col, row=row, alt=alt, yaw=new_yaw)
+
+
+def altitude_window(
+    base: tuple[float, float], climb_m: float, steps: int, noise_m: float
+) -> tuple[float, float]:
+    """Where the UAV can be now, metres above ground, given that it started within ``base``
+    and the odometry has measured ``climb_m`` of height change over ``steps`` frames,
+    each with ``noise_m`` of 1-sigma error: ``base`` shifted by the climb and widened by
+    three sigma of the accumulated error."""
+    slack = 3.0 * noise_m * steps**0.5
+    low, high = base
+    return max(1.0, low + climb_m - slack), max(1.0, high + climb_m + slack)
+
+
+def clamp_altitude(particles: Particles, window: tuple[float, float]) -> Particles:
+    """Particles with their altitude clamped into ``window`` (metres)."""
+    low, high = window
+    return particles.replace(alt=particles.alt.clamp(low, high))

@@ -29,7 +29,7 @@ from localization.metrics import horizontal_errors_m
 from localization.run import localize_route, trajectory_csv
 from localization.types import LocalizeResult, Method
 from mafs_tools.benchsuite.suites import Suite, suite_from_tree
-from mafs_tools.benchsuite.tables import Run
+from mafs_tools.benchsuite.tables import FALSE_LOCK_M, Run
 from mafs_tools.camera import camera_preset
 from mafs_tools.data import HELSINKI_OSM, bundled_file
 from mafs_tools.dataset import RouteDir
@@ -118,11 +118,34 @@ def run_grid(suite: Suite) -> list[RunSpec]:
     ]
 
 
-def prepare_map(work: Path, zoom: int, osm_file: Path | None = None) -> Path:
-    """The Helsinki semantic map (with stand-in image) at ``zoom`` under ``work``, built once.
+def prepare_town(work: Path, zoom: int, seed: int = 0) -> Path:
+    """The generated suburb at ``zoom`` (labels only) under ``work``, built once."""
+    from mafs_tools.dataset import MapInfo, write_map_dir
+    from mafs_tools.simulate.town import TownLayout, generate_town, town_georef
+
+    map_dir = work / f"town-z{zoom}-s{seed}" / "map"
+    with _locked(map_dir.parent / ".lock"):
+        if not (map_dir / "map.json").is_file():
+            layout = TownLayout()
+            georef = town_georef(layout.size_m, zoom)
+            labels = generate_town(georef, layout, np.random.default_rng(seed))
+            info = MapInfo(georef, extra={"label_source": "generated town (mafs bench)"})
+            write_map_dir(map_dir, info, labels=labels)
+    return map_dir
+
+
+def prepare_map(
+    work: Path, zoom: int, osm_file: Path | None = None, kind: str = "helsinki"
+) -> Path:
+    """The suite's semantic map at ``zoom`` under ``work``, built once: Helsinki (with
+    stand-in image) or, for ``kind="town"``, the generated suburb.
 
     ``osm_file``: another extract instead of the bundled one.
     """
+    if kind == "town":
+        return prepare_town(work, zoom)
+    if kind != "helsinki":
+        raise InputError(f"unknown suite map {kind!r}: use helsinki or town")
     name = "helsinki" if osm_file is None else Path(osm_file).name.split(".")[0]
     map_dir = work / f"{name}-z{zoom}" / "map"
     with _locked(map_dir.parent / ".lock"):
@@ -156,7 +179,7 @@ def simulation_config(suite: Suite, seed: int) -> SimulationConfig:
 def route_dir(work: Path, suite: Suite, seed: int) -> Path:
     """The simulated flight of route seed ``seed`` (one folder per simulation setting)."""
     spec = json.dumps(simulation_config(suite, 0).to_json(), sort_keys=True)
-    digest = hashlib.sha256(f"{suite.zoom}{spec}".encode()).hexdigest()[:8]
+    digest = hashlib.sha256(f"{suite.map}{suite.zoom}{spec}".encode()).hexdigest()[:8]
     return work / suite.name / f"routes-{digest}" / f"seed{seed:04d}"
 
 
@@ -184,10 +207,27 @@ def reconverge_frames(suite: Suite, route: RouteDir, result: LocalizeResult) -> 
     return back[0] - suite.kidnap_frame if back else -1
 
 
+def false_lock_frames(route: RouteDir, result: LocalizeResult) -> int:
+    """Frames declared converged whose horizontal error is over ``FALSE_LOCK_M``."""
+    lat = np.array([e.lat for e in result.estimates])
+    lon = np.array([e.lon for e in result.estimates])
+    n = len(lat)
+    errors = horizontal_errors_m(lat, lon, route.frames.lat[:n], route.frames.lon[:n])
+    converged = np.array([e.converged for e in result.estimates], dtype=bool)
+    return int(np.sum(converged & (errors > FALSE_LOCK_M)))
+
+
 def localize(suite: Suite, route: RouteDir, spec: RunSpec) -> LocalizeResult:
     """Localise ``route`` for one run of the grid."""
     options = replace(suite.localize, method=spec.method, seed=spec.filter_seed)
-    return localize_route(route, suite.filter, options, progress=False)
+    config = suite.filter
+    if suite.barometer_sigma_m is not None:
+        # A simulated sensor reading (like the odometry columns): truth plus seeded error.
+        sigma = suite.barometer_sigma_m
+        error = float(np.random.default_rng([spec.route_seed, 77]).normal(0.0, sigma))
+        prior = float(route.frames.alt_m[0]) + error
+        config = replace(config, altitude_range_m=(max(1.0, prior - 2 * sigma), prior + 2 * sigma))
+    return localize_route(route, config, options, progress=False)
 
 
 def score_run(suite: Suite, route: RouteDir, spec: RunSpec, result: LocalizeResult) -> Run:
@@ -210,13 +250,14 @@ def score_run(suite: Suite, route: RouteDir, spec: RunSpec, result: LocalizeResu
         median_alt_error_m=m.median_alt_error_m,
         median_yaw_error_deg=m.median_yaw_error_deg,
         reconverge_frames=reconverge_frames(suite, route, result),
+        false_lock_frames=false_lock_frames(route, result),
     )
 
 
 def execute(task: Task) -> RunOutput:
     """One run of the grid, from the map to the scored row (what a worker does)."""
     suite, spec = task.suite, task.spec
-    map_dir = prepare_map(task.work, suite.zoom, task.osm_file)
+    map_dir = prepare_map(task.work, suite.zoom, task.osm_file, suite.map)
     route = simulate(suite, map_dir, route_dir(task.work, suite, spec.route_seed), spec.route_seed)
     result = localize(suite, route, spec)
     return RunOutput(score_run(suite, route, spec, result), trajectory_csv(result.estimates))
@@ -271,7 +312,7 @@ def run_suite(
     done = finished(folder)
     todo = [spec for spec in grid if spec.key not in done]
     if todo and ray is None and jobs == 1:
-        prepare_map(work, suite.zoom, osm_file)
+        prepare_map(work, suite.zoom, osm_file, suite.map)
     tasks = [Task(suite, work, spec, osm_file) for spec in todo]
     bar = tqdm(total=len(grid), initial=len(grid) - len(todo), desc=f"bench {suite.name}",
                unit="run", disable=not progress)  # fmt: skip

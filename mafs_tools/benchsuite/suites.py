@@ -40,7 +40,15 @@ class Suite:
     seeds: int = 20
     """Route seeds: each simulates its own flight."""
     filter_seeds: int = 1
-    """Filter seeds per route: independent runs of the filter on the same flight."""
+    """Filter seeds per route: independent runs of the filter on the same flight (the
+    bundled suites but ``smoke`` set 3)."""
+    map: str = "helsinki"
+    """``helsinki`` (the bundled OSM extract at ``zoom``) or ``town`` (a generated suburb
+    of near-identical houses, :mod:`mafs_tools.simulate.town`)."""
+    barometer_sigma_m: float | None = None
+    """When set, an altitude prior from take-off height plus barometric relative height is
+    simulated: the first frame's altitude plus a seeded error of this 1-sigma, +- 2 sigma,
+    becomes the filter's altitude range."""
     filter: FilterConfig = field(default_factory=FilterConfig)
     localize: LocalizeOptions = field(default_factory=LocalizeOptions)
     """Measurement options; ``method`` and ``seed`` are set per run of the grid."""

@@ -2,7 +2,8 @@
 ``docs/benchmarks.md``.
 
 Per method, the mean over runs of fitting time, finish time, RMSE, Recall@10 and median
-error, in the layout of the paper's Table II, plus convergence statistics.
+error, in the layout of the paper's Table II, plus convergence statistics, the worst run's
+Recall@10 and the share of false-lock frames (declared converged, over 50 m off).
 """
 
 from __future__ import annotations
@@ -45,6 +46,11 @@ class Run:
     reconverge_frames: int
     """Kidnap suite: frames from the jump to the first converged estimate within 10 m
     (-1: never; 0 for other suites)."""
+    false_lock_frames: int = 0
+    """Frames declared converged whose horizontal error is over ``FALSE_LOCK_M``."""
+
+
+FALSE_LOCK_M = 50.0
 
 
 ROWS = (
@@ -78,6 +84,10 @@ def summarise(runs: list[Run]) -> dict[str, dict[str, float]]:
         row["worst_rmse_m"] = float(np.max([r.rmse_m for r in mine]))
         back = [r.reconverge_frames for r in mine]
         row["reconverged_within_15_frames"] = float(np.mean([0 <= b <= 15 for b in back]))
+        row["worst_recall_at_10"] = float(np.min([r.recall_at_10 for r in mine]))
+        row["false_lock_share"] = sum(r.false_lock_frames for r in mine) / max(
+            1, sum(r.frames for r in mine)
+        )
         row["runs"] = float(len(mine))
         table[method] = row
     return table
@@ -106,6 +116,8 @@ def markdown_table(suite: Suite, runs: list[Run]) -> str:
     for label, key, _ in ROWS:
         out.write(f"| {label} | " + " | ".join(_fmt(summary[m][key]) for m in methods) + " |\n")
     extra = (
+        ("Worst-run Recall@10 (%)", "worst_recall_at_10", 100.0),
+        ("False-lock frames (%)", "false_lock_share", 100.0),
         ("Converged runs (%)", "converged_runs", 100.0),
         ("Converged within 10 frames (%)", "converged_within_10_frames", 100.0),
         ("Median fitting frame", "median_fitting_frame", 1.0),
@@ -209,15 +221,20 @@ _DOC_HEADER = """# Benchmarks
 
 Produced by `mafs bench SUITE --doc docs/benchmarks.md` (each section between its
 markers is regenerated in place). Maps: `mafs osm --zoom 18 --image` on the bundled
-Helsinki extract (0.30 m/px); flights: `mafs simulate` (4 km at 10 m/s, a frame every
+Helsinki extract (0.30 m/px), or for the `repetitive` suites a generated 1.2 km suburb
+of near-identical houses (`mafs_tools/simulate/town.py`); flights: `mafs simulate` (4 km at 10 m/s, a frame every
 50 m as in MAFS-10, 480 x 270 px frames of a Mavic 3E wide camera); errors are horizontal,
 in metres, from the first converged frame on; fitting and finish times are processing
 (wall-clock) seconds on this 2-core machine, as in the paper's Table II. Each suite
 simulates its own routes per seed, so suites are not run on the same flights.
 
 Reading the tables:
-- *Converged* is the filter's own flag (a tight DBSCAN cluster holding most of the mass,
-  stable for two frames at the place the odometry predicts): it never looks at the truth.
+- *Converged* is the filter's own flag (one tight DBSCAN cluster holding most of the mass
+  and no rival cluster holding 5 % or more, for three frames at the places the odometry
+  predicts, with the view consistent with it): it never looks at the truth.
+- Each route seed is localised with several filter seeds; *worst-run Recall@10* is the
+  lowest over all runs, *false-lock frames* the share of all frames declared converged
+  while over 50 m from the truth.
 - The RGB baselines run against a **stand-in satellite image**: `mafs osm --image`
   renders the map with the same class palette as the simulated frames (different fine
   texture and colour balance on the flight day, but no shadows, sun angle, seasons or

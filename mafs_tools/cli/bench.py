@@ -70,6 +70,11 @@ def _run_command(suite: str) -> click.Command:
         help="Results folder (default: WORK/SUITE/results, or results-shard-I-of-N).",
     )
     @click.option("--seeds", type=click.IntRange(1), help="Route seeds (default: the suite's).")
+    @click.option(
+        "--filter-seeds",
+        type=click.IntRange(1),
+        help="Filter seeds per route seed (default: the suite's, 3 unless it says otherwise).",
+    )
     @click.option("--methods", help="Comma-separated methods (default: the suite's).")
     @_doc_option
     @device_option
@@ -93,6 +98,7 @@ def _run_command(suite: str) -> click.Command:
         work: Path,
         out: Path | None,
         seeds: int | None,
+        filter_seeds: int | None,
         methods: str | None,
         doc: Path | None,
         device: str,
@@ -114,7 +120,9 @@ def _run_command(suite: str) -> click.Command:
         if methods is not None:
             ctx.params["methods"] = [m.strip() for m in methods.split(",") if m.strip()]
         options = [
-            *given_options(ctx, {"seeds": "seeds", "methods": "methods"}),
+            *given_options(
+                ctx, {"seeds": "seeds", "filter_seeds": "filter_seeds", "methods": "methods"}
+            ),
             Setting("localize.device", ctx.params["device"], "--device"),
         ]
         configured = load_suite(suite, [*options, *parse_set(overrides)])

@@ -26,6 +26,7 @@ OPTION_KEYS = {
     "init_method": "filter.init",
     "prior": "localize.prior",
     "altitude_range": "filter.altitude_range_m",
+    "altitude_prior": "filter.altitude_range_m",
     "likelihood": "filter.likelihood",
     "likelihood_scale": "filter.exp_scale",
     "resampler": "filter.resampler",
@@ -64,6 +65,23 @@ def _parse_range(ctx: click.Context, param: click.Parameter, value: str) -> tupl
     if not 0 < low <= high:
         raise click.BadParameter(f"need 0 < LOW <= HIGH, got {value!r}")
     return low, high
+
+
+def _parse_altitude_prior(
+    ctx: click.Context, param: click.Parameter, value: str | None
+) -> tuple[float, float] | None:
+    if value is None:
+        return None
+    try:
+        parts = [float(v) for v in value.split(",")]
+    except ValueError:
+        raise click.BadParameter(f"expected ALT_M[,SIGMA_M], got {value!r}") from None
+    if len(parts) not in (1, 2):
+        raise click.BadParameter(f"expected ALT_M[,SIGMA_M], got {value!r}")
+    alt, sigma = parts[0], parts[1] if len(parts) == 2 else 5.0
+    if sigma <= 0 or alt - 2 * sigma <= 0:
+        raise click.BadParameter(f"need SIGMA > 0 and ALT - 2 SIGMA > 0, got {value!r}")
+    return alt - 2 * sigma, alt + 2 * sigma
 
 
 @click.command()
@@ -130,7 +148,15 @@ def _parse_range(ctx: click.Context, param: click.Parameter, value: str) -> tupl
     default="100-500",
     callback=_parse_range,
     show_default=True,
-    help="Initial altitude range, metres.",
+    help="Altitude range at the first frame, metres; moved by the odometry's height "
+    "changes, it bounds the altitude over the whole flight.",
+)
+@click.option(
+    "--altitude-prior",
+    callback=_parse_altitude_prior,
+    help="ALT_M[,SIGMA_M]: known height above the mapped ground at the first frame (the "
+    "take-off point's height above the area plus the barometric relative height); "
+    "replaces --altitude-range by ALT +- 2 SIGMA (SIGMA default 5 m).",
 )
 @click.option(
     "--likelihood",
@@ -210,6 +236,7 @@ def localize(
     init_method: str,
     prior: Any,
     altitude_range: tuple[float, float],
+    altitude_prior: tuple[float, float] | None,
     likelihood: str,
     likelihood_scale: float | None,
     resampler: str,

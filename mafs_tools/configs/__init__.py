@@ -33,5 +33,15 @@ def config_file(kind: str, name: str) -> Traversable:
 
 _ORDER: dict[str, tuple[str, ...]] = {
     "presets": ("clean", "paper", "hard"),
-    "suites": ("fixed200", "variable", "kidnap", "hard", "smoke"),
+    "suites": (
+        "fixed200",
+        "variable",
+        "kidnap",
+        "hard",
+        "repetitive",
+        "repetitive-hard",
+        "repetitive-free-altitude",
+        "repetitive-barometer",
+        "smoke",
+    ),
 }

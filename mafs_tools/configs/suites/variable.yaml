@@ -1,6 +1,7 @@
 # mafs bench variable: the flight height wanders within 150-500 m.
 description: variable altitude 150-500 m, 40,000 particles, global initialisation
 altitude_m: [150, 500]
+filter_seeds: 3
 filter:
   particles: 40000
   min_particles: 2000

@@ -38,7 +38,14 @@ def work(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_every_bundled_suite_loads_from_package_data() -> None:
-    assert SUITE_NAMES == ("fixed200", "variable", "kidnap", "hard", "smoke")
+    assert SUITE_NAMES == (
+        "fixed200", "variable", "kidnap", "hard", "repetitive", "repetitive-hard",
+        "repetitive-free-altitude", "repetitive-barometer", "smoke",
+    )  # fmt: skip
+    assert load_suite("hard").value.filter_seeds == 3  # every real suite: 3 filter seeds
+    town = load_suite("repetitive-free-altitude").value
+    assert town.map == "town" and town.filter.altitude_noise_m is None
+    assert load_suite("repetitive-barometer").value.barometer_sigma_m == 5.0
     fixed = load_suite("fixed200").value
     assert fixed.methods == ("swa", "ncc", "hist", "mi", "orb")
     assert fixed.filter.particles == 5000 and fixed.filter.altitude_range_m == (100.0, 300.0)
