@@ -1,10 +1,18 @@
-"""One SWA measurement update for 20,000 particles: fast (vectorised) vs the paper's
-reference per-particle loop, on this machine, in the same process.
+"""One SWA measurement update of 20,000 particles, every implementation in the same run.
 
-    python benchmarks/swa_update.py [--particles 20000] [--device cpu|cuda]
+    python benchmarks/swa_update.py [--particles 20000] [--device cpu|cuda] [--repeats 15]
 
-Target (issue 4): <= 100 ms on 2 CPU cores, >= 2,500 x the reference code here and
->= 49 x the paper's GPU figure (4.9 s for 20,000 particles).
+Measured, as medians of ``--repeats`` (machines are noisy, so compare the ratios):
+
+- ``torch``: the vectorised torch path (:func:`swa_costs_torch`, what CUDA runs);
+- ``fused`` (CPU only): the numba kernel :func:`swa_costs_fused`, what CPU maps run;
+- ``floor``: a plain gather-and-sum of the same number of precomputed indices (the
+  memory traffic any implementation pays; on CPU a numba loop, on CUDA ``torch.take``);
+- ``full_filter_step``: predict, weigh, estimate, resample with the default backend;
+- the paper's per-particle loop, extrapolated from ``--reference-particles``.
+
+Targets (issue 13): <= 25 ms per update and <= 40 ms per filter step on 2 CPU cores; on an
+H100-class GPU 1,000,000 particles per update in <= 20 ms.
 """
 
 from __future__ import annotations
@@ -12,16 +20,22 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from collections.abc import Callable
 
+import numba
+import numpy as np
 from _common import helsinki_route, report, work_dir
+from numpy.typing import NDArray
 
 
-def median_ms(fn, repeats: int) -> float:  # type: ignore[no-untyped-def]
-    fn()  # warm-up
+def median_ms(fn: Callable[[], object], repeats: int, sync: Callable[[], None]) -> float:
+    fn()  # warm-up (and numba compilation)
+    sync()
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
         fn()
+        sync()
         times.append(time.perf_counter() - start)
     return statistics.median(times) * 1000
 
@@ -33,7 +47,13 @@ def main() -> None:
     from localization.filter import FilterConfig, ParticleFilter
     from localization.maps import SemanticMap
     from localization.models.measurement.dense import reference_loop_costs
-    from localization.models.measurement.swa import swa_costs
+    from localization.models.measurement.projection import project
+    from localization.models.measurement.swa import (
+        locality_order,
+        swa_costs,
+        swa_costs_fused,
+        swa_costs_torch,
+    )
     from localization.models.motion import Odometry
     from localization.observation import observation_from_mask
     from mafs_tools.dataset import RouteDir
@@ -41,9 +61,14 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--particles", type=int, default=20000)
     parser.add_argument("--repeats", type=int, default=15)
-    parser.add_argument("--reference-particles", type=int, default=30)
+    parser.add_argument("--reference-particles", type=int, default=10)
     parser.add_argument("--device", default="cpu")
     args = parser.parse_args()
+    cuda = args.device.startswith("cuda")
+
+    def sync() -> None:
+        if cuda:
+            torch.cuda.synchronize()
 
     route = RouteDir.open(helsinki_route(work_dir()))
     smap = SemanticMap.build(route.map.read_labels(), route.map.georef, 0.5, device=args.device)
@@ -52,46 +77,103 @@ def main() -> None:
     g = torch.Generator(device=args.device)
     g.manual_seed(0)
     particles = init.uniform(args.particles, smap, (150.0, 250.0), g)
+    points = args.particles * len(obs)
 
-    def fast() -> None:
-        swa_costs(particles, obs, smap)
-        if args.device.startswith("cuda"):
-            torch.cuda.synchronize()
+    results: dict[str, object] = {
+        "device": torch.cuda.get_device_name(0)
+        if cuda
+        else f"CPU, {numba.get_num_threads()} threads",
+        "particles": args.particles,
+        "sample_points": len(obs),
+        "map_fields": "x".join(str(s) for s in smap.fields.shape),
+    }
+    torch_ms = median_ms(lambda: swa_costs_torch(particles, obs, smap), args.repeats, sync)
 
-    fast_ms = median_ms(fast, args.repeats)
-    pf = ParticleFilter(FilterConfig(particles=args.particles, adaptive="fixed"), smap, seed=0)
-    pf.initialise()
-
-    def full_step() -> None:
-        pf.step(Odometry(10.0, 0.0, 0.0, 0.0), lambda p: swa_costs(p, obs, smap))
-
-    step_ms = median_ms(full_step, 5)
-    cpu_map = smap.to("cpu")
-    cpu_generator = torch.Generator()
-    cpu_generator.manual_seed(1)
-    sample = init.uniform(args.reference_particles, cpu_map, (150.0, 250.0), cpu_generator)
-    start = time.perf_counter()
-    reference_loop_costs(sample, mask, route.camera, cpu_map)
-    ref_ms_per_particle = (time.perf_counter() - start) * 1000 / args.reference_particles
-    ref_total_ms = ref_ms_per_particle * args.particles
-    report(
-        f"swa_update_{args.device}",
-        {
-            "particles": args.particles,
-            "sample_points": len(obs),
-            "fast_update_ms_median": round(fast_ms, 1),
-            "full_filter_step_ms_median": round(step_ms, 1),
-            "reference_ms_per_particle": round(ref_ms_per_particle, 2),
-            "reference_update_ms_extrapolated": round(ref_total_ms, 0),
-            "speedup_vs_reference_here": round(ref_total_ms / fast_ms, 0),
-            "speedup_vs_paper_gpu_4900ms": round(4900.0 / fast_ms, 1),
-            "targets": {
-                "fast_update_ms": 100,
-                "speedup_vs_reference": 2500,
-                "speedup_vs_paper_gpu": 49,
-            },
-        },
+    # The floor: the same gathers, indices precomputed (in the fused kernel's visiting order).
+    cols, rows = project(particles, obs, smap.meters_per_pixel)
+    _, height, width = smap.fields.shape
+    index = (
+        (rows + 1).clamp_(0, height - 1).long() * width
+        + (cols + 1).clamp_(0, width - 1).long()
+        + obs.channel * (height * width)
     )
+    del cols, rows
+    flat = smap.fields.reshape(-1)
+    if cuda:
+        weight = obs.weight
+
+        def floor() -> None:
+            torch.take(flat, index).to(torch.float32) @ weight
+
+    else:
+        order = torch.from_numpy(locality_order(particles.col.numpy(), particles.row.numpy()))
+        index_np = np.ascontiguousarray(index[order].numpy())
+        flat_np = flat.numpy()
+        weight_np = obs.weight.numpy()
+        out = np.empty(args.particles, dtype=np.float32)
+        del index
+
+        def floor() -> None:
+            _gather_sum(flat_np, index_np, weight_np, out)
+
+    floor_ms = median_ms(floor, args.repeats, sync)
+    results["torch_update_ms_median"] = round(torch_ms, 2)
+    results["floor_gather_ms_median"] = round(floor_ms, 2)
+    results["floor_ns_per_point"] = round(floor_ms * 1e6 / points, 3)
+    if not cuda:
+        fused_ms = median_ms(lambda: swa_costs_fused(particles, obs, smap), args.repeats, sync)
+        results["fused_update_ms_median"] = round(fused_ms, 2)
+        results["fused_speedup_vs_torch"] = round(torch_ms / fused_ms, 2)
+        results["fused_over_floor"] = round(fused_ms / floor_ms, 2)
+    update_ms = results.get("fused_update_ms_median", torch_ms)
+
+    step_ms = {}
+    for name, cost in (("default", swa_costs), ("torch", swa_costs_torch)):
+        pf = ParticleFilter(FilterConfig(particles=args.particles, adaptive="fixed"), smap, seed=0)
+        pf.initialise()
+
+        def full_step(cost: Callable[..., torch.Tensor] = cost, pf: ParticleFilter = pf) -> None:
+            pf.step(Odometry(10.0, 0.0, 0.0, 0.0), lambda p: cost(p, obs, smap))
+
+        step_ms[name] = median_ms(full_step, max(5, args.repeats // 2), sync)
+    results["full_filter_step_ms_median"] = round(step_ms["default"], 2)
+    results["full_filter_step_torch_ms_median"] = round(step_ms["torch"], 2)
+    results["full_filter_step_speedup"] = round(step_ms["torch"] / step_ms["default"], 2)
+
+    if args.reference_particles > 0:
+        cpu_map = smap.to("cpu")
+        cpu_generator = torch.Generator()
+        cpu_generator.manual_seed(1)
+        sample = init.uniform(args.reference_particles, cpu_map, (150.0, 250.0), cpu_generator)
+        start = time.perf_counter()
+        reference_loop_costs(sample, mask, route.camera, cpu_map)
+        per_particle = (time.perf_counter() - start) * 1000 / args.reference_particles
+        results["reference_ms_per_particle"] = round(per_particle, 2)
+        results["speedup_vs_reference_here"] = round(per_particle * args.particles / update_ms)
+    results["speedup_vs_paper_gpu_4900ms_at_20000"] = round(
+        4900.0 / update_ms * args.particles / 20000, 1
+    )
+    results["targets"] = {
+        "cpu_update_ms_20000": 25,
+        "cpu_full_filter_step_ms_20000": 40,
+        "gpu_update_ms_1000000": 20,
+    }
+    report(f"swa_update_{args.device.split(':')[0]}_{args.particles}", results)
+
+
+@numba.njit(parallel=True, cache=True, boundscheck=False, fastmath={"reassoc", "nsz"})
+def _gather_sum(
+    flat: NDArray[np.uint8],
+    index: NDArray[np.int64],
+    weight: NDArray[np.float32],
+    out: NDArray[np.float32],
+) -> None:
+    """``out[i] = sum_j weight[j] flat[index[i, j]]``: the gather alone, indices given."""
+    for i in numba.prange(index.shape[0]):
+        total = np.float32(0.0)
+        for j in range(index.shape[1]):
+            total += weight[j] * flat[index[i, j]]
+        out[i] = total
 
 
 if __name__ == "__main__":

@@ -5,41 +5,77 @@ distance from where the point lands on the map to the nearest map pixel of the p
 class (working pixels, clipped). Points off the map cost the map's ``outside_px``. Cost
 0: every point lands on its own class.
 
-Vectorised over particles and points: the projection of all points is one matrix
-product per chunk, coordinates are clamped into the fields' one-pixel border (which
-holds the off-map cost), so there is no mask and no branch, and the index arithmetic is
-done in float32, exact while a field plane has fewer than 2**24 pixels.
+Two implementations of the same arithmetic, chosen by the device of the map's fields:
+
+- CPU tensors: :func:`swa_costs_fused`, a numba kernel parallel over particles that
+  projects each point, clamps it into the fields' one-pixel border (which holds the
+  off-map cost), gathers its distance and accumulates the weighted cost in one pass, so
+  no (N, K) temporary is ever written. Particles are visited cell by cell of the map
+  (:func:`locality_order`), so overlapping views read the fields from cache.
+- Any other device (CUDA): :func:`swa_costs_torch`, vectorised over particles and points:
+  the projection of all points is one matrix product per chunk, the index arithmetic is
+  done in float32, exact while a field plane has fewer than 2**24 pixels.
+
+Both floor the same float32 coordinates ``col0 + a r + b f``, ``row0 + b r - a f`` and sum
+in float32, in different orders (the kernel may reassociate to vectorise): costs agree to
+~1e-4 px, except where a point within float32 rounding of a pixel edge falls on the other
+side of it (the costs then differ by that point's weight times the field step there).
 """
 
 from __future__ import annotations
 
+import numba
+import numpy as np
 import torch
+from numpy.typing import NDArray
 
 from localization.maps import SemanticMap
 from localization.observation import Observation
 from localization.state import Particles
 
 CHUNK = 512
-"""Particles per batch: keeps the (chunk, K) temporaries in cache."""
+"""Particles per batch of the torch path on CPU: keeps the (chunk, K) temporaries in cache."""
+GPU_CHUNK = 65536
+"""Particles per batch on a GPU: few kernel launches, (chunk, K) temporaries of ~0.3 GB."""
 _FLOAT_EXACT = 1 << 24
 
 
 def swa_costs(particles: Particles, obs: Observation, semantic_map: SemanticMap) -> torch.Tensor:
-    """(N,) float32 cost per particle, working pixels (0 .. ``outside_px``)."""
+    """(N,) float32 cost per particle, working pixels (0 .. ``outside_px``).
+
+    CPU fields go through the fused numba kernel, any other device through torch.
+    """
+    if semantic_map.fields.device.type == "cpu":
+        return swa_costs_fused(particles, obs, semantic_map)
+    return swa_costs_torch(particles, obs, semantic_map)
+
+
+def _coefficients(
+    particles: Particles, meters_per_pixel: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(N,) float32 ``a = s cos(yaw)``, ``b = s sin(yaw)`` (``s = alt / m per px``) and the
+    padded-grid origin columns and rows of every particle."""
+    scale = particles.alt / meters_per_pixel
+    yaw = torch.deg2rad(particles.yaw)
+    return scale * torch.cos(yaw), scale * torch.sin(yaw), particles.col + 1.0, particles.row + 1.0
+
+
+def swa_costs_torch(
+    particles: Particles, obs: Observation, semantic_map: SemanticMap
+) -> torch.Tensor:
+    """(N,) float32 costs with torch operations on the fields' device (the CUDA path)."""
     fields = semantic_map.fields
     _, height, width = fields.shape  # padded sizes
     plane = height * width
     flat = fields.reshape(-1)
     offset = obs.channel * plane
     points = torch.stack([obs.right, obs.forward])  # (2, K)
-    scale = particles.alt / semantic_map.meters_per_pixel
-    yaw = torch.deg2rad(particles.yaw)
-    a, b = scale * torch.cos(yaw), scale * torch.sin(yaw)
-    col0, row0 = particles.col + 1.0, particles.row + 1.0  # padded coordinates
+    a, b, col0, row0 = _coefficients(particles, semantic_map.meters_per_pixel)
     exact_float = plane < _FLOAT_EXACT
+    chunk = CHUNK if fields.device.type == "cpu" else GPU_CHUNK
     costs = []
-    for start in range(0, len(particles), CHUNK):
-        part = slice(start, start + CHUNK)
+    for start in range(0, len(particles), chunk):
+        part = slice(start, start + chunk)
         # col = x + a r + b f ; row = y + b r - a f  (see projection.project)
         cols = torch.addmm(col0[part, None], torch.stack([a[part], b[part]], 1), points)
         rows = torch.addmm(row0[part, None], torch.stack([b[part], -a[part]], 1), points)
@@ -52,3 +88,93 @@ def swa_costs(particles: Particles, obs: Observation, semantic_map: SemanticMap)
             index = rows.to(torch.int64).mul_(width).add_(cols.to(torch.int64)).add_(offset)
         costs.append(torch.take(flat, index).to(torch.float32) @ obs.weight)
     return torch.cat(costs) if costs else torch.empty(0, device=fields.device)
+
+
+@numba.njit(parallel=True, cache=True, nogil=True, boundscheck=False, fastmath={"reassoc", "nsz"})
+def _fused_kernel(
+    flat: NDArray[np.uint8],
+    height: int,
+    width: int,
+    order: NDArray[np.int64],
+    a: NDArray[np.float32],
+    b: NDArray[np.float32],
+    col0: NDArray[np.float32],
+    row0: NDArray[np.float32],
+    right: NDArray[np.float32],
+    forward: NDArray[np.float32],
+    offset: NDArray[np.int64],
+    weight: NDArray[np.float32],
+    out: NDArray[np.float32],
+) -> None:
+    """``out[i] = sum_j weight[j] flat[offset[j] + row_ij * width + col_ij]`` for every
+    particle i, visited in ``order`` (flat: the padded (C, H + 2, W + 2) fields; ``height``,
+    ``width``: padded sizes; coordinates clamped into the border)."""
+    max_col = np.float32(width - 1)
+    max_row = np.float32(height - 1)
+    zero = np.float32(0.0)
+    for n in numba.prange(order.shape[0]):
+        i = order[n]
+        ai = a[i]
+        bi = b[i]
+        ci = col0[i]
+        ri = row0[i]
+        total = np.float32(0.0)
+        for j in range(right.shape[0]):
+            r = right[j]
+            f = forward[j]
+            col = min(max(ci + (ai * r + bi * f), zero), max_col)
+            row = min(max(ri + (bi * r - ai * f), zero), max_row)
+            pixel = offset[j] + np.int64(row) * width + np.int64(col)
+            total += weight[j] * np.float32(flat[pixel])
+        out[i] = total
+
+
+LOCALITY_CELL_PX = 64
+"""The fused kernel visits particles cell by cell of this size (working pixels), so
+neighbouring particles, whose views overlap, read the fields while they are in cache."""
+
+
+def locality_order(col: NDArray[np.float32], row: NDArray[np.float32]) -> NDArray[np.int64]:
+    """(N,) int64 permutation visiting particles in row-major order of
+    :data:`LOCALITY_CELL_PX` cells (a cost order only: every cost is the same)."""
+    cell_col = np.floor_divide(col, LOCALITY_CELL_PX).astype(np.int64)
+    cell_row = np.floor_divide(row, LOCALITY_CELL_PX).astype(np.int64)
+    span = int(cell_col.max() - cell_col.min()) + 1 if len(col) else 1
+    return np.argsort(
+        (cell_row - cell_row.min(initial=0)) * span + cell_col - cell_col.min(initial=0),
+        kind="stable",
+    ).astype(np.int64)
+
+
+def swa_costs_fused(
+    particles: Particles, obs: Observation, semantic_map: SemanticMap
+) -> torch.Tensor:
+    """(N,) float32 costs with the fused numba kernel (CPU fields only)."""
+    fields = semantic_map.fields
+    if fields.device.type != "cpu":
+        raise ValueError(f"the fused SWA kernel runs on CPU fields, these are on {fields.device}")
+    _, height, width = fields.shape  # padded sizes
+    a, b, col0, row0 = (
+        np.ascontiguousarray(t.numpy(), dtype=np.float32)
+        for t in _coefficients(particles, semantic_map.meters_per_pixel)
+    )
+    out = np.empty(len(particles), dtype=np.float32)
+    if len(particles) == 0:
+        return torch.from_numpy(out)
+    offset = obs.channel.numpy().astype(np.int64) * (height * width)
+    _fused_kernel(
+        fields.reshape(-1).numpy(),
+        height,
+        width,
+        locality_order(col0, row0),
+        a,
+        b,
+        col0,
+        row0,
+        np.ascontiguousarray(obs.right.numpy(), dtype=np.float32),
+        np.ascontiguousarray(obs.forward.numpy(), dtype=np.float32),
+        offset,
+        np.ascontiguousarray(obs.weight.numpy(), dtype=np.float32),
+        out,
+    )
+    return torch.from_numpy(out)
