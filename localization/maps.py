@@ -5,11 +5,19 @@ per pixel (the views are compared at ~0.5-1 m per view pixel, so finer maps only
 memory). For each class of the model, the distance (working pixels) to the nearest pixel
 of that class is stored as uint8, clipped at ``clip_m``: a 7,600 x 7,600 px zoom-19 map
 at 0.5 m/px costs 5 x 3,800 x 3,800 bytes = 72 MB.
+
+Big maps: the fields are built tile by tile (:data:`FIELD_TILE_PX`, each tile with a halo
+of ``clip_px + 1`` pixels, which holds every pixel that can be nearer than the clip, so
+the fields equal a whole-map transform exactly), and with ``fields_path`` they live in a
+memory-mapped ``.npy`` file instead of RAM: a 10 km x 10 km map at 0.5 m/px is 2 GB of
+fields that the kernel pages in where the particles look.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -37,20 +45,118 @@ def class_channel_lut() -> NDArray[np.int64]:
     return lut
 
 
+FIELD_TILE_PX = 2048
+"""Side of the tiles the distance fields are built in (working pixels): bounds the
+transform's float32 temporaries to ~(tile + 2 halo)^2 x 4 bytes whatever the map size."""
+_STRIP_BLOCKS = 512
+"""Output rows per strip of :func:`downsample_labels` (bounds its float32 temporaries)."""
+
+
 def downsample_labels(labels: NDArray[np.uint8], factor: int) -> NDArray[np.uint8]:
-    """Majority class of each ``factor`` x ``factor`` block (ignore counts as ground)."""
+    """Majority class of each ``factor`` x ``factor`` block (ignore counts as ground).
+
+    Done in strips of whole blocks, so the temporaries stay small on big maps.
+    """
     import cv2
 
     if factor == 1:
         return labels
-    height, width = labels.shape[0] // factor * factor, labels.shape[1] // factor * factor
-    shape = (width // factor, height // factor)
-    votes = []
-    for cls in MODEL_CLASSES:
-        layer = (labels[:height, :width] == cls).astype(np.float32)
-        votes.append(cv2.resize(layer, shape, interpolation=cv2.INTER_AREA))
-    winner = np.argmax(np.stack(votes), axis=0)
-    return np.asarray([int(c) for c in MODEL_CLASSES], dtype=np.uint8)[winner]
+    height, width = labels.shape[0] // factor, labels.shape[1] // factor
+    ids = np.asarray([int(c) for c in MODEL_CLASSES], dtype=np.uint8)
+    out = np.empty((height, width), dtype=np.uint8)
+    for top in range(0, height, _STRIP_BLOCKS):
+        bottom = min(height, top + _STRIP_BLOCKS)
+        strip = labels[top * factor : bottom * factor, : width * factor]
+        votes = [
+            cv2.resize(
+                (strip == cls).astype(np.float32),
+                (width, bottom - top),
+                interpolation=cv2.INTER_AREA,
+            )
+            for cls in MODEL_CLASSES
+        ]
+        out[top:bottom] = ids[np.argmax(np.stack(votes), axis=0)]
+    return out
+
+
+def _ignore_as_ground(labels: NDArray[np.uint8]) -> NDArray[np.uint8]:
+    """A uint8 copy of ``labels`` with the ignore id replaced by ground (0), in strips."""
+    out = np.empty(labels.shape, dtype=np.uint8)
+    step = _STRIP_BLOCKS * 8
+    for top in range(0, labels.shape[0], step):
+        strip = labels[top : top + step]
+        out[top : top + step] = np.where(strip == IGNORE_INDEX, 0, strip)
+    return out
+
+
+def distance_fields(
+    work: NDArray[np.uint8],
+    clip_px: int,
+    outside_px: int,
+    out: NDArray[np.uint8] | None = None,
+    tile_px: int = FIELD_TILE_PX,
+) -> NDArray[np.uint8]:
+    """(C, H + 2, W + 2) uint8 distance fields of the (H, W) working grid ``work``.
+
+    Working pixels to the nearest pixel of each :data:`MODEL_CLASSES` class, rounded and
+    clipped at ``clip_px``, inside a one-pixel border of ``outside_px``. Built tile by
+    tile with a halo of ``clip_px + 1`` pixels: a pixel nearer than the clip lies inside
+    the halo, so each value equals the whole-map transform's. ``out``: where to write
+    (e.g. a memory-mapped array of that shape), else a new array.
+    """
+    import cv2
+
+    height, width = work.shape
+    shape = (len(MODEL_CLASSES), height + 2, width + 2)
+    if out is None:
+        out = np.empty(shape, dtype=np.uint8)
+    elif out.shape != shape or out.dtype != np.uint8:
+        raise ValueError(f"fields buffer is {out.shape} {out.dtype}, need {shape} uint8")
+    out[:, 0, :] = outside_px
+    out[:, -1, :] = outside_px
+    out[:, :, 0] = outside_px
+    out[:, :, -1] = outside_px
+    halo = clip_px + 1
+    for top in range(0, height, tile_px):
+        bottom = min(height, top + tile_px)
+        up, down = max(0, top - halo), min(height, bottom + halo)
+        for left in range(0, width, tile_px):
+            right = min(width, left + tile_px)
+            west, east = max(0, left - halo), min(width, right + halo)
+            window = work[up:down, west:east]
+            for channel, klass in enumerate(MODEL_CLASSES):
+                target = out[channel, 1 + top : 1 + bottom, 1 + left : 1 + right]
+                absent = window != klass
+                if absent.all():
+                    target[...] = clip_px  # nothing of the class within the clip
+                    continue
+                distance = cv2.distanceTransform(
+                    absent.view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
+                )
+                inner = distance[top - up : bottom - up, left - west : right - west]
+                target[...] = np.minimum(np.round(inner), clip_px).astype(np.uint8)
+    return out
+
+
+def _memory_mapped_copy(array: NDArray[np.uint8], path: Path) -> NDArray[np.uint8]:
+    """``array`` written atomically to the ``.npy`` file ``path``, returned memory-mapped."""
+    buffer, partial = _partial_memmap(path, array.shape)
+    try:
+        buffer[...] = array
+        buffer.flush()
+        del buffer
+        os.replace(partial, path)
+    finally:
+        partial.unlink(missing_ok=True)
+    return np.load(path, mmap_mode="r")
+
+
+def _partial_memmap(path: Path, shape: tuple[int, ...]) -> tuple[NDArray[np.uint8], Path]:
+    """A writable ``.npy`` memory map of ``shape`` at a temporary name beside ``path``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
+    array = np.lib.format.open_memmap(partial, mode="w+", dtype=np.uint8, shape=shape)
+    return array, partial
 
 
 @dataclass(frozen=True)
@@ -80,22 +186,22 @@ class SemanticMap:
         clip_m: float = 25.0,
         device: str | torch.device = "cpu",
         outside_penalty: float = 1.5,
+        fields_path: Path | None = None,
     ) -> SemanticMap:
         """Prepare ``labels`` (satellite class ids on ``georef``'s grid).
 
         ``outside_penalty``: a view point off the map costs this many times ``clip_m``.
+        ``fields_path``: write the fields to this ``.npy`` file (atomically) and keep them
+        memory-mapped from it (CPU only), the working-grid labels likewise beside it
+        (``<stem>.labels.npy``): big maps then need RAM only for what is read.
         """
-        import cv2
-
         if labels.shape != (georef.height, georef.width):
             raise InputError(
                 f"label map is {labels.shape[1]}x{labels.shape[0]}, georeference says "
                 f"{georef.width}x{georef.height}"
             )
         factor = max(1, round(resolution_m / georef.meters_per_pixel))
-        work = downsample_labels(
-            np.where(labels == IGNORE_INDEX, 0, labels).astype(np.uint8), factor
-        )
+        work = downsample_labels(_ignore_as_ground(labels), factor)
         grid = georef.with_size(work.shape[1], work.shape[0])
         if factor > 1:
             # The cropped remainder rows/columns shrink the bounds to whole blocks.
@@ -112,18 +218,27 @@ class SemanticMap:
         clip_px = int(min(255, max(2, round(clip_m / grid.meters_per_pixel))))
         outside_px = int(min(255, round(clip_px * outside_penalty)))
         height, width = work.shape
-        fields = np.full((len(MODEL_CLASSES), height + 2, width + 2), outside_px, dtype=np.uint8)
-        for channel, klass in enumerate(MODEL_CLASSES):
-            present = work == klass
-            if not present.any():
-                fields[channel, 1:-1, 1:-1] = clip_px
-                continue
-            distance = cv2.distanceTransform(
-                (~present).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
+        shape = (len(MODEL_CLASSES), height + 2, width + 2)
+        if fields_path is None:
+            fields = distance_fields(work, clip_px, outside_px)
+            tensor = torch.from_numpy(fields).to(device)
+        else:
+            if torch.device(device).type != "cpu":
+                raise InputError(f"{fields_path}: memory-mapped fields are for CPU maps only")
+            buffer, partial = _partial_memmap(fields_path, shape)
+            try:
+                distance_fields(work, clip_px, outside_px, out=buffer)
+                buffer.flush()
+                del buffer
+                os.replace(partial, fields_path)
+            finally:
+                partial.unlink(missing_ok=True)
+            # Copy-on-write: torch wants a writable array; nothing ever writes to it.
+            tensor = torch.from_numpy(np.load(fields_path, mmap_mode="c"))
+            work = _memory_mapped_copy(
+                work, fields_path.with_name(f"{fields_path.stem}.labels.npy")
             )
-            np.minimum(np.round(distance), clip_px, out=distance)
-            fields[channel, 1:-1, 1:-1] = distance.astype(np.uint8)
-        return cls(torch.from_numpy(fields).to(device), work, grid, factor, clip_px, outside_px)
+        return cls(tensor, work, grid, factor, clip_px, outside_px)
 
     @property
     def interior(self) -> torch.Tensor:

@@ -1,0 +1,99 @@
+"""Distance fields built by tiles and memory-mapped equal the whole-map transform."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from localization import maps
+from localization.maps import MODEL_CLASSES, SemanticMap, distance_fields, downsample_labels
+from localization.models.measurement.swa import swa_costs
+from localization.observation import Observation
+from localization.state import Particles
+from mafs_tools.geo import Bounds, MapGeoref
+
+
+def _whole_map_fields(work: np.ndarray, clip_px: int, outside_px: int) -> np.ndarray:
+    """The fields as one transform over the whole map (the definition)."""
+    height, width = work.shape
+    fields = np.full((len(MODEL_CLASSES), height + 2, width + 2), outside_px, dtype=np.uint8)
+    for channel, klass in enumerate(MODEL_CLASSES):
+        present = work == klass
+        if not present.any():
+            fields[channel, 1:-1, 1:-1] = clip_px
+            continue
+        distance = cv2.distanceTransform(
+            (~present).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE
+        )
+        fields[channel, 1:-1, 1:-1] = np.minimum(np.round(distance), clip_px).astype(np.uint8)
+    return fields
+
+
+def _sparse_labels(seed: int, height: int, width: int) -> np.ndarray:
+    """Ground with scattered blobs of the other classes (large class-free gaps, so tiles
+    with a class absent from their whole window occur) and no water at all."""
+    rng = np.random.default_rng(seed)
+    labels = np.zeros((height, width), dtype=np.uint8)
+    for klass in (1, 2, 3):
+        for _ in range(6):
+            r, c = rng.integers(0, height), rng.integers(0, width)
+            labels[r : r + rng.integers(1, 12), c : c + rng.integers(1, 12)] = klass
+    return labels
+
+
+@pytest.mark.parametrize(("seed", "tile_px", "clip_px"), [(0, 37, 10), (1, 50, 25), (2, 64, 3)])
+def test_tiled_fields_equal_the_whole_map_transform(seed: int, tile_px: int, clip_px: int) -> None:
+    work = _sparse_labels(seed, 181, 263)
+    expected = _whole_map_fields(work, clip_px, round(1.5 * clip_px))
+    tiled = distance_fields(work, clip_px, round(1.5 * clip_px), tile_px=tile_px)
+    assert int(np.abs(tiled.astype(int) - expected.astype(int)).max()) == 0
+    assert (expected[1:4] < clip_px).any() and (expected == clip_px).any()
+    assert (expected[4, 1:-1, 1:-1] == clip_px).all()  # no water anywhere
+
+
+def test_strip_downsampling_equals_one_pass(monkeypatch: pytest.MonkeyPatch) -> None:
+    labels = _sparse_labels(3, 90, 70)
+    one_pass = downsample_labels(labels, 3)
+    monkeypatch.setattr(maps, "_STRIP_BLOCKS", 4)  # 30 output rows: 8 strips
+    assert np.array_equal(downsample_labels(labels, 3), one_pass)
+    assert one_pass.shape == (30, 23)
+
+
+def test_memory_mapped_fields_give_identical_costs(tmp_path: Path) -> None:
+    labels = _sparse_labels(4, 200, 240)
+    georef = MapGeoref(240, 200, Bounds(24.94, 60.17, 24.944, 60.1716))
+    mpp = georef.meters_per_pixel
+    in_ram = SemanticMap.build(labels, georef, resolution_m=mpp, clip_m=8 * mpp)
+    path = tmp_path / "fields" / "fields.npy"
+    mapped = SemanticMap.build(labels, georef, resolution_m=mpp, clip_m=8 * mpp, fields_path=path)
+    assert path.is_file() and not list(path.parent.glob(".*partial"))
+    assert str(path) in Path("/proc/self/maps").read_text()  # paged from the file
+    assert torch.equal(mapped.fields, in_ram.fields)
+    assert np.array_equal(np.load(path), in_ram.fields.numpy())
+    assert np.array_equal(np.load(path.with_name("fields.labels.npy")), in_ram.labels)
+    assert np.array_equal(mapped.labels, in_ram.labels)
+    rng = np.random.default_rng(0)
+    n, k = 3000, 200
+    obs = Observation(
+        torch.as_tensor(rng.uniform(-0.5, 0.5, k), dtype=torch.float32),
+        torch.as_tensor(rng.uniform(-0.4, 0.4, k), dtype=torch.float32),
+        torch.as_tensor(rng.integers(0, 5, k)),
+        torch.full((k,), 1.0 / k),
+        torch.empty(0),
+        1.0,
+    )
+    particles = Particles(
+        torch.as_tensor(rng.uniform(-20, 260, n), dtype=torch.float32),
+        torch.as_tensor(rng.uniform(-20, 220, n), dtype=torch.float32),
+        torch.as_tensor(rng.uniform(10, 60, n), dtype=torch.float32),
+        torch.as_tensor(rng.uniform(0, 360, n), dtype=torch.float32),
+        torch.zeros(n),
+    )
+    costs_mapped = swa_costs(particles, obs, mapped)
+    costs_ram = swa_costs(particles, obs, in_ram)
+    assert float((costs_mapped - costs_ram).abs().max()) == 0.0
+    assert float(costs_ram.max()) > float(costs_ram.min()) + 1
