@@ -16,6 +16,7 @@ towards tile edges.
 from __future__ import annotations
 
 from collections.abc import Callable
+from concurrent.futures import Future
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +25,37 @@ from numpy.typing import NDArray
 from mafs_tools.dataset import RouteDir
 from mafs_tools.errors import FormatError, MissingFileError
 from mafs_tools.modelcard import read_model_card
+
+
+class PrefetchingMasks:
+    """``masks(i)`` of a mask function, computing ``i + 1`` in a worker thread meanwhile.
+
+    Called in order (0, 1, 2, ...) every call but the first finds its mask ready or in
+    progress; any other order still gives the right mask (computed then). The worker is
+    a daemon thread, so an interrupted run does not hang.
+    """
+
+    def __init__(self, compute: Callable[[int], NDArray[np.uint8]], count: int) -> None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        self._compute = compute
+        self._count = count
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mafs-segment")
+        self._pending: dict[int, Future[NDArray[np.uint8]]] = {}
+
+    def __call__(self, index: int) -> NDArray[np.uint8]:
+        future = self._pending.pop(index, None)
+        for stale in self._pending.values():
+            stale.cancel()
+        self._pending.clear()
+        if index + 1 < self._count:
+            self._pending[index + 1] = self._pool.submit(self._compute, index + 1)
+        return future.result() if future is not None else self._compute(index)
+
+    def close(self) -> None:
+        for future in self._pending.values():
+            future.cancel()
+        self._pool.shutdown(wait=True)
 
 
 class Segmenter:
@@ -52,8 +84,12 @@ class Segmenter:
         import onnxruntime as ort
 
         options = ort.SessionOptions()
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         if threads:
             options.intra_op_num_threads = threads
+        # Idle worker threads sleep instead of spinning: the filter runs beside the
+        # segmentation (see route_masks), and spinning would take its cores.
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         providers = ["CPUExecutionProvider"]
         if device.startswith("cuda") and "CUDAExecutionProvider" in ort.get_available_providers():
             providers.insert(0, "CUDAExecutionProvider")
@@ -166,10 +202,20 @@ class Segmenter:
             raise ValueError("segment_tiled needs a non-empty image")
         return np.argmax(probs[:, :height, :width], axis=0).astype(np.uint8)
 
-    def route_masks(self, route: RouteDir) -> Callable[[int], NDArray[np.uint8]]:
-        """Mask source for :func:`localization.run.localize_route`: segment frame ``i``."""
+    def route_masks(
+        self, route: RouteDir, prefetch: bool = True
+    ) -> Callable[[int], NDArray[np.uint8]]:
+        """Mask source for :func:`localization.run.localize_route`: segment frame ``i``.
 
-        def read(index: int) -> NDArray[np.uint8]:
+        ``prefetch``: when frame ``i`` is asked for, frame ``i + 1`` is read and segmented
+        in a worker thread while the caller (the filter) works on ``i``; ONNX Runtime,
+        OpenCV and the filter's kernels release the GIL, so a frame costs about
+        max(segment, update) instead of their sum when there are cores for both.
+        """
+
+        def segment(index: int) -> NDArray[np.uint8]:
             return self.segment([route.read_frame(index)])[0]
 
-        return read
+        if not prefetch:
+            return segment
+        return PrefetchingMasks(segment, len(route.frames))

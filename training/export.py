@@ -23,6 +23,7 @@ from mafs_tools.errors import InputError, MafsError
 from mafs_tools.modelcard import ModelCard, card_path, write_model_card
 from training.config import TrainConfig
 from training.data import MEAN, STD
+from training.models.folded import inference_graph
 from training.trainer import build_model, read_checkpoint
 
 SUFFIXES = {"onnx": ".onnx", "torchscript": ".torchscript.pt"}
@@ -83,19 +84,20 @@ def export(
     suffix = ".onnx" if fmt == "onnx" else ".pt"
     model, config = load_checkpoint(checkpoint)
     size = config.input_size
+    graph = inference_graph(model)  # SegFormer's decode head folded (same logits)
     example = torch.randn(1, 3, size, size, generator=torch.Generator().manual_seed(0))
     partial = target.with_name(f".{target.name}.part{suffix}")
     if fmt == "onnx":
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             torch.onnx.export(
-                model, (example,), str(partial), input_names=["image"], output_names=["logits"],
+                graph, (example,), str(partial), input_names=["image"], output_names=["logits"],
                 dynamic_axes={name: {0: "batch", 2: "height", 3: "width"} for name in ("image", "logits")},
                 opset_version=opset, dynamo=False,
             )  # fmt: skip
     elif fmt == "torchscript":
         with torch.no_grad():
-            traced = torch.jit.trace(model, example, check_trace=False)
+            traced = torch.jit.trace(graph, example, check_trace=False)
         traced.save(str(partial))
     sample = torch.randn(2, 3, size, size, generator=torch.Generator().manual_seed(1))
     with torch.no_grad():
@@ -114,6 +116,25 @@ def export(
     )  # fmt: skip
     write_model_card(target, card)
     return ExportResult(target, difference, tolerance)
+
+
+def export_int8(result: ExportResult, calibration: str | Path, limit: int = 32) -> Path:
+    """Int8 static quantisation of the ONNX export ``result``: ``<stem>.int8.onnx`` beside
+    it, with its own model card (the fp32 card's fields, this file's name)."""
+    from dataclasses import replace
+
+    from mafs_tools.modelcard import read_model_card
+    from training.quantize import quantize_int8
+
+    if result.path.suffix != ".onnx":
+        raise InputError(f"{result.path}: int8 quantisation needs an ONNX export (--format onnx)")
+    card = read_model_card(result.path)
+    target = result.path.with_name(f"{result.path.stem}.int8.onnx")
+    check_output_apart(card_path(target), [result.path])
+    size = card.input_size or (512, 512)
+    quantize_int8(result.path, target, Path(calibration), size, card.mean, card.std, limit)
+    write_model_card(target, replace(card, file=target.name, max_abs_difference=None))
+    return target
 
 
 def _run_export(path: Path, fmt: str, batch: np.ndarray) -> np.ndarray:

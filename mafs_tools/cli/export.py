@@ -31,17 +31,50 @@ from mafs_tools.cli.options import json_option
     show_default=True,
     help="Largest allowed difference from PyTorch.",
 )
+@click.option(
+    "--quantize",
+    type=click.Choice(["int8"]),
+    help="Also write an int8 statically quantised ONNX model (NAME.int8.onnx).",
+)
+@click.option(
+    "--calibration",
+    type=click.Path(path_type=Path),
+    help="Folder of frames (.png/.jpg) to calibrate --quantize on (a few dozen suffice).",
+)
 @json_option
-def export(checkpoint: Path, fmt: str, out: Path | None, tolerance: float, as_json: bool) -> None:
+def export(
+    checkpoint: Path,
+    fmt: str,
+    out: Path | None,
+    tolerance: float,
+    quantize: str | None,
+    calibration: Path | None,
+    as_json: bool,
+) -> None:
     """Export CHECKPOINT (dynamic batch and size) and verify it reproduces PyTorch.
 
     \b
     Example:
       mafs export runs/segformer/best.pt --format onnx   # -> runs/segformer/best.onnx
+      mafs export best.pt --quantize int8 --calibration route/route   # + best.int8.onnx
     """
     from training.export import export as run_export
 
+    if quantize is not None and fmt != "onnx":
+        raise click.BadParameter("--quantize needs --format onnx", param_hint="--quantize")
+    if quantize is not None and calibration is None:
+        raise click.BadParameter(
+            "--quantize int8 needs --calibration DIR (frames like those to segment)",
+            param_hint="--calibration",
+        )
+    if calibration is not None and not calibration.is_dir():
+        raise click.BadParameter(f"{calibration}: not a directory", param_hint="--calibration")
     result = run_export(checkpoint, fmt, out, tolerance)
+    int8 = None
+    if quantize is not None and calibration is not None:
+        from training.export import export_int8
+
+        int8 = export_int8(result, calibration)
     if as_json:
         import json
 
@@ -51,6 +84,7 @@ def export(checkpoint: Path, fmt: str, out: Path | None, tolerance: float, as_js
                     "out": str(result.path),
                     "max_abs_difference": result.max_abs_difference,
                     "tolerance": result.tolerance,
+                    "int8": None if int8 is None else str(int8),
                 }
             )
         )
@@ -59,3 +93,5 @@ def export(checkpoint: Path, fmt: str, out: Path | None, tolerance: float, as_js
         f"wrote {result.path}: output equals PyTorch within {result.max_abs_difference:.2e} "
         f"(tolerance {result.tolerance:.0e})"
     )
+    if int8 is not None:
+        click.echo(f"wrote {int8} (int8, calibrated on {calibration})")

@@ -62,15 +62,26 @@ def _random_particles(
     )
 
 
+DEVICES = ["cpu", *(["cuda"] if torch.cuda.is_available() else [])]
+"""The torch path is what CUDA runs; CI has no GPU, so it runs there on CPU tensors."""
+
+
+@pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_fused_kernel_matches_the_torch_path(seed: int) -> None:
-    device = "cpu"  # the torch path is the CUDA code path, run here on CPU tensors
+def test_fused_kernel_matches_the_torch_path(seed: int, device: str) -> None:
     rng = np.random.default_rng(seed)
-    smap = _random_map(seed).to(device)
-    obs = _random_observation(rng, 300, device)
-    particles = _random_particles(rng, 2000, smap, device)
-    fused = swa_costs_fused(particles, obs, smap).numpy()
-    torch_costs = swa_costs_torch(particles, obs, smap).numpy()
+    cpu_map = _random_map(seed)
+    obs = _random_observation(rng, 300, "cpu")
+    particles = _random_particles(rng, 2000, cpu_map, "cpu")
+    fused = swa_costs_fused(particles, obs, cpu_map).numpy()
+    on_device = Particles(
+        *(getattr(particles, n).to(device) for n in ("col", "row", "alt", "yaw", "log_w"))
+    )
+    obs_device = Observation(
+        obs.right.to(device), obs.forward.to(device), obs.channel.to(device),
+        obs.weight.to(device), obs.values.to(device), obs.coverage,
+    )  # fmt: skip
+    torch_costs = swa_costs_torch(on_device, obs_device, cpu_map.to(device)).cpu().numpy()
     difference = np.abs(fused - torch_costs)
     # Only float32 summation order (and, rarely, a point within rounding of a pixel edge)
     # separates them; the costs themselves span 0 .. outside_px.

@@ -1,0 +1,45 @@
+"""The folded SegFormer decode head gives the original model's logits."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from training.models import SegFormer, UNetVGG16
+from training.models.folded import FoldedSegFormer, inference_graph
+
+
+def _perturbed_segformer(seed: int) -> SegFormer:
+    """A SegFormer whose decode-head statistics and biases are not the initial ones."""
+    torch.manual_seed(seed)
+    model = SegFormer(7)
+    head = model.decode_head
+    with torch.no_grad():
+        head.batch_norm.running_mean.uniform_(-0.5, 0.5)
+        head.batch_norm.running_var.uniform_(0.5, 2.0)
+        head.batch_norm.weight.uniform_(0.5, 1.5)
+        head.batch_norm.bias.uniform_(-0.2, 0.2)
+        for mlp in head.linear_c:
+            mlp.proj.bias.uniform_(-0.1, 0.1)
+    return model.eval()
+
+
+@pytest.mark.parametrize(("seed", "height", "width"), [(0, 64, 64), (1, 96, 160)])
+def test_folded_head_gives_the_same_logits(seed: int, height: int, width: int) -> None:
+    model = _perturbed_segformer(seed)
+    folded = FoldedSegFormer(model)
+    x = torch.randn(2, 3, height, width, generator=torch.Generator().manual_seed(seed))
+    with torch.no_grad():
+        expected = model(x)
+        got = folded(x)
+    assert got.shape == expected.shape == (2, 7, height, width)
+    assert float(expected.abs().max()) > 1.0
+    assert float((got - expected).abs().max()) < 1e-4
+    # No 1,024-channel fusion left: one 1x1 convolution per stage, 256 outputs each.
+    assert [conv.out_channels for conv in folded.decode_head.stages] == [256] * 4
+
+
+def test_inference_graph_folds_only_segformer() -> None:
+    assert isinstance(inference_graph(_perturbed_segformer(2)), FoldedSegFormer)
+    unet = UNetVGG16(7)
+    assert inference_graph(unet) is unet
