@@ -4,7 +4,7 @@
 #      gather floor and a full filter step        (benchmarks/swa_update.py --device cuda)
 #   2. a 400-frame route localised with 20,000 particles, frames/s (benchmarks/route_speed.py)
 # Needs a Python with mafs installed and a CUDA build of torch: PYTHON=... bash benchmarks/gpu_check.sh
-# Results: benchmarks/results/swa_update_cuda_*.json, route_speed_cuda.json (and stdout).
+# Results: benchmarks/results/swa_update_cuda.json, swa_update_cuda_1000000.json, route_speed_cuda.json (and stdout).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 python=${PYTHON:-python}

@@ -221,6 +221,7 @@ def main() -> None:
         "device": f"CPU, {os.cpu_count()} cores",
         "speed_512": speed(work, args.repeats),
     }
+    report("segment_speed", results)  # the speed part now, in case the rest is cut short
     if not args.skip_accuracy:
         results["accuracy_and_localisation"] = accuracy_and_localisation(
             work, args.epochs, args.particles

@@ -158,7 +158,8 @@ def main() -> None:
         "cpu_full_filter_step_ms_20000": 40,
         "gpu_update_ms_1000000": 20,
     }
-    report(f"swa_update_{args.device.split(':')[0]}_{args.particles}", results)
+    suffix = "" if args.particles == 20000 else f"_{args.particles}"
+    report(f"swa_update_{args.device.split(':')[0]}{suffix}", results)
 
 
 @numba.njit(parallel=True, cache=True, boundscheck=False, fastmath={"reassoc", "nsz"})
