@@ -124,7 +124,11 @@ def test_cli_writes_every_output(paper_route: Path, tmp_path: Path, capsys) -> N
         "yaw_deg",
         "converged",
         "spread_m",
+        "modes",
+        "top_two_ratio",
+        "inconsistent",
     ]
+    assert all(int(r["modes"]) >= 0 and 0 <= float(r["top_two_ratio"]) <= 1 for r in rows)
     metrics = json.loads((out / "metrics.json").read_text())
     for key in (
         "rmse_m",
