@@ -36,6 +36,10 @@ class ConfigError(InputError):
     """A configuration value or file is invalid."""
 
 
+class CheckpointError(InputError):
+    """A weights file cannot be read safely, or does not fit the model it is loaded into."""
+
+
 class MissingFileError(MafsError, FileNotFoundError):
     """A required file does not exist. CLI exit code 2."""
 

@@ -54,7 +54,12 @@ class TrainConfig:
     (0: no limit)."""
     sync_bn: bool = False
     pretrained: str | None = None
-    """Path of ImageNet weights (torchvision VGG16 or Hugging Face mit-b0); none downloads."""
+    """Path of initial weights (``mafs train --pretrained``): ImageNet weights (torchvision
+    VGG16 or Hugging Face mit-b0), a mafs checkpoint, or the paper's released model
+    (bubbliiiing layout, which selects ``variant: paper``); nothing is downloaded."""
+    variant: str = "mafs"
+    """``mafs`` or ``paper``: the architecture of the paper's released models (SegFormer-B0
+    numerics / U-Net decoder of the bubbliiiing code), set when their weights are loaded."""
     schema: str = "mafs-uav"
 
     def __post_init__(self) -> None:
@@ -73,6 +78,10 @@ class TrainConfig:
         _check_types(self)
         if self.model not in ("segformer", "unet"):
             raise ConfigError(f"model must be segformer or unet, got {self.model!r}")
+        if self.variant not in ("mafs", "paper"):
+            raise ConfigError(f"variant must be mafs or paper, got {self.variant!r}")
+        if self.variant == "paper" and self.model == "unet" and self.batch_norm:
+            raise ConfigError("the paper's U-Net has no BatchNorm: set batch_norm false")
         if not self.stages or any(s.epochs < 0 or s.batch_size < 1 for s in self.stages):
             raise ConfigError("each stage needs epochs >= 0 and batch_size >= 1")
         if self.input_size < 32 or self.input_size % 32:
@@ -133,15 +142,19 @@ def default_config_file(model: str | None) -> Traversable:
 
 
 def configure(
-    path: str | Path | None, overrides: Sequence[str] = (), model: str | None = None
+    path: str | Path | None,
+    overrides: Sequence[str] = (),
+    model: str | None = None,
+    options: Sequence[Setting] = (),
 ) -> Configured[TrainConfig]:
     """A config from YAML (default: the model's paper settings), then ``model``, then the
-    ``KEY=VALUE`` overrides (``--set``), with the source of every value."""
+    ``KEY=VALUE`` overrides (``--set``), then dedicated CLI ``options`` (e.g.
+    ``--pretrained``), with the source of every value."""
     source: Path | Traversable = Path(path) if path is not None else default_config_file(model)
     settings = read_yaml(source)
     if model is not None:
         settings.append(Setting("model", model, "MODEL argument"))
-    return build(TrainConfig, [*settings, *parse_set(overrides)])
+    return build(TrainConfig, [*settings, *parse_set(overrides), *options])
 
 
 def load_config(

@@ -25,10 +25,11 @@ from mafs_tools.classes import IGNORE_INDEX
 from mafs_tools.dataset.labels import decode_image, read_label_png
 from mafs_tools.dataset.route import find_route_dirs
 from mafs_tools.errors import DatasetError
+from training.models.input_scaling import IMAGENET_MEAN, IMAGENET_STD
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff")
-MEAN = (0.485, 0.456, 0.406)
-STD = (0.229, 0.224, 0.225)
+MEAN = IMAGENET_MEAN
+STD = IMAGENET_STD
 
 
 @dataclass(frozen=True)

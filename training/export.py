@@ -12,19 +12,20 @@ Each format gets its own file and its own model card (:mod:`mafs_tools.modelcard
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from mafs_tools.dataset.guard import check_output_apart
-from mafs_tools.errors import InputError, MafsError
+from mafs_tools.errors import CheckpointError, InputError, MafsError
 from mafs_tools.modelcard import ModelCard, card_path, write_model_card
-from training.config import TrainConfig
+from training.config import TrainConfig, load_config
 from training.data import MEAN, STD
+from training.models.checkpoints import WeightsFile, load_weights, open_weights
 from training.models.folded import inference_graph
-from training.trainer import build_model, read_checkpoint
+from training.trainer import build_model
 
 SUFFIXES = {"onnx": ".onnx", "torchscript": ".torchscript.pt"}
 """File name ending of each export format, appended to the checkpoint's stem."""
@@ -39,25 +40,38 @@ class ExportResult:
     path: Path
     max_abs_difference: float
     tolerance: float
+    source: str = ""
+    """What the checkpoint was found to be (layout, model, classes)."""
 
 
-def load_checkpoint(path: str | Path) -> tuple[torch.nn.Module, TrainConfig]:
-    """The model and config of a training checkpoint (loaded with ``weights_only=True``)."""
-    path = Path(path)
-    state = read_checkpoint(path)
-    try:
-        config = TrainConfig(**{**state["config"], "pretrained": None})
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{path}: not a mafs training checkpoint ({exc})") from None
+def load_checkpoint(path: str | Path) -> tuple[torch.nn.Module, TrainConfig, WeightsFile]:
+    """The model in ``path``: a mafs training checkpoint, or a bare state dict of a whole
+    model in a layout :mod:`training.models.checkpoints` knows (the paper's released
+    SegFormer-B0 or U-Net, a fine-tuned Hugging Face SegFormer). A bare state dict gets the
+    model's default config with the class count read from its classifier."""
+    weights = open_weights(path)
+    if weights.config is not None:
+        try:
+            config = TrainConfig(**{**weights.config, "pretrained": None})
+        except (TypeError, MafsError) as exc:
+            raise CheckpointError(f"{path}: mafs checkpoint with a bad config ({exc})") from None
+    else:
+        classes = weights.num_classes
+        if classes is None:
+            raise CheckpointError(
+                f"{path}: {weights.describe()} has no classifier: export needs a whole model"
+            )
+        config = replace(
+            load_config(None, model=weights.kind),
+            num_classes=classes,
+            variant=weights.variant,
+            pretrained=None,
+        )
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model = build_model(config)
-    try:
-        model.load_state_dict(state["model"])
-    except RuntimeError as exc:
-        first = str(exc).strip().splitlines()[0]
-        raise InputError(f"{path}: weights do not fit the {config.model} model ({first})") from None
-    return model.eval(), config
+    load_weights(model, weights, config.model, complete=True)
+    return model.eval(), config, weights
 
 
 def export_target(checkpoint: str | Path, fmt: str, out: str | Path | None = None) -> Path:
@@ -82,7 +96,7 @@ def export(
     check_output_apart(target, [checkpoint])
     check_output_apart(card_path(target), [checkpoint])
     suffix = ".onnx" if fmt == "onnx" else ".pt"
-    model, config = load_checkpoint(checkpoint)
+    model, config, weights = load_checkpoint(checkpoint)
     size = config.input_size
     graph = inference_graph(model)  # SegFormer's decode head folded (same logits)
     example = torch.randn(1, 3, size, size, generator=torch.Generator().manual_seed(0))
@@ -115,7 +129,7 @@ def export(
         std=STD, num_classes=config.num_classes, schema=config.schema, max_abs_difference=difference,
     )  # fmt: skip
     write_model_card(target, card)
-    return ExportResult(target, difference, tolerance)
+    return ExportResult(target, difference, tolerance, weights.describe())
 
 
 def export_int8(result: ExportResult, calibration: str | Path, limit: int = 32) -> Path:

@@ -17,7 +17,7 @@ import math
 import os
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -30,40 +30,56 @@ from training.config import TrainConfig, dump
 from training.data import SegmentationDataset, class_weights, discover
 from training.losses import segmentation_loss
 from training.metrics import scores, update_confusion
-from training.models import SegFormer, UNetVGG16
+from training.models import PaperUNetVGG16, SegFormer, UNetVGG16
+from training.models.checkpoints import LoadReport, WeightsFile, load_weights, open_weights
+from training.models.segformer import PAPER_MIT_B0
 
 
 def build_model(config: TrainConfig) -> nn.Module:
-    """The model of ``config``, with ImageNet weights when ``config.pretrained`` names a file."""
+    """The model of ``config``, with initial weights when ``config.pretrained`` names a file."""
+    return build_model_with_report(config)[0]
+
+
+def build_model_with_report(config: TrainConfig) -> tuple[nn.Module, LoadReport | None]:
+    """The model of ``config`` and, when ``config.pretrained`` names a file, what loading it
+    did (which layout it found, how many tensors it loaded)."""
+    model: nn.Module
+    paper = config.variant == "paper"
     if config.model == "segformer":
-        model: nn.Module = SegFormer(config.num_classes)
+        model = SegFormer(config.num_classes, PAPER_MIT_B0 if paper else None)
+    elif paper:
+        model = PaperUNetVGG16(config.num_classes)
     else:
         model = UNetVGG16(config.num_classes, batch_norm=config.batch_norm)
-    if config.pretrained:
-        path = Path(config.pretrained)
-        if not path.is_file():
-            raise InputError(f"{path}: pretrained weights not found (nothing is downloaded)")
-        try:
-            if config.model == "segformer":
-                from training.models.segformer import load_hf_weights
-
-                load_hf_weights(model, path)  # type: ignore[arg-type]
-            else:
-                from training.models.unet_vgg16 import load_vgg16_weights
-
-                load_vgg16_weights(model, path)  # type: ignore[arg-type]
-        except MafsError:
-            raise
-        except Exception as exc:  # torch and safetensors raise many types
-            reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise InputError(
-                f"{path}: not usable as pretrained weights ({reason.removeprefix(f'{path}: ')[:200]})"
-            ) from None
-    else:
+    if not config.pretrained:
         warnings.warn(
             "no --pretrained weights: the encoder starts from random initialisation", stacklevel=2
         )
-    return model
+        return model, None
+    weights = open_pretrained(config)
+    if weights.variant != config.variant:
+        raise ConfigError(
+            f"{weights.path}: {weights.describe()} needs variant {weights.variant}, "
+            f"the config says {config.variant}"
+        )
+    return model, load_weights(model, weights, config.model)
+
+
+def open_pretrained(config: TrainConfig) -> WeightsFile:
+    """The ``config.pretrained`` file, read and recognised (nothing is downloaded)."""
+    path = Path(str(config.pretrained))
+    if not path.is_file():
+        raise InputError(f"{path}: pretrained weights not found (nothing is downloaded)")
+    return open_weights(path)
+
+
+def with_pretrained_variant(config: TrainConfig) -> TrainConfig:
+    """``config`` with the model variant its ``pretrained`` weights need: the paper's
+    released models (bubbliiiing layout) select ``variant: paper``."""
+    if not config.pretrained:
+        return config
+    variant = open_pretrained(config).variant
+    return config if variant == config.variant else replace(config, variant=variant)
 
 
 def set_encoder_frozen(model: nn.Module, frozen: bool) -> None:
@@ -144,7 +160,7 @@ class Trainer:
     def __init__(
         self, config: TrainConfig, data: str | Path, run_dir: str | Path, device: str | None = None
     ) -> None:
-        self.config = config
+        self.config = config = with_pretrained_variant(config)
         self.run_dir = Path(run_dir)
         self.dist = _distributed()
         if device is None:
@@ -158,7 +174,8 @@ class Trainer:
         self.val_set = SegmentationDataset(
             splits["val"], config.input_size, False, config.seed, config.num_classes
         )
-        self.model = build_model(config).to(self.device)
+        model, self.pretrained_report = build_model_with_report(config)
+        self.model = model.to(self.device)
         if config.sync_bn and self.dist.world > 1:
             if self.device.type == "cuda":
                 self.model = nn.SyncBatchNorm.convert_sync_batchnorm(self.model)

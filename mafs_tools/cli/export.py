@@ -53,6 +53,10 @@ def export(
 ) -> None:
     """Export CHECKPOINT (dynamic batch and size) and verify it reproduces PyTorch.
 
+    CHECKPOINT is a mafs training checkpoint (best.pt) or a whole model's state dict
+    (.pth/.pt/.safetensors) in a known layout, e.g. the paper's released SegFormer-B0 or
+    U-Net (bubbliiiing layout): the model kind and class count are read from its keys.
+
     \b
     Example:
       mafs export runs/segformer/best.pt --format onnx   # -> runs/segformer/best.onnx
@@ -84,11 +88,13 @@ def export(
                     "out": str(result.path),
                     "max_abs_difference": result.max_abs_difference,
                     "tolerance": result.tolerance,
+                    "source": result.source,
                     "int8": None if int8 is None else str(int8),
                 }
             )
         )
         return
+    click.echo(f"read {checkpoint}: {result.source}")
     click.echo(
         f"wrote {result.path}: output equals PyTorch within {result.max_abs_difference:.2e} "
         f"(tolerance {result.tolerance:.0e})"

@@ -33,6 +33,13 @@ from training.config import MODEL_NAMES
     type=click.Path(file_okay=False, path_type=Path),
     help="Run directory: best.pt, last.pt, log.csv, config.yaml.",
 )
+@click.option(
+    "--pretrained",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Initial weights (sets the config's pretrained): torchvision VGG16, Hugging Face "
+    "mit-b0, a mafs checkpoint, or the paper's released model (bubbliiiing layout); the "
+    "layout is detected and reported.",
+)
 @click.option("--resume", is_flag=True, help="Continue from OUT/last.pt exactly.")
 @device_option
 @json_option
@@ -44,6 +51,7 @@ def train(
     overrides: tuple[str, ...],
     show_config: bool,
     out: Path,
+    pretrained: Path | None,
     resume: bool,
     device: str,
     as_json: bool,
@@ -66,10 +74,12 @@ def train(
     import warnings
 
     from mafs_tools.dataset.guard import check_output_apart, output_lock
+    from mafs_tools.config import Setting
     from training.config import configure
     from training.trainer import Trainer
 
-    configured = configure(config_path, overrides, model=model)
+    options = [Setting("pretrained", str(pretrained), "--pretrained")] if pretrained else []
+    configured = configure(config_path, overrides, model=model, options=options)
     if show_config:
         show(configured)
         return
@@ -80,6 +90,8 @@ def train(
         trainer = Trainer(config, data, out, None if device == "auto" else device)
     for warning in caught:
         logging.getLogger("mafs_tools.cli").warning("%s", warning.message)
+    if trainer.pretrained_report is not None and trainer.dist.main:
+        logging.getLogger("mafs_tools.cli").info("%s", trainer.pretrained_report.summary())
     # Rank 0 writes the run (and holds its lock); the other ranks only train.
     with output_lock(out) if trainer.dist.main else contextlib.nullcontext():
         if resume:

@@ -9,11 +9,11 @@ import pytest
 import torch
 
 from mafs_tools.cli.main import main
+from mafs_tools.errors import CheckpointError
 from training.config import StageConfig, TrainConfig, load_config
 from training.losses import segmentation_loss
 from training.models import SegFormer, UNetVGG16
-from training.models.segformer import load_hf_weights
-from training.models.unet_vgg16 import load_vgg16_weights
+from training.models.checkpoints import load_weights, open_weights
 from training.trainer import Trainer, set_encoder_frozen
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning", "ignore::DeprecationWarning")
@@ -95,15 +95,19 @@ def test_torchvision_vgg16_state_dicts_load(tmp_path: Path) -> None:
         for k in TORCHVISION_VGG16_KEYS
     }
     torch.save(state, tmp_path / "vgg16.pth")
-    ignored = load_vgg16_weights(model, tmp_path / "vgg16.pth")
-    assert ignored == sorted(k for k in TORCHVISION_VGG16_KEYS if k.startswith("classifier."))
+    weights = open_weights(tmp_path / "vgg16.pth")
+    assert (weights.kind, weights.layout) == ("unet", "torchvision")
+    report = load_weights(model, weights, "unet")
+    assert list(report.ignored) == sorted(
+        k for k in TORCHVISION_VGG16_KEYS if k.startswith("classifier.")
+    )
     assert torch.equal(model.encoder.features[28].weight, state["features.28.weight"])
     bn = UNetVGG16(7, batch_norm=True)
     convs = [i for i, m in enumerate(bn.encoder.features) if isinstance(m, torch.nn.Conv2d)]
     assert tuple(convs) == TORCHVISION_VGG16_BN_CONVS
     torch.save({"features.0.weight": torch.zeros(1)}, tmp_path / "bad.pth")
-    with pytest.raises(ValueError, match="not a torchvision VGG16"):
-        load_vgg16_weights(model, tmp_path / "bad.pth")
+    with pytest.raises(CheckpointError, match=r"missing keys encoder\.features\.0\.bias"):
+        load_weights(model, open_weights(tmp_path / "bad.pth"), "unet")
 
 
 @pytest.mark.parametrize("suffix", [".safetensors", ".bin"])
@@ -124,14 +128,17 @@ def test_hugging_face_mit_b0_checkpoints_load(tmp_path: Path, suffix: str) -> No
         save_file(state, str(path))
     else:
         torch.save(state, path)
-    decoder, ignored = load_hf_weights(model, path)
-    assert decoder == [] and ignored == ["classifier.weight"]
+    weights = open_weights(path)
+    assert (weights.kind, weights.layout) == ("segformer", "huggingface")
+    report = load_weights(model, weights, "segformer")
+    assert report.ignored == ("classifier.weight",)
+    assert not [k for k in report.loaded if k.startswith("decode_head.")]
     key = "segformer.encoder.block.2.0.mlp.dwconv.dwconv.weight"
     assert torch.equal(model.state_dict()[key], state[key])
     del state[key]
     save_file(state, str(tmp_path / "partial.safetensors"))
-    with pytest.raises(ValueError, match="encoder keys missing"):
-        load_hf_weights(model, tmp_path / "partial.safetensors")
+    with pytest.raises(CheckpointError, match=r"missing keys segformer\.encoder\.block\.2\.0\.mlp"):
+        load_weights(model, open_weights(tmp_path / "partial.safetensors"), "segformer")
 
 
 def test_frozen_stage_keeps_encoder_weights_and_batchnorm_statistics(

@@ -3,6 +3,6 @@
 from __future__ import annotations
 
 from training.models.segformer import SegFormer
-from training.models.unet_vgg16 import UNetVGG16
+from training.models.unet_vgg16 import PaperUNetVGG16, UNetVGG16
 
-__all__ = ["SegFormer", "UNetVGG16"]
+__all__ = ["PaperUNetVGG16", "SegFormer", "UNetVGG16"]

@@ -3,19 +3,21 @@
 Module names follow Hugging Face ``transformers`` (``SegformerForSemanticSegmentation``):
 ``segformer.encoder.patch_embeddings.<i>.proj``, ``segformer.encoder.block.<i>.<j>.
 attention.self.query`` ... ``decode_head.linear_fuse``, so the ``nvidia/mit-b0``
-checkpoint (safetensors or .bin, by path) loads with :func:`load_hf_weights` and no
-key mapping.
+checkpoint (safetensors or .bin, by path) loads with no key mapping
+(``training/models/checkpoints.py``). :data:`PAPER_MIT_B0` is the numerics of the paper's released model (the
+bubbliiiing segformer-pytorch code); ``training/models/checkpoints.py`` maps its keys.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import torch
 from torch import nn
 from torch.nn import functional as F
+
+from training.models.input_scaling import UnitRangeInput
 
 
 @dataclass(frozen=True)
@@ -31,6 +33,27 @@ class MiTConfig:
     mlp_ratio: int = 4
     decoder_hidden_size: int = 256
     drop_path_rate: float = 0.1
+    block_norm_eps: float = 1e-5
+    """LayerNorm epsilon inside the transformer blocks and after each stage."""
+    decoder_bn_eps: float = 1e-5
+    decoder_bn_momentum: float = 0.1
+    align_corners: bool = False
+    """Corner alignment of the final upsampling of the logits to the input size."""
+    unit_range_input: bool = False
+    """The weights expect ``x / 255`` rather than ImageNet-normalised input (the model
+    converts the mafs input itself, see :class:`~training.models.input_scaling.UnitRangeInput`)."""
+
+
+PAPER_MIT_B0 = MiTConfig(
+    block_norm_eps=1e-6,
+    decoder_bn_eps=1e-3,
+    decoder_bn_momentum=0.03,
+    align_corners=True,
+    unit_range_input=True,
+)
+"""SegFormer-B0 as the paper's code builds it (bubbliiiing segformer-pytorch, ``phi="b0"``):
+LayerNorm eps 1e-6 in the blocks and stage norms, decoder BatchNorm eps 1e-3 / momentum
+0.03, logits upsampled with ``align_corners=True``, input scaled to [0, 1] only."""
 
 
 class OverlapPatchEmbeddings(nn.Module):
@@ -139,13 +162,19 @@ class DropPath(nn.Module):
 
 class Layer(nn.Module):
     def __init__(
-        self, hidden: int, heads: int, sr_ratio: int, mlp_ratio: int, drop_path: float
+        self,
+        hidden: int,
+        heads: int,
+        sr_ratio: int,
+        mlp_ratio: int,
+        drop_path: float,
+        norm_eps: float = 1e-5,
     ) -> None:
         super().__init__()
-        self.layer_norm_1 = nn.LayerNorm(hidden)
+        self.layer_norm_1 = nn.LayerNorm(hidden, eps=norm_eps)
         self.attention = Attention(hidden, heads, sr_ratio)
         self.drop_path = DropPath(drop_path)
-        self.layer_norm_2 = nn.LayerNorm(hidden)
+        self.layer_norm_2 = nn.LayerNorm(hidden, eps=norm_eps)
         self.mlp = MixFFN(hidden, hidden * mlp_ratio)
 
     def forward(self, x: torch.Tensor, height: int, width: int) -> torch.Tensor:
@@ -174,11 +203,12 @@ class MiTEncoder(nn.Module):
                         config.sr_ratios[i],
                         config.mlp_ratio,
                         rates[start + j],
+                        config.block_norm_eps,
                     )
                     for j in range(config.depths[i])
                 )
             )
-            self.layer_norm.append(nn.LayerNorm(hidden))
+            self.layer_norm.append(nn.LayerNorm(hidden, eps=config.block_norm_eps))
             start += config.depths[i]
             channels = hidden
 
@@ -222,7 +252,9 @@ class DecodeHead(nn.Module):
         hidden = config.decoder_hidden_size
         self.linear_c = nn.ModuleList(MLP(dim, hidden) for dim in config.hidden_sizes)
         self.linear_fuse = nn.Conv2d(hidden * len(config.hidden_sizes), hidden, 1, bias=False)
-        self.batch_norm = nn.BatchNorm2d(hidden)
+        self.batch_norm = nn.BatchNorm2d(
+            hidden, eps=config.decoder_bn_eps, momentum=config.decoder_bn_momentum
+        )
         self.activation = nn.ReLU()
         self.dropout = nn.Dropout(0.1)
         self.classifier = nn.Conv2d(hidden, num_classes, 1)
@@ -244,6 +276,7 @@ class SegFormer(nn.Module):
     def __init__(self, num_classes: int = 7, config: MiTConfig | None = None) -> None:
         super().__init__()
         self.config = config or MiTConfig()
+        self.input_scaling = UnitRangeInput() if self.config.unit_range_input else nn.Identity()
         self.segformer = SegformerModel(self.config)
         self.decode_head = DecodeHead(self.config, num_classes)
         self.apply(_init_weights)
@@ -256,8 +289,10 @@ class SegFormer(nn.Module):
         return list(self.segformer.parameters())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        logits = self.decode_head(self.segformer(x))
-        return F.interpolate(logits, size=x.shape[-2:], mode="bilinear", align_corners=False)
+        logits = self.decode_head(self.segformer(self.input_scaling(x)))
+        return F.interpolate(
+            logits, size=x.shape[-2:], mode="bilinear", align_corners=self.config.align_corners
+        )
 
 
 def _init_weights(module: nn.Module) -> None:
@@ -275,38 +310,3 @@ def _init_weights(module: nn.Module) -> None:
     elif isinstance(module, nn.LayerNorm):
         nn.init.ones_(module.weight)
         nn.init.zeros_(module.bias)
-
-
-def read_checkpoint(path: str | Path) -> dict[str, torch.Tensor]:
-    """A state dict from ``.safetensors`` or a torch ``.bin``/``.pt`` file."""
-    path = Path(path)
-    if path.suffix == ".safetensors":
-        from safetensors.torch import load_file
-
-        return load_file(str(path))
-    state = torch.load(path, map_location="cpu", weights_only=True)
-    return state.get("state_dict", state)
-
-
-def load_hf_weights(model: SegFormer, path: str | Path) -> tuple[list[str], list[str]]:
-    """Load a Hugging Face SegFormer/MiT checkpoint (``nvidia/mit-b0`` or a fine-tuned
-    ``SegformerForSemanticSegmentation``). Encoder keys must all be present; decoder keys
-    load when their shapes match (a different class count keeps the new classifier).
-    Returns (loaded decoder keys, ignored keys)."""
-    state = read_checkpoint(path)
-    if any(k.startswith("encoder.") for k in state) and not any(
-        k.startswith("segformer.") for k in state
-    ):
-        state = {f"segformer.{k}": v for k, v in state.items()}  # a bare SegformerModel
-    own = model.state_dict()
-    encoder_keys = [k for k in own if k.startswith("segformer.")]
-    missing = [k for k in encoder_keys if k not in state]
-    if missing:
-        raise ValueError(
-            f"{path}: not a MiT-b0 checkpoint: {len(missing)} encoder keys missing, e.g. {missing[:3]}"
-        )
-    loadable = {k: v for k, v in state.items() if k in own and own[k].shape == v.shape}
-    model.load_state_dict(loadable, strict=False)
-    decoder = sorted(k for k in loadable if k.startswith("decode_head."))
-    ignored = sorted(set(state) - set(loadable))
-    return decoder, ignored

@@ -2,15 +2,25 @@
 
 The encoder is built exactly like torchvision's ``vgg16().features`` (or
 ``vgg16_bn().features``), so its parameters are named ``encoder.features.<i>.weight`` and
-a state dict saved from torchvision loads with :func:`load_vgg16_weights`, no key missing.
+a state dict saved from torchvision loads into the encoder with no key missing
+(``training/models/checkpoints.py``).
+
+Two decoders: :class:`UNetVGG16` (transposed convolutions, BatchNorm, a centre block and
+five up stages) and :class:`PaperUNetVGG16`, the decoder of the paper's satellite U-Net
+(bubbliiiing unet-pytorch, VGG backbone): four stages that upsample bilinearly x2
+(``align_corners=True``), concatenate the skip first, then two 3x3 convolutions with bias,
+each followed by ReLU, and a 1x1 classifier at full resolution; it takes ``x / 255`` input
+(converted from the mafs normalisation by its first layer). Assumption: the ReLU after each
+decoder convolution is that of the code's current version (an early version had none;
+the weights' names and shapes are the same either way).
 """
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import torch
 from torch import nn
+
+from training.models.input_scaling import UnitRangeInput
 
 VGG16_LAYOUT = (
     64,
@@ -91,6 +101,46 @@ class _Up(nn.Module):
         return self.block(torch.cat([x, skip], dim=1))
 
 
+class _PaperUp(nn.Module):
+    """The paper's decoder stage: bilinear x2 upsampling, [skip, upsampled] concatenated,
+    two 3x3 convolutions (with bias) each followed by ReLU."""
+
+    def __init__(self, in_channels: int, out_channels: int) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(in_channels, out_channels, kernel_size=3, padding=1)
+        self.conv2 = nn.Conv2d(out_channels, out_channels, kernel_size=3, padding=1)
+
+    def forward(self, skip: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        x = nn.functional.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=True)
+        x = torch.relu(self.conv1(torch.cat([skip, x], dim=1)))
+        return torch.relu(self.conv2(x))
+
+
+class PaperUNetVGG16(nn.Module):
+    """The paper's satellite U-Net (bubbliiiing unet-pytorch with the VGG backbone):
+    (N, 3, H, W) mafs-normalised RGB -> (N, classes, H, W) logits; H, W multiples of 16."""
+
+    def __init__(self, num_classes: int = 7) -> None:
+        super().__init__()
+        self.input_scaling = UnitRangeInput()
+        self.encoder = VGG16Encoder(batch_norm=False)
+        self.up4 = _PaperUp(512 + 512, 512)
+        self.up3 = _PaperUp(256 + 512, 256)
+        self.up2 = _PaperUp(128 + 256, 128)
+        self.up1 = _PaperUp(64 + 128, 64)
+        self.head = nn.Conv2d(64, num_classes, kernel_size=1)
+
+    def encoder_parameters(self) -> list[nn.Parameter]:
+        return list(self.encoder.parameters())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        s0, s1, s2, s3, s4, _bottom = self.encoder(self.input_scaling(x))
+        x = self.up4(s3, s4)
+        x = self.up3(s2, x)
+        x = self.up2(s1, x)
+        return self.head(self.up1(s0, x))
+
+
 class UNetVGG16(nn.Module):
     """(N, 3, H, W) normalised RGB -> (N, classes, H, W) logits. H, W multiples of 32 are
     cheapest; other sizes are handled by resizing inside the decoder."""
@@ -118,25 +168,3 @@ class UNetVGG16(nn.Module):
         x = self.up1(x, s1)
         x = self.up0(x, s0)
         return self.head(x)
-
-
-def load_vgg16_weights(model: UNetVGG16, path: str | Path) -> list[str]:
-    """Load torchvision ImageNet VGG16 weights (``features.*`` keys; the classifier is
-    ignored) into the encoder. Returns the ignored keys; raises on any missing one."""
-    state = torch.load(path, map_location="cpu", weights_only=True)
-    state = state.get("state_dict", state)
-    features = {k: v for k, v in state.items() if k.startswith("features.")}
-    ignored = sorted(set(state) - set(features))
-    expected = model.encoder.state_dict()
-    missing = sorted(set(expected) - set(features))
-    unexpected = sorted(set(features) - set(expected))
-    wrong = sorted(
-        k for k in set(expected) & set(features) if expected[k].shape != features[k].shape
-    )
-    if missing or unexpected or wrong:
-        raise ValueError(
-            f"{path}: not a torchvision VGG16 state dict (missing {missing[:3]}, unexpected {unexpected[:3]}, "
-            f"wrong shape {wrong[:3]}); use batch_norm to match vgg16_bn weights"
-        )
-    model.encoder.load_state_dict(features)
-    return ignored

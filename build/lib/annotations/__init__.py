@@ -1,1 +1,0 @@
-"""annotations: EISeg annotations in, training masks out (``mafs annotations convert``)."""

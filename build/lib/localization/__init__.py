@@ -1,1 +1,0 @@
-"""localization: SWA-PF, the semantic-weighted adaptive particle filter, and its baselines."""

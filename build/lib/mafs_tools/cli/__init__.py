@@ -1,1 +1,0 @@
-"""The ``mafs`` command: a click group with one module per subcommand."""

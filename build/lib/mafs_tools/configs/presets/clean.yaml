@@ -1,2 +1,0 @@
-# The clean preset: the frames render the map crop exactly (the Disagreement defaults).
-{}

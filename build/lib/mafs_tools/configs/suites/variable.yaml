@@ -1,7 +1,0 @@
-# mafs bench variable: the flight height wanders within 150-500 m.
-description: variable altitude 150-500 m, 40,000 particles, global initialisation
-altitude_m: [150, 500]
-filter:
-  particles: 40000
-  min_particles: 2000
-  altitude_range_m: [100, 550]
