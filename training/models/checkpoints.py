@@ -157,6 +157,8 @@ class WeightsFile:
         """The model variant these weights need: ``paper`` or ``mafs``."""
         if self.layout == "paper":
             return "paper"
+        if self.config is None and self.kind == "unet" and "up1.conv1.weight" in self.state:
+            return "paper"  # a bare state dict of mafs's PaperUNetVGG16
         return str((self.config or {}).get("variant", "mafs"))
 
     @property

@@ -263,6 +263,8 @@ def test_paper_unet_errors_and_onnx_export(paper_unet, tmp_path: Path, capsys) -
     message = str(error.value)
     assert "unexpected keys up_concat5.conv1.weight" in message
     assert "missing keys up2.conv2.bias, up2.conv2.weight" in message
+    torch.save(PaperUNetVGG16(7).state_dict(), tmp_path / "ours.pt")  # mafs names, paper variant
+    assert open_weights(tmp_path / "ours.pt").variant == "paper"
     with pytest.raises(CheckpointError, match="weights for a unet, not a segformer"):
         load_weights(SegFormer(7), open_weights(path), "segformer")
     target = tmp_path / "paper_unet.onnx"
