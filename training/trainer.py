@@ -25,7 +25,7 @@ import torch
 from torch import nn
 
 from mafs_tools.dataset.atomic import atomic_write_bytes, atomic_write_text
-from mafs_tools.errors import ConfigError, InputError, MafsError
+from mafs_tools.errors import ConfigError, InputError
 from training.config import TrainConfig, dump
 from training.data import SegmentationDataset, class_weights, discover
 from training.losses import segmentation_loss

@@ -73,8 +73,8 @@ def train(
     import logging
     import warnings
 
-    from mafs_tools.dataset.guard import check_output_apart, output_lock
     from mafs_tools.config import Setting
+    from mafs_tools.dataset.guard import check_output_apart, output_lock
     from training.config import configure
     from training.trainer import Trainer
 
