@@ -91,7 +91,7 @@ def train(
     for warning in caught:
         logging.getLogger("mafs_tools.cli").warning("%s", warning.message)
     if trainer.pretrained_report is not None and trainer.dist.main:
-        logging.getLogger("mafs_tools.cli").info("%s", trainer.pretrained_report.summary())
+        click.echo(f"mafs: {trainer.pretrained_report.summary()}", err=True)
     # Rank 0 writes the run (and holds its lock); the other ranks only train.
     with output_lock(out) if trainer.dist.main else contextlib.nullcontext():
         if resume:

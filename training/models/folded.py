@@ -60,13 +60,17 @@ class FoldedSegFormer(nn.Module):
     def __init__(self, model: SegFormer) -> None:
         super().__init__()
         self.segformer = model.segformer
+        self.input_scaling = model.input_scaling
+        self.align_corners = model.config.align_corners
         with torch.no_grad():
             self.decode_head = FoldedDecodeHead(model.decode_head)
         self.eval()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        logits = self.decode_head(self.segformer(x))
-        return F.interpolate(logits, size=x.shape[-2:], mode="bilinear", align_corners=False)
+        logits = self.decode_head(self.segformer(self.input_scaling(x)))
+        return F.interpolate(
+            logits, size=x.shape[-2:], mode="bilinear", align_corners=self.align_corners
+        )
 
 
 def inference_graph(model: nn.Module) -> nn.Module:

@@ -14,6 +14,7 @@ import torch
 
 from mafs_tools.cli.main import main
 from mafs_tools.errors import CheckpointError
+from mafs_tools.modelcard import card_path
 from training.config import TrainConfig
 from training.models import PaperUNetVGG16, SegFormer
 from training.models.checkpoints import load_weights, open_weights
@@ -193,8 +194,8 @@ def test_paper_segformer_exports_to_onnx(paper_segformer, tmp_path: Path, capsys
     assert main(["export", str(path), "--format", "onnx", "--out", str(target)]) == 0
     out = capsys.readouterr().out
     assert "the paper's (bubbliiiing segformer-pytorch) layout, SegFormer-B0, 7 classes" in out
-    meta = json.loads(target.with_suffix(".json").read_text())
-    assert (meta["model"], meta["num_classes"], meta["variant"]) == ("segformer", 7, "paper")
+    meta = json.loads(card_path(target).read_text())
+    assert (meta["model"], meta["num_classes"]) == ("segformer", 7)
     assert meta["max_abs_difference"] < 1e-4
     model = SegFormer(7, PAPER_MIT_B0)
     load_weights(model, open_weights(path), "segformer")
@@ -272,8 +273,8 @@ def test_paper_unet_errors_and_onnx_export(paper_unet, tmp_path: Path, capsys) -
     assert "the paper's (bubbliiiing unet-pytorch) layout, VGG16 U-Net, 7 classes" in (
         capsys.readouterr().out
     )
-    meta = json.loads(target.with_suffix(".json").read_text())
-    assert (meta["model"], meta["variant"], meta["num_classes"]) == ("unet", "paper", 7)
+    meta = json.loads(card_path(target).read_text())
+    assert (meta["model"], meta["num_classes"]) == ("unet", 7)
     model = PaperUNetVGG16(7)
     load_weights(model, open_weights(path), "unet")
     batch = np.random.default_rng(1).normal(size=(2, 3, 64, 96)).astype(np.float32)
