@@ -71,7 +71,8 @@ def test_a_hovering_flight_without_yaw_extracts_with_the_heading_unknown(
     video = _clip(tmp_path / "clip")
     _hover_srt(video, where=(float(lat), float(lon)))
     out = tmp_path / "hover"
-    args = ["extract", str(video), "--out", str(out), "--map", str(site / "map"), "--quiet"]
+    # No --quiet: it silences warnings, and the warning is what this test reads.
+    args = ["extract", str(video), "--out", str(out), "--map", str(site / "map")]
     assert main([*args, "--every-s", "1", "--blur-threshold", "0", "--hfov", "60"]) == 0
     err = capsys.readouterr().err
     assert "heading is unknown" in err and "yaw_source=unknown" in err
