@@ -32,6 +32,7 @@ from localization.plots import plot_errors, plot_trajectory
 from localization.scored import write_scored_csv
 from localization.state import Particles
 from localization.types import (
+    ESTIMATE_COLUMNS,
     LIKELIHOOD_SCALE,
     METHODS,
     FrameEstimate,
@@ -253,21 +254,7 @@ def trajectory_csv(estimates: list[FrameEstimate]) -> str:
     """The text of ``trajectory.csv``: one row per frame (degrees, metres)."""
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow(
-        [
-            "frame",
-            "time_s",
-            "lat",
-            "lon",
-            "alt_m",
-            "yaw_deg",
-            "converged",
-            "spread_m",
-            "modes",
-            "top_two_ratio",
-            "inconsistent",
-        ]
-    )
+    writer.writerow([*ESTIMATE_COLUMNS, "modes", "top_two_ratio", "inconsistent"])
     for e in estimates:
         writer.writerow(
             [

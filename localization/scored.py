@@ -15,19 +15,13 @@ import numpy as np
 
 from localization.gis import TrackPoint
 from localization.metrics import horizontal_errors_m
+from localization.types import ESTIMATE_COLUMNS
 from mafs_tools.dataset import FrameTable
 from mafs_tools.dataset.atomic import atomic_write_text
 from mafs_tools.geo import angle_difference_deg
 
 SCORED_COLUMNS: tuple[str, ...] = (
-    "frame",
-    "time_s",
-    "lat",
-    "lon",
-    "alt_m",
-    "yaw_deg",
-    "converged",
-    "spread_m",
+    *ESTIMATE_COLUMNS,
     "true_lat",
     "true_lon",
     "true_alt_m",

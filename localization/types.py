@@ -59,6 +59,19 @@ class RunConfig:
     localize: LocalizeOptions = field(default_factory=LocalizeOptions)
 
 
+ESTIMATE_COLUMNS: tuple[str, ...] = (
+    "frame",
+    "time_s",
+    "lat",
+    "lon",
+    "alt_m",
+    "yaw_deg",
+    "converged",
+    "spread_m",
+)
+"""The per-frame estimate columns that ``trajectory.csv`` and ``scored.csv`` both begin with."""
+
+
 @dataclass(frozen=True)
 class FrameEstimate:
     """The filter's estimate at one frame (degrees, metres, seconds)."""
