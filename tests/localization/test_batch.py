@@ -24,9 +24,9 @@ FAST = [
 @pytest.mark.xfail(
     strict=False,
     reason=(
-        "--jobs runs differ from serial ones since the issue-12 filter landed; with "
-        "PYTHONHASHSEED=0 in parent and workers they are equal (found at the end of the "
-        "session, cause not yet located: see issue 13's note)"
+        "--jobs runs differed from serial ones on the loaded machine since the issue-12 "
+        "filter landed, and matched on the idle one: a load-dependent race, cause not yet "
+        "located (see issue 13's note)"
     ),
 )
 def test_many_routes_with_jobs_equal_serial_and_resume(

@@ -141,9 +141,9 @@ def test_serial_runs_are_kept_and_skipped_on_rerun(work: Path, serial) -> None:
 @pytest.mark.xfail(
     strict=False,
     reason=(
-        "--jobs runs differ from serial ones since the issue-12 filter landed; with "
-        "PYTHONHASHSEED=0 in parent and workers they are equal (found at the end of the "
-        "session, cause not yet located: see issue 13's note)"
+        "--jobs runs differed from serial ones on the loaded machine since the issue-12 "
+        "filter landed, and matched on the idle one: a load-dependent race, cause not yet "
+        "located (see issue 13's note)"
     ),
 )
 def test_jobs_2_equals_serial_bit_for_bit(work: Path, tmp_path: Path, serial) -> None:
