@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Mapping
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +19,20 @@ from mafs_tools.errors import DatasetError, MafsError
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff")
 
 
+@dataclass(frozen=True)
+class ConversionStats:
+    """What :func:`convert_folder` wrote (also ``stats.json``)."""
+
+    images: int
+    sources: dict[str, int]
+    """Annotation format -> images read from it."""
+    pixels: dict[str, int]
+    """Class name -> pixels of that class in the masks."""
+    ignored_pixels: int
+    problems: list[str]
+    """One line per image that could not be converted."""
+
+
 def convert_folder(
     image_dir: str | os.PathLike[str],
     out: str | os.PathLike[str],
@@ -25,7 +40,7 @@ def convert_folder(
     overrides: Mapping[str, int] | None = None,
     unlabelled: str = "ignore",
     val_every: int = 5,
-) -> dict[str, object]:
+) -> ConversionStats:
     """Convert every annotated image of ``image_dir``; returns the statistics written.
 
     ``labels`` default to what :func:`annotations.eiseg.find_label_list` finds; EISeg id 0
@@ -43,7 +58,9 @@ def convert_folder(
         p for p in image_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()
     )
     counts = np.zeros(256, dtype=np.int64)
-    converted, problems, sources = [], [], {}
+    converted: list[str] = []
+    problems: list[str] = []
+    sources: dict[str, int] = {}
     for image in images:
         try:
             annotation = read_annotation(image, labels=labels)
@@ -72,12 +89,12 @@ def convert_folder(
         out / "splits.json",
         {"train": [s for s in converted if s not in val] or converted, "val": val},
     )
-    stats = {
-        "images": len(converted),
-        "sources": sources,
-        "pixels": {SemanticClass(c).name.lower(): int(counts[c]) for c in range(7) if counts[c]},
-        "ignored_pixels": int(counts[IGNORE_INDEX]),
-        "problems": problems,
-    }
-    atomic_write_json(out / "stats.json", stats)
+    stats = ConversionStats(
+        images=len(converted),
+        sources=sources,
+        pixels={SemanticClass(c).name.lower(): int(counts[c]) for c in range(7) if counts[c]},
+        ignored_pixels=int(counts[IGNORE_INDEX]),
+        problems=problems,
+    )
+    atomic_write_json(out / "stats.json", asdict(stats))
     return stats

@@ -130,7 +130,7 @@ def read_coco(path: Path) -> dict[str, Any]:
         if categories and ann.get("category_id") not in categories:
             raise FormatError(
                 f"{path}: annotation {_name(ann)} has category_id {ann.get('category_id')!r}, "
-                f"which no category lists (known: {sorted(categories)})"
+                f"which no category lists (known: {sorted(categories, key=str)})"
             )
         segments = ann.get("segmentation", [])
         if not isinstance(segments, list) or not all(
@@ -336,10 +336,11 @@ def read_annotation(
     if labelme.is_file():
         by_name = {label.name: label.id for label in labels or []}
         polygons = []
-        for shape in _labelme_shapes(labelme):
-            if shape["label"] not in by_name:
-                raise FormatError(f"{labelme}: shape label {shape['label']!r} is in no label list")
-            polygons.append((by_name[shape["label"]], shape["points"]))
+        for labelme_shape in _labelme_shapes(labelme):
+            name = labelme_shape["label"]
+            if name not in by_name:
+                raise FormatError(f"{labelme}: shape label {name!r} is in no label list")
+            polygons.append((by_name[name], labelme_shape["points"]))
         polygons.sort(key=lambda item: order.get(item[0], item[0]))
         width, height = image_size(image)
         return LabelledImage(image, _fill((height, width), polygons), "labelme")

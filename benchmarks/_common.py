@@ -16,18 +16,24 @@ HELSINKI = REPO / "data" / "osm" / "Helsinki.osm.pbf"
 
 def helsinki_route(work: Path, zoom: int = 19, frames_length_m: float = 200.0) -> Path:
     """A paper-preset flight at 200 m over the Helsinki map at ``zoom`` (cached in ``work``)."""
-    from mafs_tools.cli.main import main
-
     map_dir = work / f"z{zoom}" / "map"
     if not (map_dir / "label.png").is_file():
-        assert (
-            main(["osm", str(HELSINKI), "--map", str(map_dir), "--zoom", str(zoom), "--force"]) == 0
-        )
+        run_mafs(["osm", str(HELSINKI), "--map", str(map_dir), "--zoom", str(zoom), "--force"])
     route = work / f"z{zoom}" / "route"
     if not (route / "manifest.json").is_file():
         args = ["simulate", str(map_dir), "--out", str(route), "--length", str(frames_length_m)]
-        assert main([*args, "--rate", "0.2", "--quiet", "--force", "--no-map-image"]) == 0
+        run_mafs([*args, "--rate", "0.2", "--quiet", "--force", "--no-map-image"])
     return route
+
+
+def run_mafs(args: list[str]) -> None:
+    """Run a ``mafs`` command in-process; a non-zero exit stops the benchmark (also under
+    ``python -O``, which would skip an assert)."""
+    from mafs_tools.cli.main import main
+
+    code = main(args)
+    if code != 0:
+        raise SystemExit(f"mafs {' '.join(args)}: exit code {code}")
 
 
 def work_dir() -> Path:

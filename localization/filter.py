@@ -8,7 +8,6 @@ functions of the other modules.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import torch
@@ -34,10 +33,9 @@ from localization.names import (
     ResamplerName,
 )
 from localization.resampling import RESAMPLERS
-from localization.state import Particles
+from localization.state import CostFunction, Particles
 from mafs_tools.errors import ConfigError
-
-CostFunction = Callable[[Particles], torch.Tensor]
+from mafs_tools.geo import body_to_east_north
 
 
 @dataclass(frozen=True)
@@ -419,9 +417,7 @@ class ParticleFilter:
         mpp = self.map.meters_per_pixel
         col, row = previous.col, previous.row
         if odometry is not None:
-            yaw = math.radians(previous.yaw)
-            east = odometry.forward_m * math.sin(yaw) + odometry.right_m * math.cos(yaw)
-            north = odometry.forward_m * math.cos(yaw) - odometry.right_m * math.sin(yaw)
+            east, north = body_to_east_north(odometry.forward_m, odometry.right_m, previous.yaw)
             col, row = col + east / mpp, row - north / mpp
         jump_m = math.hypot(current.col - col, current.row - row) * mpp
         if jump_m < self.config.converge_m:

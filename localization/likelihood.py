@@ -17,6 +17,7 @@ from collections.abc import Callable
 import torch
 
 from localization.names import LikelihoodName
+from localization.state import effective_sample_size
 
 
 def inverse_square(costs: torch.Tensor, gamma: float = 1.0) -> torch.Tensor:
@@ -35,21 +36,16 @@ LIKELIHOODS: dict[LikelihoodName, Callable[[torch.Tensor, float], torch.Tensor]]
 }
 
 
-def ess_of(log_w: torch.Tensor) -> float:
-    w = torch.softmax(log_w.double(), dim=0)
-    return float(1.0 / torch.sum(w * w))
-
-
 def temper(log_w: torch.Tensor, log_lik: torch.Tensor, ess_share: float) -> float:
     """The largest ``beta`` in (0, 1] keeping ESS(log_w + beta * log_lik) >= share * N."""
     n = log_w.shape[0]
     target = ess_share * n
-    if ess_share <= 0 or ess_of(log_w + log_lik) >= target:
+    if ess_share <= 0 or effective_sample_size(log_w + log_lik) >= target:
         return 1.0
     low, high = 0.0, 1.0
     for _ in range(30):
         mid = (low + high) / 2
-        if ess_of(log_w + mid * log_lik) >= target:
+        if effective_sample_size(log_w + mid * log_lik) >= target:
             low = mid
         else:
             high = mid

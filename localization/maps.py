@@ -151,7 +151,7 @@ def _memory_mapped_copy(array: NDArray[np.uint8], path: Path) -> NDArray[np.uint
     return np.load(path, mmap_mode="r")
 
 
-def _partial_memmap(path: Path, shape: tuple[int, ...]) -> tuple[NDArray[np.uint8], Path]:
+def _partial_memmap(path: Path, shape: tuple[int, ...]) -> tuple[np.memmap, Path]:
     """A writable ``.npy`` memory map of ``shape`` at a temporary name beside ``path``."""
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_name(f".{path.name}.{os.getpid()}.partial")

@@ -72,6 +72,15 @@ def frame_offsets(
     return right, forward
 
 
+def centre_weights(
+    u: NDArray[np.float64], v: NDArray[np.float64], centre_weight: float
+) -> NDArray[np.float64]:
+    """Weight of frame positions ``u``, ``v`` (0..1 across the width and the height):
+    ``1 + centre_weight`` at the centre falling linearly to 1 at the corners."""
+    radius = np.hypot((u - 0.5) * 2, (v - 0.5) * 2) / math.sqrt(2)
+    return 1.0 + centre_weight * (1.0 - radius)
+
+
 def _geometry(
     x: NDArray[np.float64],
     y: NDArray[np.float64],
@@ -81,8 +90,7 @@ def _geometry(
     centre_weight: float,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     right, forward = frame_offsets(x, y, width, height, camera.hfov_deg)
-    radius = np.hypot((x / width - 0.5) * 2, (y / height - 0.5) * 2) / math.sqrt(2)
-    return right, forward, 1.0 + centre_weight * (1.0 - radius)
+    return right, forward, centre_weights(x / width, y / height, centre_weight)
 
 
 def observation_from_mask(

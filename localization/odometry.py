@@ -11,7 +11,7 @@ import numpy as np
 
 from localization.models.motion import Odometry
 from mafs_tools.dataset import FrameTable
-from mafs_tools.geo import angle_difference_deg, local_offsets_m
+from mafs_tools.geo import angle_difference_deg, east_north_to_body, local_offsets_m
 
 ODOMETRY_COLUMNS = ("odom_forward_m", "odom_right_m", "odom_dyaw_deg", "odom_dalt_m")
 
@@ -31,11 +31,10 @@ def odometry_sequence(table: FrameTable) -> tuple[list[Odometry | None], str]:
         east, north = local_offsets_m(
             table.lon, table.lat, float(table.lon[0]), float(table.lat[0])
         )
-        psi = np.radians(np.concatenate([table.yaw_deg[:1], table.yaw_deg[:-1]]))
+        previous_yaw = np.concatenate([table.yaw_deg[:1], table.yaw_deg[:-1]])
         de = np.diff(east, prepend=east[:1])
         dn = np.diff(north, prepend=north[:1])
-        forward = de * np.sin(psi) + dn * np.cos(psi)
-        right = de * np.cos(psi) - dn * np.sin(psi)
+        forward, right = east_north_to_body(de, dn, previous_yaw)
         dyaw = angle_difference_deg(
             table.yaw_deg, np.concatenate([table.yaw_deg[:1], table.yaw_deg[:-1]])
         )

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,7 +22,11 @@ from mafs_tools.dataset.atomic import atomic_write_bytes
 SCALE_BAR_STEPS_M: tuple[float, ...] = (10, 20, 50, 100, 200, 500, 1000, 2000, 5000)
 
 
-def _save(fig: Any, path: Path) -> None:
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
+
+def _save(fig: Figure, path: Path) -> None:
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=110, bbox_inches="tight")
     atomic_write_bytes(path, buffer.getvalue())

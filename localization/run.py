@@ -17,7 +17,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 from numpy.typing import NDArray
 
 from localization.filter import FilterConfig, ParticleFilter, PriorPose, StepResult
@@ -30,7 +29,7 @@ from localization.observation import observation_from_mask
 from localization.odometry import odometry_sequence
 from localization.plots import plot_errors, plot_trajectory
 from localization.scored import write_scored_csv
-from localization.state import Particles
+from localization.state import CostFactory, CostFunction, Particles
 from localization.types import (
     ESTIMATE_COLUMNS,
     LIKELIHOOD_SCALE,
@@ -91,7 +90,7 @@ def _check_route_on_map(route: RouteDir) -> None:
     inside = route.map.georef.contains_pixel(col, row)
     if not inside.any():
         raise DatasetError(
-            f"{route.route_path / 'telemetry.csv'}: the route lies entirely outside the map "
+            f"{route.layout.telemetry_csv}: the route lies entirely outside the map "
             f"{route.map.path}; is this the right map?"
         )
 
@@ -101,7 +100,7 @@ def iterate_filter(
     semantic_map: SemanticMap,
     config: FilterConfig,
     options: LocalizeOptions,
-    cost_for_frame: Callable[[int], Callable[[torch.Tensor], torch.Tensor]],
+    cost_for_frame: CostFactory,
     centre_class: int | None,
     odometry: list[Odometry | None],
     on_step: Callable[[int, Particles], None] | None = None,
@@ -129,6 +128,60 @@ def iterate_filter(
         yield index, result, seconds
 
 
+def _swa_cost_factory(
+    route: RouteDir,
+    semantic_map: SemanticMap,
+    camera: Camera,
+    options: LocalizeOptions,
+    masks: MaskSource,
+) -> CostFactory:
+    """``frame index -> (particles -> costs)`` of SWA on the frame's semantic mask."""
+
+    def swa_cost_for_frame(index: int) -> CostFunction:
+        try:
+            obs = observation_from_mask(
+                masks(index),
+                camera,
+                options.samples,
+                centre_weight=options.centre_weight,
+                device=options.device,
+            )
+        except InputError as exc:
+            raise InputError(f"{route.label_path(index)}: {exc}") from None
+        return lambda particles: swa_costs(particles, obs, semantic_map)
+
+    return swa_cost_for_frame
+
+
+def _cost_factory(
+    route: RouteDir,
+    semantic_map: SemanticMap,
+    camera: Camera,
+    config: FilterConfig,
+    options: LocalizeOptions,
+    masks: MaskSource | None,
+) -> tuple[CostFactory, int | None]:
+    """The measurement model of ``options.method`` and, for semantic initialisation, the
+    satellite class under the first frame's centre."""
+    if options.method != "swa":
+        from localization.models.measurement.baselines import baseline_cost_factory
+
+        nominal_alt_m = sum(config.altitude_range_m) / 2
+        factory = baseline_cost_factory(
+            options.method, route, semantic_map, camera, options, nominal_alt_m
+        )
+        if config.init == "semantic":
+            raise InputError("semantic initialisation needs semantic masks (--method swa)")
+        return factory, None
+    if masks is None:
+        masks = route_masks(route)
+    centre_class = None
+    if config.init == "semantic":
+        first = masks(0)
+        centre_class = int(uav_to_sat_lut()[first[first.shape[0] // 2, first.shape[1] // 2]])
+    return _swa_cost_factory(route, semantic_map, camera, options, masks), centre_class
+
+
 def localize_route(
     route: RouteDir,
     config: FilterConfig,
@@ -149,48 +202,22 @@ def localize_route(
 
     if route.camera is None:
         raise DatasetError(
-            f"{route.route_path / 'camera.json'}: missing; the footprint needs the camera model"
+            f"{route.layout.camera_json}: missing; the footprint needs the camera model"
         )
-    camera: Camera = route.camera
     if len(route.frames) == 0:
-        raise DatasetError(f"{route.route_path / 'telemetry.csv'}: no frames")
+        raise DatasetError(f"{route.layout.telemetry_csv}: no frames")
     _check_route_on_map(route)
-    labels = route.map.read_labels()
     semantic_map = SemanticMap.build(
-        labels, route.map.georef, options.map_resolution_m, options.clip_m, options.device
+        route.map.read_labels(),
+        route.map.georef,
+        options.map_resolution_m,
+        options.clip_m,
+        options.device,
     )
     odometry, odometry_source = odometry_sequence(route.frames)
-    centre_class = None
-    if options.method == "swa":
-        if masks is None:
-            masks = route_masks(route)
-
-        def cost_for_frame(index: int) -> Callable[[torch.Tensor], torch.Tensor]:
-            mask = masks(index)
-            try:
-                obs = observation_from_mask(
-                    mask,
-                    camera,
-                    options.samples,
-                    centre_weight=options.centre_weight,
-                    device=options.device,
-                )
-            except InputError as exc:
-                raise InputError(f"{route.label_path(index)}: {exc}") from None
-            return lambda particles: swa_costs(particles, obs, semantic_map)
-
-        if config.init == "semantic":
-            first = masks(0)
-            centre_class = int(uav_to_sat_lut()[first[first.shape[0] // 2, first.shape[1] // 2]])
-    else:
-        from localization.models.measurement.baselines import baseline_cost_factory
-
-        cost_for_frame = baseline_cost_factory(
-            options.method, route, semantic_map, camera, options, sum(config.altitude_range_m) / 2
-        )
-        if config.init == "semantic":
-            raise InputError("semantic initialisation needs semantic masks (--method swa)")
-
+    cost_for_frame, centre_class = _cost_factory(
+        route, semantic_map, route.camera, config, options, masks
+    )
     estimates: list[FrameEstimate] = []
     total = 0.0
     steps = iterate_filter(
@@ -210,19 +237,19 @@ def localize_route(
         lon, lat = semantic_map.georef.pixel_to_lonlat(e.col, e.row)
         estimates.append(
             FrameEstimate(
-                route.frames.frame[index],
-                float(route.frames.time_s[index]),
-                float(lat),
-                float(lon),
-                e.alt,
-                e.yaw,
-                e.converged,
-                e.spread_m,
-                result.particles,
-                total,
-                e.mode_count,
-                e.top_two_ratio,
-                result.inconsistent,
+                frame=route.frames.frame[index],
+                time_s=float(route.frames.time_s[index]),
+                lat=float(lat),
+                lon=float(lon),
+                alt_m=e.alt,
+                yaw_deg=e.yaw,
+                converged=e.converged,
+                spread_m=e.spread_m,
+                particles=result.particles,
+                processing_s=total,
+                modes=e.mode_count,
+                top_two_ratio=e.top_two_ratio,
+                inconsistent=result.inconsistent,
             )
         )
         bar.set_postfix(spread=f"{e.spread_m:.0f}m", n=result.particles)

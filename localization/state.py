@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
@@ -79,5 +80,17 @@ class Particles:
 
     def ess(self) -> float:
         """Effective sample size, 1 .. N."""
-        w = torch.softmax(self.log_w.double(), dim=0)
-        return float(1.0 / torch.sum(w * w))
+        return effective_sample_size(self.log_w)
+
+
+def effective_sample_size(log_w: torch.Tensor) -> float:
+    """Effective sample size ``1 / sum(w^2)`` of (N,) unnormalised log weights, 1 .. N."""
+    w = torch.softmax(log_w.double(), dim=0)
+    return float(1.0 / torch.sum(w * w))
+
+
+CostFunction = Callable[[Particles], torch.Tensor]
+"""A measurement model bound to one frame: particles -> (N,) float32 costs (lower is better)."""
+
+CostFactory = Callable[[int], CostFunction]
+"""Frame index -> that frame's :data:`CostFunction`."""

@@ -72,9 +72,9 @@ ESTIMATE_COLUMNS: tuple[str, ...] = (
 """The per-frame estimate columns that ``trajectory.csv`` and ``scored.csv`` both begin with."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class FrameEstimate:
-    """The filter's estimate at one frame (degrees, metres, seconds)."""
+    """The filter's estimate at one frame (degrees, metres, seconds); built by keyword."""
 
     frame: str
     time_s: float

@@ -20,6 +20,7 @@ from mafs_tools.classes import UAV_SCHEMA
 from mafs_tools.dataset.camera_json import read_camera_json
 from mafs_tools.dataset.frames import FrameTable, is_bare_name, parse_telemetry_csv, read_gps_txt
 from mafs_tools.dataset.labels import decode_image, image_size, label_values_outside
+from mafs_tools.dataset.layout import RouteLayout
 from mafs_tools.dataset.manifest import MANIFEST_NAME, read_manifest, sha256_of
 from mafs_tools.dataset.mapmeta import paper_height_to_pix, read_detail_txt
 from mafs_tools.dataset.route import FRAME_SUFFIXES, MapDir, find_route_dirs
@@ -109,6 +110,7 @@ class CheckReport:
 class _Context:
     report: RouteReport
     decode: bool
+    layout: RouteLayout
     map_dir: MapDir | None = None
     frames: FrameTable | None = None
     frame_sizes: dict[str, tuple[int, int]] = field(default_factory=dict)
@@ -131,7 +133,7 @@ def _image_shape(path: Path, decode: bool) -> tuple[int, int, int]:
 
 def check_map(ctx: _Context) -> None:
     report = ctx.report
-    map_path = report.root if ctx.map_only else report.root / "map"
+    map_path = report.root if ctx.map_only else ctx.layout.map_dir
     if not map_path.is_dir():
         report.warning(
             map_path,
@@ -216,24 +218,23 @@ def check_map_geotiffs(ctx: _Context, map_dir: MapDir) -> None:
 
 def check_frame_table(ctx: _Context) -> None:
     report = ctx.report
-    route = report.root / "route"
-    telemetry = route / "telemetry.csv"
+    telemetry, gps = ctx.layout.telemetry_csv, ctx.layout.gps_txt
     if telemetry.is_file():
         table, issues = parse_telemetry_csv(telemetry)
         for issue in issues:
             report.error(telemetry, issue.message, issue.line)
         ctx.frames = table
-        if not (route / "gps.txt").is_file():
-            report.warning(route / "gps.txt", "legacy gps.txt missing (written for compatibility)")
-    elif (route / "gps.txt").is_file():
+        if not gps.is_file():
+            report.warning(gps, "legacy gps.txt missing (written for compatibility)")
+    elif gps.is_file():
         try:
-            ctx.frames = read_gps_txt(route / "gps.txt")
+            ctx.frames = read_gps_txt(gps)
         except MafsError as exc:
-            report.error(route / "gps.txt", str(exc).removeprefix(f"{route / 'gps.txt'}: "))
+            report.error(gps, str(exc).removeprefix(f"{gps}: "))
             return
         for issue in ctx.frames.validation_issues():
             if "time_s" not in issue.message:
-                report.error(route / "gps.txt", issue.message, issue.line - 1)
+                report.error(gps, issue.message, issue.line - 1)
     else:
         report.error(telemetry, "missing (nor a legacy gps.txt)")
     if ctx.frames is not None:
@@ -248,10 +249,9 @@ def check_frame_table(ctx: _Context) -> None:
 
 
 def check_camera(ctx: _Context) -> None:
-    route = ctx.report.root / "route"
-    path = route / "camera.json"
+    path = ctx.layout.camera_json
     if not path.is_file():
-        if (route / "telemetry.csv").is_file():
+        if ctx.layout.telemetry_csv.is_file():
             ctx.report.error(path, "missing: the camera model is required with telemetry.csv")
         else:
             ctx.report.warning(path, "missing (legacy route): localisation needs --hfov")
@@ -265,7 +265,7 @@ def check_camera(ctx: _Context) -> None:
     for name, (width, height) in ctx.frame_sizes.items():
         if abs(height / width - camera.aspect) > 0.01:
             ctx.report.error(
-                route / name,
+                ctx.layout.frame_path(name),
                 f"aspect {width}x{height} differs from camera.json {camera.width}x{camera.height}",
             )
             break
@@ -307,10 +307,10 @@ def check_positions(ctx: _Context) -> None:
         np.where(finite, table.lon, 0), np.where(finite, table.lat, 0)
     )
     outside = finite & ~ctx.map_dir.georef.contains_pixel(col, row)
-    source = ctx.report.root / "route" / "telemetry.csv"
+    source = ctx.layout.telemetry_csv
+    offset = 2  # header line, 1-based
     if not source.is_file():
-        source = ctx.report.root / "route" / "gps.txt"
-    offset = 2 if source.name == "telemetry.csv" else 1
+        source, offset = ctx.layout.gps_txt, 1
     for i in np.flatnonzero(outside):
         ctx.report.error(
             source,
@@ -322,13 +322,13 @@ def check_positions(ctx: _Context) -> None:
 
 def check_frames(ctx: _Context) -> None:
     report = ctx.report
-    route = report.root / "route"
+    route = ctx.layout.route_dir
     listed = set(ctx.frames.frame) if ctx.frames is not None else set()
     if ctx.frames is not None:
         for name in ctx.frames.frame:
             if not is_bare_name(name):
                 continue  # reported with its telemetry line; never read outside route/
-            path = route / name
+            path = ctx.layout.frame_path(name)
             if not path.is_file():
                 report.error(path, "frame listed in the telemetry but missing on disk")
                 continue
@@ -358,7 +358,7 @@ def check_temp_files(ctx: _Context) -> None:
 
 
 def check_frame_labels(ctx: _Context) -> None:
-    labels_dir = ctx.report.root / "route" / "labels"
+    labels_dir = ctx.layout.labels_dir
     if not labels_dir.is_dir():
         return
     by_stem = {Path(name).stem: name for name in ctx.frame_sizes}
@@ -446,7 +446,7 @@ def _incomplete_simulation(root: Path) -> Path | None:
 def check_route(root: str | os.PathLike[str], decode: bool = True) -> RouteReport:
     """Run every check on one route directory; an interrupted simulation is one finding
     (its half-written files would otherwise each raise their own)."""
-    ctx = _Context(RouteReport(Path(root)), decode)
+    ctx = _Context(RouteReport(Path(root)), decode, RouteLayout.at(root))
     marker = _incomplete_simulation(ctx.report.root)
     if marker is not None:
         ctx.report.error(
@@ -462,14 +462,16 @@ def check_route(root: str | os.PathLike[str], decode: bool = True) -> RouteRepor
 
 def is_map_dir(path: Path) -> bool:
     """A ``map/`` folder on its own: georeference or GeoTIFF, no ``route/``."""
-    return not (path / "route").is_dir() and any(
+    return not RouteLayout(path).route_dir.is_dir() and any(
         (path / name).is_file() for name in ("map.json", "detail.txt", "img.tif")
     )
 
 
 def check_map_only(root: str | os.PathLike[str], decode: bool = True) -> RouteReport:
     """Check a map directory on its own (what ``mafs tiles`` and ``mafs osm`` write)."""
-    ctx = _Context(RouteReport(Path(root), map_only=True), decode, map_only=True)
+    ctx = _Context(
+        RouteReport(Path(root), map_only=True), decode, RouteLayout.at(root), map_only=True
+    )
     check_map(ctx)
     check_paper_detail(ctx)
     return ctx.report

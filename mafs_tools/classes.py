@@ -20,6 +20,9 @@ class SemanticClass(IntEnum):
     WATER = 6
 
 
+NUM_CLASSES = len(SemanticClass)
+"""Class ids are 0..NUM_CLASSES-1 in both schemas."""
+
 IGNORE_INDEX = 255
 """Label value for unlabelled / ignored pixels, allowed in both schemas."""
 

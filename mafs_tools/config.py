@@ -85,7 +85,7 @@ def flatten(data: Mapping[str, Any], source: str, prefix: str = "") -> list[Sett
 
 def read_yaml(path: Any, source: str | None = None) -> list[Setting]:
     """The settings of a YAML file (a mapping at the top), its source its file name."""
-    name = source or getattr(path, "name", str(path))
+    name: str = source or str(getattr(path, "name", path))
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
@@ -189,12 +189,12 @@ def coerce(value: Any, tp: Any) -> Any:
             raise ValueError(f"expected a list, got {value!r}")
         item = _list_item(tp)
         return [coerce(v, item) for v in value]
-    if is_dataclass(tp):
+    if isinstance(tp, type) and is_dataclass(tp):
         if isinstance(value, tp):
             return value
         if not isinstance(value, Mapping):
             raise ValueError(f"expected a mapping of {tp.__name__} settings, got {value!r}")
-        return construct(typing.cast(type, tp), value)
+        return construct(tp, value)
     if tp is bool:
         if isinstance(value, bool):
             return value

@@ -19,32 +19,31 @@ import json
 import math
 import shutil
 import warnings
+from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
+from functools import partial
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from mafs_tools.camera import Camera
-from mafs_tools.dataset import FrameTable, write_gps_txt, write_telemetry_csv
-from mafs_tools.dataset.atomic import (
-    atomic_write_bytes,
-    atomic_write_json,
-    encode_image,
-    link_or_copy,
-)
-from mafs_tools.dataset.camera_json import write_camera_json
+from mafs_tools.dataset import FrameTable
+from mafs_tools.dataset.atomic import atomic_write_bytes, atomic_write_json, encode_image
 from mafs_tools.dataset.frames import YAW_UNKNOWN
 from mafs_tools.dataset.guard import remove_previous_run, remove_stale_temp_files
-from mafs_tools.dataset.manifest import write_manifest
+from mafs_tools.dataset.layout import RouteLayout
 from mafs_tools.dataset.route import MapDir, write_route_detail
 from mafs_tools.errors import ConfigError, InputError
 from mafs_tools.geo import angle_difference_deg, local_offsets_m
 from mafs_tools.telemetry.series import Telemetry, interpolate, track_heading
-from mafs_tools.video import decode, probe
+from mafs_tools.video import DecodedFrame, decode, probe
 
 STATE_FILE = ".extract-state.json"
+EXTRACT_FILE = "extract.json"
+"""Settings and report of the run, in the route folder."""
 
 
 @dataclass(frozen=True)
@@ -132,6 +131,11 @@ def _write_frame(
     return hashlib.sha256(data).hexdigest()
 
 
+def frame_sharpness(frame: DecodedFrame) -> float:
+    """:func:`sharpness` of a small grayscale copy of ``frame``."""
+    return sharpness(frame.gray_small())
+
+
 def sharpness(gray: NDArray[np.uint8]) -> float:
     """Variance of the Laplacian: low for blurred frames."""
     import cv2
@@ -191,6 +195,233 @@ def check_overlap(telemetry: Telemetry, duration_s: float, name: str) -> None:
         )
 
 
+@dataclass(frozen=True)
+class SelectedFrame:
+    """One kept frame and the telemetry interpolated at its timestamp (degrees, metres)."""
+
+    video_frame: int
+    time_s: float
+    lat: float
+    lon: float
+    alt_m: float
+    yaw_deg: float
+    gimbal_yaw_deg: float
+    laplacian_var: float
+    """Variance of the Laplacian; NaN when the blur check is disabled."""
+    yaw_source: str
+
+    def name(self, image_format: str) -> str:
+        return f"{self.video_frame:06d}.{image_format}"
+
+
+class FrameSelector:
+    """Which decoded frames to keep: pure, no I/O.
+
+    Offer frames in decoding order with :meth:`offer`; it returns the frame's
+    :class:`SelectedFrame` when it is kept and counts why the others are not in ``report``.
+    """
+
+    def __init__(self, telemetry: Telemetry, config: ExtractConfig, report: ExtractReport) -> None:
+        self.config = config
+        self.report = report
+        self.telemetry, report.yaw_source, self._heading_defined = _camera_yaw(telemetry)
+        t = self.telemetry
+        self._origin = (float(t.lon[0]), float(t.lat[0]))
+        east, north = local_offsets_m(t.lon, t.lat, *self._origin)
+        self._travelled = np.concatenate(
+            [[0.0], np.cumsum(np.hypot(np.diff(east), np.diff(north)))]
+        )
+        self._span = (float(t.time_s[0]), float(t.time_s[-1]))
+        self._step = float(
+            next(v for v in (config.every_s, config.every_m, config.every_n) if v is not None)
+        )
+        self._next_slot: float | None = None
+        self._last_kept: tuple[float, float, float] | None = None  # east, north, yaw
+
+    def _slot_key(self, index: int, time_s: float) -> float:
+        """Where the frame lies in the quantity slots are spaced in (s, m or frames)."""
+        if self.config.every_s is not None:
+            return time_s
+        if self.config.every_m is not None:
+            return float(np.interp(time_s, self.telemetry.time_s, self._travelled))
+        return float(index)
+
+    def _next_slot_after(self, slot: float, key: float) -> float:
+        return slot + self._step * max(1, math.floor((key - slot) / self._step) + 1)
+
+    def _yaw_source(self, time_s: float) -> str:
+        if self._heading_defined is None:
+            return self.report.yaw_source
+        defined = np.interp(time_s, self.telemetry.time_s, self._heading_defined.astype(float))
+        return "track" if bool(defined > 0.5) else "track-held"
+
+    def _is_hover_duplicate(self, east: float, north: float, yaw: float) -> bool:
+        if self._last_kept is None or self.config.every_m is not None:
+            return False
+        moved = math.hypot(east - self._last_kept[0], north - self._last_kept[1])
+        turned = abs(float(angle_difference_deg(yaw, self._last_kept[2])))
+        turned = turned if math.isfinite(turned) else 0.0  # unknown heading: no turn seen
+        return moved < self.config.hover_move_m and turned < self.config.hover_yaw_deg
+
+    def offer(
+        self, index: int, time_s: float, sharpness_of: Callable[[], float]
+    ) -> SelectedFrame | None:
+        """The frame ``index`` decoded at ``time_s`` if it is kept, else None.
+        ``sharpness_of`` is called only when the blur check needs the frame's sharpness."""
+        config, report = self.config, self.report
+        if not (self._span[0] <= time_s <= self._span[1]):
+            report.outside_telemetry += 1
+            return None
+        key, step = self._slot_key(index, time_s), self._step
+        slot = self._next_slot
+        if slot is None:
+            slot = math.ceil((key - 1e-9) / step) * step if config.every_n is None else 0.0
+            self._next_slot = slot
+        if key + 1e-9 < slot:
+            return None
+        sample = interpolate(self.telemetry, [time_s])
+        e, n = local_offsets_m(sample.lon, sample.lat, *self._origin)
+        east, north, yaw = float(e[0]), float(n[0]), float(sample.yaw_deg[0])
+        if self._is_hover_duplicate(east, north, yaw):
+            report.skipped_hover += 1
+            self._next_slot = self._next_slot_after(slot, key)
+            return None
+        blur = sharpness_of() if config.blur_threshold > 0 else float("nan")
+        if config.blur_threshold > 0 and blur < config.blur_threshold:
+            report.rejected_blur.append(
+                {"video_frame": index, "time_s": round(time_s, 4), "laplacian_var": round(blur, 2)}
+            )
+            return None  # try the next frame for this slot
+        self._next_slot = self._next_slot_after(slot, key)
+        self._last_kept = (east, north, yaw)
+        report.kept += 1
+        return SelectedFrame(
+            video_frame=index,
+            time_s=time_s,
+            lat=float(sample.lat[0]),
+            lon=float(sample.lon[0]),
+            alt_m=float(sample.alt_m[0]),
+            yaw_deg=yaw,
+            gimbal_yaw_deg=float(sample.gimbal_yaw_deg[0]),
+            laplacian_var=blur,
+            yaw_source=self._yaw_source(time_s),
+        )
+
+
+class ResumableFrameWriter:
+    """Writes frames into a staging folder in a worker thread, resumably.
+
+    Use it as a context manager: the thread pool lives inside the ``with``, and leaving it
+    (normally or by an exception) waits for the frames in flight and saves the state file
+    of their hashes. A later writer with the same ``settings`` reuses every frame whose
+    hash checks out; different settings start the staging folder afresh.
+    """
+
+    MAX_IN_FLIGHT = 3
+    """Frames queued for encoding at most, so memory stays bounded."""
+
+    def __init__(self, staging: Path, settings: dict[str, Any], config: ExtractConfig) -> None:
+        self.staging = staging
+        self.settings = settings
+        self.config = config
+        self.state_path = staging / STATE_FILE
+        self.written: dict[str, str] = self._resume()
+        self._pool: ThreadPoolExecutor | None = None
+        self._pending: list[tuple[str, Future[str]]] = []
+
+    def _resume(self) -> dict[str, str]:
+        self.staging.mkdir(parents=True, exist_ok=True)
+        if not self.state_path.is_file():
+            return {}
+        state = json.loads(self.state_path.read_text(encoding="utf-8"))
+        if state.get("settings") == self.settings:
+            return dict(state.get("frames", {}))
+        shutil.rmtree(self.staging)
+        self.staging.mkdir(parents=True)
+        return {}
+
+    def __enter__(self) -> ResumableFrameWriter:
+        self._pool = ThreadPoolExecutor(max_workers=1)
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        try:
+            while self._pending:
+                self._finish(self._pending.pop(0))
+        finally:
+            if self._pool is not None:
+                self._pool.shutdown()
+                self._pool = None
+            self.save_state()
+
+    def save_state(self) -> None:
+        atomic_write_json(self.state_path, {"settings": self.settings, "frames": self.written})
+
+    def _finish(self, job: tuple[str, Future[str]]) -> None:
+        self.written[job[0]] = job[1].result()
+        if len(self.written) % 10 == 0:
+            self.save_state()
+
+    def is_written(self, name: str) -> bool:
+        """True when ``name`` was written by an earlier run and its hash checks out."""
+        path = self.staging / name
+        return (
+            name in self.written
+            and path.is_file()
+            and hashlib.sha256(path.read_bytes()).hexdigest() == self.written[name]
+        )
+
+    def write(self, selected: SelectedFrame, rgb: NDArray[np.uint8]) -> None:
+        """Queue ``rgb`` (H, W, 3) uint8 for encoding and writing as ``selected``'s file."""
+        if self._pool is None:
+            raise RuntimeError("ResumableFrameWriter.write outside its with statement")
+        while len(self._pending) >= self.MAX_IN_FLIGHT:
+            self._finish(self._pending.pop(0))
+        name = selected.name(self.config.image_format)
+        args = (self.staging / name, rgb, self.config, selected.lat, selected.lon, selected.alt_m)
+        self._pending.append((name, self._pool.submit(_write_frame, *args)))
+
+    def remove_unlisted(self, keep: Iterable[str]) -> None:
+        """Delete frames of earlier runs that this run did not keep."""
+        for name in set(self.written) - set(keep):
+            (self.staging / name).unlink(missing_ok=True)
+
+    def close(self) -> None:
+        """The staging folder is about to be published: drop the state file."""
+        self.state_path.unlink(missing_ok=True)
+
+
+def selected_frame_table(selected: Sequence[SelectedFrame], image_format: str) -> FrameTable:
+    """The ``telemetry.csv`` table of the kept frames."""
+    return FrameTable.build(
+        frame=[s.name(image_format) for s in selected],
+        time_s=[s.time_s for s in selected],
+        lat=[s.lat for s in selected],
+        lon=[s.lon for s in selected],
+        alt_m=[s.alt_m for s in selected],
+        yaw_deg=[s.yaw_deg for s in selected],
+        extra={
+            "gimbal_yaw_deg": [s.gimbal_yaw_deg for s in selected],
+            "video_frame": [float(s.video_frame) for s in selected],
+            "laplacian_var": [s.laplacian_var for s in selected],
+            "yaw_source": [s.yaw_source for s in selected],
+        },
+    )
+
+
+def _prepare_output(out: Path, force: bool) -> RouteLayout:
+    """The staging layout in ``out``, after removing a finished ``route/`` (with ``force``)."""
+    final = RouteLayout.at(out)
+    staging = RouteLayout.at(out, staging=True)
+    if final.route_dir.exists():
+        if not force:
+            raise InputError(f"{final.route_dir}: exists; pass --force to replace it")
+        remove_previous_run(out, scratch=(staging.route_dir.name,))
+    staging.route_dir.mkdir(parents=True, exist_ok=True)
+    remove_stale_temp_files(out)
+    return staging
+
+
 def extract(
     video: Path,
     telemetry: Telemetry,
@@ -209,175 +440,55 @@ def extract(
     check_overlap(telemetry, info.duration_s, telemetry_name)
     check_heights(telemetry, telemetry_name)
     source_map = MapDir.open(map_dir) if map_dir is not None else None
-    final = out / "route"
-    if final.exists():
-        if not force:
-            raise InputError(f"{final}: exists; pass --force to replace it")
-        remove_previous_run(out, scratch=("route.partial",))
-    staging = out / "route.partial"
-    staging.mkdir(parents=True, exist_ok=True)
-    remove_stale_temp_files(out)
+    layout = _prepare_output(out, force)
     settings = {
         "video": str(video.resolve()),
         "telemetry": telemetry_name,
         "config": asdict(config),
         "camera": asdict(camera),
     }
-    state_path = staging / STATE_FILE
-    written: dict[str, str] = {}
-    if state_path.is_file():
-        state = json.loads(state_path.read_text(encoding="utf-8"))
-        if state.get("settings") == settings:
-            written = state.get("frames", {})
-        else:
-            shutil.rmtree(staging)
-            staging.mkdir(parents=True)
-
-    oriented, yaw_source, defined = _camera_yaw(telemetry)
-    report = ExtractReport(yaw_source=yaw_source)
-    east, north = local_offsets_m(
-        oriented.lon, oriented.lat, float(oriented.lon[0]), float(oriented.lat[0])
-    )
-    travelled = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(east), np.diff(north)))])
-    t_first, t_last = float(oriented.time_s[0]), float(oriented.time_s[-1])
-    rows: list[dict[str, object]] = []
-    next_slot = None
-    last_kept: tuple[float, float, float] | None = None  # east, north, yaw
+    report = ExtractReport()
+    selector = FrameSelector(telemetry, config, report)
+    selected: list[SelectedFrame] = []
     bar = tqdm(total=info.frames or None, desc="extract", unit="frame", disable=not progress)
-
-    def save_state() -> None:
-        atomic_write_json(state_path, {"settings": settings, "frames": written})
-
-    pool = ThreadPoolExecutor(max_workers=1)
-    pending: list[tuple[str, Future[str]]] = []
-
-    def finish(job: tuple[str, Future[str]]) -> None:
-        written[job[0]] = job[1].result()
-        if len(written) % 10 == 0:
-            save_state()
-
-    for frame in decode(video):
-        bar.update()
-        report.decoded += 1
-        t = frame.time_s
-        if not (t_first <= t <= t_last):
-            report.outside_telemetry += 1
-            continue
-        position = float(np.interp(t, oriented.time_s, travelled))
-        if config.every_s is not None:
-            key = t
-            step = config.every_s
-        elif config.every_m is not None:
-            key, step = position, config.every_m
-        else:
-            key, step = float(frame.index), float(config.every_n)  # type: ignore[arg-type]
-        if next_slot is None:
-            next_slot = math.ceil((key - 1e-9) / step) * step if config.every_n is None else 0.0
-        if key + 1e-9 < next_slot:
-            continue
-        sample = interpolate(oriented, [t])
-        e, n = local_offsets_m(
-            sample.lon, sample.lat, float(oriented.lon[0]), float(oriented.lat[0])
-        )
-        yaw = float(sample.yaw_deg[0])
-        if last_kept is not None and config.every_m is None:
-            moved = math.hypot(float(e[0]) - last_kept[0], float(n[0]) - last_kept[1])
-            turned = abs(float(angle_difference_deg(yaw, last_kept[2])))
-            turned = turned if math.isfinite(turned) else 0.0  # unknown heading: no turn seen
-            if moved < config.hover_move_m and turned < config.hover_yaw_deg:
-                report.skipped_hover += 1
-                next_slot += step * max(1, math.floor((key - next_slot) / step) + 1)
+    with ResumableFrameWriter(layout.route_dir, settings, config) as writer:
+        for frame in decode(video):
+            bar.update()
+            report.decoded += 1
+            kept = selector.offer(frame.index, frame.time_s, partial(frame_sharpness, frame))
+            if kept is None:
                 continue
-        blur = sharpness(frame.gray_small()) if config.blur_threshold > 0 else float("nan")
-        if config.blur_threshold > 0 and blur < config.blur_threshold:
-            report.rejected_blur.append(
-                {"video_frame": frame.index, "time_s": round(t, 4), "laplacian_var": round(blur, 2)}
-            )
-            continue  # try the next frame for this slot
-        next_slot += step * max(1, math.floor((key - next_slot) / step) + 1)
-        name = f"{frame.index:06d}.{config.image_format}"
-        path = staging / name
-        lat, lon, alt = float(sample.lat[0]), float(sample.lon[0]), float(sample.alt_m[0])
-        if (
-            name in written
-            and path.is_file()
-            and hashlib.sha256(path.read_bytes()).hexdigest() == written[name]
-        ):
-            report.reused += 1
-        else:
-            # Encode and write in a worker thread, overlapping the decoder; at most a few
-            # frames are in flight, so memory stays bounded.
-            while len(pending) >= 3:
-                finish(pending.pop(0))
-            rgb = frame.rgb(config.long_side)
-            pending.append((name, pool.submit(_write_frame, path, rgb, config, lat, lon, alt)))
-        source = yaw_source
-        if defined is not None:
-            source = (
-                "track"
-                if bool(np.interp(t, oriented.time_s, defined.astype(float)) > 0.5)
-                else "track-held"
-            )
-        rows.append(
-            {
-                "frame": name, "time_s": t, "lat": lat, "lon": lon, "alt_m": alt, "yaw_deg": yaw,
-                "gimbal_yaw_deg": float(sample.gimbal_yaw_deg[0]), "video_frame": float(frame.index),
-                "laplacian_var": blur, "yaw_source": source,
-            }
-        )  # fmt: skip
-        last_kept = (float(e[0]), float(n[0]), yaw)
-        report.kept += 1
-        if config.max_frames is not None and report.kept >= config.max_frames:
-            break
-    bar.close()
-    for job in pending:
-        finish(job)
-    pool.shutdown()
-    save_state()
+            selected.append(kept)
+            if writer.is_written(kept.name(config.image_format)):
+                report.reused += 1
+            else:
+                writer.write(kept, frame.rgb(config.long_side))
+            if config.max_frames is not None and report.kept >= config.max_frames:
+                break
+        bar.close()
     if report.outside_telemetry:
         warnings.warn(
             f"{telemetry_name}: {report.outside_telemetry} of {report.decoded} video frames lie outside "
             "the telemetry's time span and were dropped (never extrapolated)",
             stacklevel=2,
         )
-    if not rows:
+    if not selected:
         raise InputError(f"{video}: no frame selected (all outside the telemetry, or blurred)")
-    table = FrameTable.build(
-        [str(r["frame"]) for r in rows],
-        [r["time_s"] for r in rows],
-        [r["lat"] for r in rows],
-        [r["lon"] for r in rows],
-        [r["alt_m"] for r in rows],
-        [r["yaw_deg"] for r in rows],
-        {
-            key: [r[key] for r in rows]
-            for key in ("gimbal_yaw_deg", "video_frame", "laplacian_var", "yaw_source")
-        },
-    )
+    table = selected_frame_table(selected, config.image_format)
     issues = table.validation_issues()
     if issues:
         raise InputError(
             f"{telemetry_name}: the route would not pass mafs check (telemetry.csv line "
             f"{issues[0].line}: {issues[0].message}); nothing was finished"
         )
-    for name in set(written) - set(table.frame):
-        (staging / name).unlink(missing_ok=True)
-    write_camera_json(staging / "camera.json", camera)
-    write_gps_txt(staging / "gps.txt", table)
+    writer.remove_unlisted(table.frame)
+    layout.write_tables(table, camera)
     atomic_write_json(
-        staging / "extract.json",
+        layout.route_dir / EXTRACT_FILE,
         {**settings, "report": asdict(report), "telemetry_source": telemetry.source},
     )
-    write_telemetry_csv(staging / "telemetry.csv", table)
-    state_path.unlink(missing_ok=True)
+    writer.close()
     if source_map is not None:
-        target = out / "map"
-        target.mkdir(parents=True, exist_ok=True)
-        for item in source_map.path.iterdir():
-            if item.is_file():
-                link_or_copy(item, target / item.name)
-    staging.rename(final)
-    if source_map is not None:
-        write_route_detail(out)
-    write_manifest(out)
+        layout.link_map_files(source_map.path)
+    layout.publish(write_route_detail if source_map is not None else None)
     return out, report

@@ -16,15 +16,19 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mafs_tools.errors import GeoreferenceError, InputError
 
+if TYPE_CHECKING:
+    import torch
+
 EARTH_RADIUS_M = 6378137.0
-"""Radius of the sphere used by spherical Web Mercator (EPSG:3857), metres."""
+"""Radius of the sphere of spherical Web Mercator (EPSG:3857): the WGS84 equatorial radius
+(semi-major axis), metres; not the mean radius (6,371,008.8 m)."""
 ORIGIN_SHIFT_M = math.pi * EARTH_RADIUS_M
 """Half the extent of the Web Mercator square, metres."""
 MAX_MERCATOR_LAT = 85.051128779806604
@@ -150,8 +154,13 @@ def local_offsets_m(
 ) -> tuple[FloatArray, FloatArray]:
     """East/north ground offsets in metres of points from a reference point.
 
-    Equirectangular approximation on the WGS84 mean radius; accurate to well below a
-    centimetre over the few kilometres of a flight.
+    Equirectangular on a sphere of the WGS84 *equatorial* radius (6,378,137 m, the sphere
+    of Web Mercator), so offsets share the scale of a map's ``meters_per_pixel``. Against
+    the WGS84 geodesic (``pyproj.Geod``, tested) distances are off by a scale error that
+    depends on the latitude, not on the distance: up to 0.68 % at the equator, 0.42 % at
+    30 deg, 0.17 % at 45 deg, 0.26 % at 60 deg, 0.32 % at 70 deg (2.5 m per km at
+    Helsinki). Localisation errors of tens of metres are thus measured to a few centimetres;
+    absolute distances over kilometres are not centimetre-accurate.
     """
     lon = np.asarray(lon, dtype=np.float64)
     lat = np.asarray(lat, dtype=np.float64)
@@ -372,3 +381,36 @@ def angle_difference_deg(a: ArrayLike, b: ArrayLike) -> FloatArray:
     """Signed smallest difference ``a - b`` in degrees, in [-180, 180)."""
     diff = np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)
     return np.mod(diff + 180.0, 360.0) - 180.0
+
+
+# ----------------------------------------------------------------------------- body frame
+
+Planar = TypeVar("Planar", float, FloatArray, "torch.Tensor")
+"""A float, a numpy float64 array or a torch tensor: what the body-frame rotations take."""
+
+
+def _sin_cos_deg(yaw_deg: Planar) -> tuple[Planar, Planar]:
+    if isinstance(yaw_deg, float | int):
+        rad = math.radians(yaw_deg)
+        return math.sin(rad), math.cos(rad)
+    if isinstance(yaw_deg, np.ndarray):
+        rad_array = np.radians(yaw_deg)
+        return np.sin(rad_array), np.cos(rad_array)
+    rad_tensor = yaw_deg.deg2rad()  # a torch tensor, without importing torch here
+    return rad_tensor.sin(), rad_tensor.cos()
+
+
+def body_to_east_north(
+    forward_m: Planar, right_m: Planar, yaw_deg: Planar
+) -> tuple[Planar, Planar]:
+    """A displacement in the body frame (``forward_m`` along the image's top edge,
+    ``right_m`` to its right) -> (east, north) metres, for a heading ``yaw_deg`` clockwise
+    from north. Floats, numpy arrays or torch tensors; they broadcast."""
+    sin, cos = _sin_cos_deg(yaw_deg)
+    return forward_m * sin + right_m * cos, forward_m * cos - right_m * sin
+
+
+def east_north_to_body(east_m: Planar, north_m: Planar, yaw_deg: Planar) -> tuple[Planar, Planar]:
+    """The inverse of :func:`body_to_east_north`: (east, north) metres -> (forward, right)."""
+    sin, cos = _sin_cos_deg(yaw_deg)
+    return east_m * sin + north_m * cos, east_m * cos - north_m * sin

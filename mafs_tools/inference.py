@@ -108,7 +108,7 @@ class Segmenter:
             if self.input_size is not None:
                 image = cv2.resize(
                     image, (self.input_size[1], self.input_size[0]), interpolation=cv2.INTER_AREA
-                )
+                ).astype(np.uint8, copy=False)
             x = (image.astype(np.float32) / 255.0 - self.mean) / self.std
             batch.append(x.transpose(2, 0, 1))
         return np.ascontiguousarray(np.stack(batch))

@@ -243,11 +243,11 @@ def read_osm(path: str | os.PathLike[str]) -> OsmFeatures:
     lon_range = [math.inf, -math.inf]
     lat_range = [math.inf, -math.inf]
 
-    def ring_array(nodes: object) -> Ring | None:
-        coords = [(n.lon, n.lat) for n in nodes if n.location.valid()]  # type: ignore[attr-defined]
+    def ring_array(nodes: osmium.osm.NodeRefList) -> Ring | None:
+        coords = [(n.lon, n.lat) for n in nodes if n.location.valid()]
         return np.asarray(coords, dtype=np.float64) if len(coords) >= 2 else None
 
-    class Handler(osmium.SimpleHandler):  # type: ignore[misc]
+    class Handler(osmium.SimpleHandler):
         def node(self, n: osmium.osm.Node) -> None:
             if not n.location.valid():
                 return
@@ -474,6 +474,8 @@ def map_info_for(
             info = replace(info, attribution=(*info.attribution, OSM_ATTRIBUTION))
         return info
     bounds = bbox or header_bounds(osm_file) or features.extent
+    if bounds is None:
+        raise InputError(f"{osm_file}: no node has a location; pass --bbox W,S,E,N")
     return MapInfo(
         MapGeoref.from_bounds_at_zoom(bounds, zoom),
         attribution=(OSM_ATTRIBUTION,),

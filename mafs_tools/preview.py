@@ -28,7 +28,7 @@ def label_preview_png(labels: NDArray[np.uint8], title: str = "", max_side: int 
     for value, count in zip(values.tolist(), counts.tolist(), strict=True):
         name = "ignore" if value == IGNORE_INDEX else _class_name(value)
         rgb = CLASS_COLOURS_RGB.get(value, (0, 0, 0))
-        colour = tuple(c / 255 for c in rgb)
+        colour = (rgb[0] / 255, rgb[1] / 255, rgb[2] / 255)
         handles.append(
             Patch(
                 facecolor=colour, edgecolor="black", label=f"{value} {name} ({count / total:.1%})"

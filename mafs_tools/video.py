@@ -14,11 +14,16 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from mafs_tools.errors import FormatError, MissingFileError
+from mafs_tools.errors import ConfigError, FormatError, MissingFileError
+
+if TYPE_CHECKING:
+    from av.container import InputContainer
+    from av.video.frame import VideoFrame
 
 
 @dataclass(frozen=True)
@@ -37,7 +42,7 @@ class DecodedFrame:
 
     __slots__ = ("_frame", "index", "time_s")
 
-    def __init__(self, frame: object, index: int, time_s: float) -> None:
+    def __init__(self, frame: VideoFrame, index: int, time_s: float) -> None:
         self._frame = frame
         self.index = index
         self.time_s = time_s
@@ -45,23 +50,24 @@ class DecodedFrame:
     def rgb(self, long_side: int | None = None) -> NDArray[np.uint8]:
         """(H, W, 3) uint8 RGB, scaled so the long side is ``long_side`` px when given."""
         frame = self._frame
-        width, height = frame.width, frame.height  # type: ignore[attr-defined]
+        width, height = frame.width, frame.height
         if long_side and max(width, height) > long_side:
             scale = long_side / max(width, height)
             width, height = max(2, round(width * scale)), max(2, round(height * scale))
-            frame = frame.reformat(width=width, height=height, format="rgb24", interpolation="AREA")  # type: ignore[attr-defined]
-            return frame.to_ndarray()
-        return frame.to_ndarray(format="rgb24")  # type: ignore[attr-defined]
+            frame = frame.reformat(width=width, height=height, format="rgb24", interpolation="AREA")
+            return np.asarray(frame.to_ndarray(), dtype=np.uint8)
+        return np.asarray(frame.to_ndarray(format="rgb24"), dtype=np.uint8)
 
     def gray_small(self, width: int = 640) -> NDArray[np.uint8]:
         """A small grayscale copy (for sharpness and duplicate tests)."""
         frame = self._frame
-        width = min(width, frame.width)  # type: ignore[attr-defined]
-        height = max(2, round(frame.height * width / frame.width))  # type: ignore[attr-defined]
-        return frame.reformat(width=width, height=height, format="gray").to_ndarray()  # type: ignore[attr-defined]
+        width = min(width, frame.width)
+        height = max(2, round(frame.height * width / frame.width))
+        gray = frame.reformat(width=width, height=height, format="gray").to_ndarray()
+        return np.asarray(gray, dtype=np.uint8)
 
 
-def _open(path: Path):  # type: ignore[no-untyped-def]
+def _open(path: Path) -> InputContainer:
     import av
 
     if not path.is_file():
@@ -84,7 +90,7 @@ def probe(path: str | os.PathLike[str]) -> VideoInfo:
         stream = container.streams.video[0]
         duration = (
             float(stream.duration * stream.time_base)
-            if stream.duration
+            if stream.duration and stream.time_base
             else (container.duration or 0) / 1e6
         )
         rate = float(stream.average_rate or stream.guessed_rate or 0)
@@ -145,11 +151,14 @@ def write_video(
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_name(f".{path.name}.part.mp4")
     container = av.open(str(partial), "w")
-    stream = None
+    stream: av.VideoStream | None = None
     try:
         for rgb in frames:
             if stream is None:
-                stream = container.add_stream(codec, rate=Fraction(fps).limit_denominator(1001))
+                added = container.add_stream(codec, rate=Fraction(fps).limit_denominator(1001))
+                if not isinstance(added, av.VideoStream):
+                    raise ConfigError(f"{codec}: not a video codec")
+                stream = added
                 stream.width, stream.height = rgb.shape[1], rgb.shape[0]
                 stream.pix_fmt = "yuv420p"
                 stream.options = {"crf": str(crf), "preset": preset}

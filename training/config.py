@@ -3,17 +3,23 @@
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, fields, is_dataclass
 from importlib.resources import files
-from importlib.resources.abc import Traversable
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import TYPE_CHECKING, Any, Literal, get_args
 
 import yaml
 
 from mafs_tools.config import Configured, Setting, build, parse_set, read_yaml
 from mafs_tools.errors import ConfigError
+
+if TYPE_CHECKING:
+    if sys.version_info >= (3, 11):
+        from importlib.resources.abc import Traversable
+    else:  # Python 3.10
+        from importlib.abc import Traversable
 
 ModelName = Literal["segformer", "unet"]
 """SegFormer-B0 (UAV frames) or the VGG16 U-Net (satellite maps)."""
@@ -131,14 +137,14 @@ def _check_types(config: object, prefix: str = "") -> None:
         value = getattr(config, f.name)
         if (isinstance(value, bool) and bool not in allowed) or not isinstance(value, allowed):
             raise ConfigError(f"{prefix}{f.name} must be of type {f.type}, got {value!r}")
-        if str(f.type) == "float":
+        if str(f.type) == "float" and isinstance(value, int | float):
             setattr(config, f.name, float(value))
 
 
 def default_config_file(model: str | None) -> Traversable:
     """The paper's settings for ``model`` (``training/configs/*.yaml``, installed with it)."""
     name = "unet_vgg16_sat.yaml" if model == "unet" else "segformer_b0_uav.yaml"
-    return files("training").joinpath("configs", name)
+    return files("training").joinpath("configs").joinpath(name)  # one name a call: 3.10
 
 
 def configure(

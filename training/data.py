@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -25,11 +26,14 @@ from mafs_tools.classes import IGNORE_INDEX
 from mafs_tools.dataset.labels import decode_image, read_label_png
 from mafs_tools.dataset.route import find_route_dirs
 from mafs_tools.errors import DatasetError
-from training.models.input_scaling import IMAGENET_MEAN, IMAGENET_STD
+from mafs_tools.modelcard import IMAGENET_MEAN, IMAGENET_STD
+
+if TYPE_CHECKING:
+    import albumentations as A
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff")
-MEAN = IMAGENET_MEAN
-STD = IMAGENET_STD
+MEAN, STD = IMAGENET_MEAN, IMAGENET_STD
+"""Input normalisation of the encoders (ImageNet statistics, as the inference side assumes)."""
 
 
 @dataclass(frozen=True)
@@ -91,9 +95,7 @@ def _route_samples(root: Path) -> list[Sample]:
     for route_root in find_route_dirs(root):
         route = RouteDir.open(route_root)
         for index, name in enumerate(route.frames.frame):
-            stem = Path(name).stem
-            for folder in ("labels_true", "labels"):
-                mask = route.route_path / folder / f"{stem}.png"
+            for mask in (route.layout.true_label_path(name), route.layout.label_path(name)):
                 if mask.is_file():
                     samples.append(Sample(route.frame_path(index), mask))
                     break
@@ -113,7 +115,7 @@ def discover(root: str | Path) -> dict[str, list[Sample]]:
 
 def build_augmentation(
     size: int, train: bool, scale: tuple[float, float] = (0.5, 2.0), rotate: float = 180.0
-):
+) -> A.Compose:
     """albumentations pipeline: the paper's random scale, rotation, crop and flips, plus
     colour jitter for training; a plain resize for validation."""
     import albumentations as A

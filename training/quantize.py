@@ -82,7 +82,7 @@ def quantize_int8(
     mean_array = np.asarray(mean, dtype=np.float32)
     std_array = np.asarray(std, dtype=np.float32)
 
-    class Reader(CalibrationDataReader):  # type: ignore[misc]
+    class Reader(CalibrationDataReader):
         def __init__(self, name: str) -> None:
             self.name = name
             self.batches = _batches(images, input_size, mean_array, std_array)

@@ -17,13 +17,16 @@ import math
 import os
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import torch
 from torch import nn
 
+from mafs_tools.confusion import SegmentationScores
 from mafs_tools.dataset.atomic import atomic_write_bytes, atomic_write_text
 from mafs_tools.errors import ConfigError, InputError
 from training.config import TrainConfig, dump
@@ -33,6 +36,9 @@ from training.metrics import scores, update_confusion
 from training.models import PaperUNetVGG16, SegFormer, UNetVGG16
 from training.models.checkpoints import LoadReport, WeightsFile, load_weights, open_weights
 from training.models.segformer import PAPER_MIT_B0
+
+if TYPE_CHECKING:
+    from torch.utils.tensorboard import SummaryWriter
 
 
 def build_model(config: TrainConfig) -> nn.Module:
@@ -85,7 +91,7 @@ def with_pretrained_variant(config: TrainConfig) -> TrainConfig:
 def set_encoder_frozen(model: nn.Module, frozen: bool) -> None:
     """Freeze (or unfreeze) the encoder's parameters; frozen BatchNorm layers stay in eval
     mode so their running statistics do not move either."""
-    encoder = model.encoder  # type: ignore[attr-defined]
+    encoder = model.get_submodule("encoder")
     for parameter in encoder.parameters():
         parameter.requires_grad_(not frozen)
     for module in encoder.modules():
@@ -93,7 +99,9 @@ def set_encoder_frozen(model: nn.Module, frozen: bool) -> None:
             module.train(not frozen and model.training)
 
 
-def cosine_lambda(total_steps: int, warmup_steps: int):  # type: ignore[no-untyped-def]
+def cosine_lambda(total_steps: int, warmup_steps: int) -> Callable[[int], float]:
+    """Learning-rate factor per step: linear warm-up, then a cosine down to 0."""
+
     def factor(step: int) -> float:
         if warmup_steps and step < warmup_steps:
             return (step + 1) / warmup_steps
@@ -162,6 +170,8 @@ class Trainer:
     ) -> None:
         self.config = config = with_pretrained_variant(config)
         self.run_dir = Path(run_dir)
+        self._board: SummaryWriter | None = None
+        self._board_checked = False
         self.dist = _distributed()
         if device is None:
             device = f"cuda:{self.dist.local_rank}" if torch.cuda.is_available() else "cpu"
@@ -322,9 +332,9 @@ class Trainer:
         return total / max(count, 1)
 
     @torch.no_grad()
-    def validate(self) -> dict[str, Any]:
+    def validate(self) -> SegmentationScores:
         self.model.eval()
-        matrix = torch.zeros(self.config.num_classes, self.config.num_classes, dtype=torch.int64)
+        matrix = np.zeros((self.config.num_classes, self.config.num_classes), dtype=np.int64)
         for images, masks in self._loader(
             self.val_set, max(1, self.config.stages[-1].batch_size), train=False
         ):
@@ -358,12 +368,12 @@ class Trainer:
                 if validate:
                     result = self.validate()
                     row.update(
-                        val_miou=round(result["miou"], 5),
-                        val_pixel_accuracy=round(result["pixel_accuracy"], 5),
+                        val_miou=round(result.miou, 5),
+                        val_pixel_accuracy=round(result.pixel_accuracy, 5),
                     )
-                    row["val_iou"] = result["iou"]
-                    if result["miou"] > self.best:
-                        self.best = result["miou"]
+                    row["val_iou"] = [None if v is None else round(v, 4) for v in result.iou]
+                    if result.miou > self.best:
+                        self.best = result.miou
                         _save(self.run_dir / "best.pt", self.state())
                 row["seconds"] = round(time.perf_counter() - start, 2)
                 self.history.append(row)
@@ -378,14 +388,14 @@ class Trainer:
 
     def _tensorboard(self, row: dict[str, Any]) -> None:
         """Scalars to TensorBoard when the ``tensorboard`` package is installed."""
-        if getattr(self, "_board", None) is None:
+        if not self._board_checked:
+            self._board_checked = True
             try:
                 from torch.utils.tensorboard import SummaryWriter
             except ImportError:
-                self._board = False
                 return
             self._board = SummaryWriter(str(self.run_dir / "tensorboard"))
-        if self._board:
+        if self._board is not None:
             for key in ("train_loss", "val_miou", "val_pixel_accuracy", "lr"):
                 if key in row:
                     self._board.add_scalar(key, row[key], row["epoch"])

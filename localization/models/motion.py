@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import torch
 
 from localization.state import Particles
+from mafs_tools.geo import body_to_east_north
 
 
 @dataclass(frozen=True)
@@ -45,9 +46,11 @@ def predict(
     """Move every particle by ``odometry`` in its own yaw frame, then add noise."""
     n = len(particles)
     device = particles.device
-    yaw = torch.deg2rad(particles.yaw)
-    east = odometry.forward_m * torch.sin(yaw) + odometry.right_m * torch.cos(yaw)
-    north = odometry.forward_m * torch.cos(yaw) - odometry.right_m * torch.sin(yaw)
+    east, north = body_to_east_north(
+        torch.full_like(particles.yaw, odometry.forward_m),
+        torch.full_like(particles.yaw, odometry.right_m),
+        particles.yaw,
+    )
     step = (odometry.forward_m**2 + odometry.right_m**2) ** 0.5
     sigma_px = (noise.position_m + noise.relative * step) / meters_per_pixel
 

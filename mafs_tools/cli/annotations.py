@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -10,8 +11,8 @@ import click
 from mafs_tools.cli.options import json_option
 
 
-@click.group()
-def annotations() -> None:
+@click.group(name="annotations")
+def annotations_group() -> None:
     """Annotation tools (EISeg): convert annotations into a training set, or write them
     from a simulated route.
 
@@ -21,7 +22,7 @@ def annotations() -> None:
     """
 
 
-@annotations.command()
+@annotations_group.command()
 @click.argument("image_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @click.option(
     "--out",
@@ -82,24 +83,21 @@ def convert(
     labels = read_label_list(label_list) if label_list else None
     with output_lock(out):
         stats = convert_folder(image_dir, out, labels, overrides, unlabelled)
-    for problem in stats["problems"]:  # type: ignore[union-attr]
+    for problem in stats.problems:
         click.echo(f"mafs: warning: {problem}", err=True)
     if as_json:
-        click.echo(json.dumps(stats))
+        click.echo(json.dumps(dataclasses.asdict(stats)))
         return
-    sources = ", ".join(f"{count} {name}" for name, count in stats["sources"].items())  # type: ignore[union-attr]
-    pixels: dict[str, int] = stats["pixels"]  # type: ignore[assignment]
-    total = sum(pixels.values()) + int(stats["ignored_pixels"])  # type: ignore[call-overload]
-    shares = ", ".join(f"{name} {count / total:.1%}" for name, count in pixels.items())
-    ignored = int(stats["ignored_pixels"])  # type: ignore[call-overload]
-    click.echo(f"wrote {out}: {stats['images']} images ({sources})")
-    click.echo(f"  classes: {shares}; ignored {ignored / max(total, 1):.1%}")
-    problems = len(stats["problems"])  # type: ignore[arg-type]
-    if problems:
-        click.echo(f"  skipped {problems} images (see the warnings above)")
+    sources = ", ".join(f"{count} {name}" for name, count in stats.sources.items())
+    total = sum(stats.pixels.values()) + stats.ignored_pixels
+    shares = ", ".join(f"{name} {count / total:.1%}" for name, count in stats.pixels.items())
+    click.echo(f"wrote {out}: {stats.images} images ({sources})")
+    click.echo(f"  classes: {shares}; ignored {stats.ignored_pixels / max(total, 1):.1%}")
+    if stats.problems:
+        click.echo(f"  skipped {len(stats.problems)} images (see the warnings above)")
 
 
-@annotations.command("from-route")
+@annotations_group.command("from-route")
 @click.argument("route_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
 @click.option(
     "--out",

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import click
 
@@ -16,7 +16,11 @@ from localization.names import (
 )
 from mafs_tools.cli.limits import max_memory_option
 from mafs_tools.cli.options import device_option, json_option, resolve_device, verbosity_options
+from mafs_tools.cli.params import comma_floats
 from mafs_tools.cli.settings import given_options, settings_options, show
+
+if TYPE_CHECKING:
+    from mafs_tools.geo import Pose
 
 OPTION_KEYS = {
     "method": "localize.method",
@@ -44,17 +48,10 @@ resampled and propagated copies, weights, log-likelihoods and index arrays (meas
 temporaries are chunked, so they do not grow with N)."""
 
 
-def _parse_prior(ctx: click.Context, param: click.Parameter, value: str | None) -> Any:
-    if value is None:
-        return None
-    from mafs_tools.errors import GeoreferenceError
+def _pose(lat: float, lon: float, alt_m: float, yaw_deg: float) -> Pose:
     from mafs_tools.geo import Pose
 
-    try:
-        lat, lon, alt, yaw = (float(v) for v in value.split(","))
-        return Pose(lat, lon, alt, yaw)
-    except (ValueError, GeoreferenceError) as exc:
-        raise click.BadParameter(f"expected LAT,LON,ALT_M,YAW_DEG ({exc})") from None
+    return Pose(lat=lat, lon=lon, alt_m=alt_m, yaw_deg=yaw_deg)
 
 
 def _parse_range(ctx: click.Context, param: click.Parameter, value: str) -> tuple[float, float]:
@@ -142,7 +139,11 @@ def _parse_altitude_prior(
     help="Initial particles: uniform over the map, altitude-layered, on the class seen at "
     "the image centre, or around --prior.",
 )
-@click.option("--prior", callback=_parse_prior, help="LAT,LON,ALT_M,YAW_DEG for --init prior.")
+@click.option(
+    "--prior",
+    callback=comma_floats(("LAT", "LON", "ALT_M", "YAW_DEG"), _pose),
+    help="LAT,LON,ALT_M,YAW_DEG for --init prior.",
+)
 @click.option(
     "--altitude-range",
     default="100-500",
@@ -234,7 +235,7 @@ def localize(
     min_particles: int,
     adaptive: str,
     init_method: str,
-    prior: Any,
+    prior: Pose | None,
     altitude_range: tuple[float, float],
     altitude_prior: tuple[float, float] | None,
     likelihood: str,
@@ -310,7 +311,7 @@ def localize(
         raise click.BadParameter("two routes share a folder name", param_hint="ROUTE_DIR")
     for path in route_dirs:
         RouteDir.open(path)  # every route is valid before any work starts
-    settings = configured.show()
+    shown = configured.show()
     several = len(route_dirs) > 1
     jobs_list = [
         RouteJob(
@@ -318,7 +319,7 @@ def localize(
             out / name if several else out,
             config,
             options,
-            settings,
+            shown,
             model,
             not no_plots,
             save_particles=save_particles,

@@ -19,7 +19,7 @@ from mafs_tools import __version__
 from mafs_tools.errors import MafsError
 
 SUBCOMMANDS: dict[str, str] = {
-    "annotations": "mafs_tools.cli.annotations:annotations",
+    "annotations": "mafs_tools.cli.annotations:annotations_group",
     "bench": "mafs_tools.cli.bench:bench",
     "check": "mafs_tools.cli.check:check",
     "export": "mafs_tools.cli.export:export",

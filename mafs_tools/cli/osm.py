@@ -9,22 +9,16 @@ import click
 
 from mafs_tools.cli.limits import max_memory_option
 from mafs_tools.cli.options import json_option, verbosity_options
+from mafs_tools.cli.params import comma_floats
 
 if TYPE_CHECKING:
     from mafs_tools.geo import Bounds
 
 
-def _parse_bbox(ctx: click.Context, param: click.Parameter, value: str | None) -> Bounds | None:
-    if value is None:
-        return None
-    from mafs_tools.errors import GeoreferenceError
+def _bounds(west: float, south: float, east: float, north: float) -> Bounds:
     from mafs_tools.geo import Bounds
 
-    try:
-        west, south, east, north = (float(v) for v in value.split(","))
-        return Bounds(west, south, east, north)
-    except (ValueError, GeoreferenceError) as exc:
-        raise click.BadParameter(f"expected WEST,SOUTH,EAST,NORTH in degrees ({exc})") from None
+    return Bounds(west=west, south=south, east=east, north=north)
 
 
 @click.command()
@@ -38,7 +32,7 @@ def _parse_bbox(ctx: click.Context, param: click.Parameter, value: str | None) -
 )
 @click.option(
     "--bbox",
-    callback=_parse_bbox,
+    callback=comma_floats(("WEST", "SOUTH", "EAST", "NORTH"), _bounds, "degrees"),
     help="WEST,SOUTH,EAST,NORTH of a new map (default: the extract's bounding box).",
 )
 @click.option(

@@ -60,6 +60,7 @@ def segment(
     from mafs_tools.dataset import MapDir, RouteDir
     from mafs_tools.dataset.guard import check_output_apart
     from mafs_tools.dataset.labels import decode_image, write_label_png
+    from mafs_tools.dataset.layout import LABELS_DIR, label_path_for
     from mafs_tools.dataset.route import is_route_dir
     from mafs_tools.errors import InputError
     from mafs_tools.inference import Segmenter
@@ -86,9 +87,9 @@ def segment(
         return
     if is_route_dir(target):
         route = RouteDir.open(target)
-        folder = out or route.route_path / "labels"
+        folder = out or route.layout.labels_dir
         jobs = [
-            (route.frame_path(i), folder / (Path(route.frames.frame[i]).stem + ".png"))
+            (route.frame_path(i), label_path_for(folder, route.frames.frame[i]))
             for i in range(len(route.frames))
         ]
     else:
@@ -101,8 +102,8 @@ def segment(
         )
         if not images:
             raise InputError(f"{target}: no images to segment")
-        folder = out or (target.parent if target.is_file() else target) / "labels"
-        jobs = [(p, folder / (p.stem + ".png")) for p in images]
+        folder = out or (target.parent if target.is_file() else target) / LABELS_DIR
+        jobs = [(p, label_path_for(folder, p.name)) for p in images]
     for start in tqdm(range(0, len(jobs), batch), desc="segment", unit="batch"):
         chunk = jobs[start : start + batch]
         frames = []

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -18,6 +18,11 @@ WORLD_BYTES_PER_PIXEL = 24
 """Memory per map pixel, bytes: the label layers of the simulated world and its RGB map."""
 DISK_BYTES_PER_PIXEL = 2.0
 """Disk per frame pixel, bytes (upper bound): the JPEG/PNG frame and two label PNGs."""
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
+    from mafs_tools.simulate.trajectory import PathKind, YawMode
 
 
 def _parse_altitude(ctx: click.Context, param: click.Parameter, value: str) -> Any:
@@ -177,13 +182,13 @@ def simulate(
     overrides: tuple[str, ...],
     show_config: bool,
     seed: int,
-    kind: str,
+    kind: PathKind,
     track: Path | None,
     length_m: float,
     speed_mps: float,
     rate_hz: float,
     altitude: Any,
-    yaw_mode: str,
+    yaw_mode: YawMode,
     margin_m: float,
     camera_name: str,
     frame_width: int,
@@ -211,7 +216,6 @@ def simulate(
     """
     from mafs_tools.camera import camera_preset
     from mafs_tools.config import parse_set
-    from mafs_tools.dataset import read_telemetry_csv
     from mafs_tools.dataset.guard import check_output_apart, output_lock
     from mafs_tools.simulate.disagreement import preset as load_preset
     from mafs_tools.simulate.route import SimulationConfig, simulate_route
@@ -224,24 +228,14 @@ def simulate(
     check_output_apart(out, [map_dir, track])
     if kind == "track" and track is None:
         raise click.BadParameter("--path track needs --track FILE", param_hint="--track")
-    recorded = None
-    if track is not None:
-        if track.suffix.lower() == ".srt":
-            from mafs_tools.telemetry.srt import parse_srt
-
-            series = parse_srt(track)
-            recorded = (series.lat, series.lon)
-        else:
-            table = read_telemetry_csv(track)
-            recorded = (table.lat, table.lon)
-        length_m = 0.0
+    recorded = _recorded_track(track) if track is not None else None
     plan = FlightPlan(
-        kind=kind,  # type: ignore[arg-type]
+        kind=kind,
         length_m=length_m if recorded is None else _track_length(recorded),
         speed_mps=speed_mps,
         rate_hz=rate_hz,
         altitude_m=altitude,
-        yaw_mode=yaw_mode,  # type: ignore[arg-type]
+        yaw_mode=yaw_mode,
         margin_m=margin_m,
         kidnap_frame=kidnap_frame,
         kidnap_m=kidnap_m,
@@ -344,3 +338,16 @@ def _track_length(recorded: Any) -> float:
     lat, lon = recorded
     east, north = local_offsets_m(lon, lat, float(lon[0]), float(lat[0]))
     return float(np.hypot(np.diff(east), np.diff(north)).sum()) or 1.0
+
+
+def _recorded_track(track: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(lat, lon) degrees of a recorded flight: a DJI SRT or a ``telemetry.csv``."""
+    if track.suffix.lower() == ".srt":
+        from mafs_tools.telemetry.srt import parse_srt
+
+        series = parse_srt(track)
+        return series.lat, series.lon
+    from mafs_tools.dataset import read_telemetry_csv
+
+    table = read_telemetry_csv(track)
+    return table.lat, table.lon

@@ -6,10 +6,17 @@ Light on purpose (no numpy, no torch): the CLI lists the names for its choices.
 
 from __future__ import annotations
 
+import sys
 from importlib.resources import files
-from importlib.resources.abc import Traversable
+from typing import TYPE_CHECKING
 
 from mafs_tools.errors import ConfigError
+
+if TYPE_CHECKING:
+    if sys.version_info >= (3, 11):
+        from importlib.resources.abc import Traversable
+    else:  # Python 3.10
+        from importlib.abc import Traversable
 
 
 def config_names(kind: str) -> tuple[str, ...]:
@@ -23,7 +30,7 @@ def config_names(kind: str) -> tuple[str, ...]:
 
 def config_file(kind: str, name: str) -> Traversable:
     """The YAML file ``kind/name.yaml``; raises :class:`ConfigError` listing the choices."""
-    path = files(__name__).joinpath(kind, f"{name}.yaml")
+    path = files(__name__).joinpath(kind).joinpath(f"{name}.yaml")  # one name a call: 3.10
     if not path.is_file():
         raise ConfigError(
             f"unknown {kind.removesuffix('s')} {name!r}: use {', '.join(config_names(kind))}"

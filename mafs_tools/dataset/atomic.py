@@ -62,7 +62,7 @@ def encode_image(
     suffix = Path(path).suffix.lower()
     array = np.ascontiguousarray(image)
     if array.ndim == 3:
-        array = cv2.cvtColor(array, cv2.COLOR_RGB2BGR)
+        array = cv2.cvtColor(array, cv2.COLOR_RGB2BGR).astype(np.uint8, copy=False)
     if suffix == ".png":
         ok, buffer = cv2.imencode(".png", array, [cv2.IMWRITE_PNG_COMPRESSION, 3])
     elif suffix in (".jpg", ".jpeg"):

@@ -209,7 +209,7 @@ def parse_telemetry_csv(path: str | os.PathLike[str]) -> tuple[FrameTable | None
             RowIssue(1, f"header must start with {','.join(REQUIRED_COLUMNS)} ({detail})")
         ]
     issues: list[RowIssue] = []
-    columns: dict[str, list[object]] = {name: [] for name in header}
+    columns: dict[str, list[float | str]] = {name: [] for name in header}
     for line, row in enumerate(reader, start=2):
         if not row or all(not cell.strip() for cell in row):
             continue

@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
 from mafs_tools.dataset.atomic import atomic_write_json
-from mafs_tools.errors import DatasetError
+from mafs_tools.dataset.jsonfile import json_fields, read_json_object
 
 MANIFEST_NAME = "manifest.json"
 
@@ -44,13 +43,9 @@ def write_manifest(root: str | os.PathLike[str]) -> Path:
 
 def read_manifest(path: str | os.PathLike[str]) -> list[ManifestEntry]:
     """Parse ``manifest.json`` into entries."""
-    path = Path(path)
-    try:
-        obj = json.loads(path.read_text(encoding="utf-8"))
-        files = obj["files"]
+    obj = read_json_object(path, MANIFEST_NAME)
+    with json_fields(path):
         return [
             ManifestEntry(str(name), str(entry["sha256"]), int(entry["size"]))
-            for name, entry in files.items()
+            for name, entry in obj["files"].items()
         ]
-    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise DatasetError(f"{path}: malformed manifest ({exc})") from None

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import re
@@ -13,6 +12,7 @@ from typing import Any
 from mafs_tools.camera import Camera, camera_preset
 from mafs_tools.classes import SAT_SCHEMA, SCHEMA_CLASSES
 from mafs_tools.dataset.atomic import atomic_write_json, atomic_write_text
+from mafs_tools.dataset.jsonfile import integer_field, json_fields, read_json_object
 from mafs_tools.errors import DatasetError, GeoreferenceError, MissingFileError
 from mafs_tools.geo import Bounds, MapGeoref
 
@@ -54,25 +54,18 @@ class MapInfo:
     def from_json(cls, obj: Any, source: str = "map.json") -> MapInfo:
         if not isinstance(obj, dict):
             raise DatasetError(f"{source}: expected a JSON object")
-        try:
+        with json_fields(source):
             bounds_obj = obj["bounds"]
             bounds = Bounds(
-                float(bounds_obj["west"]),
-                float(bounds_obj["south"]),
-                float(bounds_obj["east"]),
-                float(bounds_obj["north"]),
+                west=float(bounds_obj["west"]),
+                south=float(bounds_obj["south"]),
+                east=float(bounds_obj["east"]),
+                north=float(bounds_obj["north"]),
             )
-            width, height = obj["width"], obj["height"]
-            if not (isinstance(width, int) and isinstance(height, int)):
-                raise DatasetError(f"{source}: width and height must be integers")
-            zoom = obj.get("zoom")
-            if zoom is not None and not isinstance(zoom, int):
-                raise DatasetError(f"{source}: zoom must be an integer")
+            width = integer_field(obj, "width", source)
+            height = integer_field(obj, "height", source)
+            zoom = integer_field(obj, "zoom", source) if obj.get("zoom") is not None else None
             georef = MapGeoref(width, height, bounds, obj.get("crs", "EPSG:3857"), zoom)
-        except KeyError as missing:
-            raise DatasetError(f"{source}: missing field {missing}") from None
-        except (TypeError, ValueError, GeoreferenceError) as exc:
-            raise DatasetError(f"{source}: {exc}") from None
         schema = obj.get("label_schema", SAT_SCHEMA)
         if not isinstance(schema, str) or schema not in SCHEMA_CLASSES:
             known_schemas = ", ".join(SCHEMA_CLASSES)
@@ -108,14 +101,7 @@ class MapInfo:
 
 def read_map_json(path: str | os.PathLike[str]) -> MapInfo:
     """Parse and validate ``map.json``."""
-    path = Path(path)
-    if not path.is_file():
-        raise MissingFileError(path, "map.json")
-    try:
-        obj = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DatasetError(f"{path}: not valid JSON ({exc})") from None
-    return MapInfo.from_json(obj, str(path))
+    return MapInfo.from_json(read_json_object(path, "map.json"), str(path))
 
 
 def write_map_json(path: str | os.PathLike[str], info: MapInfo) -> Path:

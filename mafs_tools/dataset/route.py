@@ -19,6 +19,7 @@ from mafs_tools.dataset.atomic import atomic_write_image
 from mafs_tools.dataset.camera_json import read_camera_json
 from mafs_tools.dataset.frames import FrameTable, is_bare_name, read_gps_txt, read_telemetry_csv
 from mafs_tools.dataset.labels import decode_image, image_size, read_label_png, write_label_png
+from mafs_tools.dataset.layout import RouteLayout
 from mafs_tools.dataset.mapmeta import (
     MapInfo,
     read_detail_txt,
@@ -141,25 +142,26 @@ class RouteDir:
 
     @classmethod
     def open(cls, root: str | os.PathLike[str]) -> RouteDir:
-        root = Path(root)
-        if not (root / "map").is_dir() or not (root / "route").is_dir():
-            raise DatasetError(f"{root}: not a route directory (needs map/ and route/)")
-        map_dir = MapDir.open(root / "map")
-        route = root / "route"
-        if (route / "telemetry.csv").is_file():
-            frames = read_telemetry_csv(route / "telemetry.csv")
-        elif (route / "gps.txt").is_file():
-            frames = read_gps_txt(route / "gps.txt")
+        layout = RouteLayout.at(root)
+        if not layout.map_dir.is_dir() or not layout.route_dir.is_dir():
+            raise DatasetError(f"{layout.root}: not a route directory (needs map/ and route/)")
+        map_dir = MapDir.open(layout.map_dir)
+        if layout.telemetry_csv.is_file():
+            frames = read_telemetry_csv(layout.telemetry_csv)
+        elif layout.gps_txt.is_file():
+            frames = read_gps_txt(layout.gps_txt)
         else:
-            raise MissingFileError(route / "telemetry.csv", "telemetry.csv (or legacy gps.txt)")
-        camera = (
-            read_camera_json(route / "camera.json") if (route / "camera.json").is_file() else None
-        )
-        return cls(root, map_dir, frames, camera)
+            raise MissingFileError(layout.telemetry_csv, "telemetry.csv (or legacy gps.txt)")
+        camera = read_camera_json(layout.camera_json) if layout.camera_json.is_file() else None
+        return cls(layout.root, map_dir, frames, camera)
+
+    @property
+    def layout(self) -> RouteLayout:
+        return RouteLayout(self.root)
 
     @property
     def route_path(self) -> Path:
-        return self.root / "route"
+        return self.layout.route_dir
 
     def frame_path(self, index: int) -> Path:
         """``route/<frame>``; a name that would leave ``route/`` is refused."""
@@ -168,11 +170,11 @@ class RouteDir:
             raise DatasetError(
                 f"{self.route_path}: frame name {name!r} is not a bare file name inside route/"
             )
-        return self.route_path / name
+        return self.layout.frame_path(name)
 
     def label_path(self, index: int) -> Path:
         """``route/labels/<stem>.png`` of frame ``index`` (may not exist)."""
-        return self.route_path / "labels" / (self.frame_path(index).stem + ".png")
+        return self.layout.label_path(self.frame_path(index).name)
 
     def read_frame(self, index: int) -> NDArray[np.uint8]:
         """(H, W, 3) uint8 RGB frame."""
@@ -209,7 +211,7 @@ def write_route_detail(root: str | os.PathLike[str]) -> Path:
 
 def is_route_dir(path: Path) -> bool:
     """A folder with ``route/`` (its ``map/`` may be added later)."""
-    return (path / "route").is_dir()
+    return RouteLayout(path).route_dir.is_dir()
 
 
 def find_route_dirs(path: str | os.PathLike[str]) -> list[Path]:

@@ -27,10 +27,11 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import gaussian_filter
 
-from mafs_tools.classes import IGNORE_INDEX, SemanticClass
+from mafs_tools.classes import IGNORE_INDEX, NUM_CLASSES, SemanticClass
 from mafs_tools.config import Configured, Setting, build, read_yaml
 from mafs_tools.configs import config_file, config_names
 from mafs_tools.errors import ConfigError
+from mafs_tools.geo import east_north_to_body
 
 
 @dataclass(frozen=True)
@@ -125,8 +126,6 @@ CONFUSED_WITH: dict[int, tuple[int, ...]] = {
 }
 """What a segmenter mistakes each UAV class for, in blobs (plausible SegFormer errors)."""
 
-_UAV_CLASSES = 7
-
 
 def _smooth_field(
     shape: tuple[int, int], sigma_px: float, rng: np.random.Generator
@@ -148,7 +147,7 @@ def soft_majority_filter(labels: NDArray[np.uint8], sigma_px: float) -> NDArray[
     votes = np.stack(
         [
             cv2.GaussianBlur((labels == c).astype(np.float32), (0, 0), sigma_px)
-            for c in range(_UAV_CLASSES)
+            for c in range(NUM_CLASSES)
         ]
     )
     out = np.argmax(votes, axis=0).astype(np.uint8)
@@ -203,23 +202,6 @@ def segmentation_errors(
     return mask
 
 
-def confusion_matrix(
-    predicted: NDArray[np.uint8], truth: NDArray[np.uint8], classes: int = _UAV_CLASSES
-) -> NDArray[np.int64]:
-    """(classes, classes) counts, rows = truth, columns = prediction (ignore skipped)."""
-    valid = (truth < classes) & (predicted < classes)
-    index = truth[valid].astype(np.int64) * classes + predicted[valid].astype(np.int64)
-    return np.bincount(index, minlength=classes * classes).reshape(classes, classes)
-
-
-def mean_iou(matrix: NDArray[np.int64]) -> float:
-    """Mean IoU over the classes present in truth or prediction."""
-    tp = np.diag(matrix).astype(np.float64)
-    union = matrix.sum(0) + matrix.sum(1) - tp
-    present = union > 0
-    return float(np.mean(tp[present] / union[present])) if present.any() else 1.0
-
-
 # ----------------------------------------------------------------------------- sensors
 
 
@@ -240,9 +222,7 @@ def odometry_columns(
     n = len(east_m)
     de = np.diff(east_m, prepend=east_m[:1])
     dn = np.diff(north_m, prepend=north_m[:1])
-    psi = np.radians(np.concatenate([yaw_deg[:1], yaw_deg[:-1]]))
-    forward = de * np.sin(psi) + dn * np.cos(psi)
-    right = de * np.cos(psi) - dn * np.sin(psi)
+    forward, right = east_north_to_body(de, dn, np.concatenate([yaw_deg[:1], yaw_deg[:-1]]))
     step = np.hypot(forward, right)
     sigma = settings.odometry_noise * step + settings.odometry_noise_m
     forward = forward + rng.normal(0, 1, n) * sigma

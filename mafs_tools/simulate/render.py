@@ -57,7 +57,7 @@ def warp_layer(
         flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP,
         borderMode=cv2.BORDER_CONSTANT,
         borderValue=border,
-    )
+    ).astype(np.uint8, copy=False)
 
 
 def render_view(
@@ -104,15 +104,16 @@ def render_view(
 
 # ----------------------------------------------------------------------------- texture
 
-_ROOF_COLOURS = np.array(
+ROOF_COLOURS = np.array(
     [(172, 74, 62), (122, 112, 104), (64, 64, 70), (204, 202, 196), (142, 94, 72), (92, 104, 116)],
     dtype=np.float32,
 )
+"""(6, 3) float32 RGB roof colours; a building's tone picks one."""
 _VEHICLE_COLOURS = np.array(
     [(230, 230, 230), (25, 25, 28), (160, 160, 165), (170, 30, 30), (30, 60, 140), (200, 200, 60)],
     dtype=np.float32,
 )
-_BASE_COLOURS: dict[int, tuple[float, float, float]] = {
+BASE_COLOURS: dict[int, tuple[float, float, float]] = {
     SemanticClass.GROUND: (152, 142, 122),
     SemanticClass.BUILDING: (92, 86, 80),
     SemanticClass.ROAD: (82, 82, 88),
@@ -165,12 +166,12 @@ def texture_rgb(
         if not where.any():
             continue
         if cls == SemanticClass.ROOF:
-            colour = _ROOF_COLOURS[tone[where] % len(_ROOF_COLOURS)]
+            colour = ROOF_COLOURS[tone[where] % len(ROOF_COLOURS)]
         elif cls == SemanticClass.VEHICLE:
             colour = _VEHICLE_COLOURS[tone[where] % len(_VEHICLE_COLOURS)]
         else:
             colour = np.broadcast_to(
-                np.asarray(_BASE_COLOURS[cls], dtype=np.float32), (int(where.sum()), 3)
+                np.asarray(BASE_COLOURS[cls], dtype=np.float32), (int(where.sum()), 3)
             )
         shade = np.zeros(int(where.sum()), dtype=np.float32)
         for octave, (cell, amplitude) in enumerate(octaves):
@@ -202,7 +203,7 @@ class MapImage:
         import cv2
 
         while len(self.levels) <= k:
-            self.levels.append(cv2.pyrDown(self.levels[-1]))
+            self.levels.append(cv2.pyrDown(self.levels[-1]).astype(np.uint8, copy=False))
         return self.levels[k]
 
     def sample(self, affine: NDArray[np.float64], frame_size: tuple[int, int]) -> NDArray[np.uint8]:
@@ -222,7 +223,7 @@ class MapImage:
             flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
             borderMode=cv2.BORDER_CONSTANT,
             borderValue=(0, 0, 0),
-        )
+        ).astype(np.uint8, copy=False)
 
 
 def render_rgb(
@@ -246,7 +247,7 @@ def render_rgb(
         x_m, y_m = frame_world_coords(affine, frame_size, meters_per_pixel)
         rgb = texture_rgb(view.labels, view.tone, x_m, y_m, seed)
     if blur_sigma_px > 0.3:
-        rgb = cv2.GaussianBlur(rgb, (0, 0), blur_sigma_px)
+        rgb = cv2.GaussianBlur(rgb, (0, 0), blur_sigma_px).astype(np.uint8, copy=False)
     noisy = rgb.astype(np.float32)
     if gain is not None:
         noisy *= gain.astype(np.float32)

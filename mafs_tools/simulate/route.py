@@ -16,6 +16,7 @@ own child sequence, so a resumed run writes exactly what an uninterrupted one wo
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -24,21 +25,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mafs_tools.camera import Camera, camera_preset, frame_to_map_affine
-from mafs_tools.classes import IGNORE_INDEX, UAV_SCHEMA, uav_to_sat_lut
-from mafs_tools.dataset import FrameTable, MapDir, RouteDir, write_gps_txt, write_telemetry_csv
+from mafs_tools.classes import IGNORE_INDEX, NUM_CLASSES, UAV_SCHEMA, uav_to_sat_lut
+from mafs_tools.confusion import confusion_matrix, mean_iou
+from mafs_tools.dataset import FrameTable, MapDir, RouteDir
 from mafs_tools.dataset.atomic import atomic_write_image, atomic_write_json, link_or_copy
-from mafs_tools.dataset.camera_json import write_camera_json
 from mafs_tools.dataset.guard import remove_stale_temp_files
 from mafs_tools.dataset.labels import read_label_png, write_label_png
-from mafs_tools.dataset.manifest import write_manifest
+from mafs_tools.dataset.layout import RouteLayout
 from mafs_tools.dataset.mapmeta import write_map_json
 from mafs_tools.dataset.route import write_route_detail
 from mafs_tools.errors import ConfigError, InputError
-from mafs_tools.geo import local_offsets_m
+from mafs_tools.geo import MapGeoref, local_offsets_m
 from mafs_tools.simulate.disagreement import (
     Disagreement,
-    confusion_matrix,
-    mean_iou,
     odometry_columns,
     preset,
     segmentation_errors,
@@ -52,7 +51,7 @@ from mafs_tools.simulate.render import (
     warp_layer,
 )
 from mafs_tools.simulate.trajectory import FlightPlan, Trajectory, plan_trajectory
-from mafs_tools.simulate.world import build_world
+from mafs_tools.simulate.world import World, build_world
 
 MAP_IMAGE_AUTO_LIMIT_PX = 40_000_000
 """Maps without img.png get a rendered one automatically up to this many pixels."""
@@ -143,28 +142,8 @@ def _copy_map(source: MapDir, target: Path, world_rgb: NDArray[np.uint8] | None)
     write_map_json(target / "map.json", info)
 
 
-def simulate_route(
-    map_dir: str | Path,
-    out: str | Path,
-    config: SimulationConfig,
-    track: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
-    map_image: bool | None = None,
-    progress: bool = True,
-    video_fps: float | None = None,
-) -> SimulationResult:
-    """Simulate a flight over ``map_dir`` into the route directory ``out``.
-
-    ``map_image``: render ``img.png`` for maps that lack one (None: only for maps up to
-    :data:`MAP_IMAGE_AUTO_LIMIT_PX`). Re-running with the same config resumes.
-    """
-    from tqdm import tqdm
-
-    source = MapDir.open(map_dir)
-    map_labels = source.read_labels()
-    georef = source.georef
-    out = Path(out)
-    settings = config.disagreement
-    spec = config.to_json()
+def _check_output(out: Path, spec: dict[str, Any]) -> None:
+    """``out`` must be empty, or hold an unfinished run of the same simulation (resume)."""
     spec_path = out / SIMULATION_FILE
     if spec_path.is_file():
         try:
@@ -182,103 +161,177 @@ def simulate_route(
             f"{out}: exists and is not a simulated route; choose another --out or pass --force"
         )
 
-    remove_stale_temp_files(out)
-    traj_seq, world_seq, sensor_seq, frames_seq, look_seq = _seed_sequences(config.seed)
-    look = np.random.default_rng(look_seq)
-    gain = 1.0 + 0.1 * settings.appearance_change * look.uniform(-1, 1, 3)
-    texture_seed = 1 if settings.appearance_change > 0 else 0
-    traj = plan_trajectory(config.plan, georef, np.random.default_rng(traj_seq), track)
-    frame_seqs = frames_seq.spawn(len(traj))
-    mpp = georef.meters_per_pixel
-    world = build_world(map_labels, mpp, settings, np.random.default_rng(world_seq))
-    atomic_write_json(spec_path, {"config": spec, "status": "incomplete"})
 
+def _prepare_map(
+    source: MapDir, layout: RouteLayout, map_labels: NDArray[np.uint8], map_image: bool | None
+) -> MapImage | None:
+    """Copy the map into ``layout`` (rendering ``img.png`` when wanted and missing); returns
+    the real RGB mosaic frames are sampled from, or None when frames are textured."""
+    georef = source.georef
     wants_image = (
         map_image
         if map_image is not None
         else georef.width * georef.height <= MAP_IMAGE_AUTO_LIMIT_PX
     )
-    rgb_map = None
-    if source.image_path is None and wants_image and not (out / "map" / "img.png").is_file():
-        rgb_map = render_map_image(map_labels, mpp)
-    _copy_map(source, out / "map", rgb_map)
-    del rgb_map
-    map_rgb = MapImage(source.read_image()) if source.image_path is not None else None
+    rendered = None
+    if source.image_path is None and wants_image and not (layout.map_dir / "img.png").is_file():
+        rendered = render_map_image(map_labels, georef.meters_per_pixel)
+    _copy_map(source, layout.map_dir, rendered)
+    return MapImage(source.read_image()) if source.image_path is not None else None
 
-    route = out / "route"
-    camera = config.camera
-    frame_size = config.frame_size
-    names = [f"{i:06d}.{config.frame_format}" for i in range(len(traj))]
-    mask_cm = np.zeros((7, 7), dtype=np.int64)
-    map_cm = np.zeros((7, 7), dtype=np.int64)
+
+@dataclass(frozen=True)
+class _Scene:
+    """Everything a frame is rendered from, besides its pose and random stream."""
+
+    world: World
+    map_labels: NDArray[np.uint8]
+    map_rgb: MapImage | None
+    camera: Camera
+    frame_size: tuple[int, int]
+    meters_per_pixel: float
+    settings: Disagreement
+    texture_seed: int
+    gain: NDArray[np.float64]
+
+    def affine(self, pose: ViewPose) -> NDArray[np.float64]:
+        return frame_to_map_affine(
+            self.camera, *self.frame_size, pose.col, pose.row, pose.alt_m, pose.yaw_deg,
+            self.meters_per_pixel,
+        )  # fmt: skip
+
+    def render(
+        self, pose: ViewPose, affine: NDArray[np.float64], rng: np.random.Generator
+    ) -> tuple[NDArray[np.uint8], NDArray[np.uint8], NDArray[np.uint8]]:
+        """(true view labels, segmenter mask, RGB frame) at ``pose``."""
+        settings, size, mpp = self.settings, self.frame_size, self.meters_per_pixel
+        view = render_view(self.world, self.camera, size, pose, mpp, settings.perspective)
+        gsd = float(self.camera.footprint_m(pose.alt_m)[0]) / size[0]
+        mask = segmentation_errors(view.labels, pose.alt_m, gsd, settings, rng)
+        blur = 0.5 * settings.blur_px_per_100m * pose.alt_m / 100.0
+        rgb = render_rgb(
+            view, affine, size, mpp, blur, rng, self.map_rgb, self.texture_seed, self.gain
+        )
+        return view.labels, mask, rgb
+
+
+def _simulate_frames(
+    scene: _Scene,
+    layout: RouteLayout,
+    names: list[str],
+    traj: Trajectory,
+    frame_seqs: list[np.random.SeedSequence],
+    progress: bool,
+) -> tuple[NDArray[np.int64], NDArray[np.int64], int]:
+    """Render (or, resuming, read back) every frame with its masks. Returns the confusion
+    matrices mask vs true view and true view vs map (satellite schema), and how many
+    frames were written."""
+    from tqdm import tqdm
+
+    mask_cm = np.zeros((NUM_CLASSES, NUM_CLASSES), dtype=np.int64)
+    map_cm = np.zeros((NUM_CLASSES, NUM_CLASSES), dtype=np.int64)
     to_sat = uav_to_sat_lut()
     written = 0
-    bar = tqdm(total=len(traj), desc="simulate", unit="frame", disable=not progress)
-    for i, name in enumerate(names):
-        stem = Path(name).stem
-        frame_path = route / name
-        mask_path = route / "labels" / f"{stem}.png"
-        true_path = route / "labels_true" / f"{stem}.png"
+    for i, name in enumerate(tqdm(names, desc="simulate", unit="frame", disable=not progress)):
+        paths = (layout.frame_path(name), layout.label_path(name), layout.true_label_path(name))
+        frame_path, mask_path, true_path = paths
         pose = ViewPose(
             float(traj.col[i]), float(traj.row[i]), float(traj.alt_m[i]), float(traj.yaw_deg[i])
         )
-        affine = frame_to_map_affine(
-            camera, *frame_size, pose.col, pose.row, pose.alt_m, pose.yaw_deg, mpp
-        )
-        if frame_path.is_file() and mask_path.is_file() and true_path.is_file():
+        affine = scene.affine(pose)
+        if all(path.is_file() for path in paths):
             true_labels = read_label_png(true_path, UAV_SCHEMA)
             mask = read_label_png(mask_path, UAV_SCHEMA)
         else:
-            rng = np.random.default_rng(frame_seqs[i])
-            view = render_view(world, camera, frame_size, pose, mpp, settings.perspective)
-            gsd = float(camera.footprint_m(pose.alt_m)[0]) / frame_size[0]
-            mask = segmentation_errors(view.labels, pose.alt_m, gsd, settings, rng)
-            blur = 0.5 * settings.blur_px_per_100m * pose.alt_m / 100.0
-            rgb = render_rgb(view, affine, frame_size, mpp, blur, rng, map_rgb, texture_seed, gain)
-            write_label_png(true_path, view.labels)
+            true_labels, mask, rgb = scene.render(
+                pose, affine, np.random.default_rng(frame_seqs[i])
+            )
+            write_label_png(true_path, true_labels)
             write_label_png(mask_path, mask)
             atomic_write_image(frame_path, rgb, quality=92)
-            true_labels = view.labels
             written += 1
         mask_cm += confusion_matrix(mask, true_labels)
-        map_crop = warp_layer(map_labels, affine, frame_size, IGNORE_INDEX)
+        map_crop = warp_layer(scene.map_labels, affine, scene.frame_size, IGNORE_INDEX)
         map_cm += confusion_matrix(to_sat[map_crop], to_sat[true_labels])
-        bar.update()
-    bar.close()
+    return mask_cm, map_cm, written
 
+
+def simulate_route(
+    map_dir: str | Path,
+    out: str | Path,
+    config: SimulationConfig,
+    track: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+    map_image: bool | None = None,
+    progress: bool = True,
+    video_fps: float | None = None,
+) -> SimulationResult:
+    """Simulate a flight over ``map_dir`` into the route directory ``out``.
+
+    ``map_image``: render ``img.png`` for maps that lack one (None: only for maps up to
+    :data:`MAP_IMAGE_AUTO_LIMIT_PX`). Re-running with the same config resumes.
+    """
+    source = MapDir.open(map_dir)
+    map_labels = source.read_labels()
+    georef = source.georef
+    layout = RouteLayout.at(out)
+    settings = config.disagreement
+    spec = config.to_json()
+    _check_output(layout.root, spec)
+
+    remove_stale_temp_files(layout.root)
+    traj_seq, world_seq, sensor_seq, frames_seq, look_seq = _seed_sequences(config.seed)
+    look = np.random.default_rng(look_seq)
+    traj = plan_trajectory(config.plan, georef, np.random.default_rng(traj_seq), track)
+    mpp = georef.meters_per_pixel
+    world = build_world(map_labels, mpp, settings, np.random.default_rng(world_seq))
+    spec_path = layout.root / SIMULATION_FILE
+    atomic_write_json(spec_path, {"config": spec, "status": "incomplete"})
+    scene = _Scene(
+        world=world,
+        map_labels=map_labels,
+        map_rgb=_prepare_map(source, layout, map_labels, map_image),
+        camera=config.camera,
+        frame_size=config.frame_size,
+        meters_per_pixel=mpp,
+        settings=settings,
+        texture_seed=1 if settings.appearance_change > 0 else 0,
+        gain=1.0 + 0.1 * settings.appearance_change * look.uniform(-1, 1, 3),
+    )
+    names = [f"{i:06d}.{config.frame_format}" for i in range(len(traj))]
+    mask_cm, map_cm, written = _simulate_frames(
+        scene, layout, names, traj, frames_seq.spawn(len(traj)), progress
+    )
     table = _frame_table(names, traj, georef, settings, np.random.default_rng(sensor_seq))
-    write_camera_json(route / "camera.json", camera)
-    write_gps_txt(route / "gps.txt", table)
-    write_telemetry_csv(route / "telemetry.csv", table)
-    result = {
-        "config": spec,
-        "status": "complete",
-        "frames": len(names),
-        "length_m": round(traj.length_m(georef), 1),
-        "mask_miou": round(mean_iou(mask_cm), 4),
-        "map_view_miou": round(mean_iou(map_cm), 4),
-    }
+    layout.write_tables(table, config.camera)
+    mask_miou, map_view_miou = round(mean_iou(mask_cm), 4), round(mean_iou(map_cm), 4)
     if video_fps:
         write_flight_video(
-            out, world, traj, georef, camera, frame_size, settings, map_rgb, video_fps, progress
-        )
-    write_route_detail(out)
-    atomic_write_json(spec_path, result)
-    write_manifest(out)
-    return SimulationResult(
-        RouteDir.open(out), result["mask_miou"], result["map_view_miou"], written
+            layout.root, world, traj, georef, config.camera, config.frame_size, settings,
+            scene.map_rgb, video_fps, progress,
+        )  # fmt: skip
+    atomic_write_json(
+        spec_path,
+        {
+            "config": spec,
+            "status": "complete",
+            "frames": len(names),
+            "length_m": round(traj.length_m(georef), 1),
+            "mask_miou": mask_miou,
+            "map_view_miou": map_view_miou,
+        },
     )
+    layout.publish(write_route_detail)
+    return SimulationResult(RouteDir.open(layout.root), mask_miou, map_view_miou, written)
 
 
 def _frame_table(
     names: list[str],
     traj: Trajectory,
-    georef: Any,
+    georef: MapGeoref,
     settings: Disagreement,
     rng: np.random.Generator,
 ) -> FrameTable:
     lon, lat = georef.pixel_to_lonlat(traj.col, traj.row)
-    _east, _north = local_offsets_m(lon, lat, float(lon[0]), float(lat[0]))
     odom_lon, odom_lat = georef.pixel_to_lonlat(*traj.odometry_positions())
     odom_east, odom_north = local_offsets_m(odom_lon, odom_lat, float(lon[0]), float(lat[0]))
     odometry = odometry_columns(odom_east, odom_north, traj.alt_m, traj.yaw_deg, settings, rng)
@@ -293,9 +346,9 @@ def _frame_table(
 
 def write_flight_video(
     out: Path,
-    world: Any,
+    world: World,
     traj: Trajectory,
-    georef: Any,
+    georef: MapGeoref,
     camera: Camera,
     frame_size: tuple[int, int],
     settings: Disagreement,
@@ -322,7 +375,7 @@ def write_flight_video(
     rng = np.random.default_rng(0)
     even = (frame_size[0] // 2 * 2, frame_size[1] // 2 * 2)  # H.264 wants even sizes
 
-    def frames() -> Any:
+    def frames() -> Iterator[NDArray[np.uint8]]:
         for i in tqdm(range(len(times)), desc="video", unit="frame", disable=not progress):
             pose = ViewPose(float(col[i]), float(row[i]), float(alt[i]), float(yaw[i]))
             view = render_view(world, camera, even, pose, mpp, settings.perspective)

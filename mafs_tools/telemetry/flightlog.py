@@ -15,6 +15,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from mafs_tools.errors import FormatError, MissingFileError
 from mafs_tools.telemetry.series import Telemetry, build_telemetry
@@ -85,7 +86,7 @@ def parse_flight_log(
         raise FormatError(f"{path}: empty flight log (no data rows)")
     header = [h.strip() for h in rows[0]]
     mapping = dict(columns) if columns else dict(AIRDATA_COLUMNS)
-    index = {}
+    index: dict[str, int] = {}
     for quantity, column in mapping.items():
         if column.strip() in header:
             index[quantity] = header.index(column.strip())
@@ -107,14 +108,18 @@ def parse_flight_log(
         dtype=np.float64,
     )
 
-    def col(quantity: str) -> np.ndarray | None:
+    def col(quantity: str) -> NDArray[np.float64] | None:
         return data[:, index[quantity]] if quantity in index else None
 
-    time_s = col("time_s") if "time_s" in index else col("time_ms") / 1000.0  # type: ignore[operator]
-    alt = col("alt_m")
-    if alt is None and "alt_ft" in index:
-        alt = col("alt_ft") * FEET  # type: ignore[operator]
-    if alt is None:
+    def required(quantity: str) -> NDArray[np.float64]:
+        return data[:, index[quantity]]  # present: checked above
+
+    time_s = required("time_s") if "time_s" in index else required("time_ms") / 1000.0
+    if "alt_m" in index:
+        alt = required("alt_m")
+    elif "alt_ft" in index:
+        alt = required("alt_ft") * FEET
+    else:
         alt = np.full(len(data), np.nan)
     is_video = col("is_video")
     offset = time_offset_s
@@ -124,7 +129,7 @@ def parse_flight_log(
             offset = float(time_s[recording[0]])
     source = "airdata-csv" if not columns else "flight-log-csv"
     telemetry = build_telemetry(
-        time_s, col("lat"), col("lon"), alt, source,
+        time_s, required("lat"), required("lon"), alt, source,
         yaw_deg=col("yaw_deg"), gimbal_yaw_deg=col("gimbal_yaw_deg"), name=str(path),
     )  # fmt: skip
     return telemetry.shifted(-offset) if offset else telemetry

@@ -180,10 +180,10 @@ def parse_srt(path: str | os.PathLike[str]) -> Telemetry:
 def _record_times(path: Path, records: list[_Record]) -> np.ndarray:
     if all(r.start_s is not None for r in records):
         return np.array([r.start_s for r in records], dtype=np.float64)
-    clocks = [r.clock for r in records]
-    if all(c is not None for c in clocks):
+    clocks = [r.clock for r in records if r.clock is not None]
+    if len(clocks) == len(records):
         first = clocks[0]
-        return np.array([(c - first).total_seconds() for c in clocks], dtype=np.float64)  # type: ignore[operator]
+        return np.array([(c - first).total_seconds() for c in clocks], dtype=np.float64)
     raise FormatError(f"{path}: records have neither '-->' time lines nor timestamps")
 
 

@@ -124,7 +124,7 @@ class _BandWriter:
         if self.filled == 0:
             return
         band = self.buffer[: self.filled]
-        window = Window(0, self.row, band.shape[1], self.filled)  # type: ignore[no-untyped-call]
+        window = Window(0, self.row, band.shape[1], self.filled)
         self.dataset.write(np.moveaxis(band, 2, 0), window=window)
         self.row += self.filled
         self.filled = 0

@@ -116,13 +116,14 @@ class NearestColour(torch.nn.Module):
     class's logit is the best score of its prototypes (several roof colours)."""
 
     def __init__(self) -> None:
-        from mafs_tools.simulate.render import _BASE_COLOURS, _ROOF_COLOURS
+        from mafs_tools.modelcard import IMAGENET_MEAN, IMAGENET_STD
+        from mafs_tools.simulate.render import BASE_COLOURS, ROOF_COLOURS
 
         super().__init__()
-        protos = [(int(c), rgb) for c, rgb in _BASE_COLOURS.items()]
-        protos += [(5, tuple(rgb)) for rgb in _ROOF_COLOURS]
-        mean = np.array([0.485, 0.456, 0.406])
-        std = np.array([0.229, 0.224, 0.225])
+        protos = [(int(c), rgb) for c, rgb in BASE_COLOURS.items()]
+        protos += [(5, tuple(rgb)) for rgb in ROOF_COLOURS]
+        mean = np.array(IMAGENET_MEAN)
+        std = np.array(IMAGENET_STD)
         self.blur = torch.nn.AvgPool2d(5, 1, 2, count_include_pad=False)
         self.score = torch.nn.Conv2d(3, len(protos), 1)
         # Input x_n = (x / 255 - mean) / std, so x = 255 (std x_n + mean): the RGB score
@@ -156,8 +157,8 @@ def _colour_model(path: Path) -> None:
 
 @pytest.mark.filterwarnings("ignore::DeprecationWarning")
 def test_localize_with_an_onnx_model(paper_route: Path, tmp_path: Path) -> None:
+    from mafs_tools.confusion import confusion_matrix, mean_iou
     from mafs_tools.inference import Segmenter
-    from mafs_tools.simulate.disagreement import confusion_matrix, mean_iou
 
     model = tmp_path / "colour.onnx"
     _colour_model(model)

@@ -7,10 +7,10 @@ import pytest
 import torch
 
 from localization import adaptive, init
-from localization.likelihood import ess_of, inverse_square, temper
+from localization.likelihood import inverse_square, temper
 from localization.maps import SemanticMap
 from localization.models.motion import MotionNoise, Odometry, predict
-from localization.state import Particles
+from localization.state import Particles, effective_sample_size
 from mafs_tools.geo import Bounds, MapGeoref
 
 
@@ -97,7 +97,7 @@ def test_tempering_keeps_the_ess_target() -> None:
     ll = inverse_square(costs, 1.0) * 20
     beta = temper(log_w, ll, 0.3)
     assert 0 < beta < 1
-    assert ess_of(log_w + beta * ll) >= 0.3 * 1000 - 1
+    assert effective_sample_size(log_w + beta * ll) >= 0.3 * 1000 - 1
     assert temper(log_w, torch.zeros(1000), 0.3) == 1.0
     assert math.isclose(Particles(log_w, log_w, log_w, log_w, log_w).ess(), 1000, rel_tol=1e-6)
 

@@ -13,7 +13,9 @@ from mafs_tools.camera import Camera, frame_to_map_affine
 from mafs_tools.check import check_path
 from mafs_tools.cli.main import main
 from mafs_tools.dataset import MapInfo, RouteDir, read_detail_txt, write_map_dir
+from mafs_tools.extract import ExtractConfig, ExtractReport, FrameSelector
 from mafs_tools.geo import MapGeoref, Tile, angle_difference_deg, local_offsets_m
+from mafs_tools.telemetry.series import Telemetry, build_telemetry
 from mafs_tools.telemetry.srt import write_srt
 from mafs_tools.video import write_video
 
@@ -310,3 +312,46 @@ def test_h265_video_decodes_with_timestamps(tmp_path: Path) -> None:
     times = [f.time_s for f in decode(video)]
     assert len(times) == 12
     np.testing.assert_allclose(np.diff(times), 1 / 24, atol=1e-3)
+
+
+def _straight_flight(hover_until_s: float = 0.0) -> Telemetry:
+    """10 Hz telemetry, 10 s: hovering until ``hover_until_s``, then north at 5.0144 m/s
+    (1/22_200 degree of latitude per second)."""
+    t = np.arange(0.0, 10.0 + 1e-9, 0.1)
+    lat = 60.0 + np.clip(t - hover_until_s, 0.0, None) / 22_200.0
+    return build_telemetry(
+        t, lat, np.full_like(t, 24.0), np.full_like(t, 50.0), "test", yaw_deg=np.zeros_like(t)
+    )
+
+
+def test_frame_selector_keeps_one_frame_per_slot_and_skips_hover() -> None:
+    report = ExtractReport()
+    selector = FrameSelector(_straight_flight(hover_until_s=4.0), ExtractConfig(), report)
+    fps = 10
+    kept = [
+        s.video_frame
+        for i in range(11 * fps)
+        if (s := selector.offer(i, i / fps, lambda: 100.0)) is not None
+    ]
+    # One slot per second; seconds 1..4 hover over the frame kept at 0 s; 10.0..10.9 s lie
+    # past the telemetry's end.
+    assert kept == [0, 50, 60, 70, 80, 90, 100]
+    assert report.skipped_hover == 4
+    assert report.outside_telemetry == 9
+    assert report.kept == len(kept)
+
+
+def test_frame_selector_takes_the_next_sharp_frame_of_a_slot() -> None:
+    report = ExtractReport()
+    selector = FrameSelector(_straight_flight(), ExtractConfig(every_s=None, every_m=10.0), report)
+    sharpness_by_frame = {0: 1.0, 1: 3.0, 2: 50.0}  # frames 0 and 1 are blurred
+    kept = [
+        s
+        for i in range(100)
+        if (s := selector.offer(i, i / 10, lambda i=i: sharpness_by_frame.get(i, 80.0))) is not None
+    ]
+    assert [s.video_frame for s in kept] == [2, 20, 40, 60, 80]  # 10 m: just under 2 s
+    assert [r["video_frame"] for r in report.rejected_blur] == [0, 1]
+    assert kept[0].laplacian_var == 50.0
+    np.testing.assert_allclose([s.lat for s in kept[1:]], 60.0 + np.arange(1, 5) * 2 / 22_200)
+    assert {s.yaw_source for s in kept} == {"drone"}

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
+from pyproj import Geod
 
 from mafs_tools.errors import GeoreferenceError, InputError
 from mafs_tools.geo import (
@@ -156,6 +157,38 @@ def test_local_offsets_round_trip_and_scale() -> None:
     assert east == pytest.approx(553.4, rel=2e-3)
     lon, lat = offsets_to_lonlat(east, north, 24.94, 60.17)
     assert (lon, lat) == (pytest.approx(24.95, abs=1e-12), pytest.approx(60.18, abs=1e-12))
+
+
+@pytest.mark.parametrize(
+    ("lat0", "stated_percent"),
+    [(0.0, 0.68), (30.0, 0.42), (45.0, 0.17), (60.0, 0.26), (70.0, 0.32)],
+)
+def test_local_offsets_against_the_wgs84_geodesic(lat0: float, stated_percent: float) -> None:
+    """The scale error the docstring of local_offsets_m states, measured with pyproj."""
+    geod = Geod(ellps="WGS84")
+    azimuth = np.linspace(0.0, 360.0, 72, endpoint=False)
+    errors = []
+    for distance in (100.0, 1000.0, 5000.0):
+        n = len(azimuth)
+        lon, lat, _ = geod.fwd(np.full(n, 24.94), np.full(n, lat0), azimuth, np.full(n, distance))
+        east, north = local_offsets_m(lon, lat, 24.94, lat0)
+        errors.append(np.abs(np.hypot(east, north) - distance) / distance)
+    worst_percent = 100 * float(np.max(errors))
+    # A scale error: the same share of the distance at 100 m and at 5 km.
+    assert worst_percent == pytest.approx(stated_percent, abs=0.01)
+    assert 100 * float(np.max(errors[0])) == pytest.approx(worst_percent, abs=0.03)
+
+
+def test_local_offsets_share_the_map_scale() -> None:
+    """Metres from local_offsets_m and from a map's meters_per_pixel agree (same sphere)."""
+    georef = MapGeoref.from_tiles(Tile(296_440, 148_150, 19), Tile(296_447, 148_157, 19))
+    lon0, lat0 = georef.bounds.center
+    col0, row0 = georef.lonlat_to_pixel(lon0, lat0)
+    lon, lat = georef.pixel_to_lonlat(col0 + 1000.0, row0 - 500.0)
+    east, north = local_offsets_m(lon, lat, lon0, lat0)
+    mpp = georef.meters_per_pixel
+    assert float(east) == pytest.approx(1000.0 * mpp, rel=2e-3)
+    assert float(north) == pytest.approx(500.0 * mpp, rel=2e-3)
 
 
 def test_value_types_validate() -> None:

@@ -17,26 +17,31 @@ original model's up to float32 rounding; ``mafs export`` checks them against PyT
 
 from __future__ import annotations
 
+from typing import cast
+
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from training.models.segformer import SegFormer
+from training.models.segformer import MLP, DecodeHead, SegFormer
 
 
 class FoldedDecodeHead(nn.Module):
     """``sum_i up(M_i f_i) + c``, ReLU, classifier: the eval-mode decode head, folded."""
 
-    def __init__(self, head: nn.Module) -> None:
+    def __init__(self, head: DecodeHead) -> None:
         super().__init__()
         hidden = head.linear_fuse.out_channels
         bn = head.batch_norm
+        if bn.running_var is None or bn.running_mean is None:
+            raise ValueError("the decode head's batch norm keeps no running statistics")
         scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
         fuse = head.linear_fuse.weight[:, :, 0, 0] * scale[:, None]  # (hidden, 4 hidden)
         bias = bn.bias - scale * bn.running_mean
         stages = len(head.linear_c)
         self.stages = nn.ModuleList()
-        for index, mlp in enumerate(head.linear_c):
+        for index, module in enumerate(head.linear_c):
+            mlp = cast(MLP, module)
             # The head concatenates the stages in reverse order (deepest first).
             part = fuse[:, (stages - 1 - index) * hidden : (stages - index) * hidden]
             conv = nn.Conv2d(mlp.proj.in_features, hidden, 1, bias=False)

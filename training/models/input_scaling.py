@@ -5,9 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-IMAGENET_MEAN = (0.485, 0.456, 0.406)
-IMAGENET_STD = (0.229, 0.224, 0.225)
-"""The normalisation of every mafs model input (``training.data.MEAN``/``STD``)."""
+from mafs_tools.modelcard import IMAGENET_MEAN, IMAGENET_STD
 
 
 class UnitRangeInput(nn.Module):
@@ -18,6 +16,9 @@ class UnitRangeInput(nn.Module):
     and ``mafs localize --model`` need no special case. No parameters: the state dict is
     unchanged.
     """
+
+    mean: torch.Tensor
+    std: torch.Tensor
 
     def __init__(self) -> None:
         super().__init__()

@@ -218,7 +218,7 @@ class MiTEncoder(nn.Module):
             self.patch_embeddings, self.block, self.layer_norm, strict=True
         ):
             x, height, width = embed(x)
-            for layer in blocks:
+            for layer in blocks.children():
                 x = layer(x, height, width)
             x = norm(x)
             x = x.transpose(1, 2).reshape(x.shape[0], -1, height, width)

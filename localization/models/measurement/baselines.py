@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -12,13 +11,14 @@ from localization.maps import SemanticMap
 from localization.models.measurement.features import FeatureMap, feature_costs, match_frame
 from localization.models.measurement.intensity import GrayMap, hist_costs, mi_costs, ncc_costs
 from localization.observation import observation_from_gray
+from localization.state import CostFactory, CostFunction
 from localization.types import LocalizeOptions
 from mafs_tools.camera import Camera
 from mafs_tools.dataset import RouteDir
 from mafs_tools.errors import MissingFileError
 
 INTENSITY_MODELS = {"ncc": ncc_costs, "hist": hist_costs, "mi": mi_costs}
-FEATURE_DETECTORS = {"orb": "orb", "akaze": "akaze"}
+FEATURE_DETECTORS = {"orb": "orb"}
 
 
 def baseline_cost_factory(
@@ -28,7 +28,7 @@ def baseline_cost_factory(
     camera: Camera,
     options: LocalizeOptions,
     nominal_alt_m: float,
-) -> Callable[[int], Callable[[torch.Tensor], torch.Tensor]]:
+) -> CostFactory:
     """``frame index -> (particles -> costs)`` for an RGB baseline on ``route``.
 
     Frame samples average a grid cell of the view; the map is smoothed to the cell size
@@ -55,7 +55,7 @@ def baseline_cost_factory(
     if method in INTENSITY_MODELS:
         model = INTENSITY_MODELS[method]
 
-        def intensity_for_frame(index: int) -> Callable[[torch.Tensor], torch.Tensor]:
+        def intensity_for_frame(index: int) -> CostFunction:
             obs = observation_from_gray(
                 frame_gray(index), camera, options.samples, device=options.device
             )
@@ -67,7 +67,7 @@ def baseline_cost_factory(
         gray_map.gray.to(torch.uint8).cpu().numpy(), FEATURE_DETECTORS[method]
     )
 
-    def features_for_frame(index: int) -> Callable[[torch.Tensor], torch.Tensor]:
+    def features_for_frame(index: int) -> CostFunction:
         frame = match_frame(frame_gray(index), feature_map, camera.hfov_deg, device=options.device)
         if frame is None:
             return lambda particles: torch.ones(len(particles), device=particles.device)

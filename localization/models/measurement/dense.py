@@ -10,7 +10,7 @@ import torch
 from numpy.typing import NDArray
 
 from localization.maps import MODEL_CLASSES, SemanticMap, class_channel_lut
-from localization.observation import DEFAULT_CLASS_WEIGHTS
+from localization.observation import DEFAULT_CLASS_WEIGHTS, centre_weights
 from localization.state import Particles
 from mafs_tools.camera import Camera, frame_to_map_affine
 from mafs_tools.classes import uav_to_sat_lut
@@ -34,10 +34,9 @@ def dense_swa_costs(
     u, v = np.meshgrid(
         (np.arange(view_width) + 0.5) / view_width, (np.arange(view_height) + 0.5) / view_height
     )
-    radius = np.hypot((u - 0.5) * 2, (v - 0.5) * 2) / np.sqrt(2)
     alpha = np.array([DEFAULT_CLASS_WEIGHTS.get(c, 1.0) for c in MODEL_CLASSES])
     weight = np.where(
-        channel >= 0, (1 + centre_weight * (1 - radius)) * alpha[np.maximum(channel, 0)], 0.0
+        channel >= 0, centre_weights(u, v, centre_weight) * alpha[np.maximum(channel, 0)], 0.0
     )
     weight /= weight.sum()
     fields = semantic_map.fields.cpu().numpy()

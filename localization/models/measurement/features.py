@@ -1,4 +1,4 @@
-"""Feature baseline: ORB (or AKAZE) keypoints matched once per frame against the map's,
+"""Feature baseline: ORB keypoints matched once per frame against the map's,
 then for every particle the share of frame keypoints whose match lies where the particle
 projects them (the inlier ratio). Cost: 1 - inlier ratio.
 """
@@ -6,6 +6,7 @@ projects them (the inlier ratio). Cost: 1 - inlier ratio.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -14,6 +15,9 @@ from numpy.typing import NDArray
 from localization.models.measurement.projection import project
 from localization.observation import Observation, frame_offsets
 from localization.state import Particles
+
+if TYPE_CHECKING:
+    import cv2
 
 CHUNK = 2048
 
@@ -51,14 +55,13 @@ class FeatureMap:
         )
 
 
-def _extractor(detector: str, features: int):  # type: ignore[no-untyped-def]
+def _extractor(detector: str, features: int) -> cv2.Feature2D:
+    """The keypoint detector and descriptor (OpenCV 5 moved AKAZE to contrib: ORB only)."""
     import cv2
 
     if detector == "orb":
-        return cv2.ORB_create(nfeatures=features)
-    if detector == "akaze":
-        return cv2.AKAZE_create()
-    raise ValueError(f"unknown detector {detector!r}: use orb or akaze")
+        return cv2.ORB.create(nfeatures=features)
+    raise ValueError(f"unknown detector {detector!r}: use orb")
 
 
 @dataclass(frozen=True)
