@@ -82,7 +82,16 @@ def test_gis_writers_keep_full_precision(tmp_path: Path) -> None:
     lon = 24.9 + rng.random(6) * 1e-3
     estimates = [
         FrameEstimate(
-            f"{i:06d}.jpg", i * 2.0, lat[i], lon[i], 200.0, 10.0 * i, i > 2, 5.0, 100, 0.1
+            frame=f"{i:06d}.jpg",
+            time_s=i * 2.0,
+            lat=lat[i],
+            lon=lon[i],
+            alt_m=200.0,
+            yaw_deg=10.0 * i,
+            converged=i > 2,
+            spread_m=5.0,
+            particles=100,
+            processing_s=0.1,
         )
         for i in range(6)
     ]
