@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import click
 
@@ -15,11 +16,21 @@ from localization.names import (
     RESAMPLER_NAMES,
 )
 from mafs_tools.cli.limits import max_memory_option
-from mafs_tools.cli.options import device_option, json_option, resolve_device, verbosity_options
+from mafs_tools.cli.options import (
+    device_option,
+    json_option,
+    options_object,
+    resolve_device,
+    verbosity_options,
+)
 from mafs_tools.cli.params import comma_floats
 from mafs_tools.cli.settings import given_options, settings_options, show
 
 if TYPE_CHECKING:
+    from localization.batch import RouteJob
+    from localization.filter import FilterConfig
+    from localization.types import LocalizeOptions, RunConfig
+    from mafs_tools.config import Setting
     from mafs_tools.geo import Pose
 
 OPTION_KEYS = {
@@ -225,39 +236,7 @@ def _parse_altitude_prior(
 @json_option
 @verbosity_options
 @max_memory_option
-def localize(
-    route_dirs: tuple[Path, ...],
-    out: Path,
-    use_masks: bool,
-    model: Path | None,
-    method: str,
-    particles: int,
-    min_particles: int,
-    adaptive: str,
-    init_method: str,
-    prior: Pose | None,
-    altitude_range: tuple[float, float],
-    altitude_prior: tuple[float, float] | None,
-    likelihood: str,
-    likelihood_scale: float | None,
-    resampler: str,
-    samples: int,
-    map_resolution: float,
-    seed: int,
-    device: str,
-    max_frames: int | None,
-    config_path: Path | None,
-    overrides: tuple[str, ...],
-    show_config: bool,
-    jobs: int,
-    ray: str | None,
-    no_plots: bool,
-    save_particles: bool,
-    as_json: bool,
-    verbose: int,
-    quiet: bool,
-    max_memory: int | None,
-) -> None:
+def localize(**params: Any) -> None:
     """Localise the UAV of each ROUTE_DIR on its semantic map.
 
     Writes OUT/trajectory.csv (every frame) and, scored against the route's telemetry,
@@ -273,71 +252,120 @@ def localize(
       mafs localize helsinki/200m --model runs/segformer/best.onnx --out swa-model
       mafs localize helsinki/200m --method ncc --out ncc
     """
-    import json
-    from dataclasses import replace
+    run_localize(options_object(LocalizeArgs, params), click.get_current_context())
 
-    from localization.batch import RouteJob, is_finished, run_job
+
+@dataclass(frozen=True)
+class LocalizeArgs:
+    """The options of ``mafs localize`` that are not run settings (those are read through
+    :data:`OPTION_KEYS` into a :class:`localization.types.RunConfig`)."""
+
+    route_dirs: tuple[Path, ...]
+    out: Path
+    use_masks: bool
+    model: Path | None
+    config_path: Path | None
+    overrides: tuple[str, ...]
+    show_config: bool
+    jobs: int
+    ray: str | None
+    no_plots: bool
+    save_particles: bool
+    as_json: bool
+    quiet: bool
+    max_memory: int | None
+
+
+def run_localize(args: LocalizeArgs, ctx: click.Context) -> None:
+    """Configure, check every input, then localise each route (see :func:`localize`)."""
+    from localization.batch import RouteJob
     from localization.types import RunConfig
     from mafs_tools.config import build, parse_set, read_yaml
-    from mafs_tools.dataset import RouteDir
-    from mafs_tools.dataset.guard import check_output_apart, output_lock
-    from mafs_tools.parallel import run_tasks
-    from mafs_tools.resources import check_memory
 
     settings = [
-        *(read_yaml(config_path) if config_path is not None else []),
-        *given_options(click.get_current_context(), OPTION_KEYS),
-        *parse_set(overrides),
+        *(read_yaml(args.config_path) if args.config_path is not None else []),
+        *given_options(ctx, OPTION_KEYS),
+        *parse_set(args.overrides),
     ]
     configured = build(RunConfig, settings)
-    if show_config:
+    if args.show_config:
         show(configured)
         return
-    config, options = configured.value.filter, configured.value.localize
-    config = replace(config, min_particles=min(config.min_particles, config.particles))
+    config, options = _checked_settings(args, configured.value, settings)
+    several = len(args.route_dirs) > 1
+    shown = configured.show()
+    jobs = [
+        RouteJob(
+            path,
+            args.out / path.resolve().name if several else args.out,
+            config,
+            options,
+            shown,
+            args.model,
+            not args.no_plots,
+            save_particles=args.save_particles,
+        )
+        for path in args.route_dirs
+    ]
+    _run_jobs(args, jobs)
+
+
+def _checked_settings(
+    args: LocalizeArgs, run: RunConfig, settings: list[Setting]
+) -> tuple[FilterConfig, LocalizeOptions]:
+    """The run's settings with the device resolved, after checking every input."""
+    from dataclasses import replace
+
+    from mafs_tools.dataset import RouteDir
+    from mafs_tools.dataset.guard import check_output_apart
+    from mafs_tools.resources import check_memory
+
+    config = replace(run.filter, min_particles=min(run.filter.min_particles, run.filter.particles))
     chosen = any(s.key == "localize.device" for s in settings)
-    options = replace(options, device=resolve_device(options.device if chosen else "auto"))
-    method = options.method
-    check_output_apart(out, [*route_dirs, model])
-    check_memory(config.particles * PARTICLE_BYTES, max_memory, f"--particles {config.particles}")
-    if method == "swa" and use_masks == (model is not None):
+    options = replace(
+        run.localize, device=resolve_device(run.localize.device if chosen else "auto")
+    )
+    check_output_apart(args.out, [*args.route_dirs, args.model])
+    check_memory(
+        config.particles * PARTICLE_BYTES, args.max_memory, f"--particles {config.particles}"
+    )
+    if options.method == "swa" and args.use_masks == (args.model is not None):
         raise click.UsageError("--method swa needs exactly one of --masks or --model")
     if config.init == "prior" and options.prior is None:
         raise click.BadParameter(
             "--init prior needs --prior LAT,LON,ALT_M,YAW_DEG", param_hint="--prior"
         )
-    names = [path.resolve().name for path in route_dirs]
+    names = [path.resolve().name for path in args.route_dirs]
     if len(set(names)) != len(names):
         raise click.BadParameter("two routes share a folder name", param_hint="ROUTE_DIR")
-    for path in route_dirs:
+    for path in args.route_dirs:
         RouteDir.open(path)  # every route is valid before any work starts
-    shown = configured.show()
-    several = len(route_dirs) > 1
-    jobs_list = [
-        RouteJob(
-            path,
-            out / name if several else out,
-            config,
-            options,
-            shown,
-            model,
-            not no_plots,
-            save_particles=save_particles,
-        )
-        for path, name in zip(route_dirs, names, strict=True)
-    ]
+    return config, options
+
+
+def _run_jobs(args: LocalizeArgs, jobs: list[RouteJob]) -> None:
+    """Run the routes (a pool or Ray for several, skipping finished ones) and print each
+    route's summary line (or JSON object)."""
+    import json
+    from dataclasses import replace
+
+    from localization.batch import is_finished, run_job
+    from mafs_tools.dataset.guard import output_lock
+    from mafs_tools.parallel import run_tasks
+
+    several = len(args.route_dirs) > 1
     if several:
-        skipped = [job for job in jobs_list if is_finished(job)]
+        skipped = [job for job in jobs if is_finished(job)]
         for job in skipped:
             click.echo(f"{job.out}: finished with the same settings; skipped", err=True)
-        jobs_list = [job for job in jobs_list if job not in skipped]
-    with output_lock(out):
+        jobs = [job for job in jobs if job not in skipped]
+    with output_lock(args.out):
         if several:
-            outputs = run_tasks(run_job, jobs_list, jobs=jobs, ray=ray)
+            outputs = run_tasks(run_job, jobs, jobs=args.jobs, ray=args.ray)
         else:
-            outputs = iter([(0, run_job(replace(jobs_list[0], progress=not quiet)))])
+            outputs = iter([(0, run_job(replace(jobs[0], progress=not args.quiet)))])
         for _, summary in outputs:
-            if as_json:
+            if args.as_json:
                 dropped = ("line",) if several else ("line", "route", "out")
                 summary = {k: v for k, v in summary.items() if k not in dropped}
                 click.echo(json.dumps(summary))

@@ -8,13 +8,23 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any, TypeVar
 
 import click
 
 F = TypeVar("F", bound=Callable[..., Any])
+T = TypeVar("T")
+
+
+def options_object(cls: type[T], params: Mapping[str, Any]) -> T:
+    """The command's parameters that the dataclass ``cls`` names, as one typed object
+    handed down instead of a long argument list (the others are ignored)."""
+    names = {field.name for field in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    return cls(**{name: value for name, value in params.items() if name in names})
+
 
 DEVICE_HELP = "auto (CUDA when available, else CPU), cpu, cuda or cuda:N."
 
