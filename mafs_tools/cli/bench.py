@@ -7,14 +7,22 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import click
 
-from mafs_tools.cli.options import device_option, resolve_device, verbosity_options
+from mafs_tools.cli.options import (
+    device_option,
+    options_object,
+    resolve_device,
+    verbosity_options,
+)
 from mafs_tools.cli.settings import given_options, settings_options, show
 from mafs_tools.configs import config_names
+
+F = TypeVar("F", bound=Callable[..., Any])
 
 
 def _description(suite: str) -> str:
@@ -51,97 +59,115 @@ def _doc_option(command: Callable[..., Any]) -> Callable[..., Any]:
     )(command)
 
 
+@dataclass(frozen=True)
+class BenchArgs:
+    """The options of ``mafs bench SUITE`` that are not suite settings."""
+
+    work: Path
+    out: Path | None
+    doc: Path | None
+    jobs: int
+    ray: str | None
+    shard: tuple[int, int] | None
+    overrides: tuple[str, ...]
+    show_config: bool
+    quiet: bool
+
+
+def _suite_options(command: F) -> F:
+    """The options of every ``mafs bench SUITE`` command."""
+    decorators: list[Callable[[Any], Any]] = [
+        click.option(
+            "--work",
+            type=click.Path(file_okay=False, path_type=Path),
+            default=Path("bench-work"),
+            show_default=True,
+            help="Where the map, the simulated routes and every finished run are kept.",
+        ),
+        click.option(
+            "--out",
+            type=click.Path(file_okay=False, path_type=Path),
+            help="Results folder (default: WORK/SUITE/results, or results-shard-I-of-N).",
+        ),
+        click.option("--seeds", type=click.IntRange(1), help="Route seeds (default: the suite's)."),
+        click.option(
+            "--filter-seeds",
+            type=click.IntRange(1),
+            help="Filter seeds per route seed (default: the suite's, 3 unless it says otherwise).",
+        ),
+        click.option("--methods", help="Comma-separated methods (default: the suite's)."),
+        _doc_option,
+        device_option,
+        click.option(
+            "--jobs", type=click.IntRange(1), default=1, show_default=True, help="Local processes."
+        ),
+        click.option(
+            "--ray",
+            metavar="auto|ADDRESS|local",
+            help="Run one task per run on a Ray cluster (pip install 'mafs[ray]').",
+        ),
+        click.option(
+            "--shard",
+            callback=_parse_shard,
+            metavar="I/N",
+            help="Run only route seeds r with r % N == I (0 <= I < N); join with bench merge.",
+        ),
+        settings_options("suite setting, e.g. --set filter.particles=2000 --set filter_seeds=3"),
+        verbosity_options,
+    ]
+    for decorate in reversed(decorators):
+        command = decorate(command)
+    return command
+
+
 def _run_command(suite: str) -> click.Command:
     """The command that runs ``suite`` (a bundled name or a YAML path)."""
 
     example = f"\n\n\b\nExample:\n  mafs bench {suite} --seeds 2 --doc docs/benchmarks.md"
 
     @click.command(name=suite, help=_description(suite) + example)
-    @click.option(
-        "--work",
-        type=click.Path(file_okay=False, path_type=Path),
-        default=Path("bench-work"),
-        show_default=True,
-        help="Where the map, the simulated routes and every finished run are kept.",
-    )
-    @click.option(
-        "--out",
-        type=click.Path(file_okay=False, path_type=Path),
-        help="Results folder (default: WORK/SUITE/results, or results-shard-I-of-N).",
-    )
-    @click.option("--seeds", type=click.IntRange(1), help="Route seeds (default: the suite's).")
-    @click.option(
-        "--filter-seeds",
-        type=click.IntRange(1),
-        help="Filter seeds per route seed (default: the suite's, 3 unless it says otherwise).",
-    )
-    @click.option("--methods", help="Comma-separated methods (default: the suite's).")
-    @_doc_option
-    @device_option
-    @click.option(
-        "--jobs", type=click.IntRange(1), default=1, show_default=True, help="Local processes."
-    )
-    @click.option(
-        "--ray",
-        metavar="auto|ADDRESS|local",
-        help="Run one task per run on a Ray cluster (pip install 'mafs[ray]').",
-    )
-    @click.option(
-        "--shard",
-        callback=_parse_shard,
-        metavar="I/N",
-        help="Run only route seeds r with r % N == I (0 <= I < N); join with bench merge.",
-    )
-    @settings_options("suite setting, e.g. --set filter.particles=2000 --set filter_seeds=3")
-    @verbosity_options
-    def run(
-        work: Path,
-        out: Path | None,
-        seeds: int | None,
-        filter_seeds: int | None,
-        methods: str | None,
-        doc: Path | None,
-        device: str,
-        jobs: int,
-        ray: str | None,
-        shard: tuple[int, int] | None,
-        overrides: tuple[str, ...],
-        show_config: bool,
-        verbose: int,
-        quiet: bool,
-    ) -> None:
-        from mafs_tools.benchsuite.harness import run_suite
-        from mafs_tools.benchsuite.suites import load_suite
-        from mafs_tools.benchsuite.tables import check_document, update_document, write_results
-        from mafs_tools.config import Setting, parse_set
-
-        ctx = click.get_current_context()
-        ctx.params["device"] = resolve_device(device)
-        if methods is not None:
-            ctx.params["methods"] = [m.strip() for m in methods.split(",") if m.strip()]
-        options = [
-            *given_options(
-                ctx, {"seeds": "seeds", "filter_seeds": "filter_seeds", "methods": "methods"}
-            ),
-            Setting("localize.device", ctx.params["device"], "--device"),
-        ]
-        configured = load_suite(suite, [*options, *parse_set(overrides)])
-        if show_config:
-            show(configured)
-            return
-        if ray is not None and jobs > 1 and ray != "local":
-            raise click.BadParameter("use --jobs with --ray local only", param_hint="--jobs")
-        chosen = configured.value
-        if doc is not None and shard is None:
-            check_document(doc, chosen)  # before the long run, not after it
-        runs = run_suite(chosen, work, progress=not quiet, jobs=jobs, ray=ray, shard=shard)
-        default = "results" if shard is None else f"results-shard-{shard[0]}-of-{shard[1]}"
-        markdown = write_results(out or work / chosen.name / default, chosen, runs)
-        if doc is not None and shard is None:
-            update_document(doc, chosen, markdown)
-        click.echo(markdown)
+    @_suite_options
+    def run(**params: Any) -> None:
+        run_bench(suite, options_object(BenchArgs, params), click.get_current_context())
 
     return run
+
+
+def run_bench(suite: str, args: BenchArgs, ctx: click.Context) -> None:
+    """Configure ``suite``, run it, write its tables (and ``--doc``), print the Markdown."""
+    from mafs_tools.benchsuite.harness import run_suite
+    from mafs_tools.benchsuite.suites import load_suite
+    from mafs_tools.benchsuite.tables import check_document, update_document, write_results
+    from mafs_tools.config import Setting, parse_set
+
+    ctx.params["device"] = resolve_device(ctx.params["device"])
+    methods = ctx.params["methods"]
+    if methods is not None:
+        ctx.params["methods"] = [m.strip() for m in methods.split(",") if m.strip()]
+    options = [
+        *given_options(
+            ctx, {"seeds": "seeds", "filter_seeds": "filter_seeds", "methods": "methods"}
+        ),
+        Setting("localize.device", ctx.params["device"], "--device"),
+    ]
+    configured = load_suite(suite, [*options, *parse_set(args.overrides)])
+    if args.show_config:
+        show(configured)
+        return
+    if args.ray is not None and args.jobs > 1 and args.ray != "local":
+        raise click.BadParameter("use --jobs with --ray local only", param_hint="--jobs")
+    chosen = configured.value
+    if args.doc is not None and args.shard is None:
+        check_document(args.doc, chosen)  # before the long run, not after it
+    runs = run_suite(
+        chosen, args.work, progress=not args.quiet, jobs=args.jobs, ray=args.ray, shard=args.shard
+    )
+    shard = args.shard
+    default = "results" if shard is None else f"results-shard-{shard[0]}-of-{shard[1]}"
+    markdown = write_results(args.out or args.work / chosen.name / default, chosen, runs)
+    if args.doc is not None and shard is None:
+        update_document(args.doc, chosen, markdown)
+    click.echo(markdown)
 
 
 @click.command(name="merge")

@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import click
 
-from mafs_tools.cli.options import json_option, verbosity_options
+from mafs_tools.cli.options import json_option, options_object, verbosity_options
+
+if TYPE_CHECKING:
+    from mafs_tools.extract import ExtractConfig, ExtractReport
+    from mafs_tools.telemetry.series import Telemetry
 
 
 @click.command()
@@ -100,30 +106,7 @@ from mafs_tools.cli.options import json_option, verbosity_options
 )
 @json_option
 @verbosity_options
-def extract(
-    video: Path,
-    out: Path,
-    telemetry: Path | None,
-    yaw_from: Path | None,
-    columns: str | None,
-    time_offset: float | None,
-    camera_name: str,
-    hfov: float | None,
-    every_s: float | None,
-    every_m: float | None,
-    every_n: int | None,
-    blur_threshold: float,
-    max_frames: int | None,
-    long_side: int | None,
-    image_format: str,
-    no_exif: bool,
-    map_dir: Path | None,
-    allow_truncated: bool,
-    force: bool,
-    as_json: bool,
-    verbose: int,
-    quiet: bool,
-) -> None:
+def extract(**params: Any) -> None:
     """Slice VIDEO into georeferenced frames: a route directory in the MAFS layout.
 
     Writes OUT/route/ (frames, telemetry.csv, gps.txt, camera.json, extract.json) and
@@ -134,73 +117,134 @@ def extract(
       mafs extract DJI_0042.MP4 --every-s 1 --camera mavic3e-wide --out site/200m
       mafs extract DJI_0042.MP4 --telemetry flight.csv --every-m 10 --out site/200m
     """
+    run_extract(options_object(ExtractArgs, params))
+
+
+@dataclass(frozen=True)
+class ExtractArgs:
+    """Every option of ``mafs extract``, as click parsed them."""
+
+    video: Path
+    out: Path
+    telemetry: Path | None
+    yaw_from: Path | None
+    columns: str | None
+    time_offset: float | None
+    camera_name: str
+    hfov: float | None
+    every_s: float | None
+    every_m: float | None
+    every_n: int | None
+    blur_threshold: float
+    max_frames: int | None
+    long_side: int | None
+    image_format: str
+    no_exif: bool
+    map_dir: Path | None
+    allow_truncated: bool
+    force: bool
+    as_json: bool
+    quiet: bool
+
+
+def run_extract(args: ExtractArgs) -> None:
+    """Read the telemetry, extract the frames and print the summary (see :func:`extract`)."""
     import logging
     import warnings
     from dataclasses import replace
 
     from mafs_tools.camera import camera_preset
     from mafs_tools.dataset.guard import check_output_apart, output_lock
+    from mafs_tools.extract import extract as extract_route
+    from mafs_tools.video import probe
+
+    config = _extract_config(args)
+    source = _telemetry_source(args)
+    check_output_apart(args.out, [args.video, source, args.yaw_from, args.map_dir])
+    series = _telemetry(args, source)
+    info = probe(args.video)
+    camera = camera_preset(args.camera_name)
+    camera = replace(
+        camera, width=info.width, height=info.height, hfov_deg=args.hfov or camera.hfov_deg
+    )
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with output_lock(args.out):
+            route, report = extract_route(
+                args.video, series, str(source), args.out, camera, config,
+                args.map_dir, args.force, progress=not args.quiet,
+            )  # fmt: skip
+    for warning in caught:
+        logging.getLogger("mafs_tools.cli").warning("%s", warning.message)
+    _report(args, route, report)
+
+
+def _telemetry_source(args: ExtractArgs) -> Path:
+    """``--telemetry``, else the SRT beside the video."""
     from mafs_tools.errors import InputError
-    from mafs_tools.extract import ExtractConfig
-    from mafs_tools.extract import extract as run_extract
+    from mafs_tools.telemetry.srt import find_srt
+
+    source = args.telemetry or find_srt(args.video)
+    if source is None:
+        raise InputError(
+            f"{args.video}: no telemetry: no .SRT with the same name beside it; "
+            "pass --telemetry FILE"
+        )
+    return source
+
+
+def _telemetry(args: ExtractArgs, source: Path) -> Telemetry:
+    """The telemetry of ``source``, with the yaw of ``--yaw-from`` merged in."""
+    from mafs_tools.errors import InputError
     from mafs_tools.telemetry.flightlog import parse_column_mapping
     from mafs_tools.telemetry.read import read_telemetry
     from mafs_tools.telemetry.series import merge_yaw
-    from mafs_tools.telemetry.srt import find_srt
-    from mafs_tools.video import probe
 
-    if sum(v is not None for v in (every_s, every_m, every_n)) > 1:
+    mapping = parse_column_mapping(args.columns) if args.columns else None
+    series = read_telemetry(source, mapping, args.time_offset)
+    if series.truncated and not args.allow_truncated:
+        raise InputError(
+            f"{source}: truncated (the last record is incomplete); pass --allow-truncated "
+            "to use the complete records"
+        )
+    if args.yaw_from is not None:
+        series = merge_yaw(series, read_telemetry(args.yaw_from, mapping, args.time_offset))
+    return series
+
+
+def _extract_config(args: ExtractArgs) -> ExtractConfig:
+    """The frame selection and writing settings (one frame a second by default)."""
+    from mafs_tools.extract import ExtractConfig
+
+    every = (args.every_s, args.every_m, args.every_n)
+    if sum(v is not None for v in every) > 1:
         raise click.UsageError("use one of --every-s, --every-m, --every-n")
-    if every_m is None and every_n is None and every_s is None:
-        every_s = 1.0
-    source = telemetry or find_srt(video)
-    if source is None:
-        raise InputError(
-            f"{video}: no telemetry: no .SRT with the same name beside it; pass --telemetry FILE"
-        )
-    check_output_apart(out, [video, source, yaw_from, map_dir])
-    mapping = parse_column_mapping(columns) if columns else None
-    series = read_telemetry(source, mapping, time_offset)
-    if series.truncated and not allow_truncated:
-        raise InputError(
-            f"{source}: truncated (the last record is incomplete); pass --allow-truncated to use the complete records"
-        )
-    if yaw_from is not None:
-        series = merge_yaw(series, read_telemetry(yaw_from, mapping, time_offset))
-    info = probe(video)
-    camera = camera_preset(camera_name)
-    camera = replace(camera, width=info.width, height=info.height, hfov_deg=hfov or camera.hfov_deg)
-    config = ExtractConfig(
-        every_s=every_s, every_m=every_m, every_n=every_n, blur_threshold=blur_threshold,
-        max_frames=max_frames, long_side=long_side, image_format=image_format, exif=not no_exif,
+    every_s = 1.0 if all(v is None for v in every) else args.every_s
+    return ExtractConfig(
+        every_s=every_s, every_m=args.every_m, every_n=args.every_n,
+        blur_threshold=args.blur_threshold, max_frames=args.max_frames,
+        long_side=args.long_side, image_format=args.image_format, exif=not args.no_exif,
     )  # fmt: skip
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        with output_lock(out):
-            route, report = run_extract(
-                video, series, str(source), out, camera, config, map_dir, force, progress=not quiet
-            )
-    for warning in caught:
-        logging.getLogger("mafs_tools.cli").warning("%s", warning.message)
-    if as_json:
+
+
+def _report(args: ExtractArgs, route: Path, report: ExtractReport) -> None:
+    """One summary line, or one JSON object with ``--json``."""
+    if args.as_json:
         import json
 
-        click.echo(
-            json.dumps(
-                {
-                    "out": str(route),
-                    "kept": report.kept,
-                    "reused": report.reused,
-                    "decoded": report.decoded,
-                    "rejected_blur": len(report.rejected_blur),
-                    "skipped_hover": report.skipped_hover,
-                    "yaw_source": report.yaw_source,
-                }
-            )
-        )
+        summary = {
+            "out": str(route),
+            "kept": report.kept,
+            "reused": report.reused,
+            "decoded": report.decoded,
+            "rejected_blur": len(report.rejected_blur),
+            "skipped_hover": report.skipped_hover,
+            "yaw_source": report.yaw_source,
+        }
+        click.echo(json.dumps(summary))
         return
     click.echo(
-        f"wrote {route}: {report.kept} frames ({report.reused} reused) from {report.decoded} decoded; "
-        f"{len(report.rejected_blur)} blurred rejected, {report.skipped_hover} hover duplicates skipped; "
-        f"yaw from {report.yaw_source}"
+        f"wrote {route}: {report.kept} frames ({report.reused} reused) from {report.decoded} "
+        f"decoded; {len(report.rejected_blur)} blurred rejected, {report.skipped_hover} hover "
+        f"duplicates skipped; yaw from {report.yaw_source}"
     )

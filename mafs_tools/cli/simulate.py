@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import click
 
 from mafs_tools.cli.limits import max_memory_option
-from mafs_tools.cli.options import json_option, verbosity_options
+from mafs_tools.cli.options import json_option, options_object, verbosity_options
 from mafs_tools.cli.settings import settings_options, show
 from mafs_tools.configs import config_names
 
@@ -22,6 +23,8 @@ if TYPE_CHECKING:
     import numpy as np
     from numpy.typing import NDArray
 
+    from mafs_tools.simulate.disagreement import Disagreement
+    from mafs_tools.simulate.route import SimulationConfig, SimulationResult
     from mafs_tools.simulate.trajectory import PathKind, YawMode
 
 
@@ -175,34 +178,7 @@ def _parse_altitude(ctx: click.Context, param: click.Parameter, value: str) -> A
 @json_option
 @verbosity_options
 @max_memory_option
-def simulate(
-    map_dir: Path,
-    out: Path,
-    preset: str,
-    overrides: tuple[str, ...],
-    show_config: bool,
-    seed: int,
-    kind: PathKind,
-    track: Path | None,
-    length_m: float,
-    speed_mps: float,
-    rate_hz: float,
-    altitude: Any,
-    yaw_mode: YawMode,
-    margin_m: float,
-    camera_name: str,
-    frame_width: int,
-    frame_format: str,
-    map_image: bool | None,
-    kidnap_frame: int | None,
-    kidnap_m: float,
-    video_fps: float | None,
-    force: bool,
-    as_json: bool,
-    verbose: int,
-    quiet: bool,
-    max_memory: int | None,
-) -> None:
+def simulate(**params: Any) -> None:
     """Simulate a flight over MAP_DIR and write it as a route directory.
 
     Frames, segmenter masks (labels/), true views (labels_true/), telemetry with noisy
@@ -214,72 +190,121 @@ def simulate(
       mafs simulate helsinki/map --out helsinki/200m --preset paper --seed 0
       mafs simulate helsinki/map --out flight --length 2000 --rate 0.2 --video 1
     """
-    from mafs_tools.camera import camera_preset
+    run_simulate(options_object(SimulateArgs, params))
+
+
+@dataclass(frozen=True)
+class SimulateArgs:
+    """Every option of ``mafs simulate``, as click parsed them."""
+
+    map_dir: Path
+    out: Path
+    preset: str
+    overrides: tuple[str, ...]
+    show_config: bool
+    seed: int
+    kind: PathKind
+    track: Path | None
+    length_m: float
+    speed_mps: float
+    rate_hz: float
+    altitude: float | tuple[float, float]
+    yaw_mode: YawMode
+    margin_m: float
+    camera_name: str
+    frame_width: int
+    frame_format: str
+    map_image: bool | None
+    kidnap_frame: int | None
+    kidnap_m: float
+    video_fps: float | None
+    force: bool
+    as_json: bool
+    quiet: bool
+    max_memory: int | None
+
+
+def run_simulate(args: SimulateArgs) -> None:
+    """Check the inputs, simulate the flight and print its summary (see :func:`simulate`)."""
     from mafs_tools.config import parse_set
     from mafs_tools.dataset.guard import check_output_apart, output_lock
     from mafs_tools.simulate.disagreement import preset as load_preset
-    from mafs_tools.simulate.route import SimulationConfig, simulate_route
-    from mafs_tools.simulate.trajectory import FlightPlan
+    from mafs_tools.simulate.route import simulate_route
 
-    disagreement = load_preset(preset, parse_set(overrides))
-    if show_config:
+    disagreement = load_preset(args.preset, parse_set(args.overrides))
+    if args.show_config:
         show(disagreement)
         return
-    check_output_apart(out, [map_dir, track])
-    if kind == "track" and track is None:
+    check_output_apart(args.out, [args.map_dir, args.track])
+    if args.kind == "track" and args.track is None:
         raise click.BadParameter("--path track needs --track FILE", param_hint="--track")
-    recorded = _recorded_track(track) if track is not None else None
-    plan = FlightPlan(
-        kind=kind,
-        length_m=length_m if recorded is None else _track_length(recorded),
-        speed_mps=speed_mps,
-        rate_hz=rate_hz,
-        altitude_m=altitude,
-        yaw_mode=yaw_mode,
-        margin_m=margin_m,
-        kidnap_frame=kidnap_frame,
-        kidnap_m=kidnap_m,
+    recorded = _recorded_track(args.track) if args.track is not None else None
+    config = _simulation_config(args, disagreement.value, recorded)
+    _check_resources(
+        config.plan, args.map_dir, args.out, args.frame_width, args.camera_name, args.max_memory
     )
-    _check_resources(plan, map_dir, out, frame_width, camera_name, max_memory)
-    config = SimulationConfig(
-        plan=plan,
-        preset=preset,
-        disagreement=disagreement.value,
-        camera=camera_preset(camera_name),
-        frame_width=frame_width,
-        frame_format=frame_format,
-        seed=seed,
-    )
-    with output_lock(out):
-        if force:
-            _force(out, config)
+    with output_lock(args.out):
+        if args.force:
+            _force(args.out, config)
         result = simulate_route(
-            map_dir,
-            out,
+            args.map_dir,
+            args.out,
             config,
             track=recorded,
-            map_image=map_image,
-            progress=not quiet,
-            video_fps=video_fps,
+            map_image=args.map_image,
+            progress=not args.quiet,
+            video_fps=args.video_fps,
         )
-    if as_json:
+    _report(args, result)
+
+
+def _simulation_config(
+    args: SimulateArgs, disagreement: Disagreement, recorded: Any
+) -> SimulationConfig:
+    from mafs_tools.camera import camera_preset
+    from mafs_tools.simulate.route import SimulationConfig
+    from mafs_tools.simulate.trajectory import FlightPlan
+
+    plan = FlightPlan(
+        kind=args.kind,
+        length_m=args.length_m if recorded is None else _track_length(recorded),
+        speed_mps=args.speed_mps,
+        rate_hz=args.rate_hz,
+        altitude_m=args.altitude,
+        yaw_mode=args.yaw_mode,
+        margin_m=args.margin_m,
+        kidnap_frame=args.kidnap_frame,
+        kidnap_m=args.kidnap_m,
+    )
+    return SimulationConfig(
+        plan=plan,
+        preset=args.preset,
+        disagreement=disagreement,
+        camera=camera_preset(args.camera_name),
+        frame_width=args.frame_width,
+        frame_format=args.frame_format,
+        seed=args.seed,
+    )
+
+
+def _report(args: SimulateArgs, result: SimulationResult) -> None:
+    """One summary line, or one JSON object with ``--json``."""
+    frames = len(result.route.frames)
+    if args.as_json:
         import json
 
-        click.echo(
-            json.dumps(
-                {
-                    "out": str(out),
-                    "frames": len(result.route.frames),
-                    "preset": preset,
-                    "seed": seed,
-                    "mask_miou": round(result.mask_miou, 4),
-                    "map_view_miou": round(result.map_view_miou, 4),
-                }
-            )
-        )
+        summary = {
+            "out": str(args.out),
+            "frames": frames,
+            "preset": args.preset,
+            "seed": args.seed,
+            "mask_miou": round(result.mask_miou, 4),
+            "map_view_miou": round(result.map_view_miou, 4),
+        }
+        click.echo(json.dumps(summary))
         return
     click.echo(
-        f"wrote {out}: {len(result.route.frames)} frames, preset {preset}, seed {seed}; "
+        f"wrote {args.out}: {frames} frames, preset {args.preset}, seed {args.seed}; "
         f"mask mIoU vs true view {result.mask_miou:.3f}, "
         f"true view vs map {result.map_view_miou:.3f}"
     )

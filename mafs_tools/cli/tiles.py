@@ -3,9 +3,18 @@
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import click
+
+from mafs_tools.cli.options import options_object
+
+if TYPE_CHECKING:
+    from mafs_tools.dataset import MapInfo
+    from mafs_tools.geo import Bounds
+    from mafs_tools.tiles.build import TileJob
 
 _SIZE = re.compile(r"^\s*([0-9.]+)\s*(m|km)?\s*(?:x\s*([0-9.]+)\s*(m|km)?)?\s*$", re.IGNORECASE)
 
@@ -106,34 +115,7 @@ def _size_m(text: str) -> tuple[float, float]:
 @click.option("--attribution", multiple=True, help="Attribution line for map.json (repeatable).")
 @click.option("--force", is_flag=True, help="Replace an existing map in --out.")
 @click.option("--quiet", is_flag=True, help="No progress bars.")
-def tiles(
-    route_dir: Path | None,
-    bbox: str | None,
-    center: str | None,
-    size: str,
-    margin: float | None,
-    zoom: int,
-    source: str | None,
-    from_geotiff: Path | None,
-    from_corners: Path | None,
-    corners: str | None,
-    complete: Path | None,
-    resolution: float | None,
-    out: Path | None,
-    cache: Path | None,
-    concurrency: int,
-    user_agent: str | None,
-    retries: int,
-    backoff: float,
-    retry_after_max: float,
-    timeout: float,
-    allow_missing: bool,
-    fill: str,
-    cog: bool,
-    attribution: tuple[str, ...],
-    force: bool,
-    quiet: bool,
-) -> None:
+def tiles(**params: Any) -> None:
     """Write a map directory (img.png, img.tif in EPSG:3857, map.json, detail.txt).
 
     From tiles: one of --route ROUTE_DIR, --bbox W,S,E,N or --center LAT,LON --size 2000m,
@@ -145,127 +127,179 @@ def tiles(
       mafs tiles --bbox 24.93,60.16,24.95,60.17 --source tiles/ --zoom 18 --out helsinki/map
       mafs tiles --from-geotiff ortho.tif --out site/map
     """
+    run_tiles(options_object(TilesArgs, params))
+
+
+@dataclass(frozen=True)
+class TilesArgs:
+    """Every option of ``mafs tiles``, as click parsed them."""
+
+    route_dir: Path | None
+    bbox: str | None
+    center: str | None
+    size: str
+    margin: float | None
+    zoom: int
+    source: str | None
+    from_geotiff: Path | None
+    from_corners: Path | None
+    corners: str | None
+    complete: Path | None
+    resolution: float | None
+    out: Path | None
+    cache: Path | None
+    concurrency: int
+    user_agent: str | None
+    retries: int
+    backoff: float
+    retry_after_max: float
+    timeout: float
+    allow_missing: bool
+    fill: str
+    cog: bool
+    attribution: tuple[str, ...]
+    force: bool
+    quiet: bool
+
+
+def run_tiles(args: TilesArgs) -> None:
+    """Dispatch to completing, importing or stitching a map (see :func:`tiles`)."""
     from mafs_tools.errors import InputError
-    from mafs_tools.geo import Bounds
+
+    _check_one_mode(args)
+    if args.resolution is not None and not args.resolution > 0:
+        raise InputError(f"--resolution {args.resolution}: must be positive metres per pixel")
+    if args.complete is not None:
+        from mafs_tools.tiles.build import complete_map_dir
+
+        info = complete_map_dir(args.complete, force=args.force)
+        click.echo(f"completed {args.complete}: {_summary(info)}")
+        return
+    if args.out is None:
+        raise InputError("--out MAP_DIR is required")
+    if args.from_geotiff is not None or args.from_corners is not None:
+        _import(args, args.out)
+        return
+    from mafs_tools.tiles.build import build_from_tiles
+
+    info = build_from_tiles(_tile_job(args, args.out))
+    missing = info.extra.get("missing_tiles", [])
+    note = f", {len(missing)} missing tiles filled" if missing else ""
+    click.echo(f"wrote {args.out}: {_summary(info)}{note}")
+
+
+def _check_one_mode(args: TilesArgs) -> None:
+    from mafs_tools.errors import InputError
 
     modes = [
         name
         for name, given in (
-            ("--route/--bbox/--center", bool(route_dir or bbox or center)),
-            ("--from-geotiff", from_geotiff is not None),
-            ("--from-corners", from_corners is not None),
-            ("--complete", complete is not None),
+            ("--route/--bbox/--center", bool(args.route_dir or args.bbox or args.center)),
+            ("--from-geotiff", args.from_geotiff is not None),
+            ("--from-corners", args.from_corners is not None),
+            ("--complete", args.complete is not None),
         )
         if given
     ]
-    if len(modes) != 1 or sum(x is not None for x in (route_dir, bbox, center)) > 1:
+    areas = sum(x is not None for x in (args.route_dir, args.bbox, args.center))
+    if len(modes) != 1 or areas > 1:
         raise InputError(
             "give exactly one of --route, --bbox, --center, --from-geotiff, --from-corners "
             f"or --complete (got {', '.join(modes) or 'none'})"
         )
-    if resolution is not None and not resolution > 0:
-        raise InputError(f"--resolution {resolution}: must be positive metres per pixel")
-    if complete is not None:
-        from mafs_tools.tiles.build import complete_map_dir
 
-        info = complete_map_dir(complete, force=force)
-        click.echo(f"completed {complete}: {_summary(info)}")
-        return
-    if out is None:
-        raise InputError("--out MAP_DIR is required")
-    if from_geotiff is not None or from_corners is not None:
-        _import(from_geotiff, from_corners, corners, resolution, out, cog, attribution, force)
-        return
-    if source is None:
-        raise InputError("--source is required: a URL template, a tile folder or an .mbtiles file")
-    if not 0 <= zoom <= 22:
-        raise InputError(f"--zoom {zoom}: must be in 0..22")
-    from mafs_tools.errors import GeoreferenceError
-    from mafs_tools.tiles.build import TileJob, box_around, build_from_tiles, route_coverage
+
+def _bounds(args: TilesArgs) -> Bounds:
+    """The area to cover: the route's track with a margin, the box, or the centred size."""
+    from mafs_tools.errors import GeoreferenceError, InputError
+    from mafs_tools.geo import Bounds
+    from mafs_tools.tiles.build import box_around, route_coverage
+
+    if args.route_dir is not None:
+        return route_coverage(args.route_dir, args.margin)
+    if args.bbox is not None:
+        west, south, east, north = _floats(
+            "--bbox", args.bbox, 4, "WEST,SOUTH,EAST,NORTH in degrees"
+        )
+        try:
+            return Bounds(west, south, east, north)
+        except GeoreferenceError as exc:
+            raise InputError(f"--bbox {args.bbox}: {exc}") from None
+    center = args.center or ""
+    lat, lon = _floats("--center", center, 2, "LAT,LON in degrees")
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+        raise InputError(f"--center {center}: outside the globe (LAT,LON)")
+    width_m, height_m = _size_m(args.size)
+    return box_around(lat, lon, width_m, height_m)
+
+
+def _tile_job(args: TilesArgs, out: Path) -> TileJob:
+    from mafs_tools.errors import InputError
+    from mafs_tools.tiles.build import TileJob
     from mafs_tools.tiles.download import DEFAULT_USER_AGENT, DownloadConfig, RetryPolicy
 
-    if route_dir is not None:
-        bounds = route_coverage(route_dir, margin)
-    elif bbox is not None:
-        west, south, east, north = _floats("--bbox", bbox, 4, "WEST,SOUTH,EAST,NORTH in degrees")
-        try:
-            bounds = Bounds(west, south, east, north)
-        except GeoreferenceError as exc:
-            raise InputError(f"--bbox {bbox}: {exc}") from None
-    else:
-        assert center is not None
-        lat, lon = _floats("--center", center, 2, "LAT,LON in degrees")
-        if not (-90 <= lat <= 90 and -180 <= lon <= 180):
-            raise InputError(f"--center {center}: outside the globe (LAT,LON)")
-        width_m, height_m = _size_m(size)
-        bounds = box_around(lat, lon, width_m, height_m)
-    fill_rgb = _floats("--fill", fill, 3, "R,G,B in 0..255")
+    if args.source is None:
+        raise InputError("--source is required: a URL template, a tile folder or an .mbtiles file")
+    if not 0 <= args.zoom <= 22:
+        raise InputError(f"--zoom {args.zoom}: must be in 0..22")
+    bounds = _bounds(args)
+    fill_rgb = _floats("--fill", args.fill, 3, "R,G,B in 0..255")
     if not all(0 <= v <= 255 for v in fill_rgb):
-        raise InputError(f"--fill {fill}: values must be in 0..255")
+        raise InputError(f"--fill {args.fill}: values must be in 0..255")
+    retry = RetryPolicy(
+        args.retries, args.backoff, max(args.backoff, 30.0), args.retry_after_max, args.timeout
+    )
     download = DownloadConfig(
-        concurrency=concurrency,
-        user_agent=user_agent or DEFAULT_USER_AGENT,
-        retry=RetryPolicy(retries, backoff, max(backoff, 30.0), retry_after_max, timeout),
+        concurrency=args.concurrency,
+        user_agent=args.user_agent or DEFAULT_USER_AGENT,
+        retry=retry,
     )
-    job = TileJob(
+    return TileJob(
         bounds=bounds,
-        zoom=zoom,
-        source=source,
+        zoom=args.zoom,
+        source=args.source,
         out=out,
-        cache=cache,
+        cache=args.cache,
         download=download,
-        allow_missing=allow_missing,
+        allow_missing=args.allow_missing,
         fill=(int(fill_rgb[0]), int(fill_rgb[1]), int(fill_rgb[2])),
-        cog=cog,
-        force=force,
-        attribution=attribution,
-        progress=not quiet,
+        cog=args.cog,
+        force=args.force,
+        attribution=args.attribution,
+        progress=not args.quiet,
     )
-    info = build_from_tiles(job)
-    missing = info.extra.get("missing_tiles", [])
-    note = f", {len(missing)} missing tiles filled" if missing else ""
-    click.echo(f"wrote {out}: {_summary(info)}{note}")
 
 
-def _summary(info: object) -> str:
-    from mafs_tools.dataset import MapInfo
-
-    assert isinstance(info, MapInfo)
+def _summary(info: MapInfo) -> str:
     g = info.georef
     return f"{g.width}x{g.height} px, {g.meters_per_pixel:.3f} m/px, {g.crs}"
 
 
-def _import(
-    from_geotiff: Path | None,
-    from_corners: Path | None,
-    corners: str | None,
-    resolution: float | None,
-    out: Path,
-    cog: bool,
-    attribution: tuple[str, ...],
-    force: bool,
-) -> None:
+def _import(args: TilesArgs, out: Path) -> None:
+    """``--from-geotiff`` or ``--from-corners``: an image already georeferenced (or placed)."""
     from mafs_tools.dataset.labels import decode_image
     from mafs_tools.errors import InputError
     from mafs_tools.tiles.build import check_out_dir, write_imported_map
     from mafs_tools.tiles.geotiff import Corners, place_by_corners, reproject_to_mercator
 
-    source = from_geotiff if from_geotiff is not None else from_corners
-    assert source is not None
-    check_out_dir(out, force, [source])
-    if from_geotiff is not None:
-        raster = reproject_to_mercator(from_geotiff, resolution)
-        name = f"orthophoto {from_geotiff.name} reprojected to EPSG:3857"
+    if args.from_geotiff is not None:
+        check_out_dir(out, args.force, [args.from_geotiff])
+        raster = reproject_to_mercator(args.from_geotiff, args.resolution)
+        name = f"orthophoto {args.from_geotiff.name} reprojected to EPSG:3857"
     else:
-        if corners is None:
+        source = args.from_corners
+        if source is None or args.corners is None:
             raise InputError("--from-corners needs --corners")
-        placement = Corners.parse(corners)
+        check_out_dir(out, args.force, [source])
+        placement = Corners.parse(args.corners)
         image = decode_image(source)
         if image.ndim == 3 and image.shape[2] == 4:
             image = image[..., :3]
         if image.dtype != "uint8":
             raise InputError(f"{source}: an 8-bit image is needed, got {image.dtype}")
-        raster = place_by_corners(image, placement, resolution)
+        raster = place_by_corners(image, placement, args.resolution)
         name = f"image {source.name} placed by its corners"
-    info = write_imported_map(raster, out, source_name=name, cog=cog, attribution=attribution)
+    info = write_imported_map(
+        raster, out, source_name=name, cog=args.cog, attribution=args.attribution
+    )
     click.echo(f"wrote {out}: {_summary(info)}")
