@@ -16,10 +16,13 @@ Two implementations of the same arithmetic, chosen by the device of the map's fi
   the projection of all points is one matrix product per chunk, the index arithmetic is
   done in float32, exact while a field plane has fewer than 2**24 pixels.
 
-Both floor the same float32 coordinates ``col0 + a r + b f``, ``row0 + b r - a f`` and sum
-in float32, in different orders (the kernel may reassociate to vectorise): costs agree to
-~1e-4 px, except where a point within float32 rounding of a pixel edge falls on the other
-side of it (the costs then differ by that point's weight times the field step there).
+Both floor the same float32 coordinates ``col0 + a r + b f``, ``row0 + b r - a f``. The
+torch path sums in float32; the kernel sums exactly, in integers (:data:`WEIGHT_UNIT`), so
+its costs do not depend on how the compiler orders the sum (a freshly compiled and a
+cached kernel, a CPU with other vector units, any thread count give the same bits). Costs
+agree to ~1e-4 px, except where a point within float32 rounding of a pixel edge falls on
+the other side of it (the costs then differ by that point's weight times the field step
+there).
 """
 
 from __future__ import annotations
@@ -38,6 +41,13 @@ CHUNK = 512
 GPU_CHUNK = 65536
 """Particles per batch on a GPU: few kernel launches, (chunk, K) temporaries of ~0.3 GB."""
 _FLOAT_EXACT = 1 << 24
+WEIGHT_UNIT = 2.0**-32
+"""The fused kernel holds each point weight as an integer multiple of this (relative error
+<= 2**-33 / weight, ~1e-6 for a thousand points) and sums ``weight x distance`` in int64,
+which is exact and so the same in any order. Floating-point reassociation (``fastmath``)
+let the compiler pick the order of a float32 sum: the costs then differed between a
+freshly compiled and a disk-cached kernel, so a ``--jobs`` worker (cached) and the serial
+run (fresh) drifted apart."""
 
 
 def swa_costs(particles: Particles, obs: Observation, semantic_map: SemanticMap) -> torch.Tensor:
@@ -90,7 +100,7 @@ def swa_costs_torch(
     return torch.cat(costs) if costs else torch.empty(0, device=fields.device)
 
 
-@numba.njit(parallel=True, cache=True, nogil=True, boundscheck=False, fastmath={"reassoc", "nsz"})
+@numba.njit(parallel=True, cache=True, nogil=True, boundscheck=False)
 def _fused_kernel(
     flat: NDArray[np.uint8],
     height: int,
@@ -103,30 +113,38 @@ def _fused_kernel(
     right: NDArray[np.float32],
     forward: NDArray[np.float32],
     offset: NDArray[np.int64],
-    weight: NDArray[np.float32],
+    weight_units: NDArray[np.int64],
     out: NDArray[np.float32],
 ) -> None:
-    """``out[i] = sum_j weight[j] flat[offset[j] + row_ij * width + col_ij]`` for every
-    particle i, visited in ``order`` (flat: the padded (C, H + 2, W + 2) fields; ``height``,
-    ``width``: padded sizes; coordinates clamped into the border)."""
+    """``out[i] = WEIGHT_UNIT sum_j weight_units[j] flat[offset[j] + row_ij * width +
+    col_ij]`` for every particle i, visited in ``order`` (flat: the padded (C, H + 2,
+    W + 2) fields; ``height``, ``width``: padded sizes; coordinates clamped into the
+    border). No fastmath: the coordinates are computed as written, the sum is in int64."""
     max_col = np.float32(width - 1)
     max_row = np.float32(height - 1)
     zero = np.float32(0.0)
+    unit = np.float64(WEIGHT_UNIT)
     for n in numba.prange(order.shape[0]):
         i = order[n]
         ai = a[i]
         bi = b[i]
         ci = col0[i]
         ri = row0[i]
-        total = np.float32(0.0)
+        total = np.int64(0)
         for j in range(right.shape[0]):
             r = right[j]
             f = forward[j]
             col = min(max(ci + (ai * r + bi * f), zero), max_col)
             row = min(max(ri + (bi * r - ai * f), zero), max_row)
             pixel = offset[j] + np.int64(row) * width + np.int64(col)
-            total += weight[j] * np.float32(flat[pixel])
-        out[i] = total
+            total += weight_units[j] * np.int64(flat[pixel])
+        out[i] = np.float32(np.float64(total) * unit)
+
+
+def weight_units(weight: torch.Tensor) -> NDArray[np.int64]:
+    """(K,) int64 point weights in :data:`WEIGHT_UNIT` (``weight``: (K,) non-negative,
+    summing to about 1, so every particle's sum stays far inside int64)."""
+    return np.rint(weight.cpu().numpy().astype(np.float64) / WEIGHT_UNIT).astype(np.int64)
 
 
 LOCALITY_CELL_PX = 64
@@ -174,7 +192,7 @@ def swa_costs_fused(
         np.ascontiguousarray(obs.right.numpy(), dtype=np.float32),
         np.ascontiguousarray(obs.forward.numpy(), dtype=np.float32),
         offset,
-        np.ascontiguousarray(obs.weight.numpy(), dtype=np.float32),
+        weight_units(obs.weight),
         out,
     )
     return torch.from_numpy(out)

@@ -122,6 +122,23 @@ def test_fused_kernel_equals_a_plain_per_point_sum() -> None:
     assert costs[3] == pytest.approx(smap.outside_px, abs=1e-4)  # the whole view is off the map
 
 
+def test_fused_costs_do_not_depend_on_the_order_of_the_points() -> None:
+    """The kernel sums exactly (integer weight units), so no summation order a compiler
+    picks (a fresh or a disk-cached build, other vector units) can change a bit of it."""
+    smap = _random_map(4)
+    rng = np.random.default_rng(4)
+    obs = _random_observation(rng, 1000, "cpu")
+    particles = _random_particles(rng, 500, smap, "cpu")
+    shuffled = torch.as_tensor(rng.permutation(1000))
+    reordered = Observation(
+        obs.right[shuffled], obs.forward[shuffled], obs.channel[shuffled],
+        obs.weight[shuffled], obs.values, obs.coverage,
+    )  # fmt: skip
+    costs = swa_costs_fused(particles, obs, smap)
+    assert torch.equal(swa_costs_fused(particles, reordered, smap), costs)
+    assert costs.max() - costs.min() > 5
+
+
 def test_swa_costs_selects_the_fused_kernel_on_cpu_and_handles_no_particles() -> None:
     smap = _random_map(3)
     rng = np.random.default_rng(3)
