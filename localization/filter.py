@@ -8,6 +8,8 @@ functions of the other modules.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 
 import torch
@@ -36,6 +38,29 @@ from localization.resampling import RESAMPLERS
 from localization.state import CostFunction, Particles
 from mafs_tools.errors import ConfigError
 from mafs_tools.geo import body_to_east_north
+
+FILTER_THREADS = 1
+"""Torch threads for the filter's own arithmetic. Its sums over all particles (weights,
+log-sum-exp, spreads) are split across threads above 32,768 elements, so their float
+results, and from them the whole run, would depend on the thread count: a serial run
+and a ``--jobs`` worker (which gets a share of the cores) would differ. On one thread
+they are the same everywhere; the measurement runs with the caller's threads (its
+per-particle sums do not depend on them), and below 32,768 particles torch used one
+thread for these sums anyway."""
+
+
+@contextmanager
+def torch_threads(count: int) -> Iterator[None]:
+    """Run the block with ``count`` torch intra-op threads, then restore the setting.
+
+    Both are set even when equal: numba's first parallel kernel resets the OpenMP thread
+    count (which torch reads) to numba's own, so the setting may change inside the block."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
 
 
 @dataclass(frozen=True)
@@ -268,7 +293,20 @@ class ParticleFilter:
     # -- one frame
 
     def step(self, odometry: Odometry | None, cost_fn: CostFunction) -> StepResult:
-        """Process one frame: ``odometry`` since the previous frame (None on the first)."""
+        """Process one frame: ``odometry`` since the previous frame (None on the first).
+
+        The filter's arithmetic runs on :data:`FILTER_THREADS` torch threads, ``cost_fn``
+        on the caller's, so the result does not depend on the thread count."""
+        caller_threads = torch.get_num_threads()
+
+        def measure(particles: Particles) -> torch.Tensor:
+            with torch_threads(caller_threads):
+                return cost_fn(particles)
+
+        with torch_threads(FILTER_THREADS):
+            return self._step(odometry, measure)
+
+    def _step(self, odometry: Odometry | None, cost_fn: CostFunction) -> StepResult:
         if self.particles is None:
             raise RuntimeError("call initialise() before step()")
         c = self.config
