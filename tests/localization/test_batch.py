@@ -21,14 +21,6 @@ FAST = [
 ]
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason=(
-        "--jobs runs differed from serial ones on the loaded machine since the issue-12 "
-        "filter landed, and matched on the idle one: a load-dependent race, cause not yet "
-        "located (see issue 13's note)"
-    ),
-)
 def test_many_routes_with_jobs_equal_serial_and_resume(
     make_route, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -138,14 +138,6 @@ def test_serial_runs_are_kept_and_skipped_on_rerun(work: Path, serial) -> None:
     assert len(serial[1]) == 2 and all(t.count(b"\n") >= 8 for t in serial[1].values())
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason=(
-        "--jobs runs differed from serial ones on the loaded machine since the issue-12 "
-        "filter landed, and matched on the idle one: a load-dependent race, cause not yet "
-        "located (see issue 13's note)"
-    ),
-)
 def test_jobs_2_equals_serial_bit_for_bit(work: Path, tmp_path: Path, serial) -> None:
     other = _copy_map(work, tmp_path)
     runs = run_suite(load_suite("smoke", GRID).value, other, progress=False, jobs=2)
