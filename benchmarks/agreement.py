@@ -40,7 +40,7 @@ def main() -> None:
     for index in range(min(3, len(route.frames))):
         mask = route.read_frame_labels(index)
         pose = route.frames.pose(index)
-        col, row = smap.georef.lonlat_to_pixel(pose.lon, pose.lat)
+        col, row = smap.georef.lonlat_to_pixel(lon=pose.lon, lat=pose.lat)
         half = args.particles // 2
         far = init.uniform(half, smap, (150.0, 250.0), g)
         t = lambda a: torch.tensor(a, dtype=torch.float32)  # noqa: E731

@@ -197,9 +197,14 @@ def big_square(km: float, steps: int, particles: int) -> dict[str, object]:
         if phase == "global":
             pf.particles = init.uniform(particles, smap, (150.0, 250.0), g)
         else:
-            mpp = smap.meters_per_pixel
             centre = smap.georef.width / 2
-            pf.particles = init.prior(particles, centre, centre, 200.0, 0.0, mpp, g, pf.device)
+            pf.particles = init.prior(
+                particles,
+                smap,
+                (150.0, 250.0),
+                g,
+                pose=init.PriorPose(col=centre, row=centre, alt=200.0, yaw=0.0),
+            )
         times = []
         pf.step(Odometry(10.0, 0.0, 0.0, 0.0), lambda p: swa_costs(p, obs, smap))  # warm-up
         for _ in range(steps):

@@ -17,7 +17,7 @@ import torch
 from localization import adaptive, init
 from localization.consistency import ConsistencyMonitor, plausible
 from localization.estimate import Estimate, Mode, estimate, single_mode
-from localization.likelihood import LIKELIHOODS, temper
+from localization.likelihood import LIKELIHOODS, LikelihoodParams, temper
 from localization.maps import SemanticMap
 from localization.models.motion import (
     MotionNoise,
@@ -174,16 +174,6 @@ class StepResult:
     inconsistent: bool = False
 
 
-@dataclass(frozen=True)
-class PriorPose:
-    """A prior pose on the working grid, for ``init='prior'``."""
-
-    col: float
-    row: float
-    alt: float
-    yaw: float
-
-
 def _circular_std_deg(yaw: torch.Tensor) -> float:
     rad = torch.deg2rad(yaw)
     r = torch.sqrt(torch.cos(rad).mean() ** 2 + torch.sin(rad).mean() ** 2).clamp(1e-9, 1.0)
@@ -256,35 +246,28 @@ class ParticleFilter:
     # -- initialisation
 
     def initialise(
-        self, centre_class: int | None = None, prior: PriorPose | None = None
+        self, centre_class: int | None = None, prior: init.PriorPose | None = None
     ) -> Particles:
         c = self.config
         n = c.particles
         if c.init == "uniform":
             self.particles = init.uniform(n, self.map, c.altitude_range_m, self.generator)
         elif c.init == "layered":
-            self.particles = init.layered(n, self.map, c.altitude_range_m, self.generator, c.layers)
+            self.particles = init.layered(
+                n, self.map, c.altitude_range_m, self.generator, layers=c.layers
+            )
         elif c.init == "semantic":
             if centre_class is None:
                 raise ConfigError("semantic initialisation needs the class at the view centre")
             self.particles = init.semantic(
-                n, self.map, c.altitude_range_m, self.generator, centre_class
+                n, self.map, c.altitude_range_m, self.generator, centre_class=centre_class
             )
         elif c.init == "prior":
             if prior is None:
                 raise ConfigError(
                     "prior initialisation needs a prior pose (--prior LAT,LON,ALT,YAW)"
                 )
-            self.particles = init.prior(
-                n,
-                prior.col,
-                prior.row,
-                prior.alt,
-                prior.yaw,
-                self.map.meters_per_pixel,
-                self.generator,
-                self.device,
-            )
+            self.particles = init.prior(n, self.map, c.altitude_range_m, self.generator, pose=prior)
         else:
             raise ConfigError(f"unknown initialisation {c.init!r}")
         self.count = len(self.particles)
@@ -427,7 +410,7 @@ class ParticleFilter:
     def _log_likelihood(self, costs: torch.Tensor) -> torch.Tensor:
         c = self.config
         return LIKELIHOODS[c.likelihood](
-            costs, c.gamma if c.likelihood == "inverse_square" else self._exp_scale
+            costs, LikelihoodParams(gamma=c.gamma, scale=self._exp_scale)
         )
 
     def _confirm(self, tracking: bool) -> None:

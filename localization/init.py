@@ -1,6 +1,12 @@
-"""Initial particle sets: uniform, layered, semantic (aligned with the view centre), prior."""
+"""Initial particle sets: uniform, layered, semantic (aligned with the view centre), prior.
+
+Every initialiser takes ``(n, semantic_map, alt_range, generator)`` and its own settings
+by keyword, and returns ``n`` :class:`~localization.state.Particles` on the map's device.
+"""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import torch
 
@@ -39,6 +45,7 @@ def layered(
     semantic_map: SemanticMap,
     alt_range: tuple[float, float],
     generator: torch.Generator,
+    *,
     layers: int = 4,
 ) -> Particles:
     """One layer of positions and yaws repeated at ``layers`` evenly spaced altitudes."""
@@ -57,6 +64,7 @@ def semantic(
     semantic_map: SemanticMap,
     alt_range: tuple[float, float],
     generator: torch.Generator,
+    *,
     centre_class: int,
 ) -> Particles:
     """Uniform, but only where the map has the class seen at the centre of the first view."""
@@ -76,27 +84,39 @@ def semantic(
     return Particles.concat(kept)
 
 
+@dataclass(frozen=True)
+class PriorPose:
+    """A prior pose on the working grid, for ``init='prior'`` (pixels, metres, degrees)."""
+
+    col: float
+    row: float
+    alt: float
+    yaw: float
+
+
 def prior(
     n: int,
-    col: float,
-    row: float,
-    alt: float,
-    yaw: float,
-    meters_per_pixel: float,
+    semantic_map: SemanticMap,
+    alt_range: tuple[float, float],
     generator: torch.Generator,
-    device: torch.device,
+    *,
+    pose: PriorPose,
     sigma_m: float = 30.0,
     sigma_alt_m: float = 20.0,
     sigma_yaw_deg: float = 15.0,
 ) -> Particles:
-    """Gaussian around a given pose (position on the working grid)."""
+    """Gaussian around ``pose``; altitudes kept inside ``alt_range`` (as the filter keeps
+    them at every step)."""
+    device = semantic_map.fields.device
+    scale = sigma_m / semantic_map.meters_per_pixel
 
     def normal() -> torch.Tensor:
         return torch.randn(n, generator=generator, device=device)
 
+    low, high = alt_range
     return _particles(
-        col + normal() * sigma_m / meters_per_pixel,
-        row + normal() * sigma_m / meters_per_pixel,
-        (alt + normal() * sigma_alt_m).clamp(min=10.0),
-        torch.remainder(yaw + normal() * sigma_yaw_deg, 360.0),
+        pose.col + normal() * scale,
+        pose.row + normal() * scale,
+        (pose.alt + normal() * sigma_alt_m).clamp(min=max(low, 10.0), max=high),
+        torch.remainder(pose.yaw + normal() * sigma_yaw_deg, 360.0),
     )

@@ -13,6 +13,7 @@ right hypotheses; once the cloud has converged ``beta`` is 1.
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import torch
 
@@ -20,17 +21,30 @@ from localization.names import LikelihoodName
 from localization.state import effective_sample_size
 
 
-def inverse_square(costs: torch.Tensor, gamma: float = 1.0) -> torch.Tensor:
-    """(N,) log-likelihood of the paper's inverse-square weight."""
-    return -2.0 * torch.log(costs + gamma)
+@dataclass(frozen=True)
+class LikelihoodParams:
+    """The parameters of every likelihood; each one reads those it needs by name."""
+
+    gamma: float = 1.0
+    """``inverse_square``: cost offset, same unit as the costs."""
+    scale: float = 1.0
+    """``exponential``: cost per e-fold."""
 
 
-def exponential(costs: torch.Tensor, scale: float = 1.0) -> torch.Tensor:
+def inverse_square(costs: torch.Tensor, params: LikelihoodParams) -> torch.Tensor:
+    """(N,) log-likelihood of the paper's inverse-square weight ``(1 / (cost + gamma))^2``."""
+    return -2.0 * torch.log(costs + params.gamma)
+
+
+def exponential(costs: torch.Tensor, params: LikelihoodParams) -> torch.Tensor:
     """(N,) log-likelihood ``-cost / scale``."""
-    return -costs / scale
+    return -costs / params.scale
 
 
-LIKELIHOODS: dict[LikelihoodName, Callable[[torch.Tensor, float], torch.Tensor]] = {
+Likelihood = Callable[[torch.Tensor, LikelihoodParams], torch.Tensor]
+"""(N,) costs and the parameters -> (N,) log-likelihoods."""
+
+LIKELIHOODS: dict[LikelihoodName, Likelihood] = {
     "inverse_square": inverse_square,
     "exponential": exponential,
 }

@@ -60,8 +60,12 @@ def horizontal_errors_m(
     true_lon: NDArray[np.float64],
 ) -> NDArray[np.float64]:
     """(N,) ground distance in metres between estimated and true positions."""
-    east, north = local_offsets_m(lon, lat, float(true_lon.mean()), float(true_lat.mean()))
-    te, tn = local_offsets_m(true_lon, true_lat, float(true_lon.mean()), float(true_lat.mean()))
+    east, north = local_offsets_m(
+        lon=lon, lat=lat, lon0=float(true_lon.mean()), lat0=float(true_lat.mean())
+    )
+    te, tn = local_offsets_m(
+        lon=true_lon, lat=true_lat, lon0=float(true_lon.mean()), lat0=float(true_lat.mean())
+    )
     return np.hypot(east - te, north - tn)
 
 

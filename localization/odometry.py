@@ -29,7 +29,7 @@ def odometry_sequence(table: FrameTable) -> tuple[list[Odometry | None], str]:
         source = "odometry columns"
     else:
         east, north = local_offsets_m(
-            table.lon, table.lat, float(table.lon[0]), float(table.lat[0])
+            lon=table.lon, lat=table.lat, lon0=float(table.lon[0]), lat0=float(table.lat[0])
         )
         previous_yaw = np.concatenate([table.yaw_deg[:1], table.yaw_deg[:-1]])
         de = np.diff(east, prepend=east[:1])

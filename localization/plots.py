@@ -78,8 +78,10 @@ def plot_trajectory(path: Path, route: RouteDir, result: LocalizeResult, label: 
     background = colourise(smap.labels[::step, ::step])
     n = len(result.estimates)
     truth = route.frames.take(np.arange(n))
-    tc, tr = g.lonlat_to_pixel(truth.lon, truth.lat)
-    ec, er = g.lonlat_to_pixel([e.lon for e in result.estimates], [e.lat for e in result.estimates])
+    tc, tr = g.lonlat_to_pixel(lon=truth.lon, lat=truth.lat)
+    ec, er = g.lonlat_to_pixel(
+        lon=[e.lon for e in result.estimates], lat=[e.lat for e in result.estimates]
+    )
     errors = _errors(route, result)
     fig, ax = plt.subplots(figsize=(8, 8 * g.height / g.width if g.width >= g.height else 8))
     ax.imshow(background, extent=(0, g.width, g.height, 0), alpha=0.55)

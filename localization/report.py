@@ -224,14 +224,14 @@ class MapView:
     step: int
 
     def to_pixels(self, lon: NDArray[np.float64], lat: NDArray[np.float64]) -> tuple[Any, Any]:
-        col, row = self.route.map.georef.lonlat_to_pixel(lon, lat)
+        col, row = self.route.map.georef.lonlat_to_pixel(lon=lon, lat=lat)
         return (col - self.col0) / self.step, (row - self.row0) / self.step
 
 
 def map_view(route: RouteDir, margin_m: float = 150.0, max_side: int = 900) -> MapView:
     """The map (RGB image when the map has one, else the coloured labels) around the route."""
     g = route.map.georef
-    col, row = g.lonlat_to_pixel(route.frames.lon, route.frames.lat)
+    col, row = g.lonlat_to_pixel(lon=route.frames.lon, lat=route.frames.lat)
     margin = margin_m / g.meters_per_pixel
     c0 = int(max(0, np.min(col) - margin))
     c1 = int(min(g.width, np.max(col) + margin))

@@ -19,8 +19,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from localization.filter import FilterConfig, ParticleFilter, PriorPose, StepResult
+from localization.filter import FilterConfig, ParticleFilter, StepResult
 from localization.gis import write_gis
+from localization.init import PriorPose
 from localization.maps import SemanticMap
 from localization.metrics import METRIC_FIELDS, Metrics, compute_metrics, horizontal_errors_m
 from localization.models.measurement.swa import swa_costs
@@ -86,7 +87,7 @@ def route_masks(route: RouteDir) -> MaskSource:
 
 
 def _check_route_on_map(route: RouteDir) -> None:
-    col, row = route.map.georef.lonlat_to_pixel(route.frames.lon, route.frames.lat)
+    col, row = route.map.georef.lonlat_to_pixel(lon=route.frames.lon, lat=route.frames.lat)
     inside = route.map.georef.contains_pixel(col, row)
     if not inside.any():
         raise DatasetError(
@@ -110,8 +111,10 @@ def iterate_filter(
     pf = ParticleFilter(config, semantic_map, seed=options.seed)
     prior = None
     if options.prior is not None:
-        col, row = semantic_map.georef.lonlat_to_pixel(options.prior.lon, options.prior.lat)
-        prior = PriorPose(float(col), float(row), options.prior.alt_m, options.prior.yaw_deg)
+        col, row = semantic_map.georef.lonlat_to_pixel(lon=options.prior.lon, lat=options.prior.lat)
+        prior = PriorPose(
+            col=float(col), row=float(row), alt=options.prior.alt_m, yaw=options.prior.yaw_deg
+        )
     pf.initialise(centre_class=centre_class, prior=prior)
     count = (
         len(route.frames)

@@ -304,7 +304,7 @@ def check_positions(ctx: _Context) -> None:
     table = ctx.frames
     finite = np.isfinite(table.lat) & np.isfinite(table.lon)
     col, row = ctx.map_dir.georef.lonlat_to_pixel(
-        np.where(finite, table.lon, 0), np.where(finite, table.lat, 0)
+        lon=np.where(finite, table.lon, 0), lat=np.where(finite, table.lat, 0)
     )
     outside = finite & ~ctx.map_dir.georef.contains_pixel(col, row)
     source = ctx.layout.telemetry_csv

@@ -227,7 +227,9 @@ class FrameSelector:
         self.telemetry, report.yaw_source, self._heading_defined = _camera_yaw(telemetry)
         t = self.telemetry
         self._origin = (float(t.lon[0]), float(t.lat[0]))
-        east, north = local_offsets_m(t.lon, t.lat, *self._origin)
+        east, north = local_offsets_m(
+            lon=t.lon, lat=t.lat, lon0=self._origin[0], lat0=self._origin[1]
+        )
         self._travelled = np.concatenate(
             [[0.0], np.cumsum(np.hypot(np.diff(east), np.diff(north)))]
         )
@@ -280,7 +282,9 @@ class FrameSelector:
         if key + 1e-9 < slot:
             return None
         sample = interpolate(self.telemetry, [time_s])
-        e, n = local_offsets_m(sample.lon, sample.lat, *self._origin)
+        e, n = local_offsets_m(
+            lon=sample.lon, lat=sample.lat, lon0=self._origin[0], lat0=self._origin[1]
+        )
         east, north, yaw = float(e[0]), float(n[0]), float(sample.yaw_deg[0])
         if self._is_hover_duplicate(east, north, yaw):
             report.skipped_hover += 1

@@ -79,7 +79,7 @@ class Bounds:
         return {"west": self.west, "south": self.south, "east": self.east, "north": self.north}
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Pose:
     """A camera pose: WGS84 position, height above ground and heading.
 
@@ -150,7 +150,7 @@ def ground_scale(lat: ArrayLike) -> FloatArray:
 
 
 def local_offsets_m(
-    lon: ArrayLike, lat: ArrayLike, lon0: float, lat0: float
+    *, lon: ArrayLike, lat: ArrayLike, lon0: float, lat0: float
 ) -> tuple[FloatArray, FloatArray]:
     """East/north ground offsets in metres of points from a reference point.
 
@@ -170,7 +170,7 @@ def local_offsets_m(
 
 
 def offsets_to_lonlat(
-    east_m: ArrayLike, north_m: ArrayLike, lon0: float, lat0: float
+    east_m: ArrayLike, north_m: ArrayLike, *, lon0: float, lat0: float
 ) -> tuple[FloatArray, FloatArray]:
     """Inverse of :func:`local_offsets_m`."""
     east = np.asarray(east_m, dtype=np.float64)
@@ -318,7 +318,7 @@ class MapGeoref:
 
     # -- conversions
 
-    def lonlat_to_pixel(self, lon: ArrayLike, lat: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    def lonlat_to_pixel(self, *, lon: ArrayLike, lat: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """WGS84 degrees -> (col, row) map pixels (float, outer-corner convention)."""
         x, y = self._project(lon, lat)
         x0, y0, x1, y1 = self._frame()

@@ -326,7 +326,7 @@ def _to_fixed(georef: MapGeoref, coords: Ring) -> NDArray[np.int32]:
     OpenCV samples pixel ``(i, j)`` at integer ``(i, j)``; our pixel centres lie at
     ``+0.5``, hence the half-pixel offset.
     """
-    col, row = georef.lonlat_to_pixel(coords[:, 0], coords[:, 1])
+    col, row = georef.lonlat_to_pixel(lon=coords[:, 0], lat=coords[:, 1])
     pts = np.stack([col - 0.5, row - 0.5], axis=1) * _SCALE
     limit = float(np.iinfo(np.int32).max // 4)
     return np.clip(np.round(pts), -limit, limit).astype(np.int32)
@@ -387,7 +387,7 @@ def _coast_water_mask(georef: MapGeoref, coastlines: list[Ring]) -> NDArray[np.b
     height, width = georef.height, georef.width
     chains = []
     for coords in _join_chains(coastlines):
-        col, row = georef.lonlat_to_pixel(coords[:, 0], coords[:, 1])
+        col, row = georef.lonlat_to_pixel(lon=coords[:, 0], lat=coords[:, 1])
         chains.append(_extend_to_edge(np.stack([col, row], axis=1), width, height))
     barrier = np.zeros((height, width), dtype=np.uint8)
     for pixels in chains:

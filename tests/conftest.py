@@ -38,13 +38,13 @@ def tiny_route(root: Path, frames: int = 5, seed: int = 0) -> Path:
     lon, lat = georef.pixel_to_lonlat(cols, rows)
     names = [f"{i:06d}.png" for i in range(frames)]
     table = FrameTable.build(
-        names,
-        np.arange(frames) * 1.0,
-        lat,
-        lon,
-        np.full(frames, 120.0),
-        np.linspace(10, 50, frames),
-        {"yaw_source": ["srt"] * frames},
+        frame=names,
+        time_s=np.arange(frames) * 1.0,
+        lat=lat,
+        lon=lon,
+        alt_m=np.full(frames, 120.0),
+        yaw_deg=np.linspace(10, 50, frames),
+        extra={"yaw_source": ["srt"] * frames},
     )
     route = root / "route"
     for _i, name in enumerate(names):

@@ -361,7 +361,7 @@ def _track_length(recorded: Any) -> float:
     from mafs_tools.geo import local_offsets_m
 
     lat, lon = recorded
-    east, north = local_offsets_m(lon, lat, float(lon[0]), float(lat[0]))
+    east, north = local_offsets_m(lon=lon, lat=lat, lon0=float(lon[0]), lat0=float(lat[0]))
     return float(np.hypot(np.diff(east), np.diff(north)).sum()) or 1.0
 
 

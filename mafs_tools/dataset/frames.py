@@ -64,6 +64,7 @@ class FrameTable:
     @classmethod
     def build(
         cls,
+        *,
         frame: Sequence[str],
         time_s: ArrayLike,
         lat: ArrayLike,
@@ -99,10 +100,10 @@ class FrameTable:
     def pose(self, index: int) -> Pose:
         """The pose of frame ``index``."""
         return Pose(
-            float(self.lat[index]),
-            float(self.lon[index]),
-            float(self.alt_m[index]),
-            float(self.yaw_deg[index]),
+            lat=float(self.lat[index]),
+            lon=float(self.lon[index]),
+            alt_m=float(self.alt_m[index]),
+            yaw_deg=float(self.yaw_deg[index]),
         )
 
     def take(self, indices: ArrayLike) -> FrameTable:
@@ -231,13 +232,13 @@ def parse_telemetry_csv(path: str | os.PathLike[str]) -> tuple[FrameTable | None
                 if not unknown_yaw:
                     issues.append(RowIssue(line, f"{name} is empty"))
     table = FrameTable.build(
-        [str(f) for f in columns["frame"]],
-        columns["time_s"],
-        columns["lat"],
-        columns["lon"],
-        columns["alt_m"],
-        columns["yaw_deg"],
-        {name: columns[name] for name in header if name not in REQUIRED_COLUMNS},
+        frame=[str(f) for f in columns["frame"]],
+        time_s=columns["time_s"],
+        lat=columns["lat"],
+        lon=columns["lon"],
+        alt_m=columns["alt_m"],
+        yaw_deg=columns["yaw_deg"],
+        extra={name: columns[name] for name in header if name not in REQUIRED_COLUMNS},
     )
     issues.extend(i for i in table.validation_issues() if "finite" not in i.message)
     issues.sort(key=lambda issue: issue.line)
@@ -320,8 +321,8 @@ def read_gps_txt(path: str | os.PathLike[str], frame_interval_s: float = 1.0) ->
         raise DatasetError(f"{path}: no frames listed")
     arr = np.asarray(values, dtype=np.float64)
     return FrameTable.build(
-        names,
-        np.arange(len(names)) * frame_interval_s,
+        frame=names,
+        time_s=np.arange(len(names)) * frame_interval_s,
         lat=arr[:, 1],
         lon=arr[:, 0],
         alt_m=arr[:, 2],

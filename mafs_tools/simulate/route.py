@@ -333,7 +333,9 @@ def _frame_table(
 ) -> FrameTable:
     lon, lat = georef.pixel_to_lonlat(traj.col, traj.row)
     odom_lon, odom_lat = georef.pixel_to_lonlat(*traj.odometry_positions())
-    odom_east, odom_north = local_offsets_m(odom_lon, odom_lat, float(lon[0]), float(lat[0]))
+    odom_east, odom_north = local_offsets_m(
+        lon=odom_lon, lat=odom_lat, lon0=float(lon[0]), lat0=float(lat[0])
+    )
     odometry = odometry_columns(odom_east, odom_north, traj.alt_m, traj.yaw_deg, settings, rng)
     speed = np.hypot(np.gradient(odom_east, traj.time_s), np.gradient(odom_north, traj.time_s))
     extra: dict[str, Any] = {
@@ -341,7 +343,15 @@ def _frame_table(
         **odometry,
         "yaw_source": ["simulated"] * len(names),
     }
-    return FrameTable.build(names, traj.time_s, lat, lon, traj.alt_m, traj.yaw_deg, extra)
+    return FrameTable.build(
+        frame=names,
+        time_s=traj.time_s,
+        lat=lat,
+        lon=lon,
+        alt_m=traj.alt_m,
+        yaw_deg=traj.yaw_deg,
+        extra=extra,
+    )
 
 
 def write_flight_video(

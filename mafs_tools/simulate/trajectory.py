@@ -170,7 +170,7 @@ def track_from_positions(
 
     Raises :class:`InputError` when the track does not fit inside the map.
     """
-    east, north = local_offsets_m(lon, lat, float(lon[0]), float(lat[0]))
+    east, north = local_offsets_m(lon=lon, lat=lat, lon0=float(lon[0]), lat0=float(lat[0]))
     mpp = georef.meters_per_pixel
     cols = east / mpp
     rows = -north / mpp

@@ -143,12 +143,12 @@ def interpolate(telemetry: Telemetry, times: ArrayLike) -> Interpolated:
     t = telemetry.time_s
     inside = (times >= t[0]) & (times <= t[-1]) if len(t) else np.zeros(len(times), bool)
     lon0, lat0 = float(telemetry.lon[0]), float(telemetry.lat[0])
-    east, north = local_offsets_m(telemetry.lon, telemetry.lat, lon0, lat0)
+    east, north = local_offsets_m(lon=telemetry.lon, lat=telemetry.lat, lon0=lon0, lat0=lat0)
     if len(t) == 1:
         e_i, n_i = np.full(len(times), east[0]), np.full(len(times), north[0])
     else:
         e_i, n_i = np.interp(times, t, east), np.interp(times, t, north)
-    lon, lat = offsets_to_lonlat(e_i, n_i, lon0, lat0)
+    lon, lat = offsets_to_lonlat(e_i, n_i, lon0=lon0, lat0=lat0)
 
     def linear(values: FloatArray) -> FloatArray:
         valid = np.isfinite(values)
@@ -180,7 +180,10 @@ def track_heading(
 
     t = telemetry.time_s
     east, north = local_offsets_m(
-        telemetry.lon, telemetry.lat, float(telemetry.lon[0]), float(telemetry.lat[0])
+        lon=telemetry.lon,
+        lat=telemetry.lat,
+        lon0=float(telemetry.lon[0]),
+        lat0=float(telemetry.lat[0]),
     )
     if len(t) < 2:
         return np.full(len(t), np.nan), np.zeros(len(t), bool)

@@ -61,7 +61,7 @@ def box_around(lat: float, lon: float, width_m: float, height_m: float) -> Bound
     if not (width_m > 0 and height_m > 0):
         raise InputError(f"box size must be positive, got {width_m} x {height_m} m")
     (west, east), (south, north) = offsets_to_lonlat(
-        [-width_m / 2, width_m / 2], [-height_m / 2, height_m / 2], lon, lat
+        [-width_m / 2, width_m / 2], [-height_m / 2, height_m / 2], lon0=lon, lat0=lat
     )
     return check_coverage_box(Bounds(float(west), float(south), float(east), float(north)))
 
@@ -95,10 +95,14 @@ def route_coverage(route_dir: Path, margin_m: float | None = None) -> Bounds:
         margin_m = 0.5 * math.hypot(float(width_m), float(height_m))
     lat, lon = frames.lat[ok], frames.lon[ok]
     lat0, lon0 = float(np.mean(lat)), float(np.mean(lon))
-    (west, east), _ = offsets_to_lonlat([-margin_m, margin_m], [0, 0], float(lon.min()), lat0)
-    east = float(offsets_to_lonlat(margin_m, 0, float(lon.max()), lat0)[0])
-    _, (south, north) = offsets_to_lonlat([0, 0], [-margin_m, margin_m], lon0, float(lat.min()))
-    north = float(offsets_to_lonlat(0, margin_m, lon0, float(lat.max()))[1])
+    (west, east), _ = offsets_to_lonlat(
+        [-margin_m, margin_m], [0, 0], lon0=float(lon.min()), lat0=lat0
+    )
+    east = float(offsets_to_lonlat(margin_m, 0, lon0=float(lon.max()), lat0=lat0)[0])
+    _, (south, north) = offsets_to_lonlat(
+        [0, 0], [-margin_m, margin_m], lon0=lon0, lat0=float(lat.min())
+    )
+    north = float(offsets_to_lonlat(0, margin_m, lon0=lon0, lat0=float(lat.max()))[1])
     return check_coverage_box(Bounds(float(west), float(south), east, north))
 
 

@@ -220,7 +220,7 @@ def georefs_agree(a: MapGeoref, b: MapGeoref, tolerance_px: float = 0.01) -> str
         ("north-west corner", a.bounds.west, a.bounds.north),
         ("south-east corner", a.bounds.east, a.bounds.south),
     ):
-        col, row = b.lonlat_to_pixel(lon, lat)
+        col, row = b.lonlat_to_pixel(lon=lon, lat=lat)
         expected = (0.0, 0.0) if name.startswith("north") else (a.width, a.height)
         off = math.hypot(float(col) - expected[0], float(row) - expected[1])
         if off > tolerance_px:
@@ -399,7 +399,7 @@ def place_by_corners(
     # Corner points of the outer pixel edges -> output pixel coordinates.
     src = np.array([[0, 0], [width, 0], [width, height], [0, height]], dtype=np.float32)
     lon, lat = mercator_to_lonlat(xs, ys)
-    col, row = georef.lonlat_to_pixel(lon, lat)
+    col, row = georef.lonlat_to_pixel(lon=lon, lat=lat)
     dst = np.stack([col, row], axis=1).astype(np.float32)
     if abs(cv2.contourArea(dst)) < 1:
         raise GeoreferenceError("--corners: the four corners enclose no area")

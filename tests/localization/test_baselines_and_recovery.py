@@ -23,7 +23,7 @@ from mafs_tools.dataset import RouteDir
 def _perturbed(route: RouteDir, smap: SemanticMap, index: int, n: int, sigma_m: float) -> Particles:
     rng = np.random.default_rng(index)
     pose = route.frames.pose(index)
-    col, row = smap.georef.lonlat_to_pixel(pose.lon, pose.lat)
+    col, row = smap.georef.lonlat_to_pixel(lon=pose.lon, lat=pose.lat)
     d = rng.normal(0, sigma_m, (n, 2)) / smap.meters_per_pixel
     d[0] = 0
 

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from localization import adaptive, init
-from localization.likelihood import inverse_square, temper
+from localization.likelihood import LikelihoodParams, inverse_square, temper
 from localization.maps import SemanticMap
 from localization.models.motion import MotionNoise, Odometry, predict
 from localization.state import Particles, effective_sample_size
@@ -74,7 +74,12 @@ def test_initialisers_cover_what_they_promise() -> None:
     cls = smap.labels[sem.row.long(), sem.col.long()]
     assert (cls == 1).all()
     p = init.prior(
-        5000, 150, 100, 200, 30, smap.meters_per_pixel, g, torch.device("cpu"), sigma_m=10
+        5000,
+        smap,
+        (100, 300),
+        g,
+        pose=init.PriorPose(col=150, row=100, alt=200, yaw=30),
+        sigma_m=10,
     )
     assert abs(float(p.col.mean()) - 150) < 1 and abs(float(p.alt.mean()) - 200) < 1
 
@@ -83,7 +88,14 @@ def test_kld_needs_more_particles_for_a_wider_cloud() -> None:
     smap = _tiny_map()
     wide = init.uniform(5000, smap, (100, 300), _gen())
     tight = init.prior(
-        5000, 150, 100, 200, 30, smap.meters_per_pixel, _gen(), torch.device("cpu"), 2, 2, 2
+        5000,
+        smap,
+        (100, 300),
+        _gen(),
+        pose=init.PriorPose(col=150, row=100, alt=200, yaw=30),
+        sigma_m=2,
+        sigma_alt_m=2,
+        sigma_yaw_deg=2,
     )
     assert adaptive.kld_count(wide, smap.meters_per_pixel) > adaptive.kld_count(
         tight, smap.meters_per_pixel
@@ -94,7 +106,7 @@ def test_kld_needs_more_particles_for_a_wider_cloud() -> None:
 def test_tempering_keeps_the_ess_target() -> None:
     log_w = torch.zeros(1000)
     costs = torch.linspace(0, 50, 1000)
-    ll = inverse_square(costs, 1.0) * 20
+    ll = inverse_square(costs, LikelihoodParams(gamma=1.0)) * 20
     beta = temper(log_w, ll, 0.3)
     assert 0 < beta < 1
     assert effective_sample_size(log_w + beta * ll) >= 0.3 * 1000 - 1

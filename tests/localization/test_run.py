@@ -45,7 +45,7 @@ def test_true_pose_scores_best_among_perturbed_poses(clean_route: Path) -> None:
     for index in (0, 5, 10):
         obs = observation_from_mask(route.read_frame_labels(index), route.camera, samples=2048)
         pose = route.frames.pose(index)
-        col, row = smap.georef.lonlat_to_pixel(pose.lon, pose.lat)
+        col, row = smap.georef.lonlat_to_pixel(lon=pose.lon, lat=pose.lat)
         n = 400
         d_xy = rng.normal(0, 15, (n, 2)) / smap.meters_per_pixel
         cols = np.concatenate([[col], col + d_xy[:, 0]])
@@ -227,19 +227,16 @@ def test_fast_measurement_agrees_with_the_dense_formulation(paper_route: Path) -
     g = torch.Generator()
     g.manual_seed(0)
     pose = route.frames.pose(3)
-    col, row = smap.georef.lonlat_to_pixel(pose.lon, pose.lat)
+    col, row = smap.georef.lonlat_to_pixel(lon=pose.lon, lat=pose.lat)
     near = init.prior(
         40,
-        float(col),
-        float(row),
-        pose.alt_m,
-        pose.yaw_deg,
-        smap.meters_per_pixel,
+        smap,
+        (10.0, 1000.0),
         g,
-        torch.device("cpu"),
-        40,
-        30,
-        20,
+        pose=init.PriorPose(col=float(col), row=float(row), alt=pose.alt_m, yaw=pose.yaw_deg),
+        sigma_m=40,
+        sigma_alt_m=30,
+        sigma_yaw_deg=20,
     )
     particles = Particles.concat([init.uniform(40, smap, (150.0, 250.0), g), near])
     fast = swa_costs(particles, observation_from_mask(mask, route.camera, 1024), smap).numpy()

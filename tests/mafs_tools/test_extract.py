@@ -77,8 +77,8 @@ def test_extracted_frames_match_the_trajectory_and_the_crops(scene: dict, tmp_pa
     assert 7 <= len(f) <= 8
     col, row, alt, yaw = scene["pose"](f.time_s)
     lon, lat = scene["georef"].pixel_to_lonlat(col, row)
-    east, north = local_offsets_m(f.lon, f.lat, float(lon[0]), float(lat[0]))
-    te, tn = local_offsets_m(lon, lat, float(lon[0]), float(lat[0]))
+    east, north = local_offsets_m(lon=f.lon, lat=f.lat, lon0=float(lon[0]), lat0=float(lat[0]))
+    te, tn = local_offsets_m(lon=lon, lat=lat, lon0=float(lon[0]), lat0=float(lat[0]))
     assert np.hypot(east - te, north - tn).max() < 0.5
     assert np.abs(angle_difference_deg(f.yaw_deg, yaw)).max() < 0.5
     np.testing.assert_allclose(f.alt_m, 40.0, atol=0.01)
@@ -134,7 +134,7 @@ def test_every_n_metres_jpeg_exif_and_resize(scene: dict, tmp_path: Path) -> Non
     assert degrees + minutes / 60 + seconds / 3600 == pytest.approx(t.lat[1], abs=1e-6)
     degrees, minutes, seconds = gps[ExifTags.GPS.GPSLongitude]
     assert degrees + minutes / 60 + seconds / 3600 == pytest.approx(t.lon[1], abs=1e-6)
-    e, n = local_offsets_m(t.lon, t.lat, float(t.lon[0]), float(t.lat[0]))
+    e, n = local_offsets_m(lon=t.lon, lat=t.lat, lon0=float(t.lon[0]), lat0=float(t.lat[0]))
     steps = np.hypot(np.diff(e), np.diff(n))
     assert np.all(np.abs(steps - 5.0) < 0.5)
     assert check_path(out).errors == 0  # no map yet: a warning, not an error

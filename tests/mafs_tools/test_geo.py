@@ -38,7 +38,7 @@ LIGONG = MapGeoref(7615, 5258, Bounds(120.3301, 30.3002, 120.3506, 30.3179))
 def test_pixel_lonlat_round_trip_below_1e6_px(col: float, row: float, crs: str) -> None:
     georef = MapGeoref(7615, 5258, LIGONG.bounds, crs=crs)
     lon, lat = georef.pixel_to_lonlat(col, row)
-    col2, row2 = georef.lonlat_to_pixel(lon, lat)
+    col2, row2 = georef.lonlat_to_pixel(lon=lon, lat=lat)
     assert abs(col2 - col) < 1e-6
     assert abs(row2 - row) < 1e-6
 
@@ -62,9 +62,9 @@ def test_corners_map_to_bounds() -> None:
 
 def test_mercator_rows_are_not_linear_in_latitude() -> None:
     """The mid-latitude lies north of the mid-row in Web Mercator, as it must."""
-    _, mid_lat_row = LIGONG.lonlat_to_pixel(120.34, (30.3002 + 30.3179) / 2)
+    _, mid_lat_row = LIGONG.lonlat_to_pixel(lon=120.34, lat=(30.3002 + 30.3179) / 2)
     legacy = MapGeoref(7615, 5258, LIGONG.bounds, crs="EPSG:4326")
-    _, legacy_row = legacy.lonlat_to_pixel(120.34, (30.3002 + 30.3179) / 2)
+    _, legacy_row = legacy.lonlat_to_pixel(lon=120.34, lat=(30.3002 + 30.3179) / 2)
     assert legacy_row == pytest.approx(5258 / 2)
     assert mid_lat_row != pytest.approx(5258 / 2, abs=0.01)
 
@@ -122,7 +122,7 @@ def test_mosaic_tile_corners_fall_on_multiples_of_256() -> None:
     for dx in range(k + 1):
         for dy in range(k):
             b = tile_bounds(Tile(first.x + dx, first.y + dy, 19))
-            col, row = georef.lonlat_to_pixel([b.west, b.east], [b.north, b.south])
+            col, row = georef.lonlat_to_pixel(lon=[b.west, b.east], lat=[b.north, b.south])
             np.testing.assert_allclose(col, [256 * dx, 256 * (dx + 1)], atol=1e-6)
             np.testing.assert_allclose(row, [256 * dy, 256 * (dy + 1)], atol=1e-6)
 
@@ -152,10 +152,10 @@ def test_meters_pixels_conversion() -> None:
 
 
 def test_local_offsets_round_trip_and_scale() -> None:
-    east, north = local_offsets_m(24.95, 60.18, 24.94, 60.17)
+    east, north = local_offsets_m(lon=24.95, lat=60.18, lon0=24.94, lat0=60.17)
     assert north == pytest.approx(1113.2, rel=1e-3)
     assert east == pytest.approx(553.4, rel=2e-3)
-    lon, lat = offsets_to_lonlat(east, north, 24.94, 60.17)
+    lon, lat = offsets_to_lonlat(east, north, lon0=24.94, lat0=60.17)
     assert (lon, lat) == (pytest.approx(24.95, abs=1e-12), pytest.approx(60.18, abs=1e-12))
 
 
@@ -171,7 +171,7 @@ def test_local_offsets_against_the_wgs84_geodesic(lat0: float, stated_percent: f
     for distance in (100.0, 1000.0, 5000.0):
         n = len(azimuth)
         lon, lat, _ = geod.fwd(np.full(n, 24.94), np.full(n, lat0), azimuth, np.full(n, distance))
-        east, north = local_offsets_m(lon, lat, 24.94, lat0)
+        east, north = local_offsets_m(lon=lon, lat=lat, lon0=24.94, lat0=lat0)
         errors.append(np.abs(np.hypot(east, north) - distance) / distance)
     worst_percent = 100 * float(np.max(errors))
     # A scale error: the same share of the distance at 100 m and at 5 km.
@@ -183,9 +183,9 @@ def test_local_offsets_share_the_map_scale() -> None:
     """Metres from local_offsets_m and from a map's meters_per_pixel agree (same sphere)."""
     georef = MapGeoref.from_tiles(Tile(296_440, 148_150, 19), Tile(296_447, 148_157, 19))
     lon0, lat0 = georef.bounds.center
-    col0, row0 = georef.lonlat_to_pixel(lon0, lat0)
+    col0, row0 = georef.lonlat_to_pixel(lon=lon0, lat=lat0)
     lon, lat = georef.pixel_to_lonlat(col0 + 1000.0, row0 - 500.0)
-    east, north = local_offsets_m(lon, lat, lon0, lat0)
+    east, north = local_offsets_m(lon=lon, lat=lat, lon0=lon0, lat0=lat0)
     mpp = georef.meters_per_pixel
     assert float(east) == pytest.approx(1000.0 * mpp, rel=2e-3)
     assert float(north) == pytest.approx(500.0 * mpp, rel=2e-3)
@@ -198,9 +198,9 @@ def test_value_types_validate() -> None:
         Tile(2, 0, 1)
     with pytest.raises(GeoreferenceError):
         MapGeoref(0, 10, LIGONG.bounds)
-    assert Pose(1.0, 2.0, 100.0, 370.0).yaw_deg == pytest.approx(10.0)
+    assert Pose(lat=1.0, lon=2.0, alt_m=100.0, yaw_deg=370.0).yaw_deg == pytest.approx(10.0)
     with pytest.raises(ValueError):  # GeoreferenceError is also a ValueError
-        Pose(95.0, 0.0, 1.0, 0.0)
+        Pose(lat=95.0, lon=0.0, alt_m=1.0, yaw_deg=0.0)
 
 
 def test_angle_difference_wraps() -> None:

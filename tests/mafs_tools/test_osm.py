@@ -153,7 +153,7 @@ def _synthetic_labels(path: Path) -> tuple[np.ndarray, MapGeoref]:
 
 
 def _at(labels: np.ndarray, georef: MapGeoref, dx: float, dy: float) -> int:
-    col, row = georef.lonlat_to_pixel(24.94 + dx * 0.0001, 60.17 + dy * 0.0001)
+    col, row = georef.lonlat_to_pixel(lon=24.94 + dx * 0.0001, lat=60.17 + dy * 0.0001)
     return int(labels[int(row), int(col)])
 
 
@@ -170,7 +170,7 @@ def test_synthetic_rules_holes_precedence_bridges_coast(tmp_path: Path) -> None:
     assert _at(labels, g, 55, 10) == SemanticClass.WATER  # sea east of the coastline
     assert _at(labels, g, 45, 30) == SemanticClass.GROUND  # land west of it
     # The road is 10 m wide: about 10 m / (0.075 m/px) = 133 px across.
-    col, _ = g.lonlat_to_pixel(24.94 + 29 * 0.0001, 60.17)
+    col, _ = g.lonlat_to_pixel(lon=24.94 + 29 * 0.0001, lat=60.17)
     column = labels[:, int(col)]
     assert abs(int((column == SemanticClass.ROAD).sum()) - 10 / g.meters_per_pixel) < 3
     compressed = tmp_path / "tiny.osm.bz2"

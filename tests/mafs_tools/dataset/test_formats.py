@@ -31,13 +31,13 @@ from mafs_tools.geo import Bounds, MapGeoref
 
 def _table(n: int = 4) -> FrameTable:
     return FrameTable.build(
-        [f"{i:06d}.jpg" for i in range(n)],
-        np.arange(n) * 0.5,
-        np.linspace(60.17, 60.171, n),
-        np.linspace(24.94, 24.941, n),
-        np.full(n, 200.0),
-        [0.0, 90.5, 359.9, 12.25][:n],
-        {"speed_mps": np.arange(n) * 1.5, "yaw_source": ["srt", "srt", "track", "track"][:n]},
+        frame=[f"{i:06d}.jpg" for i in range(n)],
+        time_s=np.arange(n) * 0.5,
+        lat=np.linspace(60.17, 60.171, n),
+        lon=np.linspace(24.94, 24.941, n),
+        alt_m=np.full(n, 200.0),
+        yaw_deg=[0.0, 90.5, 359.9, 12.25][:n],
+        extra={"speed_mps": np.arange(n) * 1.5, "yaw_source": ["srt", "srt", "track", "track"][:n]},
     )
 
 

@@ -34,7 +34,7 @@ def _independent_map_crop(route: RouteDir, index: int, labels: np.ndarray) -> np
     north = -right_m * np.sin(yaw) + up_m * np.cos(yaw)
     # Ground metres -> Web Mercator metres at this latitude (the map is uniform in those).
     scale = 1 / np.cos(np.radians(pose.lat))
-    col0, row0 = route.map.georef.lonlat_to_pixel(pose.lon, pose.lat)
+    col0, row0 = route.map.georef.lonlat_to_pixel(lon=pose.lon, lat=pose.lat)
     mpp_mercator = route.map.georef.meters_per_pixel_at(0.0)
     col = col0 + east * scale / mpp_mercator
     row = row0 - north * scale / mpp_mercator
@@ -70,7 +70,7 @@ def test_clean_odometry_is_exact(helsinki_map: Path, tmp_path: Path) -> None:
         helsinki_map, tmp_path / "clean", "--preset", "clean", "--altitude", "150-300"
     )
     f = route.frames
-    east, north = local_offsets_m(f.lon, f.lat, float(f.lon[0]), float(f.lat[0]))
+    east, north = local_offsets_m(lon=f.lon, lat=f.lat, lon0=float(f.lon[0]), lat0=float(f.lat[0]))
     psi = np.radians(f.yaw_deg[:-1])
     forward = np.diff(east) * np.sin(psi) + np.diff(north) * np.cos(psi)
     right = np.diff(east) * np.cos(psi) - np.diff(north) * np.sin(psi)
@@ -157,7 +157,7 @@ def test_lawnmower_and_independent_yaw(helsinki_map: Path, tmp_path: Path) -> No
         "800",
     )
     f = route.frames
-    east, north = local_offsets_m(f.lon, f.lat, float(f.lon[0]), float(f.lat[0]))
+    east, north = local_offsets_m(lon=f.lon, lat=f.lat, lon0=float(f.lon[0]), lat0=float(f.lat[0]))
     heading = np.degrees(np.arctan2(np.diff(east), np.diff(north))) % 360
     # Lanes run north-south.
     assert (
@@ -177,17 +177,22 @@ def test_given_track_is_moved_onto_the_map(helsinki_map: Path, tmp_path: Path) -
 
     t = np.arange(40.0)
     east, north = 200 * np.cos(t / 40 * np.pi), 150 * np.sin(t / 40 * np.pi)
-    lon, lat = offsets_to_lonlat(east, north, 120.33, 30.30)  # a flight in Hangzhou
+    lon, lat = offsets_to_lonlat(east, north, lon0=120.33, lat0=30.30)  # a flight in Hangzhou
     track = tmp_path / "flight.csv"
     write_telemetry_csv(
         track,
         FrameTable.build(
-            [f"{i}.jpg" for i in range(40)], t, lat, lon, np.full(40, 200.0), np.zeros(40)
+            frame=[f"{i}.jpg" for i in range(40)],
+            time_s=t,
+            lat=lat,
+            lon=lon,
+            alt_m=np.full(40, 200.0),
+            yaw_deg=np.zeros(40),
         ),
     )
     route = _simulate(helsinki_map, tmp_path / "t", "--path", "track", "--track", str(track))
     f = route.frames
-    e2, n2 = local_offsets_m(f.lon, f.lat, float(f.lon[0]), float(f.lat[0]))
+    e2, n2 = local_offsets_m(lon=f.lon, lat=f.lat, lon0=float(f.lon[0]), lat0=float(f.lat[0]))
     assert np.ptp(e2) == pytest.approx(np.ptp(east), rel=0.05)
     assert np.ptp(n2) == pytest.approx(np.ptp(north), rel=0.05)
     assert route.map.georef.bounds.contains(f.lon, f.lat).all()
@@ -261,7 +266,9 @@ def test_video_and_srt_of_the_flight_extract_back(helsinki_map: Path, tmp_path: 
         if abs(truth.time_s[j] - t) > 1e-3:
             continue
         compared += 1
-        e, n = local_offsets_m(route.frames.lon[i], route.frames.lat[i], truth.lon[j], truth.lat[j])
+        e, n = local_offsets_m(
+            lon=route.frames.lon[i], lat=route.frames.lat[i], lon0=truth.lon[j], lat0=truth.lat[j]
+        )
         assert float(np.hypot(e, n)) < 0.5
         assert abs(float(angle_difference_deg(route.frames.yaw_deg[i], truth.yaw_deg[j]))) < 0.5
     assert compared >= 5
@@ -278,7 +285,7 @@ def test_a_real_srt_track_is_flown_over_the_map(helsinki_map: Path, tmp_path: Pa
         helsinki_map, tmp_path / "srt", "--path", "track", "--track", str(srt), "--rate", "1"
     )
     f = route.frames
-    e, n = local_offsets_m(f.lon, f.lat, float(f.lon[0]), float(f.lat[0]))
+    e, n = local_offsets_m(lon=f.lon, lat=f.lat, lon0=float(f.lon[0]), lat0=float(f.lat[0]))
     assert (
         500 < float(np.hypot(np.diff(e), np.diff(n)).sum()) < 800
     )  # the RTK flight is ~650 m long

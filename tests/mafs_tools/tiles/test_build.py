@@ -102,7 +102,9 @@ def test_an_existing_map_is_not_replaced_without_force(
 
 def test_center_and_size_give_a_box_of_that_size() -> None:
     bounds = box_around(60.17, 24.94, 2000.0, 1000.0)
-    east, north = local_offsets_m(bounds.east, bounds.north, bounds.west, bounds.south)
+    east, north = local_offsets_m(
+        lon=bounds.east, lat=bounds.north, lon0=bounds.west, lat0=bounds.south
+    )
     assert float(east) == pytest.approx(2000.0, rel=1e-3)
     assert float(north) == pytest.approx(1000.0, rel=1e-3)
 
@@ -120,8 +122,8 @@ def test_route_coverage_holds_every_footprint(make_route) -> None:
     radius = 0.5 * math.hypot(float(width_m), float(height_m))
     for lat, lon in zip(route.frames.lat, route.frames.lon, strict=True):
         for de, dn in ((radius, 0), (-radius, 0), (0, radius), (0, -radius)):
-            east, north = local_offsets_m(bounds.east, bounds.north, lon, lat)
-            west, south = local_offsets_m(bounds.west, bounds.south, lon, lat)
+            east, north = local_offsets_m(lon=bounds.east, lat=bounds.north, lon0=lon, lat0=lat)
+            west, south = local_offsets_m(lon=bounds.west, lat=bounds.south, lon0=lon, lat0=lat)
             assert west <= de - 1e-6 or de <= 0
             assert float(west) <= min(de, 0) + 1e-3 and float(east) >= max(de, 0) - 1e-3
             assert float(south) <= min(dn, 0) + 1e-3 and float(north) >= max(dn, 0) - 1e-3

@@ -73,7 +73,7 @@ def _building_polygons_on(georef: MapGeoref) -> np.ndarray:
         for ring in feature["geometry"]["coordinates"]:
             xy = np.asarray(ring)[:, :2]
             lon, lat = to_lonlat.transform(xy[:, 0], xy[:, 1])
-            col, row = georef.lonlat_to_pixel(lon, lat)
+            col, row = georef.lonlat_to_pixel(lon=lon, lat=lat)
             rings.append(np.stack([col, row], axis=1).tolist())
         shapes.append(({"type": "Polygon", "coordinates": rings}, 1))
     # Geometry in map pixel coordinates, so the identity transform applies.
@@ -191,7 +191,7 @@ def test_check_reports_a_geotiff_that_disagrees_with_map_json(tmp_path: Path, ca
     )
     georef = MapDir.open(out).georef
     b = georef.bounds
-    (west,), _ = offsets_to_lonlat([5.0], [0.0], b.west, b.north)
+    (west,), _ = offsets_to_lonlat([5.0], [0.0], lon0=b.west, lat0=b.north)
     shifted = MapGeoref(georef.width, georef.height, Bounds(float(west), b.south, b.east, b.north))
     labels = np.zeros((georef.height, georef.width), np.uint8)
     write_geotiff(out / "label.tif", labels, shifted)
@@ -226,7 +226,7 @@ def _place(tmp_path: Path, name: str, corners: str) -> MapDir:
 
 def _profile(map_dir: MapDir, lon: np.ndarray, lat: np.ndarray) -> np.ndarray:
     grey = cv2.cvtColor(map_dir.read_image(), cv2.COLOR_RGB2GRAY).astype(np.float32)
-    col, row = map_dir.georef.lonlat_to_pixel(lon, lat)
+    col, row = map_dir.georef.lonlat_to_pixel(lon=lon, lat=lat)
     values = cv2.remap(
         grey, (col - 0.5).astype(np.float32), (row - 0.5).astype(np.float32), cv2.INTER_LINEAR
     )
@@ -260,7 +260,7 @@ def _across_edges(maps: dict[str, MapDir]) -> tuple[float, float]:
     east = min(a.georef.bounds.east, b.georef.bounds.east)
     step = (a.georef.bounds.east - a.georef.bounds.west) / a.georef.width / k
     lon = np.arange(west + 4 * step, east - 4 * step, step)
-    rows = [offsets_to_lonlat(0.0, d * px, lon[0], edge_lat)[1] for d in (0.5, 1.5, 2.5)]
+    rows = [offsets_to_lonlat(0.0, d * px, lon0=lon[0], lat0=edge_lat)[1] for d in (0.5, 1.5, 2.5)]
     north = _profile(a, np.tile(lon, (3, 1)), np.repeat(np.array(rows)[:, None], len(lon), 1))
     south = _profile(
         b, np.tile(lon, (3, 1)), np.repeat(2 * edge_lat - np.array(rows)[:, None], len(lon), 1)
@@ -272,7 +272,7 @@ def _across_edges(maps: dict[str, MapDir]) -> tuple[float, float]:
     north_edge = min(b.georef.bounds.north, c.georef.bounds.north)
     step = (b.georef.bounds.north - b.georef.bounds.south) / b.georef.height / k
     lat = np.arange(south_edge + 4 * step, north_edge - 4 * step, step)
-    cols = [offsets_to_lonlat(d * px, 0.0, edge_lon, lat[0])[0] for d in (0.5, 1.5, 2.5)]
+    cols = [offsets_to_lonlat(d * px, 0.0, lon0=edge_lon, lat0=lat[0])[0] for d in (0.5, 1.5, 2.5)]
     west_side = _profile(
         b, np.repeat(2 * edge_lon - np.array(cols)[:, None], len(lat), 1), np.tile(lat, (3, 1))
     )
@@ -289,7 +289,7 @@ def test_wildnav_images_placed_by_corners_line_up_along_shared_edges(tmp_path: P
     assert abs(horizontal) < 1.5 and abs(vertical) < 1.5
     # Placing 03 2 m (7 px) too far north is seen along its edge with 02.
     tl_lat, tl_lon, br_lat, br_lon = (float(v) for v in corners["sat_map_03"].split(","))
-    d_lat = float(offsets_to_lonlat(0.0, 2.0, tl_lon, tl_lat)[1]) - tl_lat
+    d_lat = float(offsets_to_lonlat(0.0, 2.0, lon0=tl_lon, lat0=tl_lat)[1]) - tl_lat
     shifted = f"{tl_lat + d_lat},{tl_lon},{br_lat + d_lat},{br_lon}"
     maps["sat_map_03"] = _place(tmp_path / "shifted", "sat_map_03", shifted)
     _, moved = _across_edges(maps)
