@@ -40,7 +40,8 @@ def main() -> None:
     import torch
 
     from localization.filter import FilterConfig
-    from localization.run import LocalizeOptions, localize_route
+    from localization.run import localize_route
+    from localization.types import LocalizeOptions
 
     parser = argparse.ArgumentParser()
     parser.add_argument("--device", default="cpu")

@@ -130,7 +130,8 @@ def _miou(segmenter, route_dir: Path) -> float:  # type: ignore[no-untyped-def]
 
 def accuracy_and_localisation(work: Path, epochs: int, particles: int) -> dict[str, object]:
     from localization.filter import FilterConfig
-    from localization.run import LocalizeOptions, localize_route
+    from localization.run import localize_route
+    from localization.types import LocalizeOptions
     from mafs_tools.cli.main import main
     from mafs_tools.dataset import RouteDir
     from mafs_tools.inference import Segmenter

@@ -55,6 +55,23 @@ class Estimate:
     modes: tuple[Mode, ...] = ()
     rival_share: float = 0.05
 
+    @classmethod
+    def at_mode(
+        cls, best: Mode, *, converged: bool, modes: tuple[Mode, ...], rival_share: float
+    ) -> Estimate:
+        """The estimate at the mode ``best`` (its position, spread and mass)."""
+        return cls(
+            col=best.col,
+            row=best.row,
+            alt=best.alt,
+            yaw=best.yaw,
+            spread_m=best.spread_m,
+            mass=best.mass,
+            converged=converged,
+            modes=modes,
+            rival_share=rival_share,
+        )
+
     @property
     def mode_count(self) -> int:
         """Clusters holding at least the rival share of the mass."""
@@ -168,13 +185,8 @@ def estimate(
             spread,
             1.0,
         )
-    return Estimate(
-        col=best.col,
-        row=best.row,
-        alt=best.alt,
-        yaw=best.yaw,
-        spread_m=best.spread_m,
-        mass=best.mass,
+    return Estimate.at_mode(
+        best,
         converged=single_mode(modes, converge_m, converge_mass, rival_share),
         modes=tuple(modes),
         rival_share=rival_share,

@@ -384,17 +384,11 @@ class ParticleFilter:
         masses = [float(weights[groups == k].sum()) for k in range(len(modes))]
         order = sorted(range(len(modes)), key=lambda k: -masses[k])
         lifted = tuple(replace(modes[k], mass=masses[k], plausible=alive[k]) for k in order)
-        best = lifted[0]
-        updated = replace(
-            current,
-            col=best.col,
-            row=best.row,
-            alt=best.alt,
-            yaw=best.yaw,
-            spread_m=best.spread_m,
-            mass=best.mass,
-            modes=lifted,
+        updated = Estimate.at_mode(
+            lifted[0],
             converged=single_mode(lifted, c.converge_m, rival_share=c.rival_share),
+            modes=lifted,
+            rival_share=current.rival_share,
         )
         return log_w, updated, [costs[k] for k in order]
 

@@ -33,13 +33,10 @@ from localization.scored import write_scored_csv
 from localization.state import CostFactory, CostFunction, Particles
 from localization.types import (
     ESTIMATE_COLUMNS,
-    LIKELIHOOD_SCALE,
-    METHODS,
     FrameEstimate,
     LocalizeOptions,
     LocalizeResult,
     MaskSource,
-    Method,
 )
 from mafs_tools.camera import Camera
 from mafs_tools.classes import uav_to_sat_lut
@@ -48,13 +45,6 @@ from mafs_tools.dataset.atomic import atomic_write_json, atomic_write_text
 from mafs_tools.errors import DatasetError, InputError
 
 __all__ = [
-    "LIKELIHOOD_SCALE",
-    "METHODS",
-    "FrameEstimate",
-    "LocalizeOptions",
-    "LocalizeResult",
-    "MaskSource",
-    "Method",
     "localize_route",
     "route_masks",
     "run_label",

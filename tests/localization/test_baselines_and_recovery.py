@@ -14,8 +14,9 @@ from localization.metrics import horizontal_errors_m
 from localization.models.measurement.features import FeatureMap, feature_costs, match_frame
 from localization.models.measurement.intensity import GrayMap, hist_costs, mi_costs, ncc_costs
 from localization.observation import observation_from_gray
-from localization.run import LocalizeOptions, localize_route
+from localization.run import localize_route
 from localization.state import Particles
+from localization.types import LocalizeOptions
 from mafs_tools.cli.main import main
 from mafs_tools.dataset import RouteDir
 

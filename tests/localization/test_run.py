@@ -13,8 +13,9 @@ from localization.filter import FilterConfig
 from localization.maps import SemanticMap
 from localization.models.measurement.swa import swa_costs
 from localization.observation import observation_from_mask
-from localization.run import LocalizeOptions, localize_route
+from localization.run import localize_route
 from localization.state import Particles
+from localization.types import LocalizeOptions
 from mafs_tools.cli.main import main
 from mafs_tools.dataset import RouteDir, read_telemetry_csv, write_telemetry_csv
 
