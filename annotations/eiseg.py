@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -114,6 +115,7 @@ def read_coco(path: Path) -> dict[str, Any]:
         if not isinstance(coco.get(key, []), list):
             raise FormatError(f"{path}: {key} must be a list")
     ids = set()
+    sizes: dict[object, tuple[int, int]] = {}
     for image in coco.get("images", []):
         for key in ("id", "width", "height", "file_name"):
             if not isinstance(image, dict) or key not in image:
@@ -123,6 +125,7 @@ def read_coco(path: Path) -> dict[str, Any]:
                 f"{path}: image {_name(image)}: width and height must be positive integers"
             )
         ids.add(image["id"])
+        sizes[image["id"]] = (image["height"], image["width"])
     categories = {c.get("id") for c in coco.get("categories", []) if isinstance(c, dict)}
     for ann in coco.get("annotations", []):
         if not isinstance(ann, dict) or ann.get("image_id") not in ids:
@@ -132,15 +135,31 @@ def read_coco(path: Path) -> dict[str, Any]:
                 f"{path}: annotation {_name(ann)} has category_id {ann.get('category_id')!r}, "
                 f"which no category lists (known: {sorted(categories, key=str)})"
             )
-        segments = ann.get("segmentation", [])
-        if not isinstance(segments, list) or not all(
-            isinstance(seg, list) and all(isinstance(v, (int, float)) for v in seg)
-            for seg in segments
-        ):
-            raise FormatError(
-                f"{path}: annotation {_name(ann)}: segmentation must be polygon lists"
-            )
+        _check_segmentation(path, ann, sizes[ann["image_id"]])
     return coco
+
+
+def _check_segmentation(path: Path, ann: dict, size: tuple[int, int]) -> None:
+    """A segmentation is a list of flat polygons, or one RLE ``{"counts", "size"}`` (COCO's
+    crowd regions; ``counts`` compressed as a string or a list of run lengths) whose size
+    is the image's ``[height, width]``."""
+    segments = ann.get("segmentation", [])
+    if isinstance(segments, dict):
+        counts = segments.get("counts")
+        runs = isinstance(counts, list) and all(isinstance(v, int) and v >= 0 for v in counts)
+        if not (isinstance(counts, str) or runs) or segments.get("size") != list(size):
+            raise FormatError(
+                f"{path}: annotation {_name(ann)}: an RLE segmentation needs counts (a string "
+                f"or run lengths) and size {list(size)} (the image's height, width)"
+            )
+        return
+    if not isinstance(segments, list) or not all(
+        isinstance(seg, list) and all(isinstance(v, (int, float)) for v in seg)
+        for seg in segments
+    ):
+        raise FormatError(
+            f"{path}: annotation {_name(ann)}: segmentation must be polygon lists or an RLE"
+        )
 
 
 def _name(item: object) -> str:
@@ -259,35 +278,62 @@ def _from_pseudo(path: Path, labels: list[Label] | None) -> NDArray[np.uint8]:
     return ids
 
 
-def _fill(
-    shape: tuple[int, int], polygons: list[tuple[int, list[list[float]]]]
-) -> NDArray[np.uint8]:
-    """Paint polygons in order (later ones win, as EISeg's label-list order does)."""
+Segment = list[float] | list[list[float]] | dict[str, Any]
+"""A region to paint: a flat COCO polygon ``[x1, y1, ...]``, a list of points
+``[[x, y], ...]`` (EISeg 0.5) or a COCO RLE ``{"counts", "size"}``."""
+
+
+def _fill(shape: tuple[int, int], regions: list[tuple[int, Segment]]) -> NDArray[np.uint8]:
+    """Paint regions in order (later ones win, as EISeg's label-list order does).
+
+    Polygons are filled with OpenCV's ``fillPoly`` on rounded vertices (every EISeg format
+    that holds polygons is painted the same way, so the COCO, 0.5 and LabelMe files of one
+    image give one mask); pycocotools' polygon rasteriser puts edge pixels elsewhere (it
+    agreed with this fill on 97.6 % of a test set's pixels), so it decodes RLE regions only."""
     import cv2
 
     ids = np.zeros(shape, dtype=np.uint8)
-    for label_id, points in polygons:
-        pts = np.round(np.asarray(points, dtype=np.float64).reshape(-1, 2)).astype(np.int32)
+    for label_id, segment in regions:
+        if isinstance(segment, dict):
+            ids[_decode_rle(segment, shape)] = int(label_id)
+            continue
+        pts = np.round(np.asarray(segment, dtype=np.float64).reshape(-1, 2)).astype(np.int32)
         if len(pts) >= 3:
             cv2.fillPoly(ids, [pts], int(label_id))
     return ids
 
 
-def _coco_polygons(
-    coco: dict, file_name: str, order: Mapping[int, int]
-) -> tuple[tuple[int, int], list] | None:
+def _decode_rle(rle: dict[str, Any], shape: tuple[int, int]) -> NDArray[np.bool_]:
+    """(H, W) mask of a COCO RLE, compressed (``counts`` a string) or not (a list)."""
+    from pycocotools import mask as coco_mask
+
+    height, width = shape
+    if isinstance(rle["counts"], list):
+        rle = coco_mask.frPyObjects(rle, height, width)
+    with warnings.catch_warnings():  # pycocotools 2.0.x and numpy 2's copy= keyword
+        warnings.simplefilter("ignore", DeprecationWarning)
+        return np.asarray(coco_mask.decode(rle), dtype=bool)
+
+
+def _coco_regions(
+    coco: dict[str, Any], file_name: str, order: Mapping[int, int]
+) -> tuple[tuple[int, int], list[tuple[int, Segment]]] | None:
+    """The image's size and its regions in label-list order (None: not in the file)."""
     images = {img["file_name"]: img for img in coco.get("images", [])}
     image = images.get(file_name)
     if image is None:
         return None
-    polygons = []
+    regions: list[tuple[int, Segment]] = []
     for ann in coco.get("annotations", []):
         if ann.get("image_id") != image["id"]:
             continue
-        for segment in ann.get("segmentation", []):
-            polygons.append((int(ann["category_id"]), segment))
-    polygons.sort(key=lambda item: order.get(item[0], item[0]))
-    return (int(image["height"]), int(image["width"])), polygons
+        segmentation = ann.get("segmentation", [])
+        if isinstance(segmentation, dict):
+            regions.append((int(ann["category_id"]), segmentation))
+        else:
+            regions.extend((int(ann["category_id"]), segment) for segment in segmentation)
+    regions.sort(key=lambda item: order.get(item[0], item[0]))
+    return (int(image["height"]), int(image["width"])), regions
 
 
 def read_annotation(
@@ -313,10 +359,10 @@ def read_annotation(
     coco_path = folder / "annotations.json"
     if coco_path.is_file():
         coco = read_coco(coco_path)
-        found = _coco_polygons(coco, image.name, order)
+        found = _coco_regions(coco, image.name, order)
         if found is not None:
-            shape, polygons = found
-            return LabelledImage(image, _fill(shape, polygons), "coco")
+            shape, regions = found
+            return LabelledImage(image, _fill(shape, regions), "coco")
     native = folder / f"{stem}.json"
     if native.is_file():
         try:

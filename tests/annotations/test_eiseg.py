@@ -112,3 +112,44 @@ def test_unknown_colours_and_names_are_reported(tmp_path: Path) -> None:
     with pytest.raises(FormatError, match="matches no mafs class"):
         class_mapping([*labels, type(labels[0])(11, "zebra", (1, 1, 1))])
     assert class_mapping([type(labels[0])(11, "zebra", (1, 1, 1))], {"zebra": 0})[11] == 0
+
+
+@pytest.mark.parametrize("compressed", [True, False], ids=["rle-string", "rle-runs"])
+def test_coco_rle_regions_decode_exactly(tmp_path: Path, compressed: bool) -> None:
+    from pycocotools import mask as coco_mask
+
+    folder = _folder(tmp_path, "coco")
+    path = folder / "label" / "annotations.json"
+    coco = json.loads(path.read_text())
+    crowd = np.zeros((80, 120), dtype=np.uint8)
+    crowd[5:25, 30:115] = 1  # a crowd of trees over the roof and the first tree
+    crowd[70:78, 3:9] = 1
+    if compressed:
+        rle = coco_mask.encode(np.asfortranarray(crowd))
+        segmentation = {"counts": rle["counts"].decode("ascii"), "size": list(rle["size"])}
+    else:  # uncompressed: run lengths in column-major order, starting with a 0-run
+        flat = crowd.flatten(order="F")
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], flat, [1 - flat[-1]]])))
+        segmentation = {"counts": np.diff(np.concatenate([[0], edges])).tolist(), "size": [80, 120]}
+    coco["annotations"].append(
+        {"id": 99, "iscrowd": 1, "image_id": 1, "category_id": 7, "segmentation": segmentation,
+         "area": float(crowd.sum()), "bbox": [3, 5, 112, 73]}
+    )  # fmt: skip
+    path.write_text(json.dumps(coco))
+    labels = read_label_list(folder / "label" / "labels.txt")
+    ids = read_annotation(folder / "a.jpg", labels=labels).ids
+    expected = _ids()
+    # tree (7) is painted after roof (1) and road (4) and before car (9), in list order
+    under_car = (expected == 9) & (crowd == 1)
+    expected[(crowd == 1) & ~under_car] = 7
+    assert np.array_equal(ids, expected)
+
+
+def test_coco_rle_of_the_wrong_size_is_refused(tmp_path: Path) -> None:
+    folder = _folder(tmp_path, "coco")
+    path = folder / "label" / "annotations.json"
+    coco = json.loads(path.read_text())
+    coco["annotations"][0]["segmentation"] = {"counts": [0, 10], "size": [10, 1]}
+    path.write_text(json.dumps(coco))
+    with pytest.raises(FormatError, match=r"annotations.json: annotation 0: an RLE .*\[80, 120\]"):
+        read_annotation(folder / "a.jpg", labels=read_label_list(folder / "label" / "labels.txt"))
