@@ -90,6 +90,26 @@ def paper_route(helsinki_map: Path, tmp_path_factory: pytest.TempPathFactory) ->
     return out
 
 
+@pytest.fixture(scope="session")
+def clean_route(helsinki_map: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 200 m simulated flight (clean preset: masks equal the true views) over Helsinki."""
+    from mafs_tools.cli.main import main
+
+    out = tmp_path_factory.mktemp("clean") / "r"
+    args = [
+        "simulate",
+        str(helsinki_map),
+        "--out",
+        str(out),
+        "--preset",
+        "clean",
+        "--length",
+        "200",
+    ]
+    assert main([*args, "--frame-width", "320", "--quiet", "--seed", "4"]) == 0
+    return out
+
+
 def input_hashes(paths: list[Path]) -> dict[str, str]:
     """sha256 of every file under ``paths`` (files or folders), keyed by path."""
     import hashlib

@@ -63,22 +63,26 @@ def test_intensity_and_feature_baselines_prefer_the_true_pose(paper_route: Path)
     assert ((costs >= 0) & (costs <= 1)).all()
 
 
-@pytest.mark.parametrize("method", ["ncc", "hist", "mi", "orb"])
-def test_every_baseline_runs_from_the_cli(paper_route: Path, tmp_path: Path, method: str) -> None:
+BASELINE_MEDIAN_LIMIT_M = {"ncc": 4.0, "mi": 4.0, "orb": 4.0, "hist": 80.0}
+"""Median horizontal error each baseline must stay under, tracking 8 frames of a clean
+route from a prior at its first pose with 500 particles. Measured: NCC 0.20 m, MI 0.59 m,
+ORB 0.82 m, histogram 51 m (a colour histogram barely changes over tens of metres, so it
+drifts even on a clean route, as the paper's histogram baseline does)."""
+
+
+@pytest.mark.parametrize("method", sorted(BASELINE_MEDIAN_LIMIT_M))
+def test_every_baseline_tracks_a_clean_route_from_the_cli(
+    clean_route: Path, tmp_path: Path, method: str
+) -> None:
+    start = RouteDir.open(clean_route).frames.pose(0)
+    prior = f"{start.lat},{start.lon},{start.alt_m},{start.yaw_deg}"
     out = tmp_path / method
-    args = [
-        "localize",
-        str(paper_route),
-        "--method",
-        method,
-        "--out",
-        str(out),
-        "--particles",
-        "500",
-    ]
-    assert main([*args, "--max-frames", "4", "--quiet", "--no-plots"]) == 0
+    args = ["localize", str(clean_route), "--method", method, "--out", str(out)]
+    args += ["--init", "prior", "--prior", prior, "--particles", "500", "--max-frames", "8"]
+    assert main([*args, "--quiet", "--no-plots"]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["frames"] == 4
+    assert metrics["frames"] == 8
+    assert metrics["median_m"] < BASELINE_MEDIAN_LIMIT_M[method]
 
 
 def test_kidnapped_uav_reconverges(helsinki_map: Path, tmp_path: Path) -> None:

@@ -22,23 +22,6 @@ from mafs_tools.dataset import RouteDir, read_telemetry_csv, write_telemetry_csv
 FAST = FilterConfig(particles=3000, min_particles=800, altitude_range_m=(150.0, 250.0))
 
 
-@pytest.fixture(scope="module")
-def clean_route(helsinki_map: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("clean") / "r"
-    args = [
-        "simulate",
-        str(helsinki_map),
-        "--out",
-        str(out),
-        "--preset",
-        "clean",
-        "--length",
-        "200",
-    ]
-    assert main([*args, "--frame-width", "320", "--quiet", "--seed", "4"]) == 0
-    return out
-
-
 def test_true_pose_scores_best_among_perturbed_poses(clean_route: Path) -> None:
     route = RouteDir.open(clean_route)
     smap = SemanticMap.build(route.map.read_labels(), route.map.georef, resolution_m=0.6)
@@ -165,55 +148,57 @@ def test_cli_writes_every_output(paper_route: Path, tmp_path: Path, capsys) -> N
     assert "after convergence" in line and "all frames" in line
 
 
-def test_bad_input_gives_clear_errors(paper_route: Path, tmp_path: Path, capsys) -> None:
+def _mask_of_another_size(route: Path) -> None:
     import cv2
 
+    cv2.imwrite(str(route / "route" / "labels" / "000000.png"), np.zeros((100, 100), np.uint8))
+
+
+def _map_without_labels(route: Path) -> None:
+    (route / "map" / "label.png").unlink()
+
+
+def _route_off_the_map(route: Path) -> None:
+    table = read_telemetry_csv(route / "route" / "telemetry.csv")
+    moved = type(table)(
+        table.frame, table.time_s, table.lat - 1.0, table.lon, table.alt_m, table.yaw_deg,
+        table.extra,
+    )  # fmt: skip
+    write_telemetry_csv(route / "route" / "telemetry.csv", moved)
+
+
+def _empty_telemetry(route: Path) -> None:
+    (route / "route" / "telemetry.csv").write_text("frame,time_s,lat,lon,alt_m,yaw_deg\n")
+
+
+BAD_ROUTES = {
+    "mask of another size": (_mask_of_another_size, ["000000.png", "does not match the camera"]),
+    "map without label.png": (_map_without_labels, ["label.png"]),
+    "route off the map": (_route_off_the_map, ["outside the map"]),
+    "empty telemetry": (_empty_telemetry, ["no frames listed"]),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_ROUTES))
+def test_a_bad_route_gives_one_clear_error(
+    paper_route: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], case: str
+) -> None:
+    spoil, expected = BAD_ROUTES[case]
     bad = tmp_path / "bad"
     shutil.copytree(paper_route, bad)
-    # A mask whose size does not match the camera.
-    cv2.imwrite(str(bad / "route" / "labels" / "000000.png"), np.zeros((100, 100), np.uint8))
+    spoil(bad)
     assert main(["localize", str(bad), "--masks", "--out", str(tmp_path / "o"), "--quiet"]) == 2
-    err = capsys.readouterr().err
-    assert "000000.png" in err and "does not match the camera" in err
-    # A map without label.png.
-    shutil.copytree(paper_route, tmp_path / "nolabel")
-    (tmp_path / "nolabel" / "map" / "label.png").unlink()
-    assert (
-        main(
-            [
-                "localize",
-                str(tmp_path / "nolabel"),
-                "--masks",
-                "--out",
-                str(tmp_path / "o"),
-                "--quiet",
-            ]
-        )
-        == 2
-    )
-    assert "label.png" in capsys.readouterr().err
-    # A route outside the map.
-    far = tmp_path / "far"
-    shutil.copytree(paper_route, far)
-    table = read_telemetry_csv(far / "route" / "telemetry.csv")
-    moved = type(table)(
-        table.frame,
-        table.time_s,
-        table.lat - 1.0,
-        table.lon,
-        table.alt_m,
-        table.yaw_deg,
-        table.extra,
-    )
-    write_telemetry_csv(far / "route" / "telemetry.csv", moved)
-    assert main(["localize", str(far), "--masks", "--out", str(tmp_path / "o"), "--quiet"]) == 2
-    assert "outside the map" in capsys.readouterr().err
-    # Empty telemetry.
-    (far / "route" / "telemetry.csv").write_text("frame,time_s,lat,lon,alt_m,yaw_deg\n")
-    assert main(["localize", str(far), "--masks", "--out", str(tmp_path / "o"), "--quiet"]) == 2
-    assert "no frames listed" in capsys.readouterr().err
-    # Neither --masks nor --model.
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert all(text in err for text in expected), err
+    assert not (tmp_path / "o" / "trajectory.csv").exists()
+
+
+def test_swa_needs_masks_or_a_model(
+    paper_route: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(["localize", str(paper_route), "--out", str(tmp_path / "o")]) == 2
+    assert "--masks or --model" in capsys.readouterr().err
 
 
 def test_fast_measurement_agrees_with_the_dense_formulation(paper_route: Path) -> None:
