@@ -154,8 +154,7 @@ def _check_segmentation(path: Path, ann: dict, size: tuple[int, int]) -> None:
             )
         return
     if not isinstance(segments, list) or not all(
-        isinstance(seg, list) and all(isinstance(v, (int, float)) for v in seg)
-        for seg in segments
+        isinstance(seg, list) and all(isinstance(v, (int, float)) for v in seg) for seg in segments
     ):
         raise FormatError(
             f"{path}: annotation {_name(ann)}: segmentation must be polygon lists or an RLE"

@@ -17,13 +17,13 @@ from localization.names import (
 )
 from mafs_tools.cli.limits import max_memory_option
 from mafs_tools.cli.options import (
+    comma_floats,
     device_option,
     json_option,
     options_object,
     resolve_device,
     verbosity_options,
 )
-from mafs_tools.cli.params import comma_floats
 from mafs_tools.cli.settings import given_options, settings_options, show
 
 if TYPE_CHECKING:

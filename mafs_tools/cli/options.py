@@ -4,16 +4,22 @@
 - ``-v/--verbose`` and ``--quiet``: the level of the ``logging`` messages on stderr;
   ``--quiet`` also hides progress bars.
 - ``--json``: print the results as one JSON object on stdout instead of a readable line.
+- :func:`comma_floats`: the one parser of ``A,B,...`` options (``--bbox``, ``--prior``...).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import logging
-from collections.abc import Callable, Mapping
-from typing import Any, TypeVar
+from collections.abc import Callable, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
+
+from mafs_tools.errors import MafsError
+
+if TYPE_CHECKING:
+    from mafs_tools.geo import Bounds
 
 F = TypeVar("F", bound=Callable[..., Any])
 T = TypeVar("T")
@@ -126,3 +132,43 @@ def verbosity_options(func: F) -> F:
         callback=_verbose_callback,
         help="More messages on stderr (-v info, -vv debug).",
     )(func)
+
+
+def comma_floats(
+    names: Sequence[str], build: Callable[..., T], unit: str = ""
+) -> Callable[[click.Context, click.Parameter, str | None], T | None]:
+    """A click callback parsing ``"a,b,..."`` (one float per name) into ``build(**values)``.
+
+    The values are passed to ``build`` by keyword (the lower-cased ``names``), so a
+    ``LAT,LON`` option can never hand a longitude over as a latitude. A wrong count, a
+    non-number or a value ``build`` rejects is a :class:`click.BadParameter`.
+    """
+    spelled = ",".join(names) + (f" in {unit}" if unit else "")
+
+    def parse(ctx: click.Context, param: click.Parameter, value: str | None) -> T | None:
+        if value is None:
+            return None
+        try:
+            values = [float(v) for v in value.split(",")]
+        except ValueError:
+            raise click.BadParameter(f"expected {spelled}, got {value!r}") from None
+        if len(values) != len(names):
+            raise click.BadParameter(
+                f"expected {len(names)} values {spelled}, got {len(values)} in {value!r}"
+            )
+        try:
+            return build(**{name.lower(): v for name, v in zip(names, values, strict=True)})
+        except (ValueError, MafsError) as exc:
+            raise click.BadParameter(f"expected {spelled} ({exc})") from None
+
+    return parse
+
+
+def bounds_from_degrees(west: float, south: float, east: float, north: float) -> Bounds:
+    """The ``--bbox WEST,SOUTH,EAST,NORTH`` of ``mafs osm`` and ``mafs tiles``."""
+    from mafs_tools.geo import Bounds
+
+    return Bounds(west=west, south=south, east=east, north=north)
+
+
+BBOX_FIELDS = ("WEST", "SOUTH", "EAST", "NORTH")

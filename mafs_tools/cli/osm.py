@@ -8,17 +8,16 @@ from typing import TYPE_CHECKING
 import click
 
 from mafs_tools.cli.limits import max_memory_option
-from mafs_tools.cli.options import json_option, verbosity_options
-from mafs_tools.cli.params import comma_floats
+from mafs_tools.cli.options import (
+    BBOX_FIELDS,
+    bounds_from_degrees,
+    comma_floats,
+    json_option,
+    verbosity_options,
+)
 
 if TYPE_CHECKING:
     from mafs_tools.geo import Bounds
-
-
-def _bounds(west: float, south: float, east: float, north: float) -> Bounds:
-    from mafs_tools.geo import Bounds
-
-    return Bounds(west=west, south=south, east=east, north=north)
 
 
 @click.command()
@@ -32,7 +31,7 @@ def _bounds(west: float, south: float, east: float, north: float) -> Bounds:
 )
 @click.option(
     "--bbox",
-    callback=comma_floats(("WEST", "SOUTH", "EAST", "NORTH"), _bounds, "degrees"),
+    callback=comma_floats(BBOX_FIELDS, bounds_from_degrees, "degrees"),
     help="WEST,SOUTH,EAST,NORTH of a new map (default: the extract's bounding box).",
 )
 @click.option(

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from mafs_tools.cli.options import options_object
+from mafs_tools.cli.options import BBOX_FIELDS, bounds_from_degrees, comma_floats, options_object
 
 if TYPE_CHECKING:
     from mafs_tools.dataset import MapInfo
@@ -17,18 +17,6 @@ if TYPE_CHECKING:
     from mafs_tools.tiles.build import TileJob
 
 _SIZE = re.compile(r"^\s*([0-9.]+)\s*(m|km)?\s*(?:x\s*([0-9.]+)\s*(m|km)?)?\s*$", re.IGNORECASE)
-
-
-def _floats(option: str, text: str, count: int, what: str) -> list[float]:
-    from mafs_tools.errors import InputError
-
-    try:
-        values = [float(v) for v in text.split(",")]
-    except ValueError:
-        values = []
-    if len(values) != count:
-        raise InputError(f"{option} {text!r}: expected {what}")
-    return values
 
 
 def _size_m(text: str) -> tuple[float, float]:
@@ -47,6 +35,18 @@ def _size_m(text: str) -> tuple[float, float]:
     return width, height
 
 
+def _centre(lat: float, lon: float) -> tuple[float, float]:
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+        raise ValueError("outside the globe")
+    return lat, lon
+
+
+def _rgb(r: float, g: float, b: float) -> tuple[int, int, int]:
+    if not all(0 <= v <= 255 for v in (r, g, b)):
+        raise ValueError("values must be in 0..255")
+    return int(r), int(g), int(b)
+
+
 @click.command()
 @click.option(
     "--route",
@@ -54,8 +54,16 @@ def _size_m(text: str) -> tuple[float, float]:
     type=click.Path(exists=True, file_okay=False, path_type=Path),
     help="Cover this route's track plus a margin (the camera footprint at its highest altitude).",
 )
-@click.option("--bbox", help="Cover WEST,SOUTH,EAST,NORTH (degrees).")
-@click.option("--center", help="Cover a box centred on LAT,LON (with --size).")
+@click.option(
+    "--bbox",
+    callback=comma_floats(BBOX_FIELDS, bounds_from_degrees, "degrees"),
+    help="Cover WEST,SOUTH,EAST,NORTH (degrees).",
+)
+@click.option(
+    "--center",
+    callback=comma_floats(("LAT", "LON"), _centre, "degrees"),
+    help="Cover a box centred on LAT,LON (with --size).",
+)
 @click.option("--size", "size", default="2000m", show_default=True, help="Box size for --center.")
 @click.option(
     "--margin", type=float, help="Margin around a --route's track, metres (default: footprint)."
@@ -110,7 +118,13 @@ def _size_m(text: str) -> tuple[float, float]:
     is_flag=True,
     help="Fill tiles that cannot be had (--fill) and list them in map.json.",
 )
-@click.option("--fill", default="0,0,0", show_default=True, help="R,G,B of missing tiles.")
+@click.option(
+    "--fill",
+    default="0,0,0",
+    show_default=True,
+    callback=comma_floats(("R", "G", "B"), _rgb, "0..255"),
+    help="R,G,B of missing tiles.",
+)
 @click.option("--cog", is_flag=True, help="Write img.tif as a Cloud-Optimised GeoTIFF.")
 @click.option("--attribution", multiple=True, help="Attribution line for map.json (repeatable).")
 @click.option("--force", is_flag=True, help="Replace an existing map in --out.")
@@ -135,8 +149,8 @@ class TilesArgs:
     """Every option of ``mafs tiles``, as click parsed them."""
 
     route_dir: Path | None
-    bbox: str | None
-    center: str | None
+    bbox: Bounds | None
+    center: tuple[float, float] | None
     size: str
     margin: float | None
     zoom: int
@@ -155,7 +169,7 @@ class TilesArgs:
     retry_after_max: float
     timeout: float
     allow_missing: bool
-    fill: str
+    fill: tuple[int, int, int]
     cog: bool
     attribution: tuple[str, ...]
     force: bool
@@ -211,24 +225,16 @@ def _check_one_mode(args: TilesArgs) -> None:
 
 def _bounds(args: TilesArgs) -> Bounds:
     """The area to cover: the route's track with a margin, the box, or the centred size."""
-    from mafs_tools.errors import GeoreferenceError, InputError
-    from mafs_tools.geo import Bounds
+    from mafs_tools.errors import InputError
     from mafs_tools.tiles.build import box_around, route_coverage
 
     if args.route_dir is not None:
         return route_coverage(args.route_dir, args.margin)
     if args.bbox is not None:
-        west, south, east, north = _floats(
-            "--bbox", args.bbox, 4, "WEST,SOUTH,EAST,NORTH in degrees"
-        )
-        try:
-            return Bounds(west, south, east, north)
-        except GeoreferenceError as exc:
-            raise InputError(f"--bbox {args.bbox}: {exc}") from None
-    center = args.center or ""
-    lat, lon = _floats("--center", center, 2, "LAT,LON in degrees")
-    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
-        raise InputError(f"--center {center}: outside the globe (LAT,LON)")
+        return args.bbox
+    if args.center is None:
+        raise InputError("give --route, --bbox or --center")
+    lat, lon = args.center
     width_m, height_m = _size_m(args.size)
     return box_around(lat, lon, width_m, height_m)
 
@@ -243,9 +249,6 @@ def _tile_job(args: TilesArgs, out: Path) -> TileJob:
     if not 0 <= args.zoom <= 22:
         raise InputError(f"--zoom {args.zoom}: must be in 0..22")
     bounds = _bounds(args)
-    fill_rgb = _floats("--fill", args.fill, 3, "R,G,B in 0..255")
-    if not all(0 <= v <= 255 for v in fill_rgb):
-        raise InputError(f"--fill {args.fill}: values must be in 0..255")
     retry = RetryPolicy(
         args.retries, args.backoff, max(args.backoff, 30.0), args.retry_after_max, args.timeout
     )
@@ -262,7 +265,7 @@ def _tile_job(args: TilesArgs, out: Path) -> TileJob:
         cache=args.cache,
         download=download,
         allow_missing=args.allow_missing,
-        fill=(int(fill_rgb[0]), int(fill_rgb[1]), int(fill_rgb[2])),
+        fill=args.fill,
         cog=args.cog,
         force=args.force,
         attribution=args.attribution,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 from click.testing import CliRunner
 
-from mafs_tools.cli.params import comma_floats
+from mafs_tools.cli.options import comma_floats
 from mafs_tools.geo import Pose
 
 
