@@ -97,3 +97,20 @@ def test_memory_mapped_fields_give_identical_costs(tmp_path: Path) -> None:
     costs_ram = swa_costs(particles, obs, in_ram)
     assert float((costs_mapped - costs_ram).abs().max()) == 0.0
     assert float(costs_ram.max()) > float(costs_ram.min()) + 1
+
+
+def test_distance_fields_measure_distance_to_each_class(tiny_map: SemanticMap) -> None:
+    smap = tiny_map
+    building = smap.interior[1].numpy()
+    assert building[75, 85] == 0
+    assert building[75, 130] == 11  # 11 px east of the building's last column (119)
+    road = smap.interior[2].numpy()
+    assert road[10, 190] == 10
+    water = smap.interior[4].numpy()
+    assert (water == smap.clip_px).all()  # no water on the map
+
+
+def test_border_holds_the_off_map_cost(tiny_map: SemanticMap) -> None:
+    smap = tiny_map
+    assert smap.fields.shape[1:] == (202, 302)
+    assert int(smap.fields[:, 0, :].min()) == smap.outside_px == round(1.5 * smap.clip_px)
