@@ -47,7 +47,8 @@ def test_round_trip_vectorised() -> None:
     rng = np.random.default_rng(1)
     cols = rng.uniform(0, LIGONG.width, 10_000)
     rows = rng.uniform(0, LIGONG.height, 10_000)
-    back = LIGONG.lonlat_to_pixel(*LIGONG.pixel_to_lonlat(cols, rows))
+    lon, lat = LIGONG.pixel_to_lonlat(cols, rows)
+    back = LIGONG.lonlat_to_pixel(lon=lon, lat=lat)
     assert np.max(np.abs(back[0] - cols)) < 1e-6
     assert np.max(np.abs(back[1] - rows)) < 1e-6
 
