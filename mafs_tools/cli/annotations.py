@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from mafs_tools.cli.options import json_option
+from mafs_tools.cli.options import json_option, out_option
 
 
 @click.group(name="annotations")
@@ -24,12 +24,7 @@ def annotations_group() -> None:
 
 @annotations_group.command()
 @click.argument("image_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
-@click.option(
-    "--out",
-    required=True,
-    type=click.Path(file_okay=False, path_type=Path),
-    help="Dataset folder to write.",
-)
+@out_option("Dataset folder to write.")
 @click.option(
     "--labels",
     "label_list",
@@ -99,12 +94,7 @@ def convert(
 
 @annotations_group.command("from-route")
 @click.argument("route_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
-@click.option(
-    "--out",
-    required=True,
-    type=click.Path(file_okay=False, path_type=Path),
-    help="Image folder to write: the frames, and EISeg's files in OUT/label/.",
-)
+@out_option("Image folder to write: the frames, and EISeg's files in OUT/label/.")
 @click.option(
     "--every",
     type=click.IntRange(1),

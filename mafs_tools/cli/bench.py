@@ -15,7 +15,9 @@ import click
 
 from mafs_tools.cli.options import (
     device_option,
+    existing_dirs_argument,
     options_object,
+    out_option,
     resolve_device,
     verbosity_options,
 )
@@ -171,18 +173,8 @@ def run_bench(suite: str, args: BenchArgs, ctx: click.Context) -> None:
 
 
 @click.command(name="merge")
-@click.argument(
-    "folders",
-    nargs=-1,
-    required=True,
-    type=click.Path(exists=True, file_okay=False, path_type=Path),
-)
-@click.option(
-    "--out",
-    required=True,
-    type=click.Path(file_okay=False, path_type=Path),
-    help="Results folder for the joined table.",
-)
+@existing_dirs_argument("folders")
+@out_option("Results folder for the joined table.")
 @_doc_option
 def merge(folders: tuple[Path, ...], out: Path, doc: Path | None) -> None:
     """Join the runs of a suite's shards (their --work folders, or runs-* folders) into

@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from mafs_tools.cli.options import json_option, options_object, verbosity_options
+from mafs_tools.cli.options import json_option, options_object, out_option, verbosity_options
 
 if TYPE_CHECKING:
     from mafs_tools.extract import ExtractConfig, ExtractReport
@@ -17,12 +17,7 @@ if TYPE_CHECKING:
 
 @click.command()
 @click.argument("video", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option(
-    "--out",
-    required=True,
-    type=click.Path(file_okay=False, path_type=Path),
-    help="Route directory to write (route/ inside).",
-)
+@out_option("Route directory to write (route/ inside).")
 @click.option(
     "--telemetry",
     type=click.Path(exists=True, dir_okay=False, path_type=Path),

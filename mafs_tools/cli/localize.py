@@ -19,8 +19,10 @@ from mafs_tools.cli.limits import max_memory_option
 from mafs_tools.cli.options import (
     comma_floats,
     device_option,
+    existing_dirs_argument,
     json_option,
     options_object,
+    out_option,
     resolve_device,
     verbosity_options,
 )
@@ -93,18 +95,8 @@ def _parse_altitude_prior(
 
 
 @click.command()
-@click.argument(
-    "route_dirs",
-    nargs=-1,
-    required=True,
-    type=click.Path(exists=True, file_okay=False, path_type=Path),
-)
-@click.option(
-    "--out",
-    required=True,
-    type=click.Path(file_okay=False, path_type=Path),
-    help="Output folder; with several routes, OUT/<route folder name>/ for each.",
-)
+@existing_dirs_argument("route_dirs")
+@out_option("Output folder; with several routes, OUT/<route folder name>/ for each.")
 @click.option(
     "--masks", "use_masks", is_flag=True, help="Use the route's labels/*.png as the UAV masks."
 )

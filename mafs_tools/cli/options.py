@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
@@ -68,6 +69,26 @@ def device_option(func: F) -> F:
     return click.option(
         "--device", default="auto", show_default=True, callback=_device_callback, help=DEVICE_HELP
     )(func)
+
+
+def existing_dirs_argument(name: str) -> Callable[[F], F]:
+    """A required argument of one or more existing folders (``ROUTE_DIR...``)."""
+    return click.argument(
+        name,
+        nargs=-1,
+        required=True,
+        type=click.Path(exists=True, file_okay=False, path_type=Path),
+    )
+
+
+def out_option(help: str, *, file: bool = False) -> Callable[[F], F]:
+    """The required ``--out`` of a command: a folder, or a file with ``file=True``."""
+    return click.option(
+        "--out",
+        required=True,
+        type=click.Path(file_okay=file, dir_okay=not file, path_type=Path),
+        help=help,
+    )
 
 
 def json_option(func: F) -> F:

@@ -6,25 +6,20 @@ from pathlib import Path
 
 import click
 
-from mafs_tools.cli.options import json_option, verbosity_options
+from mafs_tools.cli.options import (
+    existing_dirs_argument,
+    json_option,
+    out_option,
+    verbosity_options,
+)
 
 INPUT_FILES = ("metrics.json", "trajectory.csv", "scored.csv", "particles.npz", "log.csv")
 """Files the report reads in each folder; --out may be none of them."""
 
 
 @click.command()
-@click.argument(
-    "run_dirs",
-    nargs=-1,
-    required=True,
-    type=click.Path(exists=True, file_okay=False, path_type=Path),
-)
-@click.option(
-    "--out",
-    required=True,
-    type=click.Path(dir_okay=False, path_type=Path),
-    help="The HTML file to write (images inline: it opens offline).",
-)
+@existing_dirs_argument("run_dirs")
+@out_option("The HTML file to write (images inline: it opens offline).", file=True)
 @click.option(
     "--train",
     "training_dirs",

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from mafs_tools.cli.limits import max_memory_option
-from mafs_tools.cli.options import json_option, options_object, verbosity_options
+from mafs_tools.cli.options import json_option, options_object, out_option, verbosity_options
 from mafs_tools.cli.settings import settings_options, show
 from mafs_tools.configs import config_names
 
@@ -47,12 +47,7 @@ def _parse_altitude(ctx: click.Context, param: click.Parameter, value: str) -> A
 
 @click.command()
 @click.argument("map_dir", type=click.Path(exists=True, file_okay=False, path_type=Path))
-@click.option(
-    "--out",
-    required=True,
-    type=click.Path(file_okay=False, path_type=Path),
-    help="Route directory to write.",
-)
+@out_option("Route directory to write.")
 @click.option(
     "--preset",
     type=click.Choice(config_names("presets")),

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from mafs_tools.cli.options import device_option, json_option, verbosity_options
+from mafs_tools.cli.options import device_option, json_option, out_option, verbosity_options
 from mafs_tools.cli.settings import settings_options, show
 from training.config import MODEL_NAMES
 
@@ -27,12 +27,7 @@ from training.config import MODEL_NAMES
     "the paper's settings).",
 )
 @settings_options("training setting, e.g. --set stages.0.epochs=2 --set input_size=256")
-@click.option(
-    "--out",
-    required=True,
-    type=click.Path(file_okay=False, path_type=Path),
-    help="Run directory: best.pt, last.pt, log.csv, config.yaml.",
-)
+@out_option("Run directory: best.pt, last.pt, log.csv, config.yaml.")
 @click.option(
     "--pretrained",
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
