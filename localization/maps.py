@@ -10,14 +10,18 @@ Big maps: the fields are built tile by tile (:data:`FIELD_TILE_PX`, each tile wi
 of ``clip_px + 1`` pixels, which holds every pixel that can be nearer than the clip, so
 the fields equal a whole-map transform exactly), and with ``fields_path`` they live in a
 memory-mapped ``.npy`` file instead of RAM: a 10 km x 10 km map at 0.5 m/px is 2 GB of
-fields that the kernel pages in where the particles look.
+fields that the kernel pages in where the particles look. :meth:`SemanticMap.cached` keeps
+them in a cache folder under a key of the labels and the settings, so a later run on the
+same map maps the finished files instead of building them again.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
@@ -159,6 +163,84 @@ def _partial_memmap(path: Path, shape: tuple[int, ...]) -> tuple[np.memmap, Path
     return array, partial
 
 
+FIELDS_CACHE_VERSION = 1
+"""Part of every cache key: raise it when the fields' arithmetic or layout changes."""
+
+
+def fields_cache_key(
+    labels: NDArray[np.uint8],
+    georef: MapGeoref,
+    resolution_m: float,
+    clip_m: float,
+    outside_penalty: float,
+) -> str:
+    """Hex key of the fields that :meth:`SemanticMap.build` makes of these inputs: a
+    BLAKE2b digest of the label bytes, their shape, the georeference and the settings."""
+    digest = hashlib.blake2b(digest_size=16)
+    b = georef.bounds
+    settings: tuple[object, ...] = (
+        FIELDS_CACHE_VERSION,
+        labels.shape,
+        georef.width,
+        georef.height,
+        (b.west, b.south, b.east, b.north),
+        georef.crs,
+        resolution_m,
+        clip_m,
+        outside_penalty,
+    )
+    digest.update(repr(settings).encode())
+    rows = max(1, (64 << 20) // max(1, labels.shape[1]))  # ~64 MB at a time
+    for top in range(0, labels.shape[0], rows):
+        digest.update(np.ascontiguousarray(labels[top : top + rows]).data)
+    return digest.hexdigest()
+
+
+def _working_grid(georef: MapGeoref, factor: int) -> MapGeoref:
+    """The georeference of the working grid: ``factor`` x ``factor`` blocks of ``georef``;
+    the cropped remainder rows/columns shrink the bounds to whole blocks."""
+    width, height = georef.width // factor, georef.height // factor
+    if factor == 1:
+        return georef.with_size(width, height)
+    from mafs_tools.geo import Bounds
+
+    west, north = georef.pixel_to_lonlat(0, 0)
+    east, south = georef.pixel_to_lonlat(width * factor, height * factor)
+    return MapGeoref(
+        width, height, Bounds(float(west), float(south), float(east), float(north)), georef.crs
+    )
+
+
+def _factor(georef: MapGeoref, resolution_m: float) -> int:
+    """Map pixels per working pixel along each axis."""
+    return max(1, round(resolution_m / georef.meters_per_pixel))
+
+
+def _clip_px(grid: MapGeoref, clip_m: float, outside_penalty: float) -> tuple[int, int]:
+    """The fields' clip and off-map cost in working pixels."""
+    clip_px = int(min(255, max(2, round(clip_m / grid.meters_per_pixel))))
+    return clip_px, int(min(255, round(clip_px * outside_penalty)))
+
+
+def _load_cached(
+    path: Path, shape: tuple[int, ...], mode: Literal["r", "c"]
+) -> NDArray[np.uint8] | None:
+    """The uint8 ``.npy`` file ``path`` memory-mapped, None when it is not there; a file
+    of another shape or type (not ours, or damaged) is an :class:`InputError`."""
+    if not path.is_file():
+        return None
+    try:
+        array = np.load(path, mmap_mode=mode, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: unreadable cached distance fields ({exc}); delete it") from None
+    if array.shape != shape or array.dtype != np.uint8:
+        raise InputError(
+            f"{path}: cached fields are {array.shape} {array.dtype}, expected {shape} uint8; "
+            "delete it"
+        )
+    return array
+
+
 @dataclass(frozen=True)
 class SemanticMap:
     """Distance fields of a semantic map on its working grid.
@@ -200,23 +282,10 @@ class SemanticMap:
                 f"label map is {labels.shape[1]}x{labels.shape[0]}, georeference says "
                 f"{georef.width}x{georef.height}"
             )
-        factor = max(1, round(resolution_m / georef.meters_per_pixel))
+        factor = _factor(georef, resolution_m)
         work = downsample_labels(_ignore_as_ground(labels), factor)
-        grid = georef.with_size(work.shape[1], work.shape[0])
-        if factor > 1:
-            # The cropped remainder rows/columns shrink the bounds to whole blocks.
-            west, north = georef.pixel_to_lonlat(0, 0)
-            east, south = georef.pixel_to_lonlat(work.shape[1] * factor, work.shape[0] * factor)
-            from mafs_tools.geo import Bounds
-
-            grid = MapGeoref(
-                work.shape[1],
-                work.shape[0],
-                Bounds(float(west), float(south), float(east), float(north)),
-                georef.crs,
-            )
-        clip_px = int(min(255, max(2, round(clip_m / grid.meters_per_pixel))))
-        outside_px = int(min(255, round(clip_px * outside_penalty)))
+        grid = _working_grid(georef, factor)
+        clip_px, outside_px = _clip_px(grid, clip_m, outside_penalty)
         height, width = work.shape
         shape = (len(MODEL_CLASSES), height + 2, width + 2)
         if fields_path is None:
@@ -239,6 +308,40 @@ class SemanticMap:
                 work, fields_path.with_name(f"{fields_path.stem}.labels.npy")
             )
         return cls(tensor, work, grid, factor, clip_px, outside_px)
+
+    @classmethod
+    def cached(
+        cls,
+        cache_dir: Path,
+        labels: NDArray[np.uint8],
+        georef: MapGeoref,
+        resolution_m: float = 0.5,
+        clip_m: float = 25.0,
+        outside_penalty: float = 1.5,
+    ) -> SemanticMap:
+        """:meth:`build` with memory-mapped fields kept in ``cache_dir`` (CPU): the files
+        ``fields-<key>.npy`` and ``fields-<key>.labels.npy`` (key:
+        :func:`fields_cache_key`) are mapped when both are there, else built (written
+        atomically, so a present file is complete). The same values either way."""
+        if labels.shape != (georef.height, georef.width):
+            raise InputError(
+                f"label map is {labels.shape[1]}x{labels.shape[0]}, georeference says "
+                f"{georef.width}x{georef.height}"
+            )
+        key = fields_cache_key(labels, georef, resolution_m, clip_m, outside_penalty)
+        fields_path = Path(cache_dir) / f"fields-{key}.npy"
+        labels_path = fields_path.with_name(f"{fields_path.stem}.labels.npy")
+        factor = _factor(georef, resolution_m)
+        grid = _working_grid(georef, factor)
+        shape = (len(MODEL_CLASSES), grid.height + 2, grid.width + 2)
+        work = _load_cached(labels_path, (grid.height, grid.width), "r")
+        fields = _load_cached(fields_path, shape, "c") if work is not None else None
+        if work is None or fields is None:
+            return cls.build(
+                labels, georef, resolution_m, clip_m, "cpu", outside_penalty, fields_path
+            )
+        clip_px, outside_px = _clip_px(grid, clip_m, outside_penalty)
+        return cls(torch.from_numpy(fields), work, grid, factor, clip_px, outside_px)
 
     @property
     def interior(self) -> torch.Tensor:

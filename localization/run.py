@@ -175,6 +175,23 @@ def _cost_factory(
     return _swa_cost_factory(route, semantic_map, camera, options, masks), centre_class
 
 
+def _semantic_map(route: RouteDir, options: LocalizeOptions) -> SemanticMap:
+    """The route's map prepared for the filter: in RAM, or memory-mapped from
+    ``options.fields_cache`` (the decoded labels are dropped once the fields exist)."""
+    labels = route.map.read_labels()
+    if options.fields_cache is None:
+        return SemanticMap.build(
+            labels, route.map.georef, options.map_resolution_m, options.clip_m, options.device
+        )
+    return SemanticMap.cached(
+        Path(options.fields_cache),
+        labels,
+        route.map.georef,
+        options.map_resolution_m,
+        options.clip_m,
+    )
+
+
 def localize_route(
     route: RouteDir,
     config: FilterConfig,
@@ -200,13 +217,7 @@ def localize_route(
     if len(route.frames) == 0:
         raise DatasetError(f"{route.layout.telemetry_csv}: no frames")
     _check_route_on_map(route)
-    semantic_map = SemanticMap.build(
-        route.map.read_labels(),
-        route.map.georef,
-        options.map_resolution_m,
-        options.clip_m,
-        options.device,
-    )
+    semantic_map = _semantic_map(route, options)
     odometry, odometry_source = odometry_sequence(route.frames)
     cost_for_frame, centre_class = _cost_factory(
         route, semantic_map, route.camera, config, options, masks

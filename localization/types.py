@@ -49,6 +49,10 @@ class LocalizeOptions:
     device: str = "cpu"
     prior: Pose | None = None
     max_frames: int | None = None
+    fields_cache: str | None = None
+    """Folder for memory-mapped distance fields (big maps: RAM only for the pages the
+    particles read), reused by later runs on the same map and settings; None: in RAM.
+    CPU only; the costs are the same either way."""
 
 
 @dataclass(frozen=True)

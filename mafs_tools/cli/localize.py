@@ -52,6 +52,7 @@ OPTION_KEYS = {
     "seed": "localize.seed",
     "device": "localize.device",
     "max_frames": "localize.max_frames",
+    "fields_cache": "localize.fields_cache",
 }
 """Each option's key in :class:`localization.types.RunConfig` (``--set`` reaches them all)."""
 
@@ -205,6 +206,14 @@ def _parse_altitude_prior(
 @device_option
 @click.option("--max-frames", type=click.IntRange(1), help="Stop after this many frames.")
 @click.option(
+    "--fields-cache",
+    metavar="DIR",
+    type=click.Path(file_okay=False),
+    help="Keep the map's distance fields memory-mapped in DIR instead of RAM (big maps: "
+    "10 km x 10 km at 0.5 m/px is 2 GB of fields), reused by later runs on the same map "
+    "and settings. CPU only; the same costs and trajectory.",
+)
+@click.option(
     "--config",
     "config_path",
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
@@ -318,6 +327,15 @@ def _checked_settings(
         run.localize, device=resolve_device(run.localize.device if chosen else "auto")
     )
     check_output_apart(args.out, [*args.route_dirs, args.model])
+    if options.fields_cache is not None:
+        if options.device != "cpu":
+            raise click.BadParameter(
+                f"memory-mapped fields are for CPU maps; add --device cpu (got {options.device})",
+                param_hint="--fields-cache",
+            )
+        check_output_apart(
+            options.fields_cache, [*args.route_dirs, args.model], option="--fields-cache"
+        )
     check_memory(
         config.particles * PARTICLE_BYTES, args.max_memory, f"--particles {config.particles}"
     )

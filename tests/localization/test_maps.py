@@ -14,6 +14,7 @@ from localization.maps import MODEL_CLASSES, SemanticMap, distance_fields, downs
 from localization.models.measurement.swa import swa_costs
 from localization.observation import Observation
 from localization.state import Particles
+from mafs_tools.errors import InputError
 from mafs_tools.geo import Bounds, MapGeoref
 
 
@@ -114,3 +115,48 @@ def test_border_holds_the_off_map_cost(tiny_map: SemanticMap) -> None:
     smap = tiny_map
     assert smap.fields.shape[1:] == (202, 302)
     assert int(smap.fields[:, 0, :].min()) == smap.outside_px == round(1.5 * smap.clip_px)
+
+
+def test_cached_fields_are_built_once_then_mapped_with_the_same_values(tmp_path: Path) -> None:
+    labels = _sparse_labels(5, 121, 151)
+    georef = MapGeoref(151, 121, Bounds(24.94, 60.17, 24.9425, 60.171))
+    mpp = georef.meters_per_pixel
+    # 2 x 2 blocks of an odd-sized map: the working grid's cropped bounds are checked too
+    in_ram = SemanticMap.build(labels, georef, resolution_m=2 * mpp, clip_m=10 * mpp)
+    cache = tmp_path / "cache"
+    built = SemanticMap.cached(cache, labels, georef, resolution_m=2 * mpp, clip_m=10 * mpp)
+    files = sorted(cache.iterdir())
+    assert [f.name.endswith(".labels.npy") for f in files] == [True, False]
+    stamps = [f.stat().st_mtime_ns for f in files]
+    again = SemanticMap.cached(cache, labels, georef, resolution_m=2 * mpp, clip_m=10 * mpp)
+    assert [f.stat().st_mtime_ns for f in files] == stamps  # mapped, not rebuilt
+    assert str(files[1]) in Path("/proc/self/maps").read_text()  # the fields, paged
+    for smap in (built, again):
+        assert torch.equal(smap.fields, in_ram.fields)
+        assert np.array_equal(smap.labels, in_ram.labels)
+        assert smap.georef == in_ram.georef
+        assert (smap.factor, smap.clip_px, smap.outside_px) == (
+            in_ram.factor,
+            in_ram.clip_px,
+            in_ram.outside_px,
+        )
+    other = labels.copy()
+    other[0, 0] = 3  # another map (one pixel): another key, its own files
+    SemanticMap.cached(cache, other, georef, resolution_m=2 * mpp, clip_m=10 * mpp)
+    assert len(list(cache.iterdir())) == 4
+    SemanticMap.cached(cache, labels, georef, resolution_m=2 * mpp, clip_m=12 * mpp)
+    assert len(list(cache.iterdir())) == 6  # other settings: other fields
+
+
+def test_a_damaged_cached_field_file_is_a_clear_error(tmp_path: Path) -> None:
+    labels = _sparse_labels(6, 60, 80)
+    georef = MapGeoref(80, 60, Bounds(24.94, 60.17, 24.9413, 60.1705))
+    mpp = georef.meters_per_pixel
+    SemanticMap.cached(tmp_path, labels, georef, resolution_m=mpp, clip_m=6 * mpp)
+    fields_file = next(p for p in tmp_path.iterdir() if not p.name.endswith(".labels.npy"))
+    np.save(fields_file, np.zeros((5, 3, 3), dtype=np.uint8))
+    with pytest.raises(InputError, match=r"cached fields are \(5, 3, 3\).*delete it"):
+        SemanticMap.cached(tmp_path, labels, georef, resolution_m=mpp, clip_m=6 * mpp)
+    fields_file.write_bytes(b"not an npy file")
+    with pytest.raises(InputError, match="unreadable cached distance fields"):
+        SemanticMap.cached(tmp_path, labels, georef, resolution_m=mpp, clip_m=6 * mpp)

@@ -229,3 +229,27 @@ def test_fast_measurement_agrees_with_the_dense_formulation(paper_route: Path) -
     dense = dense_swa_costs(particles, mask, route.camera, smap, view_width=200)
     assert spearmanr(fast, dense).statistic > 0.97
     assert np.mean(np.abs(fast - dense)) < 0.5
+
+
+def test_fields_cache_gives_the_in_memory_trajectory(
+    make_route, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    route = make_route("r", frames=6, seed=4)
+    args = ["localize", str(route), "--masks", "--particles", "300", "--no-plots", "--quiet"]
+    assert main([*args, "--out", str(tmp_path / "ram")]) == 0
+    cache = tmp_path / "cache"
+    assert main([*args, "--out", str(tmp_path / "mapped"), "--fields-cache", str(cache)]) == 0
+    expected = (tmp_path / "ram" / "trajectory.csv").read_bytes()
+    assert expected.count(b"\n") == 7
+    assert (tmp_path / "mapped" / "trajectory.csv").read_bytes() == expected
+    files = sorted(cache.iterdir())
+    assert len(files) == 2 and all(f.suffix == ".npy" for f in files)
+    stamps = [f.stat().st_mtime_ns for f in files]
+    assert main([*args, "--out", str(tmp_path / "again"), "--fields-cache", str(cache)]) == 0
+    assert [f.stat().st_mtime_ns for f in files] == stamps  # the second run mapped them
+    assert (tmp_path / "again" / "trajectory.csv").read_bytes() == expected
+    assert "localize.fields_cache" in (tmp_path / "again" / "localize.yaml").read_text()
+    capsys.readouterr()
+    inside = route / "route" / "fields"
+    assert main([*args, "--out", str(tmp_path / "o"), "--fields-cache", str(inside)]) == 2
+    assert "--fields-cache" in capsys.readouterr().err and not inside.exists()
