@@ -84,10 +84,21 @@ def read_label_png(path: str | os.PathLike[str], schema: str | None = None) -> N
     return labels
 
 
+def present_values(labels: NDArray[np.uint8]) -> NDArray[np.intp]:
+    """Sorted values that occur in the uint8 array ``labels``. Counted in strips of 8 M
+    values: ``np.bincount`` widens its input to int64, 8 bytes per pixel (3.2 GB for a
+    10 km map at 0.5 m/px at once)."""
+    flat = labels.reshape(-1)
+    counts = np.zeros(256, dtype=np.int64)
+    step = 1 << 23
+    for start in range(0, flat.size, step):
+        counts += np.bincount(flat[start : start + step], minlength=256)
+    return np.flatnonzero(counts)
+
+
 def label_values_outside(labels: NDArray[np.uint8], schema: str) -> list[int]:
     """Sorted label values present in ``labels`` that ``schema`` does not allow."""
-    counts = np.bincount(labels.reshape(-1), minlength=256)
-    present = np.flatnonzero(counts)
+    present = present_values(labels)
     table = allowed_values(schema)
     return [int(v) for v in present if not table[v]]
 
@@ -107,6 +118,7 @@ __all__ = [
     "decode_image",
     "image_size",
     "label_values_outside",
+    "present_values",
     "read_label_png",
     "write_label_png",
 ]

@@ -25,6 +25,7 @@ from mafs_tools.dataset import (
     write_telemetry_csv,
 )
 from mafs_tools.dataset.atomic import atomic_write_bytes
+from mafs_tools.dataset.labels import label_values_outside, present_values
 from mafs_tools.errors import DatasetError, MissingFileError
 from mafs_tools.geo import Bounds, MapGeoref
 
@@ -126,6 +127,15 @@ def test_label_png_round_trip_and_schema(tmp_path: Path) -> None:
     write_label_png(tmp_path / "bad.png", np.array([[5, 9]], dtype=np.uint8))
     with pytest.raises(DatasetError, match=r"values \[5, 9\] are not mafs-sat"):
         read_label_png(tmp_path / "bad.png", "mafs-sat")
+
+
+def test_present_values_counts_in_strips_like_one_pass() -> None:
+    rng = np.random.default_rng(0)
+    labels = np.zeros((3000, 3000), dtype=np.uint8)  # 9 M values: two strips
+    labels[0, 0], labels[-1, -1] = 7, 200  # only in the first and in the last strip
+    labels[1500, rng.integers(0, 3000, 50)] = 3
+    assert present_values(labels).tolist() == [0, 3, 7, 200] == np.unique(labels).tolist()
+    assert label_values_outside(labels, "mafs-sat") == [7, 200]
 
 
 def test_atomic_write_leaves_no_partial_file(tmp_path: Path) -> None:
