@@ -16,20 +16,34 @@ high-water mark (``VmHWM``: anonymous plus file pages resident) and, separately,
 anonymous peak, sampled every 20 ms (file pages are clean and the kernel drops them
 under pressure; anonymous memory is what must fit). Target (issue 13): the 10 km map
 localises within 2 GB of RAM.
+
+``--cli KM...``: the same through the command line, under a hard memory limit. For each
+size a route directory is made once: the 5-frame Helsinki flight with its map replaced
+by a KM x KM ``label.png`` at 0.5 m/px whose north-west corner is the Helsinki map
+(resampled to 0.5 m/px, at its true place, so the flight lies on it) and the rest its
+mirror images. ``mafs localize ROUTE --masks --particles 20000`` then runs three times,
+each in a fresh child cgroup of this process's memory cgroup limited to
+``--memory-limit`` (RAM and page cache together; v1 ``memory.limit_in_bytes`` or v2
+``memory.max``): fields in RAM (the baseline), ``--fields-cache DIR`` with the folder
+empty (the fields are built), and again (they are mapped). Reported per run: wall
+seconds, exit code, the cgroup's peak charge, its limit-hit and OOM-kill counts, the
+child's peak RSS and peak anonymous memory (sampled every 50 ms).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
+import shutil
 import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
 
-from _common import helsinki_route, report, work_dir
+from _common import REPO, helsinki_route, report, work_dir
 
 
 def status_mb(key: str) -> float:
@@ -220,13 +234,201 @@ def big_square(km: float, steps: int, particles: int) -> dict[str, object]:
     return results
 
 
+def big_route(km: float) -> Path:
+    """A route directory: the Helsinki flight on a km x km map at 0.5 m/px (made once)."""
+    import cv2
+    import numpy as np
+
+    from mafs_tools.dataset import MapInfo, RouteDir, write_map_dir
+    from mafs_tools.geo import Bounds, MapGeoref
+
+    root = work_dir() / "bigmap" / f"route_{km:g}km"
+    if (root / "map" / "map.json").is_file():
+        return root
+    source = RouteDir.open(helsinki_route(work_dir()))
+    size = round(km * 1000 / 0.5)
+    g = source.map.georef
+    west, north = (float(v) for v in g.pixel_to_lonlat(0, 0))
+    big = square_georef(km)  # its extent in degrees, moved to the Helsinki corner
+    b = big.bounds
+    georef = MapGeoref(
+        size,
+        size,
+        Bounds(west, north - (b.north - b.south), west + (b.east - b.west), north),
+        g.crs,
+    )
+    east, south = (float(v) for v in g.pixel_to_lonlat(g.width, g.height))
+    cols, rows = (round(float(v)) for v in georef.lonlat_to_pixel(east, south))
+    block = cv2.resize(source.map.read_labels(), (cols, rows), interpolation=cv2.INTER_NEAREST)
+    tile = np.block([[block, block[:, ::-1]], [block[::-1], block[::-1, ::-1]]])
+    labels = np.empty((size, size), dtype=np.uint8)
+    for top in range(0, size, tile.shape[0]):
+        for left in range(0, size, tile.shape[1]):
+            part = labels[top : top + tile.shape[0], left : left + tile.shape[1]]
+            part[...] = tile[: part.shape[0], : part.shape[1]]
+    partial = root.with_name(f".{root.name}.partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    shutil.copytree(source.route_path, partial / "route")
+    write_map_dir(partial / "map", MapInfo(georef), labels=labels)
+    partial.replace(root)
+    return root
+
+
+def _memory_cgroup(limit_bytes: int) -> tuple[Path, str, tuple[str, ...]]:
+    """A new child of this process's memory cgroup limited to ``limit_bytes``: (folder,
+    peak file, event files: limit hits and OOM kills). Raises OSError where cgroups
+    cannot be written."""
+    lines = Path("/proc/self/cgroup").read_text().splitlines()
+    v1 = next((ln.split(":", 2)[2] for ln in lines if ln.split(":")[1] == "memory"), None)
+    if v1 is not None:
+        base = Path("/sys/fs/cgroup/memory") / v1.lstrip("/")
+        group = base / f"mafs-bench-{os.getpid()}"
+        group.mkdir()
+        (group / "memory.limit_in_bytes").write_text(str(limit_bytes))
+        memsw = group / "memory.memsw.limit_in_bytes"
+        if memsw.exists():
+            memsw.write_text(str(limit_bytes))  # no swapping past the limit either
+        events = ("memory.failcnt", "memory.memsw.failcnt", "memory.oom_control")
+        return group, "memory.max_usage_in_bytes", events
+    unified = next(ln.split(":", 2)[2] for ln in lines if ln.startswith("0::"))
+    group = Path("/sys/fs/cgroup") / unified.lstrip("/") / f"mafs-bench-{os.getpid()}"
+    group.mkdir()
+    (group / "memory.max").write_text(str(limit_bytes))
+    (group / "memory.swap.max").write_text("0")
+    return group, "memory.peak", ("memory.events",)
+
+
+class ChildPeak:
+    """Samples a child's ``RssAnon`` every 50 ms; ``peak`` in MB."""
+
+    def __init__(self, pid: int) -> None:
+        self.peak = 0.0
+        self._path = Path(f"/proc/{pid}/status")
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.05):
+            try:
+                text = self._path.read_text()
+            except OSError:
+                return
+            for line in text.splitlines():
+                if line.startswith("RssAnon:"):
+                    self.peak = max(self.peak, int(line.split()[1]) / 1024)
+
+    def stop(self) -> float:
+        self._stop.set()
+        self._thread.join()
+        return self.peak
+
+
+def cli_run(
+    route: Path, cache: Path | None, out: Path, limit_bytes: int, particles: int
+) -> dict[str, object]:
+    """One ``mafs localize`` (``--fields-cache`` unless ``cache`` is None: fields in RAM)
+    in a fresh memory-limited cgroup."""
+    group, peak_file, event_files = _memory_cgroup(limit_bytes)
+    command = [sys.executable, "-m", "mafs_tools.cli.main", "localize", str(route), "--masks"]
+    command += ["--out", str(out), "--particles", str(particles)]
+    command += ["--fields-cache", str(cache)] if cache is not None else []
+    command += ["--device", "cpu", "--no-plots", "--quiet", "--json"]
+    env = {**os.environ, "MAFS_MAX_IMAGE_PIXELS": str(10**9), "PYTHONPATH": str(REPO)}
+
+    def enter() -> None:
+        (group / "cgroup.procs").write_text(str(os.getpid()))
+
+    logs = out.with_name(f"{out.name}.log")
+    try:
+        with open(logs, "w+b") as log, open(logs.with_suffix(".json"), "w+b") as printed:
+            start = time.perf_counter()
+            child = subprocess.Popen(command, env=env, preexec_fn=enter, stdout=printed, stderr=log)
+            sampler = ChildPeak(child.pid)
+            _, status, usage = os.wait4(child.pid, 0)  # this child's own rusage
+            seconds = time.perf_counter() - start
+            child.returncode = os.waitstatus_to_exitcode(status)
+            anon = sampler.stop()
+            printed.seek(0)
+            stdout = printed.read()
+            log.seek(0)
+            stderr = log.read()
+        peak = int((group / peak_file).read_text().split()[0])
+        events = {
+            name: (group / name).read_text().strip().replace("\n", ", ")
+            for name in event_files
+            if (group / name).exists()
+        }
+    finally:
+        group.rmdir()
+    result = {
+        "exit_code": child.returncode,
+        "seconds": round(seconds, 1),
+        "cgroup_limit_mb": limit_bytes // 2**20,
+        "cgroup_peak_mb_ram_and_page_cache": round(peak / 2**20),
+        "cgroup_events": events,
+        "child_max_rss_mb": round(usage.ru_maxrss / 1024),
+        "peak_anon_mb": round(anon),
+    }
+    if child.returncode == 0:
+        summary = json.loads(stdout.decode().strip().splitlines()[-1])
+        result |= {k: summary[k] for k in ("rmse_all_m", "finish_time_s") if k in summary}
+    else:
+        result["stderr_tail"] = stderr.decode()[-400:]
+    return result
+
+
+def cli_squares(sizes: list[float], limit: str, particles: int) -> None:
+    units = {"G": 2**30, "M": 2**20}
+    limit_bytes = int(float(limit[:-1]) * units[limit[-1].upper()])
+    rows: dict[str, object] = {}
+    for km in sizes:
+        start = time.perf_counter()
+        route = big_route(km)
+        prepare_s = time.perf_counter() - start
+        cache = work_dir() / "bigmap" / f"cache_{km:g}km"
+        shutil.rmtree(cache, ignore_errors=True)
+        runs = {}
+        for name in ("in_ram", "cold_cache", "warm_cache"):
+            out = work_dir() / "bigmap" / f"out_{km:g}km_{name}"
+            shutil.rmtree(out, ignore_errors=True)
+            runs[name] = cli_run(
+                route, cache if name != "in_ram" else None, out, limit_bytes, particles
+            )
+            print(km, name, runs[name], flush=True)
+        written = [
+            work_dir() / "bigmap" / f"out_{km:g}km_{n}" / "trajectory.csv"
+            for n in runs
+            if runs[n]["exit_code"] == 0
+        ]
+        same = len({path.read_bytes() for path in written}) == 1
+        rows[f"{km:g}km"] = {
+            "map_px": f"{round(km * 2000)}^2 at 0.5 m/px",
+            "cache_mb": round(sum(f.stat().st_size for f in cache.iterdir()) / 2**20),
+            "route_prepared_s": round(prepare_s, 1),
+            "trajectories_equal": same,
+            "trajectories_compared": len(written),
+            **runs,
+        }
+        shutil.rmtree(cache, ignore_errors=True)
+    report(
+        "big_maps_cli",
+        {"particles": particles, "memory_limit": limit, "squares": rows},
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--big", type=float, nargs="*", help="square sizes in km (0.5 m/px)")
     parser.add_argument("--steps", type=int, default=3)
     parser.add_argument("--particles", type=int, default=20000)
     parser.add_argument("--one", type=float, help=argparse.SUPPRESS)
+    parser.add_argument("--cli", type=float, nargs="*", help="mafs localize on km squares")
+    parser.add_argument("--memory-limit", default="2G", help="cgroup limit for --cli (2G)")
     args = parser.parse_args()
+    if args.cli:
+        cli_squares(args.cli, args.memory_limit, args.particles)
+        return
     if args.one is not None:
         print(json.dumps(big_square(args.one, args.steps, args.particles)))
         return
