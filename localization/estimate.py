@@ -127,19 +127,39 @@ def mode_ratio(modes: tuple[Mode, ...] | list[Mode]) -> float:
     return modes[1].mass / modes[0].mass
 
 
+def place_distance_m(a: Mode, b: Mode, meters_per_pixel: float) -> float:
+    """Horizontal distance between two mode centres, metres (altitude ignored)."""
+    return math.hypot(a.col - b.col, a.row - b.row) * meters_per_pixel
+
+
 def single_mode(
     modes: tuple[Mode, ...] | list[Mode],
     converge_m: float = 15.0,
     converge_mass: float = 0.5,
     rival_share: float = 0.05,
+    meters_per_pixel: float | None = None,
+    place_m: float = 12.0,
 ) -> bool:
-    """One fix: the heaviest mode is tight (``spread_m < converge_m``), holds at least
-    ``converge_mass`` of the mass, and no other mode holds ``rival_share`` or more."""
+    """One fix: the heaviest mode is tight (``spread_m < converge_m``), its place holds at
+    least ``converge_mass`` of the mass, and no other place holds ``rival_share`` or more.
+
+    With ``meters_per_pixel`` given, modes whose centre lies within ``place_m``
+    horizontally of the heaviest one are the same place (the same spot at another
+    altitude, which DBSCAN splits in (x, y, altitude)): their mass counts for it, not
+    as a rival. Without it every other mode is another place."""
     if not modes:
         return False
     best = modes[0]
-    rivals = [m for m in modes[1:] if m.mass >= rival_share]
-    return best.spread_m < converge_m and best.mass >= converge_mass and not rivals
+
+    def same_place(m: Mode) -> bool:
+        return (
+            meters_per_pixel is not None and place_distance_m(m, best, meters_per_pixel) <= place_m
+        )
+
+    others = modes[1:]
+    mass = best.mass + sum(m.mass for m in others if same_place(m))
+    rivals = [m for m in others if m.mass >= rival_share and not same_place(m)]
+    return best.spread_m < converge_m and mass >= converge_mass and not rivals
 
 
 def estimate(
@@ -187,7 +207,9 @@ def estimate(
         )
     return Estimate.at_mode(
         best,
-        converged=single_mode(modes, converge_m, converge_mass, rival_share),
+        converged=single_mode(
+            modes, converge_m, converge_mass, rival_share, meters_per_pixel, eps_m
+        ),
         modes=tuple(modes),
         rival_share=rival_share,
     )

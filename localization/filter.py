@@ -240,6 +240,8 @@ class ParticleFilter:
         self._on_trial: int | None = None
         """Start frame of the track that held through a recovery's global re-seeding."""
         self._last_recovery = -1
+        self._search_pending = False
+        """A recovery's search has not yet confirmed a track (see ``_confirm``)."""
         self._climb_m = 0.0
         self._steps = 0
 
@@ -340,6 +342,7 @@ class ParticleFilter:
             particles, reseeded = self._reseed(particles, log_w, beta, cost_fn)
             self._last_recovery = self._frame
             self._on_trial = self._track_start if tracking else None
+            self._search_pending = True
         self._frame += 1
         ess = particles.ess()
         if reseeded or ess < c.resample_threshold * len(particles):
@@ -386,7 +389,13 @@ class ParticleFilter:
         lifted = tuple(replace(modes[k], mass=masses[k], plausible=alive[k]) for k in order)
         updated = Estimate.at_mode(
             lifted[0],
-            converged=single_mode(lifted, c.converge_m, rival_share=c.rival_share),
+            converged=single_mode(
+                lifted,
+                c.converge_m,
+                rival_share=c.rival_share,
+                meters_per_pixel=self.map.meters_per_pixel,
+                place_m=c.dbscan_eps_m,
+            ),
             modes=lifted,
             rival_share=current.rival_share,
         )
@@ -408,14 +417,20 @@ class ParticleFilter:
         )
 
     def _confirm(self, tracking: bool) -> None:
-        """A track that held through a recovery (the global re-seed found nothing better)
-        and through a second alarm on it is the best place there is: the view's cost
-        level changed (new terrain), so the monitor restarts its reference from it."""
-        if self._on_trial is None or not tracking or self._track_start != self._on_trial:
+        """After a recovery, the first track that holds ``converge_frames`` frames against
+        the global re-seed is the best place there is: the one that held through the
+        recovery (the re-seed found nothing better) or the one the re-seed found (a
+        track started at or after the recovery). The view's cost level has changed (new
+        terrain), so the monitor restarts its reference from it; until then the old
+        reference keeps judging, and the estimate is not declared converged."""
+        if not self._search_pending or not tracking:
             return
-        if self._frame - self._last_recovery >= self.config.converge_frames:
+        held = self._on_trial is not None and self._track_start == self._on_trial
+        found = self._track_start >= self._last_recovery
+        if (held or found) and self._frame - self._last_recovery >= self.config.converge_frames:
             self.monitor.restart()
             self._on_trial = None
+            self._search_pending = False
 
     def _track(self, current: Estimate, odometry: Odometry | None) -> bool:
         """Whether the filter tracks one mode: a single tight mode (``current.converged``)

@@ -112,8 +112,7 @@ def test_kidnapped_uav_reconverges(helsinki_map: Path, tmp_path: Path) -> None:
     assert errors[15:20].max() < 10  # localised before the jump
     assert errors[20] > 400  # the jump: 500 m the odometry did not see
     back = [i for i in range(21, len(errors)) if result.estimates[i].converged and errors[i] < 10]
-    # Issue 12's target is 15 frames; the one-mode rule re-declares later (see its note).
-    assert back and back[0] - 20 <= 25, errors[20:]
+    assert back and back[0] - 20 <= 15, errors[20:]
 
 
 class NearestColour(torch.nn.Module):

@@ -4,6 +4,7 @@ the filter on a map made of two identical halves."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -57,6 +58,17 @@ def test_single_mode_needs_mass_tightness_and_no_rival() -> None:
     assert not single_mode([_mode(0, 0.6), _mode(300, 0.3)])  # a rival with 30 %
     assert single_mode([_mode(0, 0.9), _mode(300, 0.04)])  # 4 % is below the rival share
     assert not single_mode([_mode(0, 0.9), _mode(300, 0.04)], rival_share=0.03)
+
+
+def test_a_mode_at_the_same_place_but_another_altitude_is_no_rival() -> None:
+    low = Mode(col=0.0, row=0.0, alt=180.0, yaw=0.0, spread_m=3.0, mass=0.3)
+    modes = [_mode(0, 0.6), replace(low, col=4.0)]  # 4 px = 8 m away, 80 m lower
+    assert not single_mode(modes)  # without a scale, every mode is another place
+    assert single_mode(modes, meters_per_pixel=2.0, place_m=12.0)
+    assert not single_mode(modes, meters_per_pixel=4.0, place_m=12.0)  # 16 m: elsewhere
+    # the same place's mass counts for it: 0.3 + 0.3 holds most of the mass
+    assert single_mode([_mode(0, 0.3), low, _mode(300, 0.02)], meters_per_pixel=2.0)
+    assert not single_mode([_mode(0, 0.3), low, _mode(300, 0.2)], meters_per_pixel=2.0)
 
 
 def test_estimate_reports_two_modes_of_a_two_place_cloud() -> None:

@@ -83,9 +83,7 @@ def test_particle_snapshots_follow_the_trajectory(runs: list[Path]) -> None:
     assert snapshots.lat.shape == (12, 400)
     # The cloud starts map-wide and ends around the estimate.
     first, last = np.nanstd(snapshots.lat[0]), np.nanstd(snapshots.lat[-1])
-    # Exploration and rival modes (issue 12) keep a few particles far out: the spread
-    # shrinks less than the cloud's core does.
-    assert last < first / 2
+    assert last < first / 5
     assert abs(np.nanmedian(snapshots.lat[-1]) - float(rows[-1]["lat"])) < 2e-4
 
 

@@ -50,9 +50,7 @@ def test_global_localisation_converges_on_simulated_flight(paper_route: Path) ->
     )
     m = result.metrics
     assert m is not None
-    # One-mode convergence (issue 12) declares later than the old rule: frame 18 measured
-    # here against <= 10 before; see issue 12's note. Still bounded so a regression fails.
-    assert 0 <= m.fitting_frame <= 20, m
+    assert 0 <= m.fitting_frame <= 10, m
     assert m.rmse_m < 6.0, m
     assert m.recall_at_10 > 0.9, m
     assert m.median_yaw_error_deg < 3.0, m
