@@ -13,6 +13,13 @@ biases folded. Each stage is then one 1 x 1 convolution at its own resolution, a
 256 channels per stage are upsampled and added: no concatenation, no 1,024-channel fuse
 convolution (about half of the model's multiply-adds at 512 x 512). The outputs equal the
 original model's up to float32 rounding; ``mafs export`` checks them against PyTorch.
+
+The encoder is the trained one, run in the layout ONNX Runtime is fast in: each Mix-FFN
+works on (N, C, H, W) feature maps (its two linear layers as 1 x 1 convolutions around
+the depthwise one), so only the C-channel block input and output are transposed between
+tokens and maps, not the 4C-channel hidden maps. Every upsampling is by a constant
+integer factor (inputs are multiples of 32), which ONNX Runtime runs in its blocked NCHWc
+layout, and the stage-1 convolution adds the upsampled sum and applies the ReLU itself.
 """
 
 from __future__ import annotations
@@ -23,11 +30,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from training.models.segformer import MLP, DecodeHead, SegFormer
+from training.models.segformer import MLP, DecodeHead, Layer, MiTEncoder, SegFormer
 
 
 class FoldedDecodeHead(nn.Module):
-    """``sum_i up(M_i f_i) + c``, ReLU, classifier: the eval-mode decode head, folded."""
+    """``sum_i up(M_i f_i) + c``, ReLU, classifier: the eval-mode decode head, folded
+    (``c`` is the bias of the stage-1 convolution)."""
 
     def __init__(self, head: DecodeHead) -> None:
         super().__init__()
@@ -44,19 +52,52 @@ class FoldedDecodeHead(nn.Module):
             mlp = cast(MLP, module)
             # The head concatenates the stages in reverse order (deepest first).
             part = fuse[:, (stages - 1 - index) * hidden : (stages - index) * hidden]
-            conv = nn.Conv2d(mlp.proj.in_features, hidden, 1, bias=False)
+            conv = nn.Conv2d(mlp.proj.in_features, hidden, 1, bias=index == 0)
             conv.weight.data = (part @ mlp.proj.weight)[:, :, None, None]
             bias = bias + part @ mlp.proj.bias
             self.stages.append(conv)
-        self.bias = nn.Parameter(bias[None, :, None, None])
+        # All biases go into the stage-1 convolution, which adds the upsampled stages.
+        cast(nn.Conv2d, self.stages[0]).bias = nn.Parameter(bias)
         self.classifier = head.classifier
 
     def forward(self, features: list[torch.Tensor]) -> torch.Tensor:
-        size = features[0].shape[-2:]
-        x = self.stages[0](features[0]) + self.bias
-        for feature, conv in zip(features[1:], self.stages[1:], strict=True):
-            x = x + F.interpolate(conv(feature), size=size, mode="bilinear", align_corners=False)
-        return self.classifier(torch.relu(x))
+        """Stage maps (N, C_i, H / 2^(i + 2), W / 2^(i + 2)) -> (N, classes, H / 4, W / 4)."""
+        upsampled = [
+            F.interpolate(conv(feature), scale_factor=float(2**level), mode="bilinear")
+            for level, (feature, conv) in enumerate(zip(features, self.stages, strict=True))
+            if level > 0
+        ]
+        x = upsampled[0]
+        for other in upsampled[1:]:
+            x = x + other
+        return self.classifier(torch.relu(self.stages[0](features[0]) + x))
+
+
+def _mix_ffn_nchw(layer: Layer, x: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """``x + mlp(layer_norm_2(x))`` of (N, H W, C) tokens, the MLP run on feature maps."""
+    mlp = layer.mlp
+    batch, _, channels = x.shape
+    y = layer.layer_norm_2(x).transpose(1, 2).reshape(batch, channels, height, width)
+    y = F.conv2d(y, mlp.dense1.weight[:, :, None, None], mlp.dense1.bias)
+    y = F.gelu(mlp.dwconv.dwconv(y))
+    y = F.conv2d(y, mlp.dense2.weight[:, :, None, None], mlp.dense2.bias)
+    return x + y.flatten(2).transpose(1, 2)
+
+
+def _encode(encoder: MiTEncoder, x: torch.Tensor) -> list[torch.Tensor]:
+    """``encoder(x)`` in eval mode (no drop path), each Mix-FFN on feature maps."""
+    outputs = []
+    for embed, blocks, norm in zip(
+        encoder.patch_embeddings, encoder.block, encoder.layer_norm, strict=True
+    ):
+        x, height, width = embed(x)
+        for module in blocks.children():
+            layer = cast(Layer, module)
+            x = x + layer.attention(layer.layer_norm_1(x), height, width)
+            x = _mix_ffn_nchw(layer, x, height, width)
+        x = norm(x).transpose(1, 2).reshape(x.shape[0], -1, height, width)
+        outputs.append(x)
+    return outputs
 
 
 class FoldedSegFormer(nn.Module):
@@ -72,9 +113,11 @@ class FoldedSegFormer(nn.Module):
         self.eval()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        logits = self.decode_head(self.segformer(self.input_scaling(x)))
+        """(N, 3, H, W) with H and W multiples of 32 -> (N, classes, H, W) logits."""
+        features = _encode(self.segformer.encoder, self.input_scaling(x))
+        logits = self.decode_head(features)
         return F.interpolate(
-            logits, size=x.shape[-2:], mode="bilinear", align_corners=self.align_corners
+            logits, scale_factor=4.0, mode="bilinear", align_corners=self.align_corners
         )
 
 

@@ -43,3 +43,35 @@ def test_inference_graph_folds_only_segformer() -> None:
     assert isinstance(inference_graph(_perturbed_segformer(2)), FoldedSegFormer)
     unet = UNetVGG16(7)
     assert inference_graph(unet) is unet
+
+
+def test_onnx_export_of_the_folded_model_gives_the_logits_at_any_size(tmp_path) -> None:
+    """One export, run by ONNX Runtime at two sizes and batches: the original model's
+    logits, and every upsampling by a constant factor (what ONNX Runtime runs blocked)."""
+    import warnings
+
+    import numpy as np
+    import onnx
+    import onnxruntime as ort
+
+    model = _perturbed_segformer(3)
+    path = tmp_path / "folded.onnx"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(
+            FoldedSegFormer(model), (torch.randn(1, 3, 64, 64),), str(path),
+            input_names=["image"], output_names=["logits"], opset_version=17, dynamo=False,
+            dynamic_axes={n: {0: "batch", 2: "height", 3: "width"} for n in ("image", "logits")},
+        )  # fmt: skip
+    graph = onnx.load(str(path)).graph
+    resizes = [node for node in graph.node if node.op_type == "Resize"]
+    assert len(resizes) == 4
+    assert all(len(node.input) == 3 for node in resizes)  # X, roi, scales: no sizes
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    for seed, (batch, height, width) in enumerate([(1, 64, 64), (2, 96, 160)]):
+        x = torch.randn(batch, 3, height, width, generator=torch.Generator().manual_seed(seed))
+        with torch.no_grad():
+            expected = model(x).numpy()
+        got = session.run(None, {"image": x.numpy()})[0]
+        assert got.shape == expected.shape == (batch, 7, height, width)
+        assert float(np.abs(got - expected).max()) < 1e-4
