@@ -16,7 +16,7 @@ import dataclasses
 import types
 import typing
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields, is_dataclass
+from dataclasses import Field, dataclass, fields, is_dataclass
 from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_hints
 
 import yaml
@@ -24,6 +24,15 @@ import yaml
 from mafs_tools.errors import ConfigError, MafsError
 
 T = TypeVar("T")
+
+
+def dataclass_fields(cls: object) -> tuple[Field[Any], ...]:
+    """``dataclasses.fields`` of a dataclass (class or instance), refusing anything else."""
+    if not is_dataclass(cls):
+        raise TypeError(f"{cls!r} is not a dataclass")
+    return fields(cls)
+
+
 DEFAULT = "default"
 SET = "--set"
 
@@ -224,7 +233,7 @@ def coerce(value: Any, tp: Any) -> Any:
 def construct(cls: type[T], data: Mapping[str, Any]) -> T:
     """``cls(**data)`` with every value coerced to its field's type (nested mappings too)."""
     hints = _hints(cls)
-    names = {f.name for f in fields(cls)}  # type: ignore[arg-type]
+    names = {f.name for f in fields(typing.cast(Any, cls))}
     unknown = sorted(set(data) - names)
     if unknown:
         raise ValueError(f"unknown settings {', '.join(unknown)} of {cls.__name__}")
@@ -246,7 +255,7 @@ def _as_tree(value: Any) -> Any:
 def _from_tree(cls: type[T], tree: dict[str, Any]) -> T:
     hints = _hints(cls)
     values: dict[str, Any] = {}
-    for f in fields(cls):  # type: ignore[arg-type]
+    for f in dataclass_fields(cls):
         tp = hints[f.name]
         raw = tree[f.name]
         item = _list_item(tp)

@@ -5,14 +5,14 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, fields, is_dataclass
+from dataclasses import asdict, dataclass, field, is_dataclass
 from importlib.resources import files
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, get_args
 
 import yaml
 
-from mafs_tools.config import Configured, Setting, build, parse_set, read_yaml
+from mafs_tools.config import Configured, Setting, build, dataclass_fields, parse_set, read_yaml
 from mafs_tools.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -130,7 +130,7 @@ _SCALARS: dict[str, tuple[type, ...]] = {
 
 def _check_types(config: object, prefix: str = "") -> None:
     """Every scalar field of a config dataclass has its declared type (bool is not an int)."""
-    for f in fields(config):  # type: ignore[arg-type]
+    for f in dataclass_fields(config):
         allowed = _SCALARS.get(str(f.type))
         if allowed is None:
             continue

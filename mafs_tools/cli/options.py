@@ -9,7 +9,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -29,7 +28,9 @@ T = TypeVar("T")
 def options_object(cls: type[T], params: Mapping[str, Any]) -> T:
     """The command's parameters that the dataclass ``cls`` names, as one typed object
     handed down instead of a long argument list (the others are ignored)."""
-    names = {field.name for field in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    from mafs_tools.config import dataclass_fields
+
+    names = {field.name for field in dataclass_fields(cls)}
     return cls(**{name: value for name, value in params.items() if name in names})
 
 

@@ -20,12 +20,16 @@ from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from mafs_tools import __version__
 from mafs_tools.dataset.atomic import atomic_write_bytes
 from mafs_tools.errors import ConfigError
 from mafs_tools.geo import TILE_SIZE_PX, Tile
 from mafs_tools.tiles.sources import TILE_SUFFIXES, FolderSource, UrlTemplate
+
+if TYPE_CHECKING:
+    import requests
 
 DEFAULT_USER_AGENT = f"mafs/{__version__} (UAV localisation toolkit; tile download)"
 
@@ -130,7 +134,7 @@ class TileDownloader:
         self._lock = threading.Lock()
         self._failures_in_a_row = 0
 
-    def _session(self) -> object:
+    def _session(self) -> requests.Session:
         import requests
         from requests.adapters import HTTPAdapter
 
@@ -157,7 +161,7 @@ class TileDownloader:
         for attempt in range(policy.attempts):
             wait: float | None = None
             try:
-                response = session.get(url, timeout=policy.timeout_s)  # type: ignore[attr-defined]
+                response = session.get(url, timeout=policy.timeout_s)
                 status = response.status_code
                 body = response.content
             except requests.Timeout:
