@@ -3,7 +3,8 @@
 Shared by ``mafs segment`` (training) and ``mafs localize --model`` (localization), which
 do not import each other. Contract with ``mafs export``: ``MODEL.onnx`` (ONNX Runtime) or
 ``MODEL.pt`` (TorchScript) takes (N, 3, H, W) float32 RGB normalised by
-``(x / 255 - mean) / std`` and returns (N, C, h, w) logits; its model card
+``(x / 255 - mean) / std`` and returns (N, C, h, w) logits (an ONNX export also returns
+``labels``, their (N, h, w) uint8 argmax, which :meth:`Segmenter.segment` reads); its model card
 (:mod:`mafs_tools.modelcard`, ``MODEL.onnx.json``) gives ``input_size`` ([H, W], or null
 for any size), ``mean``, ``std`` and ``schema``. Without a card, ImageNet statistics and
 512 x 512 are assumed.
@@ -73,6 +74,8 @@ class Segmenter:
         self.schema = self.card.schema
         self.device = device
         self.torchscript = None
+        self.labelled = False
+        """The ONNX graph outputs the class ids itself (``labels``)."""
         if path.suffix == ".pt":
             import torch
 
@@ -98,6 +101,7 @@ class Segmenter:
         except Exception as exc:  # onnxruntime raises its own exception types
             raise FormatError(f"{path}: not a loadable ONNX model ({exc})") from None
         self.input_name = self.session.get_inputs()[0].name
+        self.labelled = "labels" in {output.name for output in self.session.get_outputs()}
 
     def preprocess(self, images: list[NDArray[np.uint8]]) -> NDArray[np.float32]:
         """(N, 3, H, W) float32 batch of RGB images."""
@@ -129,10 +133,13 @@ class Segmenter:
         """Class ids per image, at each image's own size."""
         import cv2
 
-        out = self.logits(images)
+        batch = self.preprocess(images)
+        if self.labelled:
+            labels = self.session.run(["labels"], {self.input_name: batch})[0]
+        else:
+            labels = np.argmax(self.run(batch), axis=1).astype(np.uint8)
         masks = []
-        for image, logit in zip(images, out, strict=True):
-            ids = np.argmax(logit, axis=0).astype(np.uint8)
+        for image, ids in zip(images, labels, strict=True):
             masks.append(
                 cv2.resize(ids, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_NEAREST)
             )

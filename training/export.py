@@ -2,7 +2,8 @@
 
 Both exports take any batch size and any input size (multiples of 32); the check runs
 the export and the PyTorch model on the same random sample and reports the largest
-absolute difference of the logits (it must be below ``tolerance``, 1e-4).
+absolute difference of the logits (it must be below ``tolerance``, 1e-4). An ONNX export
+also outputs ``labels``, the class ids (argmax of the logits), computed in the graph.
 
 Each format gets its own file and its own model card (:mod:`mafs_tools.modelcard`):
 ``best.pt`` -> ``best.onnx`` + ``best.onnx.json``, or ``best.torchscript.pt`` +
@@ -24,11 +25,16 @@ from mafs_tools.modelcard import ModelCard, card_path, write_model_card
 from training.config import TrainConfig, load_config
 from training.data import MEAN, STD
 from training.models.checkpoints import WeightsFile, load_weights, open_weights
-from training.models.folded import inference_graph
+from training.models.folded import WithLabels, inference_graph
 from training.trainer import build_model
 
 SUFFIXES = {"onnx": ".onnx", "torchscript": ".torchscript.pt"}
 """File name ending of each export format, appended to the checkpoint's stem."""
+
+
+LABEL_CLASSES_MAX = 256
+"""An ONNX export of a model with at most this many classes also outputs ``labels``: the
+(N, H, W) uint8 argmax of its logits, which :class:`mafs_tools.inference.Segmenter` reads."""
 
 
 class ExportMismatchError(MafsError):
@@ -99,14 +105,20 @@ def export(
     model, config, weights = load_checkpoint(checkpoint)
     size = config.input_size
     graph = inference_graph(model)  # SegFormer's decode head folded (same logits)
+    labelled = config.num_classes <= LABEL_CLASSES_MAX  # class ids as a second output
     example = torch.randn(1, 3, size, size, generator=torch.Generator().manual_seed(0))
     partial = target.with_name(f".{target.name}.part{suffix}")
     if fmt == "onnx":
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             torch.onnx.export(
-                graph, (example,), str(partial), input_names=["image"], output_names=["logits"],
-                dynamic_axes={name: {0: "batch", 2: "height", 3: "width"} for name in ("image", "logits")},
+                WithLabels(graph) if labelled else graph, (example,), str(partial),
+                input_names=["image"], output_names=["logits", "labels"][: 1 + labelled],
+                dynamic_axes={
+                    "image": {0: "batch", 2: "height", 3: "width"},
+                    "logits": {0: "batch", 2: "height", 3: "width"},
+                    "labels": {0: "batch", 1: "height", 2: "width"},
+                },
                 opset_version=opset, dynamo=False,
             )  # fmt: skip
     elif fmt == "torchscript":

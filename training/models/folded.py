@@ -121,6 +121,21 @@ class FoldedSegFormer(nn.Module):
         )
 
 
+class WithLabels(nn.Module):
+    """``model``'s (N, C, H, W) logits and their argmax over classes, (N, H, W) uint8 class
+    ids (the first of equal maxima, as NumPy's argmax), both outputs of one ONNX graph:
+    ONNX Runtime's ArgMax takes about a fifth of the time of NumPy's over the class axis."""
+
+    def __init__(self, model: nn.Module) -> None:
+        super().__init__()
+        self.model = model
+        self.eval()  # an export restores this mode on every module it shares with ``model``
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        logits = self.model(x)
+        return logits, logits.argmax(dim=1).to(torch.uint8)
+
+
 def inference_graph(model: nn.Module) -> nn.Module:
     """The module to export for ``model``: SegFormer folded, anything else as it is."""
     return FoldedSegFormer(model) if isinstance(model, SegFormer) else model

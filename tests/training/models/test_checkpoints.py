@@ -205,6 +205,13 @@ def test_paper_segformer_exports_to_onnx(paper_segformer, tmp_path: Path, capsys
     got = _run_onnx(target, batch)
     assert got.shape == (1, 7, 128, 160)
     assert np.abs(got - expected).max() < 1e-3
+    # The export's second output: its own class ids (values checked in test_folded.py).
+    import onnxruntime as ort
+
+    session = ort.InferenceSession(str(target), providers=["CPUExecutionProvider"])
+    logits, labels = session.run(["logits", "labels"], {"image": batch})
+    assert labels.dtype == np.uint8 and labels.shape == (1, 128, 160)
+    assert np.array_equal(labels, np.argmax(logits, axis=1))
 
 
 @pytest.fixture(scope="module")

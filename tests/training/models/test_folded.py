@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from training.models import SegFormer, UNetVGG16
-from training.models.folded import FoldedSegFormer, inference_graph
+from training.models.folded import FoldedSegFormer, WithLabels, inference_graph
 
 
 def _perturbed_segformer(seed: int) -> SegFormer:
@@ -47,21 +47,27 @@ def test_inference_graph_folds_only_segformer() -> None:
 
 def test_onnx_export_of_the_folded_model_gives_the_logits_at_any_size(tmp_path) -> None:
     """One export, run by ONNX Runtime at two sizes and batches: the original model's
-    logits, and every upsampling by a constant factor (what ONNX Runtime runs blocked)."""
+    logits and their argmax as uint8 labels, every upsampling by a constant factor (what
+    ONNX Runtime runs blocked); Segmenter.segment reads the labels."""
     import warnings
 
+    import cv2
     import numpy as np
     import onnx
     import onnxruntime as ort
+
+    from mafs_tools.inference import Segmenter
 
     model = _perturbed_segformer(3)
     path = tmp_path / "folded.onnx"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         torch.onnx.export(
-            FoldedSegFormer(model), (torch.randn(1, 3, 64, 64),), str(path),
-            input_names=["image"], output_names=["logits"], opset_version=17, dynamo=False,
-            dynamic_axes={n: {0: "batch", 2: "height", 3: "width"} for n in ("image", "logits")},
+            WithLabels(FoldedSegFormer(model)), (torch.randn(1, 3, 64, 64),), str(path),
+            input_names=["image"], output_names=["logits", "labels"], opset_version=17,
+            dynamo=False, dynamic_axes={"image": {0: "b", 2: "h", 3: "w"},
+                                        "logits": {0: "b", 2: "h", 3: "w"},
+                                        "labels": {0: "b", 1: "h", 2: "w"}},
         )  # fmt: skip
     graph = onnx.load(str(path)).graph
     resizes = [node for node in graph.node if node.op_type == "Resize"]
@@ -72,6 +78,16 @@ def test_onnx_export_of_the_folded_model_gives_the_logits_at_any_size(tmp_path) 
         x = torch.randn(batch, 3, height, width, generator=torch.Generator().manual_seed(seed))
         with torch.no_grad():
             expected = model(x).numpy()
-        got = session.run(None, {"image": x.numpy()})[0]
+        got, labels = session.run(None, {"image": x.numpy()})
         assert got.shape == expected.shape == (batch, 7, height, width)
         assert float(np.abs(got - expected).max()) < 1e-4
+        assert labels.dtype == np.uint8 and np.array_equal(labels, np.argmax(got, axis=1))
+        assert np.mean(labels == np.argmax(expected, axis=1)) > 0.999
+        assert len(np.unique(labels)) > 2
+    segmenter = Segmenter(path)  # no model card: 512 x 512 input
+    image = np.random.default_rng(1).integers(0, 256, (300, 200, 3), dtype=np.uint8)
+    assert segmenter.labelled
+    mask = segmenter.segment([image])[0]
+    ids = np.argmax(segmenter.logits([image])[0], axis=0).astype(np.uint8)
+    assert mask.shape == (300, 200) and len(np.unique(mask)) > 2
+    assert np.array_equal(mask, cv2.resize(ids, (200, 300), interpolation=cv2.INTER_NEAREST))
