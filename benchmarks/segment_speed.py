@@ -3,13 +3,14 @@
 
     python benchmarks/segment_speed.py [--repeats 9] [--skip-accuracy]
 
-1. Speed (a SegFormer-B0 with 7 classes; weights do not change the time), all in this run:
-   ``baseline`` = the unfolded graph in a default ONNX Runtime session (what
-   ``training_speed.py`` measured before), ``folded`` = the export ``mafs export`` now
-   writes (decode head folded, see ``training/models/folded.py``) in the session
-   :class:`Segmenter` opens, ``int8`` = that export statically quantised. Each: median
-   wall ms with the default threads, and median CPU ms on one thread (robust to a
-   loaded machine).
+1. Speed (a SegFormer-B0 with 7 classes; weights do not change the time), all in this run,
+   into ``results/segment_speed_512.json``: ``baseline`` = the unfolded graph in a default
+   ONNX Runtime session (what ``training_speed.py`` measured before), then each step of
+   the export (see ``STEPS`` and ``training/models/folded.py``) in the session
+   :class:`Segmenter` opens, and ``int8`` = today's export statically quantised. Each:
+   median CPU ms of a 1-thread session (robust to a loaded machine) and median wall ms at
+   2 threads, interleaved repeats; then ``Segmenter.segment`` per frame with the graph's
+   class ids and with NumPy's argmax. Parts 2 and 3 go into ``results/segment_speed.json``.
 2. Accuracy: a SegFormer-B0 trained briefly (``--epochs`` at 256 x 256) on a simulated
    route, exported fp32 and int8 (calibrated on the training frames); mIoU of both on
    the frames of another simulated route (held out), against its true labels.
@@ -44,62 +45,179 @@ def _timed(fn, repeats: int) -> tuple[float, float]:  # type: ignore[no-untyped-
     return statistics.median(wall) * 1000, statistics.median(cpu) * 1000
 
 
+def _earlier_export(maps_ffn: bool):  # type: ignore[no-untyped-def]
+    """The folded export before this step (``maps_ffn=False``): Mix-FFN on tokens, every
+    upsampling to a size read from a shape; ``maps_ffn=True``: the Mix-FFN step alone."""
+    import torch
+    import torch.nn.functional as F
+    from torch import nn
+
+    from training.models.folded import FoldedSegFormer, _encode
+
+    class EarlierExport(nn.Module):
+        def __init__(self, folded: FoldedSegFormer) -> None:
+            super().__init__()
+            self.folded = folded
+
+        def forward(self, x: torch.Tensor) -> torch.Tensor:
+            folded, head = self.folded, self.folded.decode_head
+            scaled = folded.input_scaling(x)
+            features = (
+                _encode(folded.segformer.encoder, scaled) if maps_ffn else folded.segformer(scaled)
+            )
+            size = features[0].shape[-2:]
+            y = head.stages[0](features[0])
+            for feature, conv in zip(features[1:], head.stages[1:], strict=True):
+                y = y + F.interpolate(
+                    conv(feature), size=size, mode="bilinear", align_corners=False
+                )
+            logits = head.classifier(torch.relu(y))
+            return F.interpolate(logits, size=x.shape[-2:], mode="bilinear", align_corners=False)
+
+    return EarlierExport
+
+
+STEPS = {
+    "baseline": "unfolded export, default session",
+    "session_options": "unfolded export, Segmenter's session (idle threads sleep)",
+    "folded": "decode head folded (the export before this step)",
+    "mix_ffn_on_maps": "+ Mix-FFN on feature maps (1x1 convs around the depthwise conv)",
+    "constant_upsampling": "+ upsampling by constant factors, bias in the stage-1 conv (mafs export now)",
+    "int8": "mafs export now, int8 static QDQ",
+}
+
+
 def speed(work: Path, repeats: int) -> dict[str, object]:
+    """Each step's median 1-thread CPU ms and 2-thread wall ms of ``session.run`` on one
+    512 x 512 frame, interleaved (every repeat runs every step), ratios to the baseline;
+    then ``Segmenter.segment`` per frame (preprocess, model, class ids) with the graph's
+    ``labels`` and with NumPy's argmax of the logits."""
+    import cv2
     import numpy as np
     import onnxruntime as ort
     import torch
 
     from mafs_tools.inference import Segmenter
     from training.models import SegFormer
-    from training.models.folded import FoldedSegFormer
+    from training.models.folded import FoldedSegFormer, WithLabels
     from training.quantize import quantize_int8
 
     torch.manual_seed(0)
     model = SegFormer(7).eval()
+    folded = FoldedSegFormer(model)
     example = torch.randn(1, 3, 512, 512)
-    paths = {"baseline": work / "baseline.onnx", "folded": work / "folded.onnx"}
+    modules = {
+        "baseline": model,
+        "folded": _earlier_export(maps_ffn=False)(folded),
+        "mix_ffn_on_maps": _earlier_export(maps_ffn=True)(folded),
+        "constant_upsampling": WithLabels(folded),
+    }
+    paths = {name: work / f"{name}.onnx" for name in modules}
+    paths = {"baseline": paths["baseline"], "session_options": paths["baseline"], **paths}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        for name, module in (("baseline", model), ("folded", FoldedSegFormer(model))):
+        for name, module in modules.items():
+            labelled = isinstance(module, WithLabels)
             torch.onnx.export(
-                module, (example,), str(paths[name]), input_names=["image"], output_names=["logits"],
-                dynamic_axes={n: {0: "batch", 2: "height", 3: "width"} for n in ("image", "logits")},
-                opset_version=17, dynamo=False,
+                module.eval(), (example,), str(paths[name]), input_names=["image"],
+                output_names=["logits", "labels"][: 1 + labelled], opset_version=17, dynamo=False,
+                dynamic_axes={"image": {0: "batch", 2: "height", 3: "width"},
+                              "logits": {0: "batch", 2: "height", 3: "width"},
+                              "labels": {0: "batch", 1: "height", 2: "width"}},
             )  # fmt: skip
     rng = np.random.default_rng(0)
     calibration = work / "calibration_random"
     calibration.mkdir(exist_ok=True)
-    import cv2
-
     for index in range(8):
         blocks = rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)
         cv2.imwrite(str(calibration / f"{index}.png"), cv2.resize(blocks, (512, 512)))
-    paths["int8"] = work / "folded.int8.onnx"
-    quantize_int8(paths["folded"], paths["int8"], calibration, (512, 512), (0.5,) * 3, (0.25,) * 3)
+    paths["int8"] = work / "constant_upsampling.int8.onnx"
+    quantize_int8(
+        paths["constant_upsampling"],
+        paths["int8"],
+        calibration,
+        (512, 512),
+        (0.5,) * 3,
+        (0.25,) * 3,
+    )
     x = rng.standard_normal((1, 3, 512, 512)).astype(np.float32)
-    rows: dict[str, object] = {}
+    with torch.no_grad():
+        expected = model(torch.from_numpy(x)).numpy()
+    runs = {}
+    rows: dict[str, dict[str, object]] = {}
     for name, path in paths.items():
         if name == "baseline":
-            session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
-            run = lambda s=session: s.run(None, {"image": x})  # noqa: E731
+            wide = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+            wall_run = lambda s=wide: s.run(None, {"image": x})  # noqa: E731
         else:
-            segmenter = Segmenter(path)
-            run = lambda s=segmenter: s.run(x)  # noqa: E731
-        wall, _ = _timed(run, repeats)
+            segmenter = Segmenter(path, threads=2)
+            wall_run = lambda s=segmenter: s.run(x)  # noqa: E731
         options = ort.SessionOptions()
         options.intra_op_num_threads = 1
         options.inter_op_num_threads = 1
         single = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
-        _, cpu = _timed(lambda s=single: s.run(None, {"image": x}), repeats)
-        rows[name] = {"wall_ms_median": round(wall, 1), "one_thread_cpu_ms_median": round(cpu, 1)}
-    base = rows["baseline"]
-    for name in ("folded", "int8"):
-        row = rows[name]
-        row["wall_ratio_vs_baseline"] = round(row["wall_ms_median"] / base["wall_ms_median"], 3)
-        row["cpu_ratio_vs_baseline"] = round(
-            row["one_thread_cpu_ms_median"] / base["one_thread_cpu_ms_median"], 3
-        )
+        runs[name] = (lambda s=single: s.run(None, {"image": x}), wall_run)
+        logits = single.run(None, {"image": x})[0]
+        rows[name] = {
+            "step": STEPS[name],
+            "max_abs_logit_difference_vs_torch": float(np.abs(logits - expected).max()),
+        }
+    cpu: dict[str, list[float]] = {name: [] for name in runs}
+    wall: dict[str, list[float]] = {name: [] for name in runs}
+    for run_one, run_two in runs.values():
+        run_one(), run_two()  # warm-up
+    for _ in range(repeats):
+        for name, (run_one, run_two) in runs.items():
+            start = time.process_time()
+            run_one()
+            cpu[name].append(time.process_time() - start)
+            start = time.perf_counter()
+            run_two()
+            wall[name].append(time.perf_counter() - start)
+    base_cpu = statistics.median(cpu["baseline"])
+    base_wall = statistics.median(wall["baseline"])
+    for name, row in rows.items():
+        row["one_thread_cpu_ms_median"] = round(statistics.median(cpu[name]) * 1000, 1)
+        row["two_thread_wall_ms_median"] = round(statistics.median(wall[name]) * 1000, 1)
+        row["cpu_ratio_vs_baseline"] = round(statistics.median(cpu[name]) / base_cpu, 3)
+        row["wall_ratio_vs_baseline"] = round(statistics.median(wall[name]) / base_wall, 3)
+    frame = cv2.resize(rng.integers(0, 256, (64, 64, 3), dtype=np.uint8), (512, 512))
+    segmenter = Segmenter(paths["constant_upsampling"], threads=1)
+    with_labels = segmenter.segment([frame])[0]
+    _, graph_ms = _timed(lambda: segmenter.segment([frame]), repeats)
+    segmenter.labelled = False
+    _, numpy_ms = _timed(lambda: segmenter.segment([frame]), repeats)
+    rows["segment_per_frame"] = {
+        "step": "Segmenter.segment, 1 thread: class ids from the graph vs NumPy argmax",
+        "labels_from_graph_cpu_ms_median": round(graph_ms, 1),
+        "numpy_argmax_cpu_ms_median": round(numpy_ms, 1),
+        "same_ids": bool(np.array_equal(with_labels, segmenter.segment([frame])[0])),
+    }
+    rows["time_by_operator"] = _profile(paths["constant_upsampling"], x, repeats)
     return rows
+
+
+def _profile(path: Path, x, repeats: int) -> dict[str, float]:  # type: ignore[no-untyped-def]
+    """Milliseconds per frame by ONNX operator type in a 1-thread session of ``path``
+    (ONNX Runtime's profiler, which adds its own overhead: compare the shares)."""
+    import collections
+    import json
+
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 1
+    options.enable_profiling = True
+    options.profile_file_prefix = str(path.with_suffix(""))
+    session = ort.InferenceSession(str(path), options, providers=["CPUExecutionProvider"])
+    for _ in range(repeats):
+        session.run(None, {"image": x})
+    events = json.loads(Path(session.end_profiling()).read_text())
+    total: collections.Counter[str] = collections.Counter()
+    for event in events:
+        if event.get("cat") == "Node" and event["name"].endswith("_kernel_time"):
+            total[event["args"]["op_name"]] += event["dur"] / 1000 / repeats
+    return {op: round(ms, 2) for op, ms in total.most_common()}
 
 
 def _simulate(map_dir: Path, out: Path, seed: int, length: float, rate: float) -> Path:
@@ -218,18 +336,18 @@ def main() -> None:
 
     work = work_dir() / "segment"
     work.mkdir(exist_ok=True)
-    results: dict[str, object] = {
-        "device": f"CPU, {os.cpu_count()} cores",
-        "speed_512": speed(work, args.repeats),
-    }
-    report("segment_speed", results)  # the speed part now, in case the rest is cut short
+    device = f"CPU, {os.cpu_count()} cores"
+    speed_512 = {"device": device, "steps": speed(work, args.repeats), "target_ms_per_frame": 60}
+    report("segment_speed_512", speed_512)
     if not args.skip_accuracy:
-        results["accuracy_and_localisation"] = accuracy_and_localisation(
-            work, args.epochs, args.particles
-        )
-    results["target_ms_per_frame"] = 60
-    results["target_miou_drop_points"] = 1.0
-    report("segment_speed", results)
+        results: dict[str, object] = {
+            "device": device,
+            "accuracy_and_localisation": accuracy_and_localisation(
+                work, args.epochs, args.particles
+            ),
+            "target_miou_drop_points": 1.0,
+        }
+        report("segment_speed", results)
 
 
 if __name__ == "__main__":
