@@ -91,7 +91,7 @@ def speed(work: Path, repeats: int) -> dict[str, object]:
     """Each step's median 1-thread CPU ms and 2-thread wall ms of ``session.run`` on one
     512 x 512 frame, interleaved (every repeat runs every step), ratios to the baseline;
     then ``Segmenter.segment`` per frame (preprocess, model, class ids) with the graph's
-    ``labels`` and with NumPy's argmax of the logits."""
+    ``labels`` and with NumPy's argmax of the logits, and the input normalisation alone."""
     import cv2
     import numpy as np
     import onnxruntime as ort
@@ -187,6 +187,17 @@ def speed(work: Path, repeats: int) -> dict[str, object]:
     _, graph_ms = _timed(lambda: segmenter.segment([frame]), repeats)
     segmenter.labelled = False
     _, numpy_ms = _timed(lambda: segmenter.segment([frame]), repeats)
+    mean, std = segmenter.mean, segmenter.std
+    _, formula_ms = _timed(
+        lambda: np.ascontiguousarray(((frame / np.float32(255) - mean) / std).transpose(2, 0, 1)),
+        repeats,
+    )
+    _, normalise_ms = _timed(lambda: segmenter.normalise([frame]), repeats)
+    rows["normalise_per_frame"] = {
+        "step": "input normalisation of a 512 x 512 frame: NumPy formula vs Segmenter.normalise",
+        "formula_cpu_ms_median": round(formula_ms, 2),
+        "normalise_cpu_ms_median": round(normalise_ms, 2),
+    }
     rows["segment_per_frame"] = {
         "step": "Segmenter.segment, 1 thread: class ids from the graph vs NumPy argmax",
         "labels_from_graph_cpu_ms_median": round(graph_ms, 1),
