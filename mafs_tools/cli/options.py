@@ -194,3 +194,10 @@ def bounds_from_degrees(west: float, south: float, east: float, north: float) ->
 
 
 BBOX_FIELDS = ("WEST", "SOUTH", "EAST", "NORTH")
+
+
+def bbox_option(help: str) -> Callable[[F], F]:
+    """``--bbox WEST,SOUTH,EAST,NORTH`` in degrees, parsed into a ``Bounds``."""
+    return click.option(
+        "--bbox", callback=comma_floats(BBOX_FIELDS, bounds_from_degrees, "degrees"), help=help
+    )

@@ -9,9 +9,7 @@ import click
 
 from mafs_tools.cli.limits import max_memory_option
 from mafs_tools.cli.options import (
-    BBOX_FIELDS,
-    bounds_from_degrees,
-    comma_floats,
+    bbox_option,
     json_option,
     verbosity_options,
 )
@@ -29,11 +27,7 @@ if TYPE_CHECKING:
     type=click.Path(file_okay=False, path_type=Path),
     help="Map directory: its map.json grid is used; without one, a new grid is made.",
 )
-@click.option(
-    "--bbox",
-    callback=comma_floats(BBOX_FIELDS, bounds_from_degrees, "degrees"),
-    help="WEST,SOUTH,EAST,NORTH of a new map (default: the extract's bounding box).",
-)
+@bbox_option("WEST,SOUTH,EAST,NORTH of a new map (default: the extract's bounding box).")
 @click.option(
     "--zoom",
     type=click.IntRange(10, 23),

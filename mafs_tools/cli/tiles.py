@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from mafs_tools.cli.options import BBOX_FIELDS, bounds_from_degrees, comma_floats, options_object
+from mafs_tools.cli.options import bbox_option, comma_floats, options_object
 
 if TYPE_CHECKING:
     from mafs_tools.dataset import MapInfo
@@ -54,11 +54,7 @@ def _rgb(r: float, g: float, b: float) -> tuple[int, int, int]:
     type=click.Path(exists=True, file_okay=False, path_type=Path),
     help="Cover this route's track plus a margin (the camera footprint at its highest altitude).",
 )
-@click.option(
-    "--bbox",
-    callback=comma_floats(BBOX_FIELDS, bounds_from_degrees, "degrees"),
-    help="Cover WEST,SOUTH,EAST,NORTH (degrees).",
-)
+@bbox_option("Cover WEST,SOUTH,EAST,NORTH (degrees).")
 @click.option(
     "--center",
     callback=comma_floats(("LAT", "LON"), _centre, "degrees"),
