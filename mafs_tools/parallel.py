@@ -41,11 +41,28 @@ def worker_threads(jobs: int) -> int:
 
 
 def _init_worker(threads: int) -> None:
+    """Give a fresh worker its share of the cores, for torch and for numba's kernels.
+
+    ``NUMBA_NUM_THREADS`` is read when numba starts its thread pool (later, in the task),
+    so the fused SWA kernel does not start one thread per core in every worker; numba's
+    OpenMP start would otherwise also reset torch's thread count to the core count."""
+    os.environ["NUMBA_NUM_THREADS"] = str(threads)
+    os.environ["OMP_NUM_THREADS"] = str(threads)
     try:
         import torch
     except ImportError:  # pragma: no cover - torch is a dependency
         return
     torch.set_num_threads(threads)
+
+
+def thread_counts(_: object = None) -> tuple[int, int]:
+    """(torch, numba) threads of this process once numba's thread pool has started; as a
+    task, what a worker computes with (``mafs bench`` records it beside each run)."""
+    import numba
+    import torch
+
+    numba_threads = numba.get_num_threads()  # starts numba's threading layer
+    return torch.get_num_threads(), numba_threads
 
 
 def run_tasks(
