@@ -15,6 +15,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
+from localization.clustering import dbscan_labels
 from localization.resampling import systematic
 from localization.state import Particles
 
@@ -178,8 +179,6 @@ def estimate(
     Clusters are DBSCAN's (``eps_m`` radius, at least ``min_share`` of the subsample per
     core point), so two modes are always more than ``eps_m`` apart.
     """
-    from sklearn.cluster import DBSCAN
-
     count = min(len(particles), max_points)
     index = systematic(particles.normalised_weights(), count, generator)
     sample = particles.take(index)
@@ -190,7 +189,7 @@ def estimate(
     alt = sample.alt.cpu().numpy().astype(np.float64)
     yaw = sample.yaw.cpu().numpy().astype(np.float64)
     features = np.column_stack([xy, alt])
-    labels = DBSCAN(eps=eps_m, min_samples=max(5, int(min_share * count))).fit_predict(features)
+    labels = dbscan_labels(features, eps_m, max(5, int(min_share * count)))
     modes = cluster_modes(xy, alt, yaw, labels, meters_per_pixel)
     if modes:
         best = modes[0]
