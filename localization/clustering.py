@@ -28,6 +28,16 @@ BRUTE_FORCE_LIMIT = 6000
 """Most points clustered by the brute-force passes (the estimate uses 2,000)."""
 
 
+@numba.njit(cache=True, inline="always")
+def _within(points: NDArray[np.float64], i: int, j: int, eps2: float) -> bool:
+    """Points ``i`` and ``j`` are at most ``eps`` apart (squared sums, as scikit-learn's
+    tree compares them)."""
+    dx = points[i, 0] - points[j, 0]
+    dy = points[i, 1] - points[j, 1]
+    dz = points[i, 2] - points[j, 2]
+    return dx * dx + dy * dy + dz * dz <= eps2
+
+
 @numba.njit(cache=True, parallel=True)
 def _core_points(points: NDArray[np.float64], eps2: float, min_samples: int) -> NDArray[np.bool_]:
     n = points.shape[0]
@@ -35,10 +45,7 @@ def _core_points(points: NDArray[np.float64], eps2: float, min_samples: int) -> 
     for i in numba.prange(n):
         count = 0
         for j in range(n):  # itself included
-            dx = points[i, 0] - points[j, 0]
-            dy = points[i, 1] - points[j, 1]
-            dz = points[i, 2] - points[j, 2]
-            if dx * dx + dy * dy + dz * dz <= eps2:
+            if _within(points, i, j, eps2):
                 count += 1
                 if count >= min_samples:
                     core[i] = True
@@ -64,10 +71,7 @@ def _labels(points: NDArray[np.float64], eps2: float, core: NDArray[np.bool_]) -
         for j in range(i + 1, n):
             if not core[j] or _root(parent, i) == _root(parent, j):
                 continue
-            dx = points[i, 0] - points[j, 0]
-            dy = points[i, 1] - points[j, 1]
-            dz = points[i, 2] - points[j, 2]
-            if dx * dx + dy * dy + dz * dz <= eps2:
+            if _within(points, i, j, eps2):
                 a, b = _root(parent, i), _root(parent, j)
                 if a != b:
                     parent[max(a, b)] = min(a, b)  # the root is the lowest index
@@ -88,10 +92,7 @@ def _labels(points: NDArray[np.float64], eps2: float, core: NDArray[np.bool_]) -
         for j in range(n):
             if not core[j] or (best >= 0 and labels[j] >= best):
                 continue
-            dx = points[i, 0] - points[j, 0]
-            dy = points[i, 1] - points[j, 1]
-            dz = points[i, 2] - points[j, 2]
-            if dx * dx + dy * dy + dz * dz <= eps2:
+            if _within(points, i, j, eps2):
                 best = labels[j]
                 if best == 0:
                     break
