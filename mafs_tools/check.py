@@ -59,6 +59,10 @@ class RouteReport:
     def warning(self, path: Path, message: str, line: int | None = None) -> None:
         self.findings.append(Finding("warning", str(path), message, line))
 
+    def error_from(self, path: Path, exc: Exception) -> None:
+        """An error whose message is ``exc``'s, without the ``path: `` it starts with."""
+        self.error(path, str(exc).removeprefix(f"{path}: "))
+
 
 @dataclass
 class CheckReport:
@@ -143,7 +147,7 @@ def check_map(ctx: _Context) -> None:
     try:
         ctx.map_dir = MapDir.open(map_path)
     except MafsError as exc:
-        report.error(map_path, str(exc).removeprefix(f"{map_path}: "))
+        report.error_from(map_path, exc)
         return
     map_dir = ctx.map_dir
     g = map_dir.georef
@@ -165,7 +169,7 @@ def check_map(ctx: _Context) -> None:
         try:
             array = decode_image(path) if ctx.decode or is_label else None
         except MafsError as exc:
-            report.error(path, str(exc).removeprefix(f"{path}: "))
+            report.error_from(path, exc)
             continue
         height, width = array.shape[:2] if array is not None else image_size(path)[::-1]
         if (width, height) != (g.width, g.height):
@@ -199,7 +203,7 @@ def check_map_geotiffs(ctx: _Context, map_dir: MapDir) -> None:
         try:
             georef = read_geotiff_georef(path)
         except MafsError as exc:
-            ctx.report.error(path, str(exc).removeprefix(f"{path}: "))
+            ctx.report.error_from(path, exc)
             continue
         problem = georefs_agree(georef, map_dir.georef)
         if problem is not None:
@@ -230,7 +234,7 @@ def check_frame_table(ctx: _Context) -> None:
         try:
             ctx.frames = read_gps_txt(gps)
         except MafsError as exc:
-            report.error(gps, str(exc).removeprefix(f"{gps}: "))
+            report.error_from(gps, exc)
             return
         for issue in ctx.frames.validation_issues():
             if "time_s" not in issue.message:
@@ -259,7 +263,7 @@ def check_camera(ctx: _Context) -> None:
     try:
         camera = read_camera_json(path)
     except MafsError as exc:
-        ctx.report.error(path, str(exc).removeprefix(f"{path}: "))
+        ctx.report.error_from(path, exc)
         return
     ctx.camera = camera
     for name, (width, height) in ctx.frame_sizes.items():
@@ -283,7 +287,7 @@ def check_paper_detail(ctx: _Context) -> None:
     try:
         detail = read_detail_txt(path)
     except MafsError as exc:
-        ctx.report.error(path, str(exc).removeprefix(f"{path}: "))
+        ctx.report.error_from(path, exc)
         return
     if ctx.camera is None or not ctx.frame_sizes or detail.height_to_pix is None:
         return
@@ -335,7 +339,7 @@ def check_frames(ctx: _Context) -> None:
             try:
                 height, width, _ = _image_shape(path, ctx.decode)
             except MafsError as exc:
-                report.error(path, str(exc).removeprefix(f"{path}: "))
+                report.error_from(path, exc)
                 continue
             ctx.frame_sizes[name] = (width, height)
     on_disk = sorted(
@@ -369,7 +373,7 @@ def check_frame_labels(ctx: _Context) -> None:
         try:
             labels = decode_image(path)
         except MafsError as exc:
-            ctx.report.error(path, str(exc).removeprefix(f"{path}: "))
+            ctx.report.error_from(path, exc)
             continue
         if labels.ndim != 2 or labels.dtype != np.uint8:
             ctx.report.error(path, f"label image must be single-channel 8-bit, got {labels.shape}")
@@ -393,7 +397,7 @@ def check_manifest(ctx: _Context) -> None:
     try:
         entries = read_manifest(path)
     except MafsError as exc:
-        ctx.report.error(path, str(exc).removeprefix(f"{path}: "))
+        ctx.report.error_from(path, exc)
         return
     named = set()
     for entry in entries:
