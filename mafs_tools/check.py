@@ -20,7 +20,7 @@ from mafs_tools.classes import UAV_SCHEMA
 from mafs_tools.dataset.camera_json import read_camera_json
 from mafs_tools.dataset.frames import FrameTable, is_bare_name, parse_telemetry_csv, read_gps_txt
 from mafs_tools.dataset.labels import decode_image, image_size, label_values_outside
-from mafs_tools.dataset.layout import RouteLayout
+from mafs_tools.dataset.layout import SIMULATION_FILE, RouteLayout
 from mafs_tools.dataset.manifest import MANIFEST_NAME, read_manifest, sha256_of
 from mafs_tools.dataset.mapmeta import paper_height_to_pix, read_detail_txt
 from mafs_tools.dataset.route import FRAME_SUFFIXES, MapDir, find_route_dirs
@@ -429,10 +429,6 @@ CHECKS: tuple[Callable[[_Context], None], ...] = (
     check_manifest,
 )
 """The checks, in the order they run (later ones use what earlier ones parsed)."""
-
-
-SIMULATION_FILE = "simulation.json"
-"""Written by ``mafs simulate`` with ``"status": "incomplete"`` until the route is done."""
 
 
 def _incomplete_simulation(root: Path) -> Path | None:

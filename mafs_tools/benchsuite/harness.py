@@ -34,6 +34,7 @@ from mafs_tools.camera import camera_preset
 from mafs_tools.data import HELSINKI_OSM, bundled_file
 from mafs_tools.dataset import RouteDir
 from mafs_tools.dataset.atomic import atomic_write_json, atomic_write_text
+from mafs_tools.dataset.manifest import MANIFEST_NAME
 from mafs_tools.errors import InputError
 from mafs_tools.osm import build_map_dir
 from mafs_tools.parallel import run_tasks
@@ -186,7 +187,7 @@ def route_dir(work: Path, suite: Suite, seed: int) -> Path:
 def simulate(suite: Suite, map_dir: Path, out: Path, seed: int) -> RouteDir:
     """The route of ``seed`` at ``out``: simulated unless a finished one is there."""
     with _locked(out.parent / f".{out.name}.lock"):
-        if not (out / "manifest.json").is_file():
+        if not (out / MANIFEST_NAME).is_file():
             simulate_route(map_dir, out, simulation_config(suite, seed), progress=False)
     return RouteDir.open(out)
 

@@ -332,11 +332,12 @@ def _force(out: Path, config: Any) -> None:
     import json
 
     from mafs_tools.dataset.guard import remove_previous_run
+    from mafs_tools.dataset.layout import SIMULATION_FILE
+    from mafs_tools.dataset.manifest import MANIFEST_NAME
     from mafs_tools.errors import InputError
-    from mafs_tools.simulate.route import SIMULATION_FILE
 
     spec = out / SIMULATION_FILE
-    if spec.is_file() and not (out / "manifest.json").is_file():
+    if spec.is_file() and not (out / MANIFEST_NAME).is_file():
         try:
             previous = json.loads(spec.read_text(encoding="utf-8")).get("config")
         except (UnicodeDecodeError, json.JSONDecodeError, AttributeError):

@@ -36,6 +36,9 @@ LABELS_DIR = "labels"
 TRUE_LABELS_DIR = "labels_true"
 """True views of simulated frames, ``labels_true/<frame stem>.png``."""
 LABEL_SUFFIX = ".png"
+SIMULATION_FILE = "simulation.json"
+"""Written by ``mafs simulate`` beside ``route/`` with ``"status": "incomplete"`` until the
+route is done (``mafs check`` reports such a route as interrupted)."""
 
 
 @dataclass(frozen=True)

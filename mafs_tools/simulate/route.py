@@ -31,7 +31,7 @@ from mafs_tools.dataset import FrameTable, MapDir, RouteDir
 from mafs_tools.dataset.atomic import atomic_write_image, atomic_write_json, link_or_copy
 from mafs_tools.dataset.guard import remove_stale_temp_files
 from mafs_tools.dataset.labels import read_label_png, write_label_png
-from mafs_tools.dataset.layout import RouteLayout
+from mafs_tools.dataset.layout import SIMULATION_FILE, RouteLayout
 from mafs_tools.dataset.mapmeta import write_map_json
 from mafs_tools.dataset.route import write_route_detail
 from mafs_tools.errors import ConfigError, InputError
@@ -55,7 +55,6 @@ from mafs_tools.simulate.world import World, build_world
 
 MAP_IMAGE_AUTO_LIMIT_PX = 40_000_000
 """Maps without img.png get a rendered one automatically up to this many pixels."""
-SIMULATION_FILE = "simulation.json"
 
 
 @dataclass(frozen=True)

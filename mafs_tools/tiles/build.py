@@ -21,6 +21,7 @@ from urllib.parse import urlsplit, urlunsplit
 import numpy as np
 from numpy.typing import NDArray
 
+from mafs_tools.dataset.layout import RouteLayout
 from mafs_tools.dataset.mapmeta import MapInfo
 from mafs_tools.dataset.route import write_map_dir
 from mafs_tools.errors import DatasetError, GeoreferenceError, InputError, MissingFileError
@@ -71,20 +72,21 @@ def route_coverage(route_dir: Path, margin_m: float | None = None) -> Bounds:
     camera footprint at the highest altitude flown, so every frame lies on the map)."""
     from mafs_tools.dataset import read_camera_json, read_gps_txt, read_telemetry_csv
 
-    route = route_dir / "route"
-    if (route / "telemetry.csv").is_file():
-        frames = read_telemetry_csv(route / "telemetry.csv")
-    elif (route / "gps.txt").is_file():
-        frames = read_gps_txt(route / "gps.txt")
+    layout = RouteLayout.at(route_dir)
+    route = layout.route_dir
+    if layout.telemetry_csv.is_file():
+        frames = read_telemetry_csv(layout.telemetry_csv)
+    elif layout.gps_txt.is_file():
+        frames = read_gps_txt(layout.gps_txt)
     else:
         raise MissingFileError(
-            route / "telemetry.csv", "telemetry (route/telemetry.csv or legacy gps.txt)"
+            layout.telemetry_csv, "telemetry (route/telemetry.csv or legacy gps.txt)"
         )
     ok = np.isfinite(frames.lat) & np.isfinite(frames.lon)
     if not ok.any():
         raise DatasetError(f"{route}: the telemetry has no finite positions")
     if margin_m is None:
-        camera_path = route / "camera.json"
+        camera_path = layout.camera_json
         if not camera_path.is_file():
             raise MissingFileError(camera_path, "camera.json (or give --margin METRES)")
         camera = read_camera_json(camera_path)
