@@ -56,8 +56,8 @@ def _init_worker(threads: int) -> None:
 
 
 def thread_counts(_: object = None) -> tuple[int, int]:
-    """(torch, numba) threads of this process once numba's thread pool has started; as a
-    task, what a worker computes with (``mafs bench`` records it beside each run)."""
+    """(torch, numba) threads of this process once numba's thread pool has started; run as
+    a task, what a pool worker computes with."""
     import numba
     import torch
 
