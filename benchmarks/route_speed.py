@@ -5,7 +5,8 @@
 A ``--frames``-frame paper-preset flight at 200 m over the Helsinki zoom-19 map (320 px
 wide frames; the simulated masks are the observations), localised from a uniform
 initialisation with a fixed ``--particles`` count. Reports the filter's frames/s (the
-sum of the per-frame step times) and the end-to-end frames/s (reading masks included).
+sum of the per-frame step times) and the end-to-end frames/s (reading masks included),
+with and without the global search's cost function (issue 12: its share of the work).
 
 Target (issue 13): >= 50 frames/s on an H100-class GPU with 20,000 particles.
 """
@@ -17,6 +18,7 @@ import time
 
 from _common import HELSINKI, report, work_dir
 
+from localization.run import LocalizeResult
 from mafs_tools.dataset import RouteDir
 
 
@@ -55,31 +57,62 @@ def main() -> None:
         adaptive="fixed",
         altitude_range_m=(150.0, 250.0),
     )
-    options = LocalizeOptions(device=args.device)
     # Warm-up (numba compilation, CUDA context) on a few frames, not timed.
-    warm_up = LocalizeOptions(device=args.device, max_frames=3)
-    localize_route(flight, config, warm_up, progress=False)
-    start = time.perf_counter()
-    result = localize_route(flight, config, options, progress=False)
-    wall = time.perf_counter() - start
-    frames = len(result.estimates)
-    filter_s = result.estimates[-1].processing_s
-    m = result.metrics
+    localize_route(
+        flight, config, LocalizeOptions(device=args.device, max_frames=3), progress=False
+    )
+    # The global search's share of the work: the same route without a search cost (the
+    # filter's searches then draw uniformly), alternated with the default, twice each.
+    runs: dict[str, list[dict[str, float]]] = {"search": [], "no_search": []}
+    for _ in range(2):
+        for name, samples in (("no_search", 0), ("search", LocalizeOptions().search_samples)):
+            options = LocalizeOptions(device=args.device, search_samples=samples)
+            start = time.perf_counter()
+            result = localize_route(flight, config, options, progress=False)
+            runs[name].append(_timings(result, time.perf_counter() - start))
+    best = {
+        name: min(found, key=lambda t: t["filter_ms_per_frame"]) for name, found in runs.items()
+    }
+    fields = dict(best["search"])
     report(
         f"route_speed_{args.device.split(':')[0]}",
         {
             "device": torch.cuda.get_device_name(0) if args.device.startswith("cuda") else "CPU",
-            "frames": frames,
             "particles": args.particles,
-            "filter_frames_per_s": round(frames / filter_s, 2),
-            "end_to_end_frames_per_s": round(frames / wall, 2),
-            "filter_ms_per_frame": round(1000 * filter_s / frames, 2),
-            "rmse_m": None if m is None else round(m.rmse_m, 1),
-            "median_m": None if m is None else round(m.median_m, 1),
-            "recall_at_10": None if m is None else round(m.recall_at_10, 3),
+            **fields,
+            "without_search": best["no_search"],
+            "search_cost_ratio_mean": round(
+                fields["filter_ms_per_frame"] / best["no_search"]["filter_ms_per_frame"], 3
+            ),
+            "search_cost_ratio_median_step": round(
+                fields["median_step_ms"] / best["no_search"]["median_step_ms"], 3
+            ),
             "target_gpu_frames_per_s": 50,
         },
     )
+
+
+def _timings(result: LocalizeResult, wall_s: float) -> dict[str, float]:
+    """Frames, frames/s, ms per frame (mean and median step, first frame) and accuracy."""
+    import numpy as np
+
+    frames = len(result.estimates)
+    cumulative = np.array([e.processing_s for e in result.estimates])
+    steps_ms = 1000 * np.diff(cumulative, prepend=0.0)
+    filter_s = float(cumulative[-1])
+    m = result.metrics
+    return {
+        "frames": frames,
+        "filter_frames_per_s": round(frames / filter_s, 2),
+        "end_to_end_frames_per_s": round(frames / wall_s, 2),
+        "filter_ms_per_frame": round(1000 * filter_s / frames, 2),
+        "median_step_ms": round(float(np.median(steps_ms)), 2),
+        "first_step_ms": round(float(steps_ms[0]), 2),
+        "rmse_m": float("nan") if m is None else round(m.rmse_m, 1),
+        "median_m": float("nan") if m is None else round(m.median_m, 1),
+        "recall_at_10": float("nan") if m is None else round(m.recall_at_10, 3),
+        "fitting_frame": -1 if m is None else m.fitting_frame,
+    }
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, replace
 
 import torch
 
-from localization import adaptive, init
+from localization import adaptive, init, search
 from localization.consistency import ConsistencyMonitor, plausible
 from localization.estimate import Estimate, Mode, estimate, single_mode
 from localization.likelihood import LIKELIHOODS, LikelihoodParams, temper
@@ -47,6 +47,10 @@ and a ``--jobs`` worker (which gets a share of the cores) would differ. On one t
 they are the same everywhere; the measurement runs with the caller's threads (its
 per-particle sums do not depend on them), and below 32,768 particles torch used one
 thread for these sums anyway."""
+
+
+RIVAL_CLOUD_SIGMA = (3.0, 5.0, 3.0)
+"""Spread (horizontal m, altitude m, yaw deg) of the cloud a recheck adds at a rival."""
 
 
 @contextmanager
@@ -133,8 +137,25 @@ class FilterConfig:
     """Apply the shrinking schedule only once the estimate has converged (the paper shrinks
     from the first step, which can starve the search of the right mode)."""
     explore_share: float = 0.05
-    """While not converged, this share of the configured particles is drawn afresh
-    uniformly every frame, so a wrong early mode cannot lock the search."""
+    """While not converged, this share of the configured particles is drawn afresh every
+    frame (see ``explore_candidates``), so a wrong early mode cannot lock the search."""
+    search_candidates: int = 400_000
+    """A global start and a recovery's re-seeding draw their particles as the best of this
+    many uniform poses under the frame's search cost (a cheap version of the measurement,
+    :mod:`localization.search`); 0, or a measurement without a search cost: uniform."""
+    explore_candidates: int = 20_000
+    """The explored particles are the best of this many uniform poses under the search
+    cost (0: uniform draws)."""
+    recheck_frames: int = 10
+    """While converged, every this many tracked frames a global search asks whether a far
+    place fits the view as well as the estimate; one that does is added as a rival mode
+    (0: never)."""
+    recheck_candidates: int = 100_000
+    recheck_keep: int = 32
+    """Best candidates of a recheck that are refined and compared with the estimate."""
+    recheck_ratio: float = 1.0
+    """A far place is a rival when its refined cost is at most this multiple of the cost at
+    the estimate."""
 
     def likelihood_scale(self, method: Method = "swa") -> float:
         """``exp_scale``, or ``method``'s scale when it is unset."""
@@ -172,6 +193,9 @@ class StepResult:
     estimate_cost: float = float("nan")
     """Observation cost at the estimate (NaN before the filter first tracked a mode)."""
     inconsistent: bool = False
+    rival: int = 0
+    """Particles added this frame around a far place that a recheck found to fit the view
+    as well as the estimate."""
 
 
 def _circular_std_deg(yaw: torch.Tensor) -> float:
@@ -277,26 +301,41 @@ class ParticleFilter:
 
     # -- one frame
 
-    def step(self, odometry: Odometry | None, cost_fn: CostFunction) -> StepResult:
-        """Process one frame: ``odometry`` since the previous frame (None on the first).
+    def step(
+        self,
+        odometry: Odometry | None,
+        cost_fn: CostFunction,
+        search_cost: CostFunction | None = None,
+    ) -> StepResult:
+        """Process one frame: ``odometry`` since the previous frame (None on the first);
+        ``search_cost``: a cheap version of ``cost_fn`` for global searches over many poses
+        (None: the searches draw uniform particles instead).
 
-        The filter's arithmetic runs on :data:`FILTER_THREADS` torch threads, ``cost_fn``
-        on the caller's, so the result does not depend on the thread count."""
+        The filter's arithmetic runs on :data:`FILTER_THREADS` torch threads, the cost
+        functions on the caller's, so the result does not depend on the thread count."""
         caller_threads = torch.get_num_threads()
 
-        def measure(particles: Particles) -> torch.Tensor:
-            with torch_threads(caller_threads):
-                return cost_fn(particles)
+        def on_caller_threads(function: CostFunction) -> CostFunction:
+            def measure(particles: Particles) -> torch.Tensor:
+                with torch_threads(caller_threads):
+                    return function(particles)
 
+            return measure
+
+        search = None if search_cost is None else on_caller_threads(search_cost)
         with torch_threads(FILTER_THREADS):
-            return self._step(odometry, measure)
+            return self._step(odometry, on_caller_threads(cost_fn), search)
 
-    def _step(self, odometry: Odometry | None, cost_fn: CostFunction) -> StepResult:
+    def _step(
+        self, odometry: Odometry | None, cost_fn: CostFunction, search_cost: CostFunction | None
+    ) -> StepResult:
         if self.particles is None:
             raise RuntimeError("call initialise() before step()")
         c = self.config
         mpp = self.map.meters_per_pixel
         particles = self.particles
+        if self._frame == 0 and c.init != "prior" and search_cost is not None:
+            particles = self._draw_global(len(particles), search_cost, c.search_candidates)
         if odometry is not None:
             motion = c.motion
             if c.altitude_noise_m is not None:
@@ -339,7 +378,7 @@ class ParticleFilter:
         result_estimate = replace(raw, converged=tracking and not inconsistent)
         reseeded = 0
         if c.recovery and recover:
-            particles, reseeded = self._reseed(particles, log_w, beta, cost_fn)
+            particles, reseeded = self._reseed(particles, log_w, beta, cost_fn, search_cost)
             self._last_recovery = self._frame
             self._on_trial = self._track_start if tracking else None
             self._search_pending = True
@@ -348,7 +387,12 @@ class ParticleFilter:
         if reseeded or ess < c.resample_threshold * len(particles):
             particles = self._resample(particles, result_estimate)
         if c.explore_share > 0 and not result_estimate.converged:
-            particles = self._explore(particles)
+            particles = self._explore(particles, search_cost)
+        rival = 0
+        if self._recheck_due(result_estimate, reseeded) and search_cost is not None:
+            particles, rival = self._recheck(
+                particles, result_estimate, estimate_cost, cost_fn, search_cost
+            )
         self.particles = particles
         return StepResult(
             result_estimate,
@@ -359,6 +403,7 @@ class ParticleFilter:
             reseeded,
             estimate_cost,
             inconsistent,
+            rival,
         )
 
     def _keep_rivals(
@@ -463,24 +508,29 @@ class ParticleFilter:
         log_w: torch.Tensor,
         beta: float,
         cost_fn: CostFunction,
+        search_cost: CostFunction | None,
     ) -> tuple[Particles, int]:
         """Recovery: add ``reseed_share x particles`` fresh particles, weighed by this
         frame's view like the others and holding as much prior mass as the current cloud.
 
-        The fresh particles are the best-fitting ``1 / reseed_candidates`` of uniform
-        candidates over the whole map (more of them land near the true place). The current
-        cloud is kept: if it was right after all, it wins again, and the false alarm cost
-        one frame of extra particles.
+        The fresh particles are the best of a global search (:meth:`_draw_global`), or
+        without a search cost the best-fitting ``1 / reseed_candidates`` of uniform
+        candidates. The current cloud is kept: if it was right after all, it wins again,
+        and the false alarm cost one frame of extra particles.
         """
         c = self.config
         count = round(c.reseed_share * c.particles)
-        candidates = init.uniform(
-            count * c.reseed_candidates, self.map, self.altitude_window(), self.generator
-        )
-        candidate_costs = cost_fn(candidates)
-        best = torch.topk(candidate_costs, count, largest=False).indices
-        fresh = candidates.take(best)
-        fresh_log_w = beta * self._log_likelihood(candidate_costs[best]) - math.log(count)
+        if search_cost is not None and c.search_candidates > 0:
+            fresh = self._draw_global(count, search_cost, c.search_candidates)
+            fresh_costs = cost_fn(fresh)
+        else:
+            candidates = init.uniform(
+                count * c.reseed_candidates, self.map, self.altitude_window(), self.generator
+            )
+            candidate_costs = cost_fn(candidates)
+            best = torch.topk(candidate_costs, count, largest=False).indices
+            fresh, fresh_costs = candidates.take(best), candidate_costs[best]
+        fresh_log_w = beta * self._log_likelihood(fresh_costs) - math.log(count)
         shift = torch.maximum(log_w.max(), fresh_log_w.max())
         self.count = c.particles
         return (
@@ -490,17 +540,88 @@ class ParticleFilter:
             count,
         )
 
-    def _explore(self, particles: Particles) -> Particles:
-        """Replace the lightest ``explore_share`` of the particles by uniform ones."""
+    def _draw_global(
+        self, count: int, search_cost: CostFunction | None, candidates: int
+    ) -> Particles:
+        """``count`` equally weighted particles over the whole map (the altitude window,
+        all yaws): the best of ``candidates`` uniform poses under ``search_cost``, or
+        uniform ones without it."""
+        window = self.altitude_window()
+        if search_cost is None or candidates <= count:
+            return init.uniform(count, self.map, window, self.generator)
+        ranked = search.best_of_uniform(
+            candidates, count, search_cost, self.map, window, self.generator
+        )
+        return ranked.particles
+
+    def _explore(self, particles: Particles, search_cost: CostFunction | None) -> Particles:
+        """Replace the lightest ``explore_share`` of the particles by fresh ones drawn over
+        the whole map (:meth:`_draw_global` of ``explore_candidates``)."""
         count = min(len(particles) // 2, round(self.config.explore_share * self.config.particles))
         if count == 0:
             return particles
         keep = torch.argsort(particles.log_w, descending=True)[: len(particles) - count]
-        fresh = init.uniform(count, self.map, self.altitude_window(), self.generator)
+        fresh = self._draw_global(count, search_cost, self.config.explore_candidates)
         fresh = fresh.replace(
             log_w=torch.full((count,), float(particles.log_w[keep].min()), device=self.device)
         )
         return Particles.concat([particles.take_weighted(keep), fresh])
+
+    def _recheck_due(self, current: Estimate, reseeded: int) -> bool:
+        c = self.config
+        tracked = self._frame - 1 - self._track_start
+        return (
+            current.converged
+            and not reseeded
+            and c.recheck_frames > 0
+            and tracked % c.recheck_frames == (c.converge_frames - 1) % c.recheck_frames
+        )
+
+    def _recheck(
+        self,
+        particles: Particles,
+        current: Estimate,
+        estimate_cost: float,
+        cost_fn: CostFunction,
+        search_cost: CostFunction,
+    ) -> tuple[Particles, int]:
+        """Ask a global search for a place more than three DBSCAN radii from the estimate
+        that fits the view at least as well (``recheck_ratio``) once refined; add a cloud
+        there holding ``mode_floor_share`` of the mass and of the particles. The two modes
+        then compete (no convergence is declared while both explain the view) and the
+        views to come decide. Returns the particles and the count added (0: no rival)."""
+        c = self.config
+        mpp = self.map.meters_per_pixel
+        window = self.altitude_window()
+        ranked = search.best_of_uniform(
+            c.recheck_candidates, 4 * c.recheck_keep, search_cost, self.map, window, self.generator
+        )
+        far = torch.hypot(ranked.particles.col - current.col, ranked.particles.row - current.row)
+        ranked = ranked.take(
+            torch.nonzero(far * mpp > 3 * c.dbscan_eps_m).reshape(-1)[: c.recheck_keep]
+        )
+        if len(ranked) == 0:
+            return particles, 0
+        refined = search.refine(ranked, search_cost, mpp, window, self.generator)
+        finalists = refined.particles.take(torch.arange(min(8, len(refined))))
+        full = cost_fn(finalists)
+        best = int(torch.argmin(full))
+        if not float(full[best]) <= c.recheck_ratio * max(estimate_cost, c.divergence_floor):
+            return particles, 0
+        count = max(10, round(c.mode_floor_share * len(particles)))
+        cloud = search.scatter(
+            finalists.take(torch.tensor([best])),
+            count,
+            RIVAL_CLOUD_SIGMA,
+            mpp,
+            window,
+            self.generator,
+        )
+        share = c.mode_floor_share
+        total = torch.logsumexp(particles.log_w, dim=0)
+        log_w = total + math.log(share / (1 - share)) - math.log(count)
+        cloud = cloud.replace(log_w=torch.full((count,), float(log_w), device=self.device))
+        return Particles.concat([particles, cloud]), count
 
     def _resample(self, particles: Particles, current: Estimate) -> Particles:
         c = self.config

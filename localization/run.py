@@ -30,7 +30,7 @@ from localization.observation import observation_from_mask
 from localization.odometry import odometry_sequence
 from localization.plots import plot_errors, plot_trajectory
 from localization.scored import write_scored_csv
-from localization.state import CostFactory, CostFunction, Particles
+from localization.state import CostFunction, Measurement, MeasurementFactory, Particles
 from localization.types import (
     ESTIMATE_COLUMNS,
     FrameEstimate,
@@ -91,7 +91,7 @@ def iterate_filter(
     semantic_map: SemanticMap,
     config: FilterConfig,
     options: LocalizeOptions,
-    cost_for_frame: CostFactory,
+    measure_frame: MeasurementFactory,
     centre_class: int | None,
     odometry: list[Odometry | None],
     on_step: Callable[[int, Particles], None] | None = None,
@@ -113,8 +113,8 @@ def iterate_filter(
     )
     for index in range(count):
         start = time.perf_counter()
-        cost_fn = cost_for_frame(index)
-        result = pf.step(odometry[index], cost_fn)
+        measurement = measure_frame(index)
+        result = pf.step(odometry[index], measurement.cost, measurement.search)
         seconds = time.perf_counter() - start
         if on_step is not None and pf.particles is not None:
             on_step(index, pf.particles)
@@ -127,23 +127,26 @@ def _swa_cost_factory(
     camera: Camera,
     options: LocalizeOptions,
     masks: MaskSource,
-) -> CostFactory:
-    """``frame index -> (particles -> costs)`` of SWA on the frame's semantic mask."""
+) -> MeasurementFactory:
+    """``frame index -> Measurement`` of SWA on the frame's semantic mask: the cost at
+    ``options.samples`` mask points, the search cost at ``options.search_samples``."""
 
-    def swa_cost_for_frame(index: int) -> CostFunction:
-        try:
-            obs = observation_from_mask(
-                masks(index),
-                camera,
-                options.samples,
-                centre_weight=options.centre_weight,
-                device=options.device,
-            )
-        except InputError as exc:
-            raise InputError(f"{route.label_path(index)}: {exc}") from None
+    def bind(mask: NDArray[np.uint8], samples: int) -> CostFunction:
+        obs = observation_from_mask(
+            mask, camera, samples, centre_weight=options.centre_weight, device=options.device
+        )
         return lambda particles: swa_costs(particles, obs, semantic_map)
 
-    return swa_cost_for_frame
+    def swa_measurement(index: int) -> Measurement:
+        try:
+            mask = masks(index)
+            cost = bind(mask, options.samples)
+            search = bind(mask, options.search_samples) if options.search_samples > 0 else None
+        except InputError as exc:
+            raise InputError(f"{route.label_path(index)}: {exc}") from None
+        return Measurement(cost, search)
+
+    return swa_measurement
 
 
 def _cost_factory(
@@ -153,7 +156,7 @@ def _cost_factory(
     config: FilterConfig,
     options: LocalizeOptions,
     masks: MaskSource | None,
-) -> tuple[CostFactory, int | None]:
+) -> tuple[MeasurementFactory, int | None]:
     """The measurement model of ``options.method`` and, for semantic initialisation, the
     satellite class under the first frame's centre."""
     if options.method != "swa":
@@ -165,7 +168,7 @@ def _cost_factory(
         )
         if config.init == "semantic":
             raise InputError("semantic initialisation needs semantic masks (--method swa)")
-        return factory, None
+        return (lambda index: Measurement(factory(index))), None
     if masks is None:
         masks = route_masks(route)
     centre_class = None
@@ -219,13 +222,13 @@ def localize_route(
     _check_route_on_map(route)
     semantic_map = _semantic_map(route, options)
     odometry, odometry_source = odometry_sequence(route.frames)
-    cost_for_frame, centre_class = _cost_factory(
+    measure_frame, centre_class = _cost_factory(
         route, semantic_map, route.camera, config, options, masks
     )
     estimates: list[FrameEstimate] = []
     total = 0.0
     steps = iterate_filter(
-        route, semantic_map, config, options, cost_for_frame, centre_class, odometry, on_step
+        route, semantic_map, config, options, measure_frame, centre_class, odometry, on_step
     )
     frames = len(route.frames)
     bar = tqdm(

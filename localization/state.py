@@ -94,3 +94,17 @@ CostFunction = Callable[[Particles], torch.Tensor]
 
 CostFactory = Callable[[int], CostFunction]
 """Frame index -> that frame's :data:`CostFunction`."""
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One frame's measurement model: ``cost`` weighs the filter's particles; ``search``,
+    when the model has one, is a cheap version of the same cost for scoring the many
+    poses of a global search (:mod:`localization.search`)."""
+
+    cost: CostFunction
+    search: CostFunction | None = None
+
+
+MeasurementFactory = Callable[[int], Measurement]
+"""Frame index -> that frame's :class:`Measurement`."""

@@ -40,6 +40,9 @@ class LocalizeOptions:
     method: Method = "swa"
     samples: int = 1024
     """Mask (or image) points per view."""
+    search_samples: int = 128
+    """Mask points per view of the cheap cost that scores a global search's candidates
+    (SWA only; 0: no search cost, the filter's searches draw uniformly)."""
     map_resolution_m: float = 0.5
     """Working grid, metres per pixel."""
     clip_m: float = 25.0

@@ -20,6 +20,7 @@ from localization.consistency import (
 )
 from localization.estimate import Mode, cluster_modes, estimate, mode_ratio, single_mode
 from localization.filter import FilterConfig, ParticleFilter, assign_modes
+from localization.init import PriorPose
 from localization.maps import SemanticMap
 from localization.models.measurement.swa import swa_costs
 from localization.models.motion import MotionNoise, Odometry
@@ -187,8 +188,10 @@ def _render(smap: SemanticMap, col: float, row: float, yaw_deg: float) -> NDArra
 
 
 def _fly(
-    kidnap_frame: int | None, seed: int = 0
+    kidnap_frame: int | None, seed: int = 0, search: bool = False
 ) -> tuple[list[tuple[float, float]], list[object], SemanticMap, int, float]:
+    """36 frames north along the left half (the channel comes into view on the way);
+    ``search``: the filter gets a 128-point search cost beside the 512-point cost."""
     smap, period = _twin_map()
     mpp = smap.meters_per_pixel
     config = FilterConfig(
@@ -210,8 +213,15 @@ def _fly(
             col += period  # into the twin half; the odometry does not see it
         view = _render(smap, col, row, 0.0)
         obs = observation_from_mask(view, CAMERA, samples=512)
+        coarse = observation_from_mask(view, CAMERA, samples=128)
         odometry = None if frame == 0 else Odometry(forward_m=step_m)
-        results.append(pf.step(odometry, lambda p, o=obs: swa_costs(p, o, smap)))
+        results.append(
+            pf.step(
+                odometry,
+                lambda p, o=obs: swa_costs(p, o, smap),
+                (lambda p, o=coarse: swa_costs(p, o, smap)) if search else None,
+            )
+        )
         truth.append((col, row))
     channel_frame = next(
         i for i, (c, r) in enumerate(truth) if (_render(smap, c, r, 0.0) == 6).any()
@@ -224,11 +234,15 @@ def _error_m(result: object, truth: tuple[float, float], mpp: float) -> float:
     return math.hypot(e.col - truth[0], e.row - truth[1]) * mpp
 
 
-def test_twin_halves_no_convergence_until_an_asymmetric_view() -> None:
-    # Which seeds pass is chaotic: on seeds 0-5 the filter still declares a twin before
-    # the asymmetric view on 3 of 6, both before and after the SWA kernel summed exactly
-    # (seed 0 passed before, seed 1 passes both times). Open in issue 12.
-    truth, results, _, channel_frame, mpp = _fly(kidnap_frame=None, seed=1)
+SEARCHED_RUNS = [(seed, True) for seed in range(4)] + [(1, False)]
+"""Filter seeds 0-3 with the global search (all of 0-5 pass), and the uniform draws of a
+measurement without a search cost (the baselines' path) on seed 1: on seeds 0-5 that
+path declares a twin before the asymmetric view on 3 of 6."""
+
+
+@pytest.mark.parametrize(("seed", "search"), SEARCHED_RUNS)
+def test_twin_halves_no_convergence_until_an_asymmetric_view(seed: int, search: bool) -> None:
+    truth, results, _, channel_frame, mpp = _fly(kidnap_frame=None, seed=seed, search=search)
     assert 9 <= channel_frame <= 16
     before = results[:channel_frame]
     assert not any(r.estimate.converged for r in before)  # type: ignore[attr-defined]
@@ -247,9 +261,10 @@ def test_twin_halves_no_convergence_until_an_asymmetric_view() -> None:
     assert all(r.estimate.converged for r in results[first + 3 :])  # type: ignore[attr-defined]
 
 
-def test_twin_halves_recover_when_kidnapped_into_the_twin() -> None:
+@pytest.mark.parametrize(("seed", "search"), SEARCHED_RUNS)
+def test_twin_halves_recover_when_kidnapped_into_the_twin(seed: int, search: bool) -> None:
     kidnap = 22
-    truth, results, _, channel_frame, mpp = _fly(kidnap_frame=kidnap, seed=1)
+    truth, results, _, channel_frame, mpp = _fly(kidnap_frame=kidnap, seed=seed, search=search)
     assert channel_frame < kidnap - 5
     assert _error_m(results[kidnap - 1], truth[kidnap - 1], mpp) < 5.0
     assert results[kidnap - 1].estimate.converged  # type: ignore[attr-defined]
@@ -266,3 +281,52 @@ def test_twin_halves_recover_when_kidnapped_into_the_twin() -> None:
         if results[i].estimate.converged and _error_m(results[i], truth[i], mpp) > 20.0  # type: ignore[attr-defined]
     ]
     assert not wrong  # never declared converged in the wrong half
+
+
+@pytest.mark.parametrize("recheck_frames", [0, 10])
+def test_a_recheck_finds_the_true_place_when_the_filter_holds_its_twin(
+    recheck_frames: int,
+) -> None:
+    """Started on the twin of the true place (a prior in the right half; the view shows
+    the channel of the left half), the filter tracks the twin: the view fits it well
+    enough that the consistency monitor, whose reference is set there, never fires. The
+    recheck finds the true place, which fits better, adds it as a rival, and the views
+    to come move the estimate there. Without rechecks the filter stays on the twin."""
+    smap, period = _twin_map()
+    mpp = smap.meters_per_pixel
+    col, row = 80.0, 120.0
+    config = FilterConfig(
+        particles=3000,
+        min_particles=1500,
+        altitude_range_m=(55.0, 65.0),
+        motion=MotionNoise(position_m=1.5, altitude_m=0.5, yaw_deg=1.0),
+        init="prior",
+        explore_share=0.0,  # exploring finds the true place too: the recheck alone here
+        recheck_frames=recheck_frames,
+    )
+    pf = ParticleFilter(config, smap, seed=0)
+    pf.initialise(prior=PriorPose(col=col + period, row=row, alt=ALT, yaw=0.0))
+    step_m = 3.0
+    errors, rivals, converged = [], [], []
+    for frame in range(24):
+        if frame > 0:
+            row -= step_m / mpp
+        view = _render(smap, col, row, 0.0)
+        assert (view == 6).any()  # the channel is in every view
+        obs = observation_from_mask(view, CAMERA, samples=512)
+        coarse = observation_from_mask(view, CAMERA, samples=128)
+        result = pf.step(
+            None if frame == 0 else Odometry(forward_m=step_m),
+            lambda p, o=obs: swa_costs(p, o, smap),
+            lambda p, o=coarse: swa_costs(p, o, smap),
+        )
+        errors.append(math.hypot(result.estimate.col - col, result.estimate.row - row) * mpp)
+        rivals.append(result.rival)
+        converged.append(result.estimate.converged)
+        assert not result.reseeded  # no recovery: the monitor trusts the twin
+    assert converged[3] and errors[3] > 150.0  # first declared on the twin
+    if recheck_frames == 0:
+        assert min(errors) > 150.0 and not any(rivals)
+        return
+    assert rivals[3] > 0  # the recheck at the first declaration found the true place
+    assert max(errors[-8:]) < 5.0 and all(converged[-8:])

@@ -1,0 +1,148 @@
+"""Global search: where on the whole map could the view have been taken?
+
+A particle filter started from uniform particles finds the right place only when some
+particle lands in its basin (about 10 m, 10 deg and 20 m of height around the true pose
+for SWA): a few thousand particles over a square kilometre, all yaws and a 200 m height
+range rarely do, and the filter then spends frames climbing towards it. A cheap version
+of the measurement (a few hundred mask points instead of a thousand) scores hundreds of
+thousands of uniform poses in the time of a few filter updates, and in that ranking the
+poses near the true one come out on top. The filter draws its initial particles, its
+exploration and its recovery re-seeding from the best of them (a data-driven proposal,
+as in Thrun's Mixture-MCL), and periodically asks whether a far place fits the view
+better than the one it holds.
+
+Pure functions of a cost function, a map and a generator; the filter decides when.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from localization import init
+from localization.maps import SemanticMap
+from localization.state import CostFunction, Particles
+
+SEARCH_CHUNK = 131_072
+"""Candidates scored per batch (bounds the memory of a large search)."""
+
+
+@dataclass(frozen=True)
+class Ranked:
+    """Candidate poses, best first, with their costs: ``particles`` (K,) and ``costs`` (K,)
+    float32 in the cost function's units (equal weights)."""
+
+    particles: Particles
+    costs: torch.Tensor
+
+    def __len__(self) -> int:
+        return len(self.particles)
+
+    def take(self, index: torch.Tensor) -> Ranked:
+        return Ranked(self.particles.take(index), self.costs[index])
+
+
+def best_of_uniform(
+    candidates: int,
+    keep: int,
+    cost: CostFunction,
+    semantic_map: SemanticMap,
+    alt_range: tuple[float, float],
+    generator: torch.Generator,
+) -> Ranked:
+    """The ``keep`` lowest-cost of ``candidates`` poses drawn uniformly over the map, the
+    altitude range (m) and all yaws, best first."""
+    keep = min(keep, candidates)
+    best: Ranked | None = None
+    for start in range(0, candidates, SEARCH_CHUNK):
+        batch = init.uniform(
+            min(SEARCH_CHUNK, candidates - start), semantic_map, alt_range, generator
+        )
+        ranked = Ranked(batch, cost(batch))
+        if best is not None:
+            ranked = Ranked(
+                Particles.concat([best.particles, ranked.particles]),
+                torch.cat([best.costs, ranked.costs]),
+            )
+        best = ranked.take(_lowest(ranked.costs, keep))
+    if best is None:
+        raise ValueError("a global search needs at least one candidate")
+    return best
+
+
+@dataclass(frozen=True)
+class RefineSteps:
+    """Local refinement of candidates: ``rounds`` rounds in which every candidate spawns
+    ``spawn`` perturbed copies (Gaussian: ``xy_m`` metres, ``alt_m`` metres, ``yaw_deg``
+    degrees, halved each round) and keeps the best of itself and them."""
+
+    rounds: int = 3
+    spawn: int = 8
+    xy_m: float = 6.0
+    alt_m: float = 12.0
+    yaw_deg: float = 6.0
+
+
+def refine(
+    ranked: Ranked,
+    cost: CostFunction,
+    meters_per_pixel: float,
+    alt_range: tuple[float, float],
+    generator: torch.Generator,
+    steps: RefineSteps = RefineSteps(),
+) -> Ranked:
+    """Each candidate moved downhill by random local search (see :class:`RefineSteps`),
+    best first. A candidate far off a basin stays where it is; one inside it moves to the
+    bottom, so a coarse candidate becomes comparable with a converged estimate."""
+    current = ranked
+    count = len(current)
+    for round_index in range(steps.rounds if count else 0):
+        shrink = 0.5**round_index
+        spawned = scatter(
+            current.particles,
+            steps.spawn,
+            (steps.xy_m * shrink, steps.alt_m * shrink, steps.yaw_deg * shrink),
+            meters_per_pixel,
+            alt_range,
+            generator,
+        )
+        options = torch.cat([current.costs[None], cost(spawned).reshape(steps.spawn, count)])
+        choice = torch.argmin(options, dim=0)  # (count,) 0: the candidate itself
+        pool = Particles.concat([current.particles, spawned])
+        index = choice * count + torch.arange(count, device=pool.device)
+        current = Ranked(pool.take(index), options.gather(0, choice[None])[0])
+    return current.take(torch.argsort(current.costs, stable=True))
+
+
+def scatter(
+    base: Particles,
+    copies: int,
+    sigma: tuple[float, float, float],
+    meters_per_pixel: float,
+    alt_range: tuple[float, float],
+    generator: torch.Generator,
+) -> Particles:
+    """``copies`` perturbed copies of every particle of ``base``, copy-major ((copies x
+    K,): copy j of particle i at ``j * K + i``), equally weighted. ``sigma``: Gaussian
+    (horizontal metres, altitude metres, yaw degrees); altitudes stay in ``alt_range``."""
+    xy_m, alt_m, yaw_deg = sigma
+    n = len(base) * copies
+
+    def normal() -> torch.Tensor:
+        return torch.randn(n, generator=generator, device=base.device)
+
+    low, high = alt_range
+    return Particles(
+        base.col.repeat(copies) + normal() * (xy_m / meters_per_pixel),
+        base.row.repeat(copies) + normal() * (xy_m / meters_per_pixel),
+        (base.alt.repeat(copies) + normal() * alt_m).clamp(low, high),
+        torch.remainder(base.yaw.repeat(copies) + normal() * yaw_deg, 360.0),
+        torch.zeros(n, device=base.device),
+    )
+
+
+def _lowest(costs: torch.Tensor, keep: int) -> torch.Tensor:
+    """Indices of the ``keep`` lowest costs, ascending (ties in index order)."""
+    order = torch.argsort(costs, stable=True)
+    return order[:keep]
