@@ -8,9 +8,11 @@ functions of the other modules.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
+from functools import partial
 
 import torch
 
@@ -146,16 +148,24 @@ class FilterConfig:
     explore_candidates: int = 20_000
     """The explored particles are the best of this many uniform poses under the search
     cost (0: uniform draws)."""
+    explore_weight: float = 0.1
+    """Searched explored particles start at this multiple of the lightest kept particle's
+    weight: they were chosen for fitting this frame's view, and the next view, which
+    overlaps it, would otherwise count that fit a second time, so one blurred or
+    mis-segmented frame would hand the mass to look-alikes."""
     recheck_frames: int = 10
-    """While converged, every this many tracked frames a global search asks whether a far
-    place fits the view as well as the estimate; one that does is added as a rival mode
-    (0: never)."""
-    recheck_candidates: int = 100_000
+    """Every this many frames (counted from the first declaration while converged) a
+    global search asks whether a place far from every mode fits the recent views as well
+    as the estimate; one that does is added as a rival mode (0: never)."""
+    recheck_candidates: int = 50_000
     recheck_keep: int = 32
     """Best candidates of a recheck that are refined and compared with the estimate."""
+    recheck_history: int = 5
+    """Frames a recheck compares over (:func:`localization.search.sequence_cost`): a
+    look-alike that fits one view rarely fits several in a row."""
     recheck_ratio: float = 1.0
-    """A far place is a rival when its refined cost is at most this multiple of the cost at
-    the estimate."""
+    """A far place is a rival when its cost over the recent frames is at most this
+    multiple of the estimate's."""
 
     def likelihood_scale(self, method: Method = "swa") -> float:
         """``exp_scale``, or ``method``'s scale when it is unset."""
@@ -268,6 +278,10 @@ class ParticleFilter:
         """A recovery's search has not yet confirmed a track (see ``_confirm``)."""
         self._climb_m = 0.0
         self._steps = 0
+        self._recent: deque[tuple[CostFunction, Odometry | None]] = deque(
+            maxlen=max(1, config.recheck_history)
+        )
+        """The latest frames' cost functions and the odometry into each (rechecks)."""
 
     # -- initialisation
 
@@ -336,6 +350,7 @@ class ParticleFilter:
         particles = self.particles
         if self._frame == 0 and c.init != "prior" and search_cost is not None:
             particles = self._draw_global(len(particles), search_cost, c.search_candidates)
+        self._recent.append((cost_fn, odometry))
         if odometry is not None:
             motion = c.motion
             if c.altitude_noise_m is not None:
@@ -390,9 +405,7 @@ class ParticleFilter:
             particles = self._explore(particles, search_cost)
         rival = 0
         if self._recheck_due(result_estimate, reseeded) and search_cost is not None:
-            particles, rival = self._recheck(
-                particles, result_estimate, estimate_cost, cost_fn, search_cost
-            )
+            particles, rival = self._recheck(particles, result_estimate, search_cost)
         self.particles = particles
         return StepResult(
             result_estimate,
@@ -562,55 +575,59 @@ class ParticleFilter:
             return particles
         keep = torch.argsort(particles.log_w, descending=True)[: len(particles) - count]
         fresh = self._draw_global(count, search_cost, self.config.explore_candidates)
-        fresh = fresh.replace(
-            log_w=torch.full((count,), float(particles.log_w[keep].min()), device=self.device)
-        )
+        weight = float(particles.log_w[keep].min())
+        if search_cost is not None and self.config.explore_candidates > count:
+            weight += math.log(self.config.explore_weight)
+        fresh = fresh.replace(log_w=torch.full((count,), weight, device=self.device))
         return Particles.concat([particles.take_weighted(keep), fresh])
 
     def _recheck_due(self, current: Estimate, reseeded: int) -> bool:
+        """Converged: at the first declaration and every ``recheck_frames`` tracked frames
+        after; searching (several modes, or none tight): every ``recheck_frames`` frames
+        once ``recheck_history`` frames have been seen. Never in a recovery's frame."""
         c = self.config
-        tracked = self._frame - 1 - self._track_start
-        return (
-            current.converged
-            and not reseeded
-            and c.recheck_frames > 0
-            and tracked % c.recheck_frames == (c.converge_frames - 1) % c.recheck_frames
-        )
+        if reseeded or c.recheck_frames <= 0:
+            return False
+        if current.converged:
+            tracked = self._frame - 1 - self._track_start
+            return tracked % c.recheck_frames == (c.converge_frames - 1) % c.recheck_frames
+        return self._frame >= c.recheck_history and self._frame % c.recheck_frames == 0
 
     def _recheck(
-        self,
-        particles: Particles,
-        current: Estimate,
-        estimate_cost: float,
-        cost_fn: CostFunction,
-        search_cost: CostFunction,
+        self, particles: Particles, current: Estimate, search_cost: CostFunction
     ) -> tuple[Particles, int]:
-        """Ask a global search for a place more than three DBSCAN radii from the estimate
-        that fits the view at least as well (``recheck_ratio``) once refined; add a cloud
-        there holding ``mode_floor_share`` of the mass and of the particles. The two modes
-        then compete (no convergence is declared while both explain the view) and the
-        views to come decide. Returns the particles and the count added (0: no rival)."""
+        """Ask a global search for a place more than three DBSCAN radii from every mode
+        that, once refined, fits the recent views at least as well (``recheck_ratio``) as
+        the estimate refined the same way; add a cloud there holding ``mode_floor_share``
+        of the mass and of the particles. The modes then compete (no convergence is
+        declared while both explain the view) and the views to come decide. Returns the
+        particles and the count added (0: no rival)."""
         c = self.config
         mpp = self.map.meters_per_pixel
         window = self.altitude_window()
         ranked = search.best_of_uniform(
             c.recheck_candidates, 4 * c.recheck_keep, search_cost, self.map, window, self.generator
         )
-        far = torch.hypot(ranked.particles.col - current.col, ranked.particles.row - current.row)
-        ranked = ranked.take(
-            torch.nonzero(far * mpp > 3 * c.dbscan_eps_m).reshape(-1)[: c.recheck_keep]
-        )
+        far = torch.ones(len(ranked), dtype=torch.bool, device=self.device)
+        for mode in current.modes or (current,):
+            gap = torch.hypot(ranked.particles.col - mode.col, ranked.particles.row - mode.row)
+            far &= gap * mpp > 3 * c.dbscan_eps_m
+        ranked = ranked.take(torch.nonzero(far).reshape(-1)[: c.recheck_keep])
         if len(ranked) == 0:
             return particles, 0
-        refined = search.refine(ranked, search_cost, mpp, window, self.generator)
-        finalists = refined.particles.take(torch.arange(min(8, len(refined))))
-        full = cost_fn(finalists)
-        best = int(torch.argmin(full))
-        if not float(full[best]) <= c.recheck_ratio * max(estimate_cost, c.divergence_floor):
+        refine = partial(search.refine, cost=search_cost, meters_per_pixel=mpp, alt_range=window)
+        finalists = refine(ranked, generator=self.generator).take(torch.arange(min(8, len(ranked))))
+        held = _pose_particle(current, self.device)
+        held_refined = refine(search.Ranked(held, search_cost(held)), generator=self.generator)
+        recent = search.sequence_cost(list(self._recent), mpp)
+        rival_costs = recent(finalists.particles)
+        held_cost = float(torch.min(recent(Particles.concat([held, held_refined.particles]))))
+        best = int(torch.argmin(rival_costs))
+        if not float(rival_costs[best]) <= c.recheck_ratio * max(held_cost, c.divergence_floor):
             return particles, 0
         count = max(10, round(c.mode_floor_share * len(particles)))
         cloud = search.scatter(
-            finalists.take(torch.tensor([best])),
+            finalists.particles.take(torch.tensor([best])),
             count,
             RIVAL_CLOUD_SIGMA,
             mpp,

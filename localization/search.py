@@ -16,13 +16,16 @@ Pure functions of a cost function, a map and a generator; the filter decides whe
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 
 from localization import init
 from localization.maps import SemanticMap
+from localization.models.motion import Odometry
 from localization.state import CostFunction, Particles
+from mafs_tools.geo import body_to_east_north
 
 SEARCH_CHUNK = 131_072
 """Candidates scored per batch (bounds the memory of a large search)."""
@@ -146,3 +149,45 @@ def _lowest(costs: torch.Tensor, keep: int) -> torch.Tensor:
     """Indices of the ``keep`` lowest costs, ascending (ties in index order)."""
     order = torch.argsort(costs, stable=True)
     return order[:keep]
+
+
+def retrace(particles: Particles, odometry: Odometry, meters_per_pixel: float) -> Particles:
+    """The poses one frame earlier, undoing ``odometry`` exactly (no noise): the inverse
+    of :func:`localization.models.motion.predict` without its noise."""
+    yaw = torch.remainder(particles.yaw - odometry.dyaw_deg, 360.0)
+    east, north = body_to_east_north(
+        torch.full_like(yaw, odometry.forward_m), torch.full_like(yaw, odometry.right_m), yaw
+    )
+    return particles.replace(
+        col=particles.col - east / meters_per_pixel,
+        row=particles.row + north / meters_per_pixel,
+        alt=particles.alt - odometry.dalt_m,
+        yaw=yaw,
+    )
+
+
+def sequence_cost(
+    frames: Sequence[tuple[CostFunction, Odometry | None]], meters_per_pixel: float
+) -> CostFunction:
+    """A cost over recent frames: poses of the newest frame are traced back through the
+    odometry and each frame's cost is taken where they were; the mean over the frames.
+
+    ``frames``: oldest first, each frame's cost function and the odometry that led into
+    it (None: the flight's first frame, where the trace stops). One look-alike view fits
+    a wrong place; a wrong place rarely fits the views of several frames in a row."""
+    if not frames:
+        raise ValueError("a sequence cost needs at least one frame")
+
+    def cost(particles: Particles) -> torch.Tensor:
+        total = torch.zeros(len(particles), device=particles.device)
+        poses = particles
+        used = 0
+        for frame_cost, odometry in reversed(frames):
+            total += frame_cost(poses)
+            used += 1
+            if odometry is None:
+                break
+            poses = retrace(poses, odometry, meters_per_pixel)
+        return total / used
+
+    return cost

@@ -10,8 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from localization.maps import SemanticMap
-from localization.search import Ranked, best_of_uniform, refine, scatter
-from localization.state import Particles
+from localization.models.motion import MotionNoise, Odometry, predict
+from localization.search import Ranked, best_of_uniform, refine, retrace, scatter, sequence_cost
+from localization.state import CostFunction, Particles
 
 TARGET = (150.0, 80.0, 120.0, 40.0)
 """(col px, row px, altitude m, yaw deg) of the synthetic cost's minimum on ``tiny_map``."""
@@ -103,3 +104,45 @@ def test_ranked_take_keeps_costs_with_their_poses() -> None:
     p = Particles(*(torch.arange(4, dtype=torch.float32) for _ in range(4)), torch.zeros(4))
     ranked = Ranked(p, torch.tensor([3.0, 1.0, 2.0, 0.0])).take(torch.tensor([3, 1]))
     assert ranked.costs.tolist() == [0.0, 1.0] and ranked.particles.col.tolist() == [3.0, 1.0]
+
+
+def test_retrace_undoes_the_motion_models_prediction(
+    seeded: Callable[..., torch.Generator],
+) -> None:
+    g = seeded(2)
+    n = 200
+    start = Particles(
+        torch.rand(n, generator=g) * 300,
+        torch.rand(n, generator=g) * 200,
+        100 + torch.rand(n, generator=g) * 100,
+        torch.rand(n, generator=g) * 360,
+        torch.zeros(n),
+    )
+    odometry = Odometry(forward_m=12.0, right_m=-3.0, dyaw_deg=7.5, dalt_m=2.0)
+    silent = MotionNoise(position_m=0.0, relative=0.0, altitude_m=0.0, yaw_deg=0.0)
+    moved = predict(start, odometry, silent, 0.5, g)
+    back = retrace(moved, odometry, 0.5)
+    assert torch.allclose(back.col, start.col, atol=1e-3)
+    assert torch.allclose(back.row, start.row, atol=1e-3)
+    assert torch.allclose(back.alt, start.alt, atol=1e-4)
+    dyaw = torch.remainder(back.yaw - start.yaw + 180, 360) - 180
+    assert float(dyaw.abs().max()) < 1e-3
+
+
+def test_sequence_cost_reads_each_frame_where_the_pose_was() -> None:
+    """Frame costs that are the distance from a per-frame target: a pose that followed
+    the targets costs 0 over the sequence; the trace stops at the flight's first frame."""
+    step = Odometry(forward_m=10.0)  # north, 1 px per metre
+
+    def at(row: float) -> CostFunction:
+        return lambda p: (p.row - row).abs() + p.col.abs()
+
+    frames = [(at(100.0), None), (at(90.0), step), (at(80.0), step)]
+    pose = Particles(*(torch.tensor([v]) for v in (0.0, 80.0, 100.0, 0.0, 0.0)))
+    assert float(sequence_cost(frames, 1.0)(pose)[0]) == pytest.approx(0.0, abs=1e-4)
+    off = pose.replace(row=torch.tensor([83.0]))
+    assert float(sequence_cost(frames, 1.0)(off)[0]) == pytest.approx(3.0, abs=1e-4)
+    # the oldest frame's odometry is ignored: the trace stops there
+    assert float(sequence_cost(frames[1:], 1.0)(off)[0]) == pytest.approx(3.0, abs=1e-4)
+    with pytest.raises(ValueError):
+        sequence_cost([], 1.0)
