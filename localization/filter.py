@@ -163,9 +163,11 @@ class FilterConfig:
     recheck_history: int = 5
     """Frames a recheck compares over (:func:`localization.search.sequence_cost`): a
     look-alike that fits one view rarely fits several in a row."""
-    recheck_ratio: float = 1.0
+    recheck_ratio: float = 1.05
     """A far place is a rival when its cost over the recent frames is at most this
-    multiple of the estimate's."""
+    multiple of the estimate's: one within 5 % is a look-alike that the views have not
+    ruled out yet (a street of identical houses), so no convergence is declared while it
+    lives."""
 
     def likelihood_scale(self, method: Method = "swa") -> float:
         """``exp_scale``, or ``method``'s scale when it is unset."""
