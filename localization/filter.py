@@ -184,11 +184,32 @@ class FilterConfig:
             raise ConfigError(
                 f"unknown likelihood {self.likelihood!r}: use {', '.join(LIKELIHOODS)}"
             )
+        self._check_search()
         low, high = self.altitude_range_m
         if not 0 < low <= high:
             raise ConfigError(
                 f"altitude range must satisfy 0 < low <= high, got {self.altitude_range_m}"
             )
+
+    def _check_search(self) -> None:
+        counts = {
+            "search_candidates": self.search_candidates,
+            "explore_candidates": self.explore_candidates,
+            "recheck_frames": self.recheck_frames,
+            "recheck_candidates": self.recheck_candidates,
+        }
+        for name, value in counts.items():
+            if value < 0:
+                raise ConfigError(f"{name} must be 0 or more, got {value}")
+        if self.recheck_keep < 1 or self.recheck_history < 1:
+            raise ConfigError(
+                "recheck_keep and recheck_history must be at least 1, got "
+                f"{self.recheck_keep} and {self.recheck_history}"
+            )
+        if not 0 < self.explore_weight <= 1:
+            raise ConfigError(f"explore_weight must be in (0, 1], got {self.explore_weight}")
+        if not self.recheck_ratio > 0:
+            raise ConfigError(f"recheck_ratio must be positive, got {self.recheck_ratio}")
 
 
 @dataclass(frozen=True)

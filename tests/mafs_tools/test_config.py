@@ -85,6 +85,10 @@ def test_unknown_key_names_its_source_and_lists_valid_keys(tmp_path: Path) -> No
         ("particles", "--set 'particles': expected KEY=VALUE"),
         ("particles=[1", "--set 'particles=[1': the value is not valid YAML"),
         ("particles=5", "--set: the filter needs at least 10 particles"),
+        ("search_candidates=-1", "--set: search_candidates must be 0 or more, got -1"),
+        ("recheck_history=0", "--set: recheck_keep and recheck_history must be at least 1"),
+        ("explore_weight=0", "--set: explore_weight must be in (0, 1], got 0"),
+        ("recheck_ratio=0", "--set: recheck_ratio must be positive, got 0"),
     ],
 )
 def test_bad_values_give_one_line(item: str, message: str) -> None:
