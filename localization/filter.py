@@ -163,9 +163,9 @@ class FilterConfig:
     recheck_history: int = 5
     """Frames a recheck compares over (:func:`localization.search.sequence_cost`): a
     look-alike that fits one view rarely fits several in a row."""
-    recheck_ratio: float = 1.05
+    recheck_ratio: float = 1.1
     """A far place is a rival when its cost over the recent frames is at most this
-    multiple of the estimate's: one within 5 % is a look-alike that the views have not
+    multiple of the estimate's: one within 10 % is a look-alike that the views have not
     ruled out yet (a street of identical houses), so no convergence is declared while it
     lives."""
 
