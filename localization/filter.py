@@ -51,6 +51,8 @@ per-particle sums do not depend on them), and below 32,768 particles torch used 
 thread for these sums anyway."""
 
 
+RECHECK_FINALISTS = 8
+"""Refined recheck candidates (the best) whose cost over the recent frames is computed."""
 RIVAL_CLOUD_SIGMA = (3.0, 5.0, 3.0)
 """Spread (horizontal m, altitude m, yaw deg) of the cloud a recheck adds at a rival."""
 
@@ -639,7 +641,9 @@ class ParticleFilter:
         if len(ranked) == 0:
             return particles, 0
         refine = partial(search.refine, cost=search_cost, meters_per_pixel=mpp, alt_range=window)
-        finalists = refine(ranked, generator=self.generator).take(torch.arange(min(8, len(ranked))))
+        finalists = refine(ranked, generator=self.generator).take(
+            torch.arange(min(RECHECK_FINALISTS, len(ranked)), device=self.device)
+        )
         held = _pose_particle(current, self.device)
         held_refined = refine(search.Ranked(held, search_cost(held)), generator=self.generator)
         recent = search.sequence_cost(list(self._recent), mpp)
@@ -650,7 +654,7 @@ class ParticleFilter:
             return particles, 0
         count = max(10, round(c.mode_floor_share * len(particles)))
         cloud = search.scatter(
-            finalists.particles.take(torch.tensor([best])),
+            finalists.particles.take(torch.tensor([best], device=self.device)),
             count,
             RIVAL_CLOUD_SIGMA,
             mpp,
