@@ -144,8 +144,9 @@ class FilterConfig:
     """While not converged, this share of the configured particles is drawn afresh every
     frame (see ``explore_candidates``), so a wrong early mode cannot lock the search."""
     search_candidates: int = 400_000
-    """A global start and a recovery's re-seeding draw their particles as the best of this
-    many uniform poses under the frame's search cost (a cheap version of the measurement,
+    """A uniform start (``init`` uniform; the layered, semantic and prior starts are kept
+    as chosen) and a recovery's re-seeding draw their particles as the best of this many
+    uniform poses under the frame's search cost (a cheap version of the measurement,
     :mod:`localization.search`); 0, or a measurement without a search cost: uniform."""
     explore_candidates: int = 20_000
     """The explored particles are the best of this many uniform poses under the search
@@ -373,7 +374,7 @@ class ParticleFilter:
         c = self.config
         mpp = self.map.meters_per_pixel
         particles = self.particles
-        if self._frame == 0 and c.init != "prior" and search_cost is not None:
+        if self._frame == 0 and c.init == "uniform" and search_cost is not None:
             particles = self._draw_global(len(particles), search_cost, c.search_candidates)
         self._recent.append((cost_fn, odometry))
         if odometry is not None:
