@@ -586,7 +586,7 @@ class ParticleFilter:
         all yaws): the best of ``candidates`` uniform poses under ``search_cost``, or
         uniform ones without it."""
         window = self.altitude_window()
-        if search_cost is None or candidates <= count:
+        if search_cost is None or not _searches(candidates, count):
             return init.uniform(count, self.map, window, self.generator)
         ranked = search.best_of_uniform(
             candidates, count, search_cost, self.map, window, self.generator
@@ -602,7 +602,7 @@ class ParticleFilter:
         keep = torch.argsort(particles.log_w, descending=True)[: len(particles) - count]
         fresh = self._draw_global(count, search_cost, self.config.explore_candidates)
         weight = float(particles.log_w[keep].min())
-        if search_cost is not None and self.config.explore_candidates > count:
+        if search_cost is not None and _searches(self.config.explore_candidates, count):
             weight += math.log(self.config.explore_weight)
         fresh = fresh.replace(log_w=torch.full((count,), weight, device=self.device))
         return Particles.concat([particles.take_weighted(keep), fresh])
@@ -717,6 +717,12 @@ class ParticleFilter:
             self.generator,
             max_alt=c.altitude_noise_m,
         )
+
+
+def _searches(candidates: int, count: int) -> bool:
+    """Whether drawing ``count`` particles from ``candidates`` is a search (a choice of the
+    best), not ``count`` plain uniform draws."""
+    return candidates > count
 
 
 def _pose_particle(pose: Estimate | Mode, device: torch.device) -> Particles:
