@@ -40,6 +40,12 @@ class CheckpointError(InputError):
     """A weights file cannot be read safely, or does not fit the model it is loaded into."""
 
 
+class ModelError(InputError):
+    """An exported model does not fit what mafs feeds it (an (N, 3, H, W) RGB batch at its
+    card's size) or what it must produce (finite (N, C, H, W) logits of the schema's
+    classes, class ids among them)."""
+
+
 class MissingFileError(MafsError, FileNotFoundError):
     """A required file does not exist. CLI exit code 2."""
 

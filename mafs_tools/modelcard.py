@@ -11,6 +11,7 @@ statistics, 512 x 512, the ``mafs-uav`` schema).
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -22,6 +23,9 @@ from mafs_tools.errors import FormatError
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 FORMATS = ("onnx", "torchscript")
+MAX_INPUT_SIDE = 4096
+"""Largest ``input_size`` side a card may ask for, px: a batch of four 4096 x 4096 frames
+is 0.8 GB of float32 input before the model's own activations."""
 
 
 @dataclass(frozen=True)
@@ -58,9 +62,11 @@ def card_path(model: str | Path) -> Path:
 
 def _floats(path: Path, key: str, value: Any, positive: bool = False) -> tuple[float, float, float]:
     ok = isinstance(value, list) and len(value) == 3
-    ok = ok and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+    ok = ok and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value
+    )
     if not ok or (positive and min(value) <= 0):
-        need = "three positive numbers" if positive else "three numbers"
+        need = "three finite positive numbers" if positive else "three finite numbers"
         raise FormatError(f"{path}: {key} must be {need}, got {value!r}")
     return (float(value[0]), float(value[1]), float(value[2]))
 
@@ -87,10 +93,12 @@ def parse_model_card(path: Path, obj: Any) -> ModelCard:
         if size is not None:
             ok = isinstance(size, list) and len(size) == 2
             if not ok or not all(
-                isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size
+                isinstance(v, int) and not isinstance(v, bool) and 0 < v <= MAX_INPUT_SIDE
+                for v in size
             ):
                 raise FormatError(
-                    f"{path}: input_size must be [height, width] in pixels or null, got {size!r}"
+                    f"{path}: input_size must be [height, width] in pixels (1..{MAX_INPUT_SIDE}) "
+                    f"or null, got {size!r}"
                 )
             size = (size[0], size[1])
         fields["input_size"] = size

@@ -32,7 +32,11 @@ from mafs_tools.cli.options import device_option, resolve_device
     help="Images or tiles per model call.",
 )
 @device_option
-@click.option("--force", is_flag=True, help="Replace an existing map label.png.")
+@click.option(
+    "--force",
+    is_flag=True,
+    help="Replace existing masks: a map's label.png / label.tif, a route's route/labels/.",
+)
 def segment(
     model: Path,
     target: Path,
@@ -44,72 +48,43 @@ def segment(
 ) -> None:
     """Segment TARGET: an image, a folder of images, a route directory or a map directory.
 
-    A map gets label.png and label.tif (a GeoTIFF with the map's georeference).
+    A map gets label.png and label.tif (a GeoTIFF with the map's georeference); a route
+    gets route/labels/<stem>.png per frame (its manifest.json is updated); images get
+    labels/<stem>.png beside them. Existing masks are replaced only with --force.
 
     Frames are segmented whole (resized to the model's input); a map is segmented in
-    overlapping tiles at its own resolution and blended.
+    overlapping tiles at its own resolution and blended. The model is checked against
+    its card (input channels and size, output classes) before any image is read.
 
     \b
     Example:
-      mafs segment runs/segformer/best.onnx helsinki/200m     # -> route/labels/
-      mafs segment runs/unet/best.onnx helsinki/map --force   # -> map label.png
+      mafs segment runs/segformer/best.onnx helsinki/200m --force  # -> route/labels/
+      mafs segment runs/unet/best.onnx helsinki/map --force        # -> map label.png
     """
-    from tqdm import tqdm
-
-    from mafs_tools.classes import SAT_SCHEMA, uav_to_sat_lut
-    from mafs_tools.dataset import MapDir, RouteDir
+    from mafs_tools.dataset import MapDir
     from mafs_tools.dataset.guard import check_output_apart
-    from mafs_tools.dataset.labels import decode_image, write_label_png
-    from mafs_tools.dataset.layout import LABELS_DIR, label_path_for
-    from mafs_tools.dataset.route import is_route_dir
-    from mafs_tools.errors import InputError
     from mafs_tools.inference import Segmenter
-    from mafs_tools.tiles.geotiff import write_geotiff
+    from mafs_tools.modelcard import card_path
+    from mafs_tools.segment import (
+        check_plan,
+        is_map_dir,
+        plan_frames,
+        plan_map,
+        segment_frames,
+        segment_map,
+    )
 
     if out is not None:
-        check_output_apart(out, [model, target])
+        check_output_apart(out, [model, card_path(model), target])
+    map_dir = MapDir.open(target) if is_map_dir(target) else None
+    plan = plan_map(map_dir, out) if map_dir is not None else plan_frames(target, out)
+    check_plan(plan, [model, card_path(model)], force)
     segmenter = Segmenter(model, device=resolve_device(device))
-    if (target / "map.json").is_file() or (target / "detail.txt").is_file():
-        map_dir = MapDir.open(target)
-        destination = (out / "label.png") if out else map_dir.path / "label.png"
-        if destination.exists() and not force:
-            raise InputError(f"{destination}: exists; pass --force to replace it")
-        labels = segmenter.segment_tiled(
-            map_dir.read_image(), overlap=tile_overlap, batch=batch, progress=True
-        )
-        if map_dir.info.label_schema == SAT_SCHEMA:
-            labels = uav_to_sat_lut()[labels]  # roof -> building, vehicle -> road
-        write_label_png(destination, labels)
-        geotiff = write_geotiff(destination.with_name("label.tif"), labels, map_dir.georef)
-        click.echo(
-            f"wrote {destination} and {geotiff.name} ({labels.shape[1]}x{labels.shape[0]} px)"
-        )
+    segmenter.probe()
+    if map_dir is not None:
+        width, height = segment_map(segmenter, map_dir, plan, tile_overlap, batch)
+        png, tif = (job.destination for job in plan.jobs)
+        click.echo(f"wrote {png} and {tif.name} ({width}x{height} px)")
         return
-    if is_route_dir(target):
-        route = RouteDir.open(target)
-        folder = out or route.layout.labels_dir
-        jobs = [
-            (route.frame_path(i), label_path_for(folder, route.frames.frame[i]))
-            for i in range(len(route.frames))
-        ]
-    else:
-        images = (
-            [target]
-            if target.is_file()
-            else sorted(
-                p for p in target.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png", ".tif")
-            )
-        )
-        if not images:
-            raise InputError(f"{target}: no images to segment")
-        folder = out or (target.parent if target.is_file() else target) / LABELS_DIR
-        jobs = [(p, label_path_for(folder, p.name)) for p in images]
-    for start in tqdm(range(0, len(jobs), batch), desc="segment", unit="batch"):
-        chunk = jobs[start : start + batch]
-        frames = []
-        for source, _ in chunk:
-            image = decode_image(source)
-            frames.append(image[..., :3] if image.ndim == 3 else image[..., None].repeat(3, 2))
-        for (_, destination), mask in zip(chunk, segmenter.segment(frames), strict=True):
-            write_label_png(destination, mask)
-    click.echo(f"wrote {len(jobs)} label PNGs to {folder}")
+    count = segment_frames(segmenter, plan, batch)
+    click.echo(f"wrote {count} label PNGs to {plan.folder}")

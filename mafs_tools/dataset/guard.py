@@ -57,6 +57,69 @@ def check_output_apart(
             )
 
 
+def check_not_inputs(
+    outputs: Iterable[str | os.PathLike[str]],
+    inputs: Iterable[str | os.PathLike[str]],
+    option: str = "--out",
+) -> None:
+    """Refuse (:class:`InputError`, exit 2) when one of the files ``outputs`` is one of the
+    files ``inputs`` (the same resolved path, or a link to the same file): a command never
+    writes onto a file it reads. Set-based, for thousands of files (a route's masks)."""
+    sources: dict[object, str | os.PathLike[str]] = {}
+    for path in inputs:
+        sources[_resolved(path)] = path
+        identity = _identity(path)
+        if identity is not None:
+            sources[identity] = path
+    for output in outputs:
+        source = sources.get(_resolved(output), sources.get(_identity(output) or ()))
+        if source is not None:
+            raise InputError(
+                f"{option} {output}: is the input {source}, which the command reads; a "
+                "command never writes onto its input: choose another output"
+            )
+
+
+def _identity(path: str | os.PathLike[str]) -> tuple[int, int] | None:
+    """(device, inode) of an existing file (hard links share it), else None."""
+    try:
+        info = os.stat(path)
+    except OSError:
+        return None
+    return (info.st_dev, info.st_ino)
+
+
+def refuse_existing(outputs: Iterable[str | os.PathLike[str]], force: bool) -> None:
+    """Without ``force``, refuse (:class:`InputError`, exit 2) when any of the files a
+    command is about to write already exists: nothing is replaced without ``--force``.
+    The message names the first few and how many there are."""
+    if force:
+        return
+    present = [Path(p) for p in outputs if os.path.lexists(p)]
+    if present:
+        shown = ", ".join(str(p) for p in present[:3])
+        more = f" and {len(present) - 3} more" if len(present) > 3 else ""
+        verb = "exists" if len(present) == 1 else "exist"
+        raise InputError(f"{shown}{more}: {verb} already; pass --force to replace")
+
+
+def check_distinct_outputs(
+    pairs: Iterable[tuple[str | os.PathLike[str], str | os.PathLike[str]]],
+) -> None:
+    """Refuse (:class:`InputError`, exit 2) when two inputs would be written to one output
+    (``(input, output)`` pairs; e.g. ``a.jpg`` and ``a.png`` both giving ``a.png``), naming
+    both: the second would silently replace the first."""
+    seen: dict[Path, Path] = {}
+    for source, output in pairs:
+        key = _resolved(output)
+        if key in seen and _resolved(seen[key]) != _resolved(source):
+            raise InputError(
+                f"{seen[key]} and {source}: both would be written to {output} (same file "
+                "stem); rename or move one of them"
+            )
+        seen.setdefault(key, Path(source))
+
+
 def remove_previous_run(
     root: str | os.PathLike[str], manifest: str = "manifest.json", scratch: tuple[str, ...] = ()
 ) -> int:

@@ -41,6 +41,25 @@ def write_manifest(root: str | os.PathLike[str]) -> Path:
     return atomic_write_json(root / MANIFEST_NAME, {"version": 1, "files": files})
 
 
+def update_manifest(root: str | os.PathLike[str], written: list[Path]) -> Path | None:
+    """Re-hash the ``written`` files under ``root`` into its ``manifest.json`` (entries
+    updated or added, every other entry kept as it was), so a command that replaces files
+    of a finished route (``mafs segment --force``) leaves it consistent with its manifest.
+    Returns the manifest's path, or None when ``root`` has none (an unfinished route)."""
+    root = Path(root)
+    path = root / MANIFEST_NAME
+    if not path.is_file():
+        return None
+    obj = read_json_object(path, MANIFEST_NAME)
+    with json_fields(path):
+        files = dict(obj["files"])
+    base = Path(os.path.abspath(root))
+    for item in written:
+        rel = Path(os.path.abspath(item)).relative_to(base).as_posix()
+        files[rel] = {"sha256": sha256_of(item), "size": Path(item).stat().st_size}
+    return atomic_write_json(path, {**obj, "files": dict(sorted(files.items()))})
+
+
 def read_manifest(path: str | os.PathLike[str]) -> list[ManifestEntry]:
     """Parse ``manifest.json`` into entries."""
     obj = read_json_object(path, MANIFEST_NAME)
