@@ -22,6 +22,7 @@ import warnings
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
+from datetime import datetime
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -36,14 +37,28 @@ from mafs_tools.dataset.frames import YAW_UNKNOWN
 from mafs_tools.dataset.guard import remove_previous_run, remove_stale_temp_files
 from mafs_tools.dataset.layout import RouteLayout
 from mafs_tools.dataset.route import MapDir, write_route_detail
-from mafs_tools.errors import ConfigError, InputError
+from mafs_tools.errors import ConfigError, FormatError, InputError
 from mafs_tools.geo import angle_difference_deg, local_offsets_m
+from mafs_tools.photos import PhotoMeta, list_photos, read_photo_meta
 from mafs_tools.telemetry.series import Telemetry, interpolate, track_heading
 from mafs_tools.video import DecodedFrame, decode, probe
 
 STATE_FILE = ".extract-state.json"
 EXTRACT_FILE = "extract.json"
 """Settings and report of the run, in the route folder."""
+
+
+@dataclass(frozen=True)
+class FrameEncoding:
+    """How frames are written: ``jpg`` (with GPS EXIF when ``exif``) or ``png``."""
+
+    image_format: str = "jpg"
+    quality: int = 92
+    exif: bool = True
+
+    def __post_init__(self) -> None:
+        if self.image_format not in ("jpg", "png"):
+            raise ConfigError(f"image format must be jpg or png, got {self.image_format!r}")
 
 
 @dataclass(frozen=True)
@@ -72,8 +87,11 @@ class ExtractConfig:
             )
         if chosen[0] <= 0:
             raise ConfigError("the selection interval must be positive")
-        if self.image_format not in ("jpg", "png"):
-            raise ConfigError(f"image format must be jpg or png, got {self.image_format!r}")
+        FrameEncoding(self.image_format, self.quality, self.exif)  # checks the format
+
+    @property
+    def encoding(self) -> FrameEncoding:
+        return FrameEncoding(self.image_format, self.quality, self.exif)
 
 
 @dataclass
@@ -109,7 +127,7 @@ def _gps_exif(lat: float, lon: float, alt: float) -> object:
 
 
 def _encode(
-    path: Path, rgb: NDArray[np.uint8], config: ExtractConfig, lat: float, lon: float, alt: float
+    path: Path, rgb: NDArray[np.uint8], config: FrameEncoding, lat: float, lon: float, alt: float
 ) -> bytes:
     if config.image_format == "jpg" and config.exif:
         from PIL import Image
@@ -123,7 +141,7 @@ def _encode(
 
 
 def _write_frame(
-    path: Path, rgb: NDArray[np.uint8], config: ExtractConfig, lat: float, lon: float, alt: float
+    path: Path, rgb: NDArray[np.uint8], config: FrameEncoding, lat: float, lon: float, alt: float
 ) -> str:
     """Encode and atomically write one frame; returns its sha256."""
     data = _encode(path, rgb, config, lat, lon, alt)
@@ -324,10 +342,10 @@ class ResumableFrameWriter:
     MAX_IN_FLIGHT = 3
     """Frames queued for encoding at most, so memory stays bounded."""
 
-    def __init__(self, staging: Path, settings: dict[str, Any], config: ExtractConfig) -> None:
+    def __init__(self, staging: Path, settings: dict[str, Any], encoding: FrameEncoding) -> None:
         self.staging = staging
         self.settings = settings
-        self.config = config
+        self.encoding = encoding
         self.state_path = staging / STATE_FILE
         self.written: dict[str, str] = self._resume()
         self._pool: ThreadPoolExecutor | None = None
@@ -375,14 +393,16 @@ class ResumableFrameWriter:
             and hashlib.sha256(path.read_bytes()).hexdigest() == self.written[name]
         )
 
-    def write(self, selected: SelectedFrame, rgb: NDArray[np.uint8]) -> None:
-        """Queue ``rgb`` (H, W, 3) uint8 for encoding and writing as ``selected``'s file."""
+    def write(
+        self, name: str, rgb: NDArray[np.uint8], lat: float, lon: float, alt_m: float
+    ) -> None:
+        """Queue ``rgb`` (H, W, 3) uint8 for encoding and writing as the frame ``name``,
+        taken at ``lat``/``lon`` (degrees) and ``alt_m`` (the GPS EXIF of a JPEG)."""
         if self._pool is None:
             raise RuntimeError("ResumableFrameWriter.write outside its with statement")
         while len(self._pending) >= self.MAX_IN_FLIGHT:
             self._finish(self._pending.pop(0))
-        name = selected.name(self.config.image_format)
-        args = (self.staging / name, rgb, self.config, selected.lat, selected.lon, selected.alt_m)
+        args = (self.staging / name, rgb, self.encoding, lat, lon, alt_m)
         self._pending.append((name, self._pool.submit(_write_frame, *args)))
 
     def remove_unlisted(self, keep: Iterable[str]) -> None:
@@ -413,7 +433,7 @@ def selected_frame_table(selected: Sequence[SelectedFrame], image_format: str) -
     )
 
 
-def _prepare_output(out: Path, force: bool) -> RouteLayout:
+def prepare_output(out: Path, force: bool) -> RouteLayout:
     """The staging layout in ``out``, after removing a finished ``route/`` (with ``force``)."""
     final = RouteLayout.at(out)
     staging = RouteLayout.at(out, staging=True)
@@ -444,7 +464,7 @@ def extract(
     check_overlap(telemetry, info.duration_s, telemetry_name)
     check_heights(telemetry, telemetry_name)
     source_map = MapDir.open(map_dir) if map_dir is not None else None
-    layout = _prepare_output(out, force)
+    layout = prepare_output(out, force)
     settings = {
         "video": str(video.resolve()),
         "telemetry": telemetry_name,
@@ -455,7 +475,7 @@ def extract(
     selector = FrameSelector(telemetry, config, report)
     selected: list[SelectedFrame] = []
     bar = tqdm(total=info.frames or None, desc="extract", unit="frame", disable=not progress)
-    with ResumableFrameWriter(layout.route_dir, settings, config) as writer:
+    with ResumableFrameWriter(layout.route_dir, settings, config.encoding) as writer:
         for frame in decode(video):
             bar.update()
             report.decoded += 1
@@ -463,10 +483,11 @@ def extract(
             if kept is None:
                 continue
             selected.append(kept)
-            if writer.is_written(kept.name(config.image_format)):
+            name = kept.name(config.image_format)
+            if writer.is_written(name):
                 report.reused += 1
             else:
-                writer.write(kept, frame.rgb(config.long_side))
+                writer.write(name, frame.rgb(config.long_side), kept.lat, kept.lon, kept.alt_m)
             if config.max_frames is not None and report.kept >= config.max_frames:
                 break
         bar.close()
@@ -479,20 +500,300 @@ def extract(
     if not selected:
         raise InputError(f"{video}: no frame selected (all outside the telemetry, or blurred)")
     table = selected_frame_table(selected, config.image_format)
+    record = {**settings, "report": asdict(report), "telemetry_source": telemetry.source}
+    publish_route(layout, writer, table, camera, record, source_map, telemetry_name)
+    return out, report
+
+
+def publish_route(
+    layout: RouteLayout,
+    writer: ResumableFrameWriter,
+    table: FrameTable,
+    camera: Camera,
+    record: dict[str, Any],
+    source_map: MapDir | None,
+    source_name: str,
+) -> None:
+    """Finish a staged extraction: refuse a table ``mafs check`` would reject (naming
+    ``source_name``), drop frames of earlier runs not in ``table``, write the tables and
+    ``extract.json`` (``record``), link the map, rename ``route.partial/`` to ``route/``
+    and write the manifest (last)."""
     issues = table.validation_issues()
     if issues:
         raise InputError(
-            f"{telemetry_name}: the route would not pass mafs check (telemetry.csv line "
+            f"{source_name}: the route would not pass mafs check (telemetry.csv line "
             f"{issues[0].line}: {issues[0].message}); nothing was finished"
         )
     writer.remove_unlisted(table.frame)
     layout.write_tables(table, camera)
-    atomic_write_json(
-        layout.route_dir / EXTRACT_FILE,
-        {**settings, "report": asdict(report), "telemetry_source": telemetry.source},
-    )
+    atomic_write_json(layout.route_dir / EXTRACT_FILE, record)
     writer.close()
     if source_map is not None:
         layout.link_map_files(source_map.path)
     layout.publish(write_route_detail if source_map is not None else None)
+
+
+# ----------------------------------------------------------------------------- photo surveys
+
+
+@dataclass(frozen=True)
+class PhotoConfig:
+    """Settings of a photo-survey extraction (metres, degrees).
+
+    Height above ground of each photo: ``altitude_m`` when given (every photo), else the
+    DJI XMP ``RelativeAltitude``, else the EXIF GPS altitude minus ``ground_alt_m``.
+    ``hfov_deg``/``camera_model``: the camera, instead of what the EXIF says.
+    """
+
+    ground_alt_m: float | None = None
+    altitude_m: float | None = None
+    max_tilt_deg: float = 10.0
+    """Photos whose gimbal points further than this off nadir are skipped."""
+    hfov_deg: float | None = None
+    camera_model: str | None = None
+    long_side: int | None = None
+    encoding: FrameEncoding = field(default_factory=FrameEncoding)
+
+    def __post_init__(self) -> None:
+        if self.ground_alt_m is not None and self.altitude_m is not None:
+            raise ConfigError("give --ground-alt or --altitude, not both")
+        if self.altitude_m is not None and not self.altitude_m > 0:
+            raise ConfigError(f"the altitude must be above the ground, got {self.altitude_m}")
+        if not self.max_tilt_deg >= 0:
+            raise ConfigError(f"the maximum tilt must be 0 or more, got {self.max_tilt_deg}")
+
+
+@dataclass
+class PhotoReport:
+    """What a photo extraction did: counts, and the photos left out with why."""
+
+    photos: int = 0
+    kept: int = 0
+    reused: int = 0
+    no_gps: list[str] = field(default_factory=list)
+    tilted: list[dict[str, float | str]] = field(default_factory=list)
+    yaw_sources: dict[str, int] = field(default_factory=dict)
+    height_sources: dict[str, int] = field(default_factory=dict)
+    order: str = "capture time"
+    """``capture time`` (EXIF DateTimeOriginal) or ``file name`` (a photo without one)."""
+    tied_times: int = 0
+    """Photos sharing a capture time with the previous one, placed 1 ms after it."""
+
+
+def _ordered_photos(metas: list[PhotoMeta], report: PhotoReport) -> list[PhotoMeta]:
+    """By capture time (then name) when every photo has one, else by file name."""
+    if all(m.taken is not None for m in metas):
+        return sorted(metas, key=lambda m: (m.taken, m.path.name))
+    report.order = "file name"
+    return sorted(metas, key=lambda m: m.path.name)
+
+
+def _capture_seconds(metas: list[PhotoMeta], report: PhotoReport) -> NDArray[np.float64]:
+    """(N,) seconds since the first photo, strictly increasing: ties 1 ms apart; photos
+    counted one second apart when ordered by name."""
+    epoch = datetime(1970, 1, 1)
+    stamps = [(m.taken - epoch).total_seconds() for m in metas if m.taken is not None]
+    if report.order == "file name" or len(stamps) != len(metas):
+        return np.arange(len(metas), dtype=np.float64)
+    seconds = np.asarray(stamps, dtype=np.float64) - stamps[0]
+    for i in range(1, len(seconds)):
+        if seconds[i] <= seconds[i - 1]:
+            seconds[i] = seconds[i - 1] + 0.001
+            report.tied_times += 1
+    return seconds
+
+
+def _photo_height(meta: PhotoMeta, config: PhotoConfig) -> tuple[float, str]:
+    """Height above ground (m) of one photo and its source; an :class:`InputError` saying
+    which option to give when the photo does not say."""
+    if config.altitude_m is not None:
+        return config.altitude_m, "--altitude"
+    if math.isfinite(meta.relative_alt_m):
+        return meta.relative_alt_m, "xmp RelativeAltitude"
+    if config.ground_alt_m is not None and math.isfinite(meta.gps_alt_m):
+        return meta.gps_alt_m - config.ground_alt_m, "gps altitude - --ground-alt"
+    if math.isfinite(meta.gps_alt_m):
+        raise InputError(
+            f"{meta.path}: no height above ground (no DJI XMP RelativeAltitude); pass "
+            f"--ground-alt M (the ground's altitude above sea level: the EXIF GPS altitude is "
+            f"{meta.gps_alt_m:.1f} m) or --altitude M (the flight height)"
+        )
+    raise InputError(
+        f"{meta.path}: no height above ground (no DJI XMP RelativeAltitude, no EXIF GPS "
+        "altitude); pass --altitude M (the flight height above the ground)"
+    )
+
+
+def course_between(
+    lat: NDArray[np.float64], lon: NDArray[np.float64], min_step_m: float = 1.0
+) -> NDArray[np.float64]:
+    """(N,) course (deg clockwise from north) through each of N positions, from the
+    previous one to the next (the first and last: to and from their neighbour); NaN
+    where they are less than ``min_step_m`` apart."""
+    if len(lat) < 2:
+        return np.full(len(lat), np.nan)
+    east, north = local_offsets_m(lon=lon, lat=lat, lon0=float(lon[0]), lat0=float(lat[0]))
+    after = np.concatenate([east[1:], east[-1:]]), np.concatenate([north[1:], north[-1:]])
+    before = np.concatenate([east[:1], east[:-1]]), np.concatenate([north[:1], north[:-1]])
+    de, dn = after[0] - before[0], after[1] - before[1]
+    course = np.degrees(np.arctan2(de, dn)) % 360.0
+    return np.where(np.hypot(de, dn) >= min_step_m, course, np.nan)
+
+
+def _photo_camera(metas: list[PhotoMeta], config: PhotoConfig) -> Camera:
+    """One camera for every photo: the override, else the EXIF field of view, which must
+    agree across the photos; frames share the first photo's upright size (resized)."""
+    first = metas[0]
+    width, height = first.width, first.height
+    for meta in metas:
+        if abs(meta.height / meta.width - height / width) > 0.01:
+            raise InputError(
+                f"{meta.path}: {meta.width}x{meta.height} px, the first photo "
+                f"{first.path.name} {width}x{height}: one route needs one image shape"
+            )
+    if config.long_side is not None:
+        scale = config.long_side / max(width, height)
+        width, height = max(1, round(width * scale)), max(1, round(height * scale))
+    if config.hfov_deg is not None:
+        return Camera(config.camera_model or first.model or "photo", width, height, config.hfov_deg)
+    for meta in metas:
+        if meta.hfov_deg is None:
+            raise InputError(
+                f"{meta.path}: no field of view in its EXIF (no 35-mm equivalent focal "
+                f"length, no sensor size, camera {meta.model or 'unnamed'} not in the table): "
+                "pass --hfov DEG or --camera NAME"
+            )
+        if first.hfov_deg is not None and abs(meta.hfov_deg - first.hfov_deg) > 0.5:
+            raise InputError(
+                f"{meta.path}: field of view {meta.hfov_deg:.1f} deg, {first.path.name} "
+                f"{first.hfov_deg:.1f} deg (a zoom?): pass --hfov DEG for the whole route"
+            )
+    hfov = float(np.median([m.hfov_deg for m in metas if m.hfov_deg is not None]))
+    return Camera(first.model or "photo", width, height, round(hfov, 3))
+
+
+def _photo_rgb(path: Path, size: tuple[int, int]) -> NDArray[np.uint8]:
+    """(H, W, 3) uint8 pixels of a photo, EXIF orientation applied, resized to ``size``
+    (width, height) when it differs."""
+    from PIL import Image, ImageOps, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as image:
+            upright = ImageOps.exif_transpose(image).convert("RGB")
+    except (UnidentifiedImageError, OSError, SyntaxError) as exc:
+        raise FormatError(f"{path}: cannot decode the photo ({exc})") from None
+    if upright.size != size:
+        upright = upright.resize(size, Image.Resampling.LANCZOS)
+    return np.asarray(upright, dtype=np.uint8)
+
+
+def select_photos(
+    metas: list[PhotoMeta], config: PhotoConfig, report: PhotoReport
+) -> list[PhotoMeta]:
+    """The photos a route keeps, in capture order: those with a GPS position and a
+    gimbal within ``max_tilt_deg`` of nadir (or no gimbal angles); the others are listed
+    in ``report``."""
+    kept: list[PhotoMeta] = []
+    for meta in _ordered_photos(metas, report):
+        if not meta.has_position:
+            report.no_gps.append(meta.path.name)
+        elif math.isfinite(meta.tilt_deg) and meta.tilt_deg > config.max_tilt_deg:
+            report.tilted.append({"photo": meta.path.name, "tilt_deg": round(meta.tilt_deg, 2)})
+        else:
+            kept.append(meta)
+    return kept
+
+
+def photo_frame_table(
+    kept: list[PhotoMeta], config: PhotoConfig, report: PhotoReport
+) -> FrameTable:
+    """The ``telemetry.csv`` table of the kept photos (frame = the photo's stem with the
+    output format's suffix); a photo without a heading gets the course between its
+    neighbours (``yaw_source`` ``track``), else none (``unknown``)."""
+    heights = [_photo_height(meta, config) for meta in kept]
+    lat = np.array([m.lat for m in kept])
+    lon = np.array([m.lon for m in kept])
+    yaw = np.array([m.yaw_deg for m in kept])
+    sources = np.array([m.yaw_source for m in kept], dtype=object)
+    course = course_between(lat, lon)
+    use_course = (sources == YAW_UNKNOWN) & np.isfinite(course)
+    yaw[use_course] = course[use_course]
+    sources[use_course] = "track"
+    for name, counts in (("yaw", sources), ("height", [h[1] for h in heights])):
+        target = report.yaw_sources if name == "yaw" else report.height_sources
+        for source in counts:
+            target[str(source)] = target.get(str(source), 0) + 1
+    return FrameTable.build(
+        frame=[f"{m.path.stem}.{config.encoding.image_format}" for m in kept],
+        time_s=_capture_seconds(kept, report),
+        lat=lat,
+        lon=lon,
+        alt_m=[h[0] for h in heights],
+        yaw_deg=yaw,
+        extra={
+            "gps_alt_m": [m.gps_alt_m for m in kept],
+            "gimbal_pitch_deg": [m.pitch_deg for m in kept],
+            "yaw_source": sources,
+        },
+    )
+
+
+def _unique_frames(table: FrameTable, kept: list[PhotoMeta]) -> None:
+    seen: dict[str, Path] = {}
+    for name, meta in zip(table.frame, kept, strict=True):
+        if name.lower() in seen:
+            raise InputError(
+                f"{meta.path}: same name as {seen[name.lower()].name} once written as "
+                f"{name}: rename one of them"
+            )
+        seen[name.lower()] = meta.path
+
+
+def extract_photos(
+    folder: Path,
+    out: Path,
+    config: PhotoConfig,
+    map_dir: Path | None = None,
+    force: bool = False,
+    progress: bool = True,
+) -> tuple[Path, PhotoReport]:
+    """A route in ``out`` from the geotagged photos directly in ``folder``: frames (the
+    photos upright, resized to one size), ``telemetry.csv`` from their EXIF/XMP, the
+    camera. Staged, resumable and published last, like :func:`extract`; returns the
+    route directory and what happened."""
+    from tqdm import tqdm
+
+    photos = list_photos(folder)
+    if not photos:
+        raise InputError(f"{folder}: no photos (.jpg, .jpeg, .tif, .tiff) in the folder")
+    metas = [read_photo_meta(p) for p in tqdm(photos, desc="read EXIF", disable=not progress)]
+    report = PhotoReport(photos=len(metas))
+    kept = select_photos(metas, config, report)
+    if not kept:
+        raise InputError(
+            f"{folder}: no usable photo ({len(report.no_gps)} without GPS, "
+            f"{len(report.tilted)} more than {config.max_tilt_deg} deg off nadir)"
+        )
+    table = photo_frame_table(kept, config, report)
+    _unique_frames(table, kept)
+    camera = _photo_camera(kept, config)
+    source_map = MapDir.open(map_dir) if map_dir is not None else None
+    layout = prepare_output(out, force)
+    settings = {
+        "photos": str(folder.resolve()),
+        "files": [[p.name, p.stat().st_size] for p in photos],
+        "config": asdict(config),
+        "camera": asdict(camera),
+    }
+    with ResumableFrameWriter(layout.route_dir, settings, config.encoding) as writer:
+        for i, meta in enumerate(tqdm(kept, desc="extract", unit="photo", disable=not progress)):
+            name = table.frame[i]
+            report.kept += 1
+            if writer.is_written(name):
+                report.reused += 1
+                continue
+            rgb = _photo_rgb(meta.path, (camera.width, camera.height))
+            writer.write(name, rgb, meta.lat, meta.lon, meta.gps_alt_m)
+    record = {**settings, "report": asdict(report)}
+    publish_route(layout, writer, table, camera, record, source_map, str(folder))
     return out, report

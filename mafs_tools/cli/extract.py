@@ -1,4 +1,5 @@
-"""``mafs extract``: drone video + synchronised telemetry -> georeferenced frames."""
+"""``mafs extract``: drone video + synchronised telemetry, or a folder of geotagged
+photos -> georeferenced frames."""
 
 from __future__ import annotations
 
@@ -11,12 +12,20 @@ import click
 from mafs_tools.cli.options import json_option, options_object, out_option, verbosity_options
 
 if TYPE_CHECKING:
-    from mafs_tools.extract import ExtractConfig, ExtractReport
+    from mafs_tools.extract import ExtractConfig, ExtractReport, PhotoReport
     from mafs_tools.telemetry.series import Telemetry
+
+VIDEO_ONLY = (
+    "telemetry", "yaw_from", "columns", "time_offset", "every_s", "every_m", "every_n",
+    "blur_threshold", "max_frames", "allow_truncated",
+)  # fmt: skip
+"""Options that select and time video frames: refused with a photo folder."""
+PHOTOS_ONLY = ("ground_alt", "altitude", "max_tilt")
+"""Options of the photo path: refused with a video."""
 
 
 @click.command()
-@click.argument("video", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.argument("video", type=click.Path(exists=True, path_type=Path))
 @out_option("Route directory to write (route/ inside).")
 @click.option(
     "--telemetry",
@@ -40,9 +49,7 @@ if TYPE_CHECKING:
 @click.option(
     "--camera",
     "camera_name",
-    default="mavic3e-wide",
-    show_default=True,
-    help="Camera preset (field of view).",
+    help="Camera preset (field of view); default: mavic3e-wide for a video, the EXIF for photos.",
 )
 @click.option(
     "--hfov",
@@ -84,6 +91,24 @@ if TYPE_CHECKING:
 )
 @click.option("--no-exif", is_flag=True, help="Do not write GPS EXIF tags into JPEGs.")
 @click.option(
+    "--ground-alt",
+    type=float,
+    help="Photos: the ground's altitude above sea level (m); height = EXIF GPS altitude - this "
+    "for photos without DJI XMP RelativeAltitude.",
+)
+@click.option(
+    "--altitude",
+    type=click.FloatRange(min=0, min_open=True),
+    help="Photos: the flight height above the ground (m) of every photo.",
+)
+@click.option(
+    "--max-tilt",
+    type=click.FloatRange(min=0),
+    default=10.0,
+    show_default=True,
+    help="Photos: skip those whose gimbal points more than this off nadir (deg, XMP).",
+)
+@click.option(
     "--map",
     "map_dir",
     type=click.Path(exists=True, file_okay=False, path_type=Path),
@@ -102,17 +127,35 @@ if TYPE_CHECKING:
 @json_option
 @verbosity_options
 def extract(**params: Any) -> None:
-    """Slice VIDEO into georeferenced frames: a route directory in the MAFS layout.
+    """Slice VIDEO (or a folder of geotagged photos) into georeferenced frames: a route
+    directory in the MAFS layout.
 
     Writes OUT/route/ (frames, telemetry.csv, gps.txt, camera.json, extract.json) and
     OUT/manifest.json; an interrupted run resumes where it stopped.
+
+    A folder: its JPEG/TIFF photos in capture order, positioned by EXIF GPS; height from
+    DJI XMP RelativeAltitude (else GPS altitude - --ground-alt, or --altitude); heading
+    from the XMP gimbal or flight yaw, else EXIF GPSImgDirection or GPSTrack, else the
+    course between photos; field of view from the EXIF (or --hfov / --camera). Photos
+    without GPS or tilted over --max-tilt are skipped and listed in extract.json.
 
     \b
     Example:
       mafs extract DJI_0042.MP4 --every-s 1 --camera mavic3e-wide --out site/200m
       mafs extract DJI_0042.MP4 --telemetry flight.csv --every-m 10 --out site/200m
+      mafs extract survey/photos --ground-alt 220.6 --resize 1200 --out site/survey
     """
-    run_extract(options_object(ExtractArgs, params))
+    context = click.get_current_context()
+    given = frozenset(
+        name
+        for name in params
+        if context.get_parameter_source(name) is not click.core.ParameterSource.DEFAULT
+    )
+    args = options_object(ExtractArgs, {**params, "given": given})
+    if args.video.is_dir():
+        run_extract_photos(args)
+    else:
+        run_extract(args)
 
 
 @dataclass(frozen=True)
@@ -125,7 +168,7 @@ class ExtractArgs:
     yaw_from: Path | None
     columns: str | None
     time_offset: float | None
-    camera_name: str
+    camera_name: str | None
     hfov: float | None
     every_s: float | None
     every_m: float | None
@@ -140,6 +183,18 @@ class ExtractArgs:
     force: bool
     as_json: bool
     quiet: bool
+    ground_alt: float | None = None
+    altitude: float | None = None
+    max_tilt: float = 10.0
+    given: frozenset[str] = frozenset()
+    """The options given on the command line (not left at their defaults)."""
+
+    def refuse(self, names: tuple[str, ...], what: str) -> None:
+        """A usage error naming the first option of ``names`` that was given."""
+        for name in names:
+            if name in self.given:
+                option = "--" + name.replace("_", "-")
+                raise click.UsageError(f"{option} is not for {what} ({self.video})")
 
 
 def run_extract(args: ExtractArgs) -> None:
@@ -153,12 +208,13 @@ def run_extract(args: ExtractArgs) -> None:
     from mafs_tools.extract import extract as extract_route
     from mafs_tools.video import probe
 
+    args.refuse(PHOTOS_ONLY, "a video")
     config = _extract_config(args)
     source = _telemetry_source(args)
     check_output_apart(args.out, [args.video, source, args.yaw_from, args.map_dir])
     series = _telemetry(args, source)
     info = probe(args.video)
-    camera = camera_preset(args.camera_name)
+    camera = camera_preset(args.camera_name or "mavic3e-wide")
     camera = replace(
         camera, width=info.width, height=info.height, hfov_deg=args.hfov or camera.hfov_deg
     )
@@ -243,3 +299,54 @@ def _report(args: ExtractArgs, route: Path, report: ExtractReport) -> None:
         f"decoded; {len(report.rejected_blur)} blurred rejected, {report.skipped_hover} hover "
         f"duplicates skipped; yaw from {report.yaw_source}"
     )
+
+
+def run_extract_photos(args: ExtractArgs) -> None:
+    """Extract the photo folder ``args.video`` (see :func:`mafs_tools.extract.extract_photos`)
+    and print the summary."""
+    import logging
+    import warnings
+
+    from mafs_tools.camera import camera_preset
+    from mafs_tools.dataset.guard import check_output_apart, output_lock
+    from mafs_tools.extract import FrameEncoding, PhotoConfig, extract_photos
+
+    args.refuse(VIDEO_ONLY, "a photo folder")
+    preset = camera_preset(args.camera_name) if args.camera_name else None
+    hfov = args.hfov or (preset.hfov_deg if preset is not None else None)
+    config = PhotoConfig(
+        ground_alt_m=args.ground_alt, altitude_m=args.altitude, max_tilt_deg=args.max_tilt,
+        hfov_deg=hfov, camera_model=preset.model if preset is not None else None,
+        long_side=args.long_side,
+        encoding=FrameEncoding(image_format=args.image_format, exif=not args.no_exif),
+    )  # fmt: skip
+    check_output_apart(args.out, [args.video, args.map_dir])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with output_lock(args.out):
+            route, report = extract_photos(
+                args.video, args.out, config, args.map_dir, args.force, progress=not args.quiet
+            )
+    for warning in caught:
+        logging.getLogger("mafs_tools.cli").warning("%s", warning.message)
+    _report_photos(args, route, report)
+
+
+def _report_photos(args: ExtractArgs, route: Path, report: PhotoReport) -> None:
+    """One summary line (and the photos left out), or one JSON object with ``--json``."""
+    if args.as_json:
+        import json
+        from dataclasses import asdict
+
+        click.echo(json.dumps({"out": str(route), **asdict(report)}))
+        return
+    sources = ", ".join(f"{k} {v}" for k, v in sorted(report.yaw_sources.items()))
+    click.echo(
+        f"wrote {route}: {report.kept} of {report.photos} photos ({report.reused} reused), "
+        f"in {report.order} order; yaw from {sources}"
+    )
+    if report.no_gps:
+        click.echo(f"skipped, no GPS: {', '.join(report.no_gps)}")
+    if report.tilted:
+        listed = ", ".join(f"{t['photo']} ({t['tilt_deg']} deg)" for t in report.tilted)
+        click.echo(f"skipped, more than {args.max_tilt} deg off nadir: {listed}")
