@@ -39,7 +39,6 @@ from localization.names import (
 from localization.resampling import RESAMPLERS
 from localization.state import CostFunction, Particles
 from mafs_tools.errors import ConfigError
-from mafs_tools.geo import body_to_east_north
 
 FILTER_THREADS = 1
 """Torch threads for the filter's own arithmetic. Its sums over all particles (weights,
@@ -531,7 +530,7 @@ class ParticleFilter:
         mpp = self.map.meters_per_pixel
         col, row = previous.col, previous.row
         if odometry is not None:
-            east, north = body_to_east_north(odometry.forward_m, odometry.right_m, previous.yaw)
+            east, north = odometry.east_north(previous.yaw)
             col, row = col + east / mpp, row - north / mpp
         jump_m = math.hypot(current.col - col, current.row - row) * mpp
         if jump_m < self.config.converge_m:

@@ -343,6 +343,21 @@ class SemanticMap:
         clip_px, outside_px = _clip_px(grid, clip_m, outside_penalty)
         return cls(torch.from_numpy(fields), work, grid, factor, clip_px, outside_px)
 
+    @classmethod
+    def imagery_only(
+        cls, georef: MapGeoref, resolution_m: float = 0.5, device: str | torch.device = "cpu"
+    ) -> SemanticMap:
+        """The working grid of a map without a semantic ``label.png``, for the RGB methods,
+        which compare imagery and never read the fields: no class anywhere (every field
+        at its clip), labels all ignore. Both are broadcast views: no memory."""
+        factor = _factor(georef, resolution_m)
+        grid = _working_grid(georef, factor)
+        clip_px, outside_px = _clip_px(grid, 25.0, 1.5)
+        fields = torch.full((1, 1, 1), clip_px, dtype=torch.uint8, device=device)
+        shape = (len(MODEL_CLASSES), grid.height + 2, grid.width + 2)
+        labels = np.broadcast_to(np.uint8(IGNORE_INDEX), (grid.height, grid.width))
+        return cls(fields.expand(*shape), labels, grid, factor, clip_px, outside_px)
+
     @property
     def interior(self) -> torch.Tensor:
         """(C, H, W) view of the fields without the border."""

@@ -1,8 +1,9 @@
 """Odometry per frame from a route's telemetry.
 
 Uses the ``odom_*`` columns when the route has them (a drone's VIO / IMU, or simulated
-sensors); otherwise derives the same quantities from consecutive telemetry positions,
-heights and yaws, as the paper does with GNSS deltas.
+sensors: body-frame displacements); otherwise derives the same quantities from
+consecutive telemetry positions, heights and yaws, as the paper does with GNSS deltas,
+keeping the displacement in the world frame where it was measured.
 """
 
 from __future__ import annotations
@@ -22,30 +23,34 @@ def has_odometry_columns(table: FrameTable) -> bool:
 
 def odometry_sequence(table: FrameTable) -> tuple[list[Odometry | None], str]:
     """Odometry into each frame (None for the first) and where it came from."""
-    n = len(table)
     if has_odometry_columns(table):
         columns = [np.asarray(table.extra[name], dtype=np.float64) for name in ODOMETRY_COLUMNS]
         forward, right, dyaw, dalt = (np.nan_to_num(c) for c in columns)
-        source = "odometry columns"
-    else:
-        east, north = local_offsets_m(
-            lon=table.lon, lat=table.lat, lon0=float(table.lon[0]), lat0=float(table.lat[0])
-        )
-        previous_yaw = np.concatenate([table.yaw_deg[:1], table.yaw_deg[:-1]])
-        de = np.diff(east, prepend=east[:1])
-        dn = np.diff(north, prepend=north[:1])
-        forward, right = east_north_to_body(de, dn, previous_yaw)
-        dyaw = angle_difference_deg(
-            table.yaw_deg, np.concatenate([table.yaw_deg[:1], table.yaw_deg[:-1]])
-        )
-        dalt = np.diff(table.alt_m, prepend=table.alt_m[:1])
-        # Unknown heading (yaw_source=unknown): the body-frame step and the turn are
-        # unknown too; they count as zero and the filter's yaw stays a free state.
-        forward, right, dyaw = (np.nan_to_num(c) for c in (forward, right, dyaw))
-        source = "telemetry position deltas"
-    sequence: list[Odometry | None] = [None]
-    for i in range(1, n):
-        sequence.append(
+        return [None] + [
             Odometry(float(forward[i]), float(right[i]), float(dyaw[i]), float(dalt[i]))
+            for i in range(1, len(table))
+        ], "odometry columns"
+    east, north = local_offsets_m(
+        lon=table.lon, lat=table.lat, lon0=float(table.lon[0]), lat0=float(table.lat[0])
+    )
+    previous_yaw = np.concatenate([table.yaw_deg[:1], table.yaw_deg[:-1]])
+    de = np.diff(east, prepend=east[:1])
+    dn = np.diff(north, prepend=north[:1])
+    forward, right = east_north_to_body(de, dn, previous_yaw)
+    dyaw = angle_difference_deg(table.yaw_deg, previous_yaw)
+    dalt = np.diff(table.alt_m, prepend=table.alt_m[:1])
+    # Unknown heading (yaw_source=unknown): the body-frame step and the turn are
+    # unknown too; they count as zero and the filter's yaw stays a free state. The
+    # world-frame step is known all the same.
+    forward, right, dyaw = (np.nan_to_num(c) for c in (forward, right, dyaw))
+    return [None] + [
+        Odometry(
+            float(forward[i]),
+            float(right[i]),
+            float(dyaw[i]),
+            float(dalt[i]),
+            east_m=float(de[i]),
+            north_m=float(dn[i]),
         )
-    return sequence, source
+        for i in range(1, len(table))
+    ], "telemetry position deltas"

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
+from localization.maps import SemanticMap
 from localization.metrics import Metrics, horizontal_errors_m
 from localization.types import LocalizeResult
 from mafs_tools.classes import colourise
@@ -64,6 +65,16 @@ def scale_bar_length_m(span_m: float) -> float:
     return fitting[-1] if fitting else SCALE_BAR_STEPS_M[0]
 
 
+def _background(route: RouteDir, smap: SemanticMap, step: int) -> NDArray[np.uint8]:
+    """(h, w, 3) RGB picture of the working grid, every ``step``-th pixel: the semantic
+    map in colour, or the imagery of a map without one."""
+    if route.map.label_path is not None or route.map.image_path is None:
+        return colourise(smap.labels[::step, ::step])
+    stride = step * smap.factor
+    rows, cols = smap.georef.height * smap.factor, smap.georef.width * smap.factor
+    return route.map.read_image()[:rows:stride, :cols:stride]
+
+
 def plot_trajectory(path: Path, route: RouteDir, result: LocalizeResult, label: str) -> None:
     """Estimate (coloured by error) and truth over the semantic map, with a scale bar."""
     import matplotlib
@@ -75,7 +86,7 @@ def plot_trajectory(path: Path, route: RouteDir, result: LocalizeResult, label: 
     smap = result.semantic_map
     g = smap.georef
     step = max(1, max(g.width, g.height) // 1500)
-    background = colourise(smap.labels[::step, ::step])
+    background = _background(route, smap, step)
     n = len(result.estimates)
     truth = route.frames.take(np.arange(n))
     tc, tr = g.lonlat_to_pixel(lon=truth.lon, lat=truth.lat)

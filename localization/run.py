@@ -42,7 +42,7 @@ from mafs_tools.camera import Camera
 from mafs_tools.classes import uav_to_sat_lut
 from mafs_tools.dataset import RouteDir
 from mafs_tools.dataset.atomic import atomic_write_json, atomic_write_text
-from mafs_tools.errors import DatasetError, InputError
+from mafs_tools.errors import DatasetError, InputError, MissingFileError
 
 __all__ = [
     "localize_route",
@@ -180,7 +180,19 @@ def _cost_factory(
 
 def _semantic_map(route: RouteDir, options: LocalizeOptions) -> SemanticMap:
     """The route's map prepared for the filter: in RAM, or memory-mapped from
-    ``options.fields_cache`` (the decoded labels are dropped once the fields exist)."""
+    ``options.fields_cache`` (the decoded labels are dropped once the fields exist). An
+    RGB method on a map without ``label.png`` gets the bare working grid."""
+    if route.map.label_path is None:
+        if options.method != "swa":
+            return SemanticMap.imagery_only(
+                route.map.georef, options.map_resolution_m, options.device
+            )
+        raise MissingFileError(
+            route.map.path / "label.png",
+            "semantic map label.png, which SWA-PF compares the frames' classes with (make it "
+            "with 'mafs segment MODEL MAP_DIR' or 'mafs osm'; --method ncc|mi|orb|hist need "
+            "only img.png)",
+        )
     labels = route.map.read_labels()
     if options.fields_cache is None:
         return SemanticMap.build(

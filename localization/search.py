@@ -25,7 +25,6 @@ from localization import init
 from localization.maps import SemanticMap
 from localization.models.motion import Odometry
 from localization.state import CostFunction, Particles
-from mafs_tools.geo import body_to_east_north
 
 SEARCH_CHUNK = 131_072
 """Candidates scored per batch (bounds the memory of a large search)."""
@@ -155,9 +154,7 @@ def retrace(particles: Particles, odometry: Odometry, meters_per_pixel: float) -
     """The poses one frame earlier, undoing ``odometry`` exactly (no noise): the inverse
     of :func:`localization.models.motion.predict` without its noise."""
     yaw = torch.remainder(particles.yaw - odometry.dyaw_deg, 360.0)
-    east, north = body_to_east_north(
-        torch.full_like(yaw, odometry.forward_m), torch.full_like(yaw, odometry.right_m), yaw
-    )
+    east, north = odometry.east_north(yaw)
     return particles.replace(
         col=particles.col - east / meters_per_pixel,
         row=particles.row + north / meters_per_pixel,

@@ -1,4 +1,5 @@
-"""Prediction: odometry applied in each particle's own frame, plus Gaussian noise.
+"""Prediction: odometry applied in each particle's own frame (or, measured in the world
+frame, as it is), plus Gaussian noise.
 
 The noise is zero-mean (the reference code adds N(2, 15), a bias of 2 px per step).
 """
@@ -10,18 +11,44 @@ from dataclasses import dataclass
 import torch
 
 from localization.state import Particles
-from mafs_tools.geo import body_to_east_north
+from mafs_tools.geo import Planar, body_to_east_north
 
 
 @dataclass(frozen=True)
 class Odometry:
     """Motion since the previous frame: displacement in the body frame of the previous
-    frame (metres; forward = top edge of the image), yaw change (deg), height change (m)."""
+    frame (metres; forward = top edge of the image), yaw change (deg), height change (m).
+
+    ``east_m``/``north_m``: the displacement in the world frame, when that is where it was
+    measured (GNSS position deltas). It is then applied as it is, whatever a particle's
+    heading: rotating it into the body frame with the recorded heading and back with the
+    particle's would add the recorded heading's error (a GPS course is off the image top
+    by the crab angle, 10-30 deg on a fixed wing) to every step. ``forward_m``/``right_m``
+    are then its reading at the recorded heading."""
 
     forward_m: float = 0.0
     right_m: float = 0.0
     dyaw_deg: float = 0.0
     dalt_m: float = 0.0
+    east_m: float | None = None
+    north_m: float | None = None
+
+    @property
+    def step_m(self) -> float:
+        """Length of the displacement, metres."""
+        return float((self.forward_m**2 + self.right_m**2) ** 0.5)
+
+    def east_north(self, yaw_deg: Planar) -> tuple[Planar, Planar]:
+        """(east, north) metres of the displacement for a body heading ``yaw_deg`` (deg
+        clockwise from north; a float or an (N,) tensor, and the result likewise)."""
+        if self.east_m is None or self.north_m is None:
+            if isinstance(yaw_deg, torch.Tensor):
+                forward = torch.full_like(yaw_deg, self.forward_m)
+                return body_to_east_north(forward, torch.full_like(yaw_deg, self.right_m), yaw_deg)
+            return body_to_east_north(self.forward_m, self.right_m, yaw_deg)  # type: ignore[arg-type]
+        if isinstance(yaw_deg, torch.Tensor):
+            return torch.full_like(yaw_deg, self.east_m), torch.full_like(yaw_deg, self.north_m)
+        return self.east_m, self.north_m  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)
@@ -46,12 +73,8 @@ def predict(
     """Move every particle by ``odometry`` in its own yaw frame, then add noise."""
     n = len(particles)
     device = particles.device
-    east, north = body_to_east_north(
-        torch.full_like(particles.yaw, odometry.forward_m),
-        torch.full_like(particles.yaw, odometry.right_m),
-        particles.yaw,
-    )
-    step = (odometry.forward_m**2 + odometry.right_m**2) ** 0.5
+    east, north = odometry.east_north(particles.yaw)
+    step = odometry.step_m
     sigma_px = (noise.position_m + noise.relative * step) / meters_per_pixel
 
     def normal() -> torch.Tensor:

@@ -89,14 +89,33 @@ class MapDir:
 
     def read_image(self) -> NDArray[np.uint8]:
         """(H, W, 3) uint8 RGB mosaic."""
+        return self.read_image_and_coverage()[0]
+
+    def read_image_and_coverage(self) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
+        """(H, W, 3) uint8 RGB mosaic and (H, W) bool: where it holds imagery.
+
+        With an alpha channel, where alpha > 0. Without one, pixels that are 0 in every
+        channel are no data: what ``mafs tiles`` writes outside an orthophoto's footprint
+        and what most orthophotos declare as nodata. Blobs of up to 2 x 2 such pixels
+        inside imagery (a black speck) count as imagery.
+        """
+        import cv2
+
         if self.image_path is None:
             raise MissingFileError(self.path / "img.png", "satellite image img.png")
         image = decode_image(self.image_path)
         if image.ndim == 2:
-            image = np.repeat(image[..., None], 3, axis=2)
-        image = image[..., :3]
-        self._check_size(self.image_path, image)
-        return image
+            image = image[..., None]
+        if image.shape[2] == 4:
+            covered = image[..., 3] > 0
+        else:
+            black = (image.max(axis=2) == 0).astype(np.uint8)
+            blobs = cv2.morphologyEx(black, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+            covered = blobs == 0
+        rgb = image[..., :3] if image.shape[2] >= 3 else np.repeat(image[..., :1], 3, axis=2)
+        rgb = np.ascontiguousarray(rgb)
+        self._check_size(self.image_path, rgb)
+        return rgb, covered
 
     def _check_size(self, path: Path, array: NDArray[np.generic]) -> None:
         g = self.georef

@@ -40,14 +40,16 @@ def baseline_cost_factory(
         raise MissingFileError(
             route.map.path / "img.png", f"RGB map image (the {method} baseline needs it)"
         )
-    rgb = route.map.read_image()
+    rgb, covered = route.map.read_image_and_coverage()
     cell_m = float(camera.footprint_m(nominal_alt_m)[0]) / math.sqrt(
         options.samples / camera.aspect
     )
     smooth = cell_m / 2 if method in INTENSITY_MODELS else 0.0
     mpp = semantic_map.meters_per_pixel
-    gray_map = GrayMap.from_rgb(rgb, semantic_map.factor, mpp, smooth, options.device)
-    del rgb
+    gray_map = GrayMap.from_rgb(
+        rgb, semantic_map.factor, mpp, smooth, options.device, covered=covered
+    )
+    del rgb, covered
 
     def frame_gray(index: int) -> np.ndarray:
         return cv2.cvtColor(route.read_frame(index), cv2.COLOR_RGB2GRAY)
@@ -64,7 +66,9 @@ def baseline_cost_factory(
         return intensity_for_frame
 
     feature_map = FeatureMap.from_gray(
-        gray_map.gray.to(torch.uint8).cpu().numpy(), FEATURE_DETECTORS[method]
+        gray_map.gray.to(torch.uint8).cpu().numpy(),
+        FEATURE_DETECTORS[method],
+        covered=None if gray_map.covered is None else gray_map.covered.cpu().numpy(),
     )
 
     def features_for_frame(index: int) -> CostFunction:

@@ -20,6 +20,8 @@ if TYPE_CHECKING:
     import cv2
 
 CHUNK = 2048
+PATCH_PX = 31
+"""Side of ORB's descriptor patch, pixels (OpenCV's default patchSize)."""
 
 
 @dataclass(frozen=True)
@@ -32,16 +34,31 @@ class FeatureMap:
 
     @classmethod
     def from_gray(
-        cls, gray: NDArray[np.uint8], detector: str = "orb", tile: int = 512, per_tile: int = 400
+        cls,
+        gray: NDArray[np.uint8],
+        detector: str = "orb",
+        tile: int = 512,
+        per_tile: int = 400,
+        covered: NDArray[np.bool_] | None = None,
     ) -> FeatureMap:
-        """Detect in tiles so keypoints cover the whole map, not only its busiest corner."""
+        """Detect in tiles so keypoints cover the whole map, not only its busiest corner.
+
+        ``covered``: (H, W) where the map has imagery; no keypoint is taken whose
+        descriptor patch (:data:`PATCH_PX`) reaches outside it (the edge of the imagery
+        is a strong, meaningless corner)."""
+        import cv2
 
         extractor = _extractor(detector, per_tile)
+        allowed = None
+        if covered is not None:
+            kernel = np.ones((PATCH_PX, PATCH_PX), np.uint8)
+            allowed = cv2.erode(covered.astype(np.uint8), kernel) * 255
         points, descriptors = [], []
         for y in range(0, gray.shape[0], tile):
             for x in range(0, gray.shape[1], tile):
                 patch = gray[y : y + tile + 32, x : x + tile + 32]
-                kps, desc = extractor.detectAndCompute(patch, None)
+                mask = None if allowed is None else allowed[y : y + tile + 32, x : x + tile + 32]
+                kps, desc = extractor.detectAndCompute(patch, mask)
                 if desc is None:
                     continue
                 for kp, d in zip(kps, desc, strict=True):
