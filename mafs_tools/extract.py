@@ -19,6 +19,7 @@ import json
 import math
 import shutil
 import warnings
+from collections import Counter
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
@@ -719,10 +720,8 @@ def photo_frame_table(
     use_course = (sources == YAW_UNKNOWN) & np.isfinite(course)
     yaw[use_course] = course[use_course]
     sources[use_course] = "track"
-    for name, counts in (("yaw", sources), ("height", [h[1] for h in heights])):
-        target = report.yaw_sources if name == "yaw" else report.height_sources
-        for source in counts:
-            target[str(source)] = target.get(str(source), 0) + 1
+    report.yaw_sources = dict(Counter(str(source) for source in sources))
+    report.height_sources = dict(Counter(source for _, source in heights))
     return FrameTable.build(
         frame=[f"{m.path.stem}.{config.encoding.image_format}" for m in kept],
         time_s=_capture_seconds(kept, report),

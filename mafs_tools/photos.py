@@ -183,13 +183,15 @@ def read_xmp(image: Any) -> dict[str, float]:
     """The DJI XMP fields of an open Pillow image that has them, as floats."""
     # Pillow's getxmp parses with defusedxml and, without it, returns {} with a warning:
     # import it so a missing install fails loudly instead of dropping the DJI fields.
-    import defusedxml  # noqa: F401
+    from xml.etree.ElementTree import ParseError
+
+    from defusedxml import DefusedXmlException
 
     if "xmp" not in image.info:
         return {}
     try:
         tree = image.getxmp()
-    except Exception as exc:  # defusedxml refuses entities, malformed XML, ...
+    except (DefusedXmlException, ParseError, ValueError) as exc:  # entities, malformed XML
         raise FormatError(f"{image.filename}: unreadable XMP packet ({exc})") from None
     values = {key: _number(_find(tree, key)) for key in _XMP_FIELDS}
     return {key: value for key, value in values.items() if math.isfinite(value)}

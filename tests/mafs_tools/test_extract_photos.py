@@ -317,3 +317,17 @@ def test_an_interrupted_photo_extraction_resumes(tmp_path: Path, monkeypatch):
     _, report = extract_photos(DATA / "images", out, config, progress=False)
     assert (report.kept, report.reused) == (6, 4)
     assert (out / "manifest.json").is_file() and check_path(out).errors == 0
+
+
+def test_a_malformed_xmp_packet_is_one_line_naming_the_photo(tmp_path: Path, capsys):
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    lat, lon = M300[0][:2]
+    bomb = b'<?xml version="1.0"?><!DOCTYPE x [<!ENTITY a "aaaa">]><x>&a;</x>'
+    _write_dji_jpeg(
+        folder / "bad.jpg", _pattern(160, 120), _exif(lat, lon, taken="2022:05:04 10:00:00"), bomb
+    )
+    code = main(["extract", str(folder), "--out", str(tmp_path / "r"), "--quiet"])
+    message = capsys.readouterr().err.strip()
+    assert code == 2 and "bad.jpg" in message and "XMP" in message
+    assert len(message.splitlines()) == 1
