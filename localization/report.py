@@ -15,30 +15,31 @@ Every number of a run shown in the page is a ``metrics.json`` value formatted by
 from __future__ import annotations
 
 import base64
-import csv
 import html
 import io
-import json
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from localization.snapshots import (
-    MASK_SAMPLES,
-    SNAPSHOT_FILE,
-    ParticleSnapshots,
-    mask_sample_indices,
-    read_snapshots,
+from localization.report_inputs import (
+    MASKS_DIR,
+    TRAINING_LOG,
+    Run,
+    TrainingLog,
+    read_run,
+    read_training_log,
 )
+from localization.snapshots import MASK_SAMPLES, ParticleSnapshots, mask_sample_indices
 from mafs_tools.classes import colourise
 from mafs_tools.dataset import RouteDir
 from mafs_tools.dataset.atomic import atomic_write_text
-from mafs_tools.errors import DatasetError, MissingFileError
+from mafs_tools.dataset.guard import check_not_inputs, check_output_apart
+from mafs_tools.errors import DatasetError
 
 PAPER_TABLE_II: dict[str, dict[str, float | None]] = {
     "SIFT": {"fitting_time_s": 1630, "finish_time_s": 3338, "rmse_m": 62.825,
@@ -90,109 +91,14 @@ def format_value(key: str, value: float | int | None) -> str:
     return f"{float(value):.2f}"
 
 
-@dataclass(frozen=True)
-class Track:
-    """Per-frame columns of ``trajectory.csv`` (estimate) and ``scored.csv`` (when there)."""
-
-    frame: tuple[str, ...]
-    time_s: NDArray[np.float64]
-    lat: NDArray[np.float64]
-    lon: NDArray[np.float64]
-    spread_m: NDArray[np.float64]
-    converged: NDArray[np.bool_]
-    error_m: NDArray[np.float64] | None = None
-    true_lat: NDArray[np.float64] | None = None
-    true_lon: NDArray[np.float64] | None = None
-
-
-@dataclass
-class Run:
-    """One ``mafs localize`` output folder."""
-
-    path: Path
-    metrics: dict[str, Any]
-    track: Track
-    snapshots: ParticleSnapshots | None = None
-    route: RouteDir | None = None
-    notes: list[str] = field(default_factory=list)
-
-    @property
-    def label(self) -> str:
-        return str(self.metrics.get("label") or self.metrics.get("method") or self.path.name)
-
-
-def _read_csv(path: Path) -> list[dict[str, str]]:
-    if not path.is_file():
-        raise MissingFileError(path, "mafs localize output")
-    with path.open(newline="", encoding="utf-8") as handle:
-        return list(csv.DictReader(handle))
-
-
-def _column(rows: list[dict[str, str]], name: str, path: Path) -> NDArray[np.float64]:
-    try:
-        return np.array([float(r[name]) for r in rows], dtype=np.float64)
-    except (KeyError, ValueError) as exc:
-        raise DatasetError(f"{path}: column {name!r} missing or not a number ({exc})") from None
-
-
-def read_track(run_dir: Path) -> Track:
-    path = run_dir / "trajectory.csv"
-    rows = _read_csv(path)
-    if not rows:
-        raise DatasetError(f"{path}: no frames")
-    track = Track(
-        tuple(r["frame"] for r in rows),
-        _column(rows, "time_s", path),
-        _column(rows, "lat", path),
-        _column(rows, "lon", path),
-        _column(rows, "spread_m", path),
-        _column(rows, "converged", path) > 0,
-    )
-    scored_path = run_dir / "scored.csv"
-    if scored_path.is_file():
-        scored = _read_csv(scored_path)
-        if [r["frame"] for r in scored] != list(track.frame):
-            raise DatasetError(f"{scored_path}: frames differ from {path}")
-        track = Track(
-            track.frame,
-            track.time_s,
-            track.lat,
-            track.lon,
-            track.spread_m,
-            track.converged,
-            _column(scored, "error_m", scored_path),
-            _column(scored, "true_lat", scored_path),
-            _column(scored, "true_lon", scored_path),
-        )
-    return track
-
-
-def read_run(run_dir: Path) -> Run:
-    """Read a run folder; missing optional parts become notes in the report."""
-    metrics_path = run_dir / "metrics.json"
-    if not metrics_path.is_file():
-        raise MissingFileError(metrics_path, "mafs localize metrics (is this a localize --out?)")
-    try:
-        metrics = json.loads(metrics_path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise DatasetError(f"{metrics_path}: not JSON ({exc})") from None
-    if not isinstance(metrics, dict) or "rmse_m" not in metrics:
-        raise DatasetError(f"{metrics_path}: no rmse_m; not a mafs localize metrics.json")
-    run = Run(run_dir, metrics, read_track(run_dir))
-    if (run_dir / SNAPSHOT_FILE).is_file():
-        run.snapshots = read_snapshots(run_dir / SNAPSHOT_FILE)
-    else:
-        run.notes.append(f"no {SNAPSHOT_FILE} (run mafs localize with --save-particles)")
-    route = metrics.get("route")
-    if isinstance(route, str):
-        try:
-            run.route = RouteDir.open(Path(route))
-        except (OSError, ValueError) as exc:
-            run.notes.append(f"route {route} not readable here ({exc}); no map or frames")
-    return run
-
-
 # -- pictures
+
+
+def plain(text: str) -> str:
+    """``text`` for a matplotlib label, shown as written: every ``$`` escaped, so that a
+    label, run or frame name from a user file (a price, a LaTeX fragment) never starts
+    mathtext (an unbalanced one would make matplotlib raise)."""
+    return text.replace("$", r"\$")
 
 
 def _png(fig: Any) -> bytes:
@@ -257,7 +163,7 @@ def map_figure(view: MapView, runs: Sequence[Run]) -> bytes:
         ec, er = view.to_pixels(run.track.lon, run.track.lat)
         colour = RUN_COLOURS[i % len(RUN_COLOURS)]
         ax.plot(ec, er, "-", color=colour, lw=0.8, alpha=0.6)
-        ax.scatter(ec, er, s=9, color=colour, label=f"estimate: {run.label}", zorder=3)
+        ax.scatter(ec, er, s=9, color=colour, label=f"estimate: {plain(run.label)}", zorder=3)
     ax.set_xlim(0, w)
     ax.set_ylim(h, 0)
     ax.set_xticks([])
@@ -278,8 +184,8 @@ def frames_figure(route: RouteDir, run_dirs: Sequence[Path], count: int = MASK_S
     if route.label_path(0).is_file():
         columns.append(("route mask", "route"))
     for run_dir in run_dirs:
-        if (run_dir / "masks").is_dir():
-            columns.append((f"model mask ({run_dir.name})", run_dir / "masks"))
+        if (run_dir / MASKS_DIR).is_dir():
+            columns.append((f"model mask ({plain(run_dir.name)})", run_dir / MASKS_DIR))
     fig, axes = plt.subplots(
         len(picks), len(columns), figsize=(3.2 * len(columns), 2.0 * len(picks)), squeeze=False
     )
@@ -302,7 +208,7 @@ def frames_figure(route: RouteDir, run_dirs: Sequence[Path], count: int = MASK_S
             if r == 0:
                 ax.set_title(title, fontsize=8)
             if c == 0:
-                ax.set_ylabel(stem, fontsize=8)
+                ax.set_ylabel(plain(stem), fontsize=8)
     return _png(fig)
 
 
@@ -328,7 +234,8 @@ def snapshot_indices(run: Run) -> list[int]:
     """Frames to show: the first two, the convergence frame and its neighbours, the last."""
     assert run.snapshots is not None
     n = len(run.snapshots)
-    fit = int(run.metrics.get("fitting_frame", -1))
+    value = run.metrics.get("fitting_frame")
+    fit = -1 if value is None else int(value)
     wanted = [0, 1, max(fit - 1, 0), fit, n - 1] if fit >= 0 else [0, 1, n // 2, n - 1]
     return sorted({i for i in wanted if 0 <= i < n})
 
@@ -357,7 +264,7 @@ def particles_gif(view: MapView, run: Run, side_px: int = 360) -> bytes:
     for i in picks:
         fig, ax = plt.subplots(figsize=(4, 4), dpi=side_px / 4)
         _cloud_axes(ax, view, run.snapshots, i, run)
-        ax.set_title(f"{run.label}: frame {i}", fontsize=8)
+        ax.set_title(f"{plain(run.label)}: frame {i}", fontsize=8)
         fig.tight_layout()
         fig.canvas.draw()
         rgba = np.asarray(fig.canvas.buffer_rgba())
@@ -379,10 +286,13 @@ def error_figure(runs: Sequence[Run]) -> bytes:
         t = run.track.time_s
         if run.track.error_m is not None:
             ax.semilogy(
-                t, np.maximum(run.track.error_m, 0.1), color=colour, label=f"{run.label}: error"
+                t,
+                np.maximum(run.track.error_m, 0.1),
+                color=colour,
+                label=f"{plain(run.label)}: error",
             )
         ax.semilogy(t, np.maximum(run.track.spread_m, 0.1), "--", color=colour, lw=0.9,
-                    label=f"{run.label}: cluster spread")  # fmt: skip
+                    label=f"{plain(run.label)}: cluster spread")  # fmt: skip
     ax.axhline(10, color="grey", lw=0.8, ls=":", label="10 m")
     ax.set_xlabel("flight time (s)")
     ax.set_ylabel("metres (log)")
@@ -391,24 +301,14 @@ def error_figure(runs: Sequence[Run]) -> bytes:
     return _png(fig)
 
 
-def read_training_log(path: Path) -> list[dict[str, str]]:
-    """Rows of a ``mafs train`` ``log.csv`` (``epoch``, ``train_loss``, ``val_miou``, ...)."""
-    rows = _read_csv(path)
-    if not rows or "epoch" not in rows[0] or "train_loss" not in rows[0]:
-        raise DatasetError(f"{path}: not a mafs train log.csv (epoch, train_loss columns)")
-    return rows
-
-
-def training_figure(logs: Sequence[tuple[str, list[dict[str, str]]]]) -> bytes:
-    """Training loss and validation mIoU per epoch, each training run."""
+def training_figure(logs: Sequence[TrainingLog]) -> bytes:
+    """Training loss and validation mIoU per epoch, each training run (NaN: a gap)."""
     plt = _pyplot()
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 3.4))
-    for name, rows in logs:
-        epochs = [int(r["epoch"]) for r in rows]
-        left.plot(epochs, [float(r["train_loss"]) for r in rows], marker="o", label=name)
-        val = [(int(r["epoch"]), float(r["val_miou"])) for r in rows if r.get("val_miou")]
-        if val:
-            right.plot(*zip(*val, strict=True), marker="o", label=name)
+    for log in logs:
+        left.plot(log.epoch, log.train_loss, marker="o", label=plain(log.name))
+        if log.validation:
+            right.plot(*zip(*log.validation, strict=True), marker="o", label=plain(log.name))
     left.set_title("training loss", fontsize=9)
     right.set_title("validation mIoU", fontsize=9)
     for ax in (left, right):
@@ -429,9 +329,7 @@ def _img(data: bytes, mime: str, alt: str) -> str:
 def metrics_table(runs: Sequence[Run]) -> str:
     """Runs side by side, then the paper's Table II column of each run's method."""
     paper = [
-        c
-        for c in dict.fromkeys(PAPER_COLUMN.get(str(r.metrics.get("method")), "") for r in runs)
-        if c
+        c for c in dict.fromkeys(PAPER_COLUMN.get(str(r.metrics.method), "") for r in runs) if c
     ]
     head = "".join(
         f"<th>{html.escape(r.label)}<br><small>{html.escape(r.path.name)}</small></th>"
@@ -476,17 +374,73 @@ table { border-collapse: collapse; margin: 0.5em 0; font-size: 0.9em; }
 td, th { border: 1px solid #bbb; padding: 3px 8px; text-align: right; }
 th { background: #f2f2f2; } td.paper, th.paper { background: #fff8e0; }
 img { max-width: 100%; } .note { color: #777; font-size: 0.85em; }
+.warning { color: #a00; font-weight: bold; }
 """
 
 
-def build_report(
-    run_dirs: Sequence[Path], training_dirs: Sequence[Path] = (), title: str = "mafs report"
-) -> str:
-    """The HTML page of ``run_dirs`` (``mafs localize`` outputs) and ``training_dirs``
-    (``mafs train`` outputs with ``log.csv``)."""
+@dataclass(frozen=True)
+class ReportInputs:
+    """Everything one report shows, read and validated before anything is drawn."""
+
+    runs: tuple[Run, ...]
+    logs: tuple[TrainingLog, ...] = ()
+
+    def files_and_folders(self) -> tuple[list[Path], list[Path]]:
+        """Every file and folder the report reads (runs, their routes, training logs)."""
+        files = [log.path for log in self.logs]
+        folders: list[Path] = []
+        for run in self.runs:
+            run_files, run_folders = run.inputs()
+            files += run_files
+            folders += run_folders
+        return files, folders
+
+
+def read_report_inputs(
+    run_dirs: Sequence[Path], training_dirs: Sequence[Path] = ()
+) -> ReportInputs:
+    """Read every run folder and ``mafs train`` folder (``log.csv``) once."""
     if not run_dirs:
         raise DatasetError("no run directories given")
-    runs = [read_run(Path(p)) for p in run_dirs]
+    runs = tuple(read_run(Path(p)) for p in run_dirs)
+    logs = tuple(read_training_log(Path(p) / TRAINING_LOG) for p in training_dirs)
+    return ReportInputs(runs, logs)
+
+
+def check_report_output(out: Path, inputs: ReportInputs) -> None:
+    """Refuse an ``out`` that is a file the report reads or lies in a folder it reads
+    (a route's ``map/`` or ``route/``, a run's ``masks/``): a report never replaces its
+    input."""
+    files, folders = inputs.files_and_folders()
+    check_not_inputs([out], files)
+    check_output_apart(out, folders)
+
+
+def _route_sections(route: RouteDir, route_runs: Sequence[Run]) -> list[str]:
+    view = map_view(route)
+    name = html.escape(route.root.name)
+    parts = [f"<h2>Route {name}: the map with the estimated and true tracks</h2>"]
+    parts.append(_img(map_figure(view, route_runs), "image/png", f"map of {name}"))
+    parts.append(f"<h2>Route {name}: frames beside their segmentation</h2>")
+    parts.append(_img(frames_figure(route, [r.path for r in route_runs]), "image/png", "frames"))
+    wide = map_view(route, margin_m=500.0, max_side=700)
+    for run in route_runs:
+        if run.snapshots is None or len(run.snapshots) == 0:
+            continue
+        label = html.escape(run.label)
+        parts.append(f"<h2>{label}: the particle cloud converging</h2>")
+        parts.append(
+            "<p>Red: a sample of the particles (size: weight); black cross: the true position.</p>"
+        )
+        parts.append(_img(particles_figure(wide, run), "image/png", f"particles {label}"))
+        parts.append(_img(particles_gif(wide, run), "image/gif", f"animation {label}"))
+    return parts
+
+
+def build_report(inputs: ReportInputs, title: str = "mafs report") -> str:
+    """The HTML page of the runs (``mafs localize`` outputs) and training logs of
+    ``inputs``."""
+    runs = inputs.runs
     parts = [
         "<!DOCTYPE html>",
         '<html lang="en"><head><meta charset="utf-8">',
@@ -500,41 +454,25 @@ def build_report(
         "flights (200 m).</p>",
         metrics_table(runs),
     ]
+    for run in runs:
+        if run.track.positions == 0:
+            parts.append(
+                f'<p class="warning">{html.escape(run.label)} ({html.escape(str(run.path))}): '
+                "no estimated positions; the run never produced an estimate.</p>"
+            )
     by_route: dict[str, list[Run]] = {}
     for run in runs:
         if run.route is not None:
             by_route.setdefault(str(run.route.root.resolve()), []).append(run)
     for route_runs in by_route.values():
         route = route_runs[0].route
-        assert route is not None
-        view = map_view(route)
-        name = html.escape(route.root.name)
-        parts.append(f"<h2>Route {name}: the map with the estimated and true tracks</h2>")
-        parts.append(_img(map_figure(view, route_runs), "image/png", f"map of {name}"))
-        parts.append(f"<h2>Route {name}: frames beside their segmentation</h2>")
-        parts.append(
-            _img(frames_figure(route, [r.path for r in route_runs]), "image/png", "frames")
-        )
-        wide = map_view(route, margin_m=500.0, max_side=700)
-        for run in route_runs:
-            if run.snapshots is None or len(run.snapshots) == 0:
-                continue
-            label = html.escape(run.label)
-            parts.append(f"<h2>{label}: the particle cloud converging</h2>")
-            parts.append(
-                "<p>Red: a sample of the particles (size: weight); black cross: the true "
-                "position.</p>"
-            )
-            parts.append(_img(particles_figure(wide, run), "image/png", f"particles {label}"))
-            parts.append(_img(particles_gif(wide, run), "image/gif", f"animation {label}"))
+        if route is not None:
+            parts += _route_sections(route, route_runs)
     parts.append("<h2>Error and cluster spread over time</h2>")
     parts.append(_img(error_figure(runs), "image/png", "error over time"))
-    logs = []
-    for training_dir in training_dirs:
-        logs.append((Path(training_dir).name, read_training_log(Path(training_dir) / "log.csv")))
-    if logs:
+    if inputs.logs:
         parts.append("<h2>Training curves</h2>")
-        parts.append(_img(training_figure(logs), "image/png", "training curves"))
+        parts.append(_img(training_figure(inputs.logs), "image/png", "training curves"))
     parts.append("<h2>The paper's Table II (MAFS-10, 200 m)</h2>")
     parts.append(paper_table())
     notes = [f"{r.path}: {n}" for r in runs for n in r.notes]
@@ -550,6 +488,11 @@ def write_report(
     run_dirs: Sequence[Path],
     training_dirs: Sequence[Path] = (),
     title: str = "mafs report",
-) -> Path:
-    """Write the page atomically to ``out``."""
-    return atomic_write_text(out, build_report(run_dirs, training_dirs, title))
+) -> ReportInputs:
+    """Read the runs and training logs, refuse an ``out`` that is one of the report's
+    inputs (:func:`check_report_output`), then write the page atomically to ``out``.
+    Returns what was read (its notes say what the page lacks)."""
+    inputs = read_report_inputs(run_dirs, training_dirs)
+    check_report_output(out, inputs)
+    atomic_write_text(out, build_report(inputs, title))
+    return inputs

@@ -95,18 +95,31 @@ def write_snapshots(path: Path, snapshots: ParticleSnapshots) -> Path:
 
 
 def read_snapshots(path: Path) -> ParticleSnapshots:
-    """Read ``particles.npz``; a malformed file is a one-line :class:`DatasetError`."""
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            frame = tuple(str(f) for f in data["frame"])
-            lat = np.asarray(data["lat"], dtype=np.float64)
-            lon = np.asarray(data["lon"], dtype=np.float64)
-            weight = np.asarray(data["weight"], dtype=np.float32)
-    except (OSError, KeyError, ValueError) as exc:
-        raise DatasetError(f"{path}: not a particle snapshot file ({exc})") from None
+    """Read ``particles.npz`` through :func:`~mafs_tools.dataset.npz.read_npz` (sizes
+    checked before inflating, no pickles): ``frame`` (F,) names, ``lat`` / ``lon`` (F, K)
+    degrees and ``weight`` (F, K), NaN only where a frame had fewer than K particles. A
+    malformed file is a one-line :class:`DatasetError`."""
+    from mafs_tools.dataset.npz import read_npz
+
+    data = read_npz(path, ("frame", "lat", "lon", "weight"))
+    frame, lat, lon, weight = (data[k] for k in ("frame", "lat", "lon", "weight"))
+    if frame.ndim != 1 or frame.dtype.kind not in "US":
+        raise DatasetError(f"{path}: frame must be a list of file names, got {frame.dtype}")
+    if not all(a.dtype.kind in "fiu" for a in (lat, lon, weight)):
+        raise DatasetError(f"{path}: lat, lon and weight must be numbers")
     if not (lat.ndim == 2 and lat.shape == lon.shape == weight.shape and len(frame) == len(lat)):
         raise DatasetError(f"{path}: frame, lat, lon and weight disagree in shape")
-    return ParticleSnapshots(frame, lat, lon, weight)
+    lat, lon = lat.astype(np.float64), lon.astype(np.float64)
+    weight = weight.astype(np.float32)
+    with np.errstate(invalid="ignore"):
+        bad = np.isinf(lat) | np.isinf(lon) | (np.abs(lat) > 90) | (np.abs(lon) > 180)
+        bad |= np.isinf(weight) | (weight < 0)
+    if bad.any():
+        raise DatasetError(
+            f"{path}: {int(bad.sum())} particles with coordinates off the globe or a weight "
+            "that is infinite or negative"
+        )
+    return ParticleSnapshots(tuple(str(f) for f in frame), lat, lon, weight)
 
 
 def mask_sample_indices(frames: int, count: int = MASK_SAMPLES) -> set[int]:

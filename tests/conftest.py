@@ -67,6 +67,12 @@ def make_route(tmp_path: Path) -> Callable[..., Path]:
 
 
 @pytest.fixture(scope="session")
+def shared_route(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """One :func:`tiny_route` (5 frames) for a whole session: tests that change it copy it."""
+    return tiny_route(tmp_path_factory.mktemp("shared") / "route")
+
+
+@pytest.fixture(scope="session")
 def helsinki_map(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The bundled Helsinki extract as a zoom-17 semantic map (0.59 m/px, 1.7k x 2.8k px)."""
     from mafs_tools.osm import OSM_ATTRIBUTION, rasterize, read_osm

@@ -13,9 +13,6 @@ from mafs_tools.cli.options import (
     verbosity_options,
 )
 
-INPUT_FILES = ("metrics.json", "trajectory.csv", "scored.csv", "particles.npz", "log.csv")
-"""Files the report reads in each folder; --out may be none of them."""
-
 
 @click.command()
 @existing_dirs_argument("run_dirs")
@@ -53,14 +50,10 @@ def report(
 
     from localization.report import write_report
 
-    inputs = {
-        (directory / name).resolve()
-        for directory in (*run_dirs, *training_dirs)
-        for name in INPUT_FILES
-    }
-    if out.resolve() in inputs:
-        raise click.BadParameter(f"{out} is one of the report's inputs", param_hint="--out")
-    write_report(out, run_dirs, training_dirs, title)
+    inputs = write_report(out, run_dirs, training_dirs, title)
+    for run in inputs.runs:
+        if run.track.positions == 0:
+            click.echo(f"mafs: warning: {run.path}: the run has no estimated positions", err=True)
     size = out.stat().st_size
     if as_json:
         click.echo(json.dumps({"out": str(out), "bytes": size, "runs": [str(p) for p in run_dirs]}))
