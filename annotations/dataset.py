@@ -9,8 +9,16 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
-from annotations.eiseg import Label, class_mapping, find_label_list, read_annotation, read_coco
+from annotations.coco import CocoFile, read_coco
+from annotations.eiseg import (
+    Label,
+    LabelledImage,
+    class_mapping,
+    find_label_list,
+    read_annotation,
+)
 from mafs_tools.classes import IGNORE_INDEX, SemanticClass
 from mafs_tools.dataset.atomic import atomic_write_json, link_or_copy
 from mafs_tools.dataset.labels import image_size, write_label_png
@@ -33,6 +41,18 @@ class ConversionStats:
     """One line per image that could not be converted."""
 
 
+def annotated_images(image_dir: Path, out: Path) -> list[Path]:
+    """The images of ``image_dir`` (sorted), refusing two of one stem (``a.jpg`` and
+    ``a.png`` would share ``masks/a.png`` and one split entry)."""
+    from mafs_tools.dataset.guard import check_distinct_outputs
+
+    images = sorted(
+        p for p in image_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()
+    )
+    check_distinct_outputs((image, out / "masks" / f"{image.stem}.png") for image in images)
+    return images
+
+
 def convert_folder(
     image_dir: str | os.PathLike[str],
     out: str | os.PathLike[str],
@@ -44,42 +64,33 @@ def convert_folder(
     """Convert every annotated image of ``image_dir``; returns the statistics written.
 
     ``labels`` default to what :func:`annotations.eiseg.find_label_list` finds; EISeg id 0
-    (unlabelled) becomes 255 (``unlabelled='ignore'``) or ground (``'ground'``).
+    (unlabelled) becomes 255 (``unlabelled='ignore'``) or ground (``'ground'``). The COCO
+    file, the label list and the image names are checked before anything is written.
     """
     image_dir, out = Path(image_dir), Path(out)
     if labels is None:
         labels, _source = find_label_list(image_dir)
-    coco = image_dir / "label" / "annotations.json"
-    if coco.is_file():
-        read_coco(coco)  # a broken shared file is an error, not a warning per image
+    coco_path = image_dir / "label" / "annotations.json"
+    coco = read_coco(coco_path) if coco_path.is_file() else None  # one error, not one per image
     lut = class_mapping(labels, overrides)
     lut[0] = SemanticClass.GROUND if unlabelled == "ground" else IGNORE_INDEX
-    images = sorted(
-        p for p in image_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file()
-    )
+    images = annotated_images(image_dir, out)
     counts = np.zeros(256, dtype=np.int64)
     converted: list[str] = []
     problems: list[str] = []
     sources: dict[str, int] = {}
     for image in images:
         try:
-            annotation = read_annotation(image, labels=labels)
+            mask = _mask(image, labels, coco, lut)
         except MafsError as exc:
             problems.append(str(exc))
             continue
-        width, height = image_size(image)
-        if annotation.ids.shape != (height, width):
-            problems.append(
-                f"{image}: mask {annotation.ids.shape[::-1]} px, image {width}x{height}"
-            )
-            continue
-        mask = lut[annotation.ids]
-        write_label_png(out / "masks" / f"{image.stem}.png", mask)
+        write_label_png(out / "masks" / f"{image.stem}.png", mask.ids)
         (out / "images").mkdir(parents=True, exist_ok=True)
         link_or_copy(image, out / "images" / image.name)
-        counts += np.bincount(mask.reshape(-1), minlength=256)
+        counts += np.bincount(mask.ids.reshape(-1), minlength=256)
         converted.append(image.stem)
-        sources[annotation.source] = sources.get(annotation.source, 0) + 1
+        sources[mask.source] = sources.get(mask.source, 0) + 1
     if not converted:
         raise DatasetError(
             f"{image_dir}: no image could be converted ({'; '.join(problems[:3]) or 'no images'})"
@@ -98,3 +109,15 @@ def convert_folder(
     )
     atomic_write_json(out / "stats.json", asdict(stats))
     return stats
+
+
+def _mask(
+    image: Path, labels: list[Label], coco: CocoFile | None, lut: NDArray[np.uint8]
+) -> LabelledImage:
+    """The mafs class-id mask of ``image`` (as a :class:`LabelledImage`), checked to have
+    the image's size."""
+    annotation = read_annotation(image, labels=labels, coco=coco)
+    width, height = image_size(image)
+    if annotation.ids.shape != (height, width):
+        raise DatasetError(f"{image}: mask {annotation.ids.shape[::-1]} px, image {width}x{height}")
+    return LabelledImage(image, lut[annotation.ids], annotation.source)

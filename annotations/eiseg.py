@@ -12,9 +12,9 @@ optionally LabelMe JSON, and in EISeg 0.5 a native ``<stem>.json`` polygon list.
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
-import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from annotations.coco import CocoFile, Region, decode_rle, polygon, read_coco
 from mafs_tools.classes import IGNORE_INDEX, SemanticClass
 from mafs_tools.dataset.labels import check_image_pixels
 from mafs_tools.errors import FormatError, MissingFileError
@@ -86,7 +87,7 @@ def read_label_list(path: str | os.PathLike[str]) -> list[Label]:
             line.strip() for _, line in lines if line.strip() not in ("__ignore__", "_background_")
         ]
         return [Label(i, name, None) for i, name in enumerate(names, start=1)]
-    labels = []
+    labels: list[Label] = []
     for number, line in lines:
         parts = line.split()
         if len(parts) != 5:
@@ -97,88 +98,23 @@ def read_label_list(path: str | os.PathLike[str]) -> list[Label]:
             numbers = [int(parts[0]), int(parts[2]), int(parts[3]), int(parts[4])]
         except ValueError:
             raise FormatError(f"{path}:{number}: id and colour must be integers") from None
-        labels.append(_label(path, f":{number}", numbers[0], parts[1], numbers[1:]))
+        label = _label(path, f":{number}", numbers[0], parts[1], numbers[1:])
+        earlier = next((other for other in labels if other.id == label.id), None)
+        if earlier is not None:
+            raise FormatError(
+                f"{path}:{number}: label id {label.id} is listed twice ({earlier.name} and "
+                f"{label.name}); each id needs one name"
+            )
+        labels.append(label)
     return labels
-
-
-def read_coco(path: Path) -> dict[str, Any]:
-    """EISeg's COCO ``annotations.json``, validated: every image has an id, file name,
-    width and height; every annotation names a known image and (when the file lists
-    categories) a known category."""
-    try:
-        coco = json.loads(path.read_text(encoding="utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise FormatError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(coco, dict):
-        raise FormatError(f"{path}: a COCO file is a JSON object")
-    for key in ("images", "annotations", "categories"):
-        if not isinstance(coco.get(key, []), list):
-            raise FormatError(f"{path}: {key} must be a list")
-    ids = set()
-    sizes: dict[object, tuple[int, int]] = {}
-    for image in coco.get("images", []):
-        for key in ("id", "width", "height", "file_name"):
-            if not isinstance(image, dict) or key not in image:
-                raise FormatError(f"{path}: image {_name(image)} has no {key}")
-        if not all(isinstance(image[k], int) and image[k] > 0 for k in ("width", "height")):
-            raise FormatError(
-                f"{path}: image {_name(image)}: width and height must be positive integers"
-            )
-        ids.add(image["id"])
-        sizes[image["id"]] = (image["height"], image["width"])
-    categories = {c.get("id") for c in coco.get("categories", []) if isinstance(c, dict)}
-    for ann in coco.get("annotations", []):
-        if not isinstance(ann, dict) or ann.get("image_id") not in ids:
-            raise FormatError(f"{path}: annotation {_name(ann)} names no listed image")
-        if categories and ann.get("category_id") not in categories:
-            raise FormatError(
-                f"{path}: annotation {_name(ann)} has category_id {ann.get('category_id')!r}, "
-                f"which no category lists (known: {sorted(categories, key=str)})"
-            )
-        _check_segmentation(path, ann, sizes[ann["image_id"]])
-    return coco
-
-
-def _check_segmentation(path: Path, ann: dict, size: tuple[int, int]) -> None:
-    """A segmentation is a list of flat polygons, or one RLE ``{"counts", "size"}`` (COCO's
-    crowd regions; ``counts`` compressed as a string or a list of run lengths) whose size
-    is the image's ``[height, width]``."""
-    segments = ann.get("segmentation", [])
-    if isinstance(segments, dict):
-        counts = segments.get("counts")
-        runs = isinstance(counts, list) and all(isinstance(v, int) and v >= 0 for v in counts)
-        if not (isinstance(counts, str) or runs) or segments.get("size") != list(size):
-            raise FormatError(
-                f"{path}: annotation {_name(ann)}: an RLE segmentation needs counts (a string "
-                f"or run lengths) and size {list(size)} (the image's height, width)"
-            )
-        return
-    if not isinstance(segments, list) or not all(
-        isinstance(seg, list) and all(isinstance(v, (int, float)) for v in seg) for seg in segments
-    ):
-        raise FormatError(
-            f"{path}: annotation {_name(ann)}: segmentation must be polygon lists or an RLE"
-        )
-
-
-def _name(item: object) -> str:
-    if isinstance(item, dict):
-        return repr(item.get("id", item.get("file_name", "?")))
-    return repr(item)
 
 
 def coco_labels(path: Path) -> list[Label]:
     """The label list held by a COCO file's categories (id, name, colour)."""
-    categories = read_coco(path).get("categories", [])
-    return (
-        [
-            _label(path, f" category {_name(c)}", c.get("id"), c.get("name"), c.get("color"))
-            for c in categories
-            if isinstance(c, dict)
-        ]
-        if all(isinstance(c, dict) for c in categories)
-        else []
-    )
+    return [
+        _label(path, f" category {c.get('id')!r}", c.get("id"), c.get("name"), c.get("color"))
+        for c in read_coco(path).categories
+    ]
 
 
 def labelme_labels(folder: Path) -> list[Label]:
@@ -277,13 +213,8 @@ def _from_pseudo(path: Path, labels: list[Label] | None) -> NDArray[np.uint8]:
     return ids
 
 
-Segment = list[float] | list[list[float]] | dict[str, Any]
-"""A region to paint: a flat COCO polygon ``[x1, y1, ...]``, a list of points
-``[[x, y], ...]`` (EISeg 0.5) or a COCO RLE ``{"counts", "size"}``."""
-
-
-def _fill(shape: tuple[int, int], regions: list[tuple[int, Segment]]) -> NDArray[np.uint8]:
-    """Paint regions in order (later ones win, as EISeg's label-list order does).
+def _fill(shape: tuple[int, int], regions: list[Region]) -> NDArray[np.uint8]:
+    """Paint validated regions in order (later ones win, as EISeg's label-list order does).
 
     Polygons are filled with OpenCV's ``fillPoly`` on rounded vertices (every EISeg format
     that holds polygons is painted the same way, so the COCO, 0.5 and LabelMe files of one
@@ -292,56 +223,63 @@ def _fill(shape: tuple[int, int], regions: list[tuple[int, Segment]]) -> NDArray
     import cv2
 
     ids = np.zeros(shape, dtype=np.uint8)
-    for label_id, segment in regions:
-        if isinstance(segment, dict):
-            ids[_decode_rle(segment, shape)] = int(label_id)
+    for region in regions:
+        if isinstance(region.shape, dict):
+            ids[decode_rle(region.shape, shape)] = region.label_id
             continue
-        pts = np.round(np.asarray(segment, dtype=np.float64).reshape(-1, 2)).astype(np.int32)
+        pts = np.round(region.shape).astype(np.int32)
         if len(pts) >= 3:
-            cv2.fillPoly(ids, [pts], int(label_id))
+            cv2.fillPoly(ids, [pts], region.label_id)
     return ids
 
 
-def _decode_rle(rle: dict[str, Any], shape: tuple[int, int]) -> NDArray[np.bool_]:
-    """(H, W) mask of a COCO RLE, compressed (``counts`` a string) or not (a list)."""
-    from pycocotools import mask as coco_mask
-
-    height, width = shape
-    if isinstance(rle["counts"], list):
-        rle = coco_mask.frPyObjects(rle, height, width)
-    with warnings.catch_warnings():  # pycocotools 2.0.x and numpy 2's copy= keyword
-        warnings.simplefilter("ignore", DeprecationWarning)
-        return np.asarray(coco_mask.decode(rle), dtype=bool)
+def _in_list_order(regions: list[Region], labels: list[Label] | None) -> list[Region]:
+    """Regions sorted by their label's position in the label list (stable)."""
+    order = {label.id: index for index, label in enumerate(labels or [])}
+    return sorted(regions, key=lambda region: order.get(region.label_id, region.label_id))
 
 
-def _coco_regions(
-    coco: dict[str, Any], file_name: str, order: Mapping[int, int]
-) -> tuple[tuple[int, int], list[tuple[int, Segment]]] | None:
-    """The image's size and its regions in label-list order (None: not in the file)."""
-    images = {img["file_name"]: img for img in coco.get("images", [])}
-    image = images.get(file_name)
-    if image is None:
+def _from_coco(image: Path, coco: CocoFile, labels: list[Label] | None) -> LabelledImage | None:
+    """The COCO mask of ``image`` (None: the file does not list it); the size the file
+    declares must be the image's own."""
+    from mafs_tools.dataset.labels import image_size
+
+    entry = coco.images.get(image.name)
+    if entry is None:
         return None
-    regions: list[tuple[int, Segment]] = []
-    for ann in coco.get("annotations", []):
-        if ann.get("image_id") != image["id"]:
-            continue
-        segmentation = ann.get("segmentation", [])
-        if isinstance(segmentation, dict):
-            regions.append((int(ann["category_id"]), segmentation))
-        else:
-            regions.extend((int(ann["category_id"]), segment) for segment in segmentation)
-    regions.sort(key=lambda item: order.get(item[0], item[0]))
-    return (int(image["height"]), int(image["width"])), regions
+    width, height = image_size(image)
+    if (entry.width, entry.height) != (width, height):
+        raise FormatError(
+            f"{coco.path}: image {image.name!r} is {width}x{height} px but the file says "
+            f"{entry.width}x{entry.height}"
+        )
+    regions = _in_list_order(list(entry.regions), labels)
+    return LabelledImage(image, _fill((height, width), regions), "coco")
+
+
+def _polygons(
+    path: Path, items: list[tuple[int, Any]], image: Path, labels: list[Label] | None
+) -> NDArray[np.uint8]:
+    """The mask of (label id, points) polygons of an EISeg 0.5 or LabelMe file."""
+    from mafs_tools.dataset.labels import image_size
+
+    width, height = image_size(image)
+    regions = [
+        Region(label_id, polygon(f"{path}: shape {n}", points, (height, width)))
+        for n, (label_id, points) in enumerate(items, start=1)
+    ]
+    return _fill((height, width), _in_list_order(regions, labels))
 
 
 def read_annotation(
     image: str | os.PathLike[str],
     label_dir: str | os.PathLike[str] | None = None,
     labels: list[Label] | None = None,
+    coco: CocoFile | None = None,
 ) -> LabelledImage:
-    """The EISeg annotation of ``image`` (default folder: ``<image folder>/label/``)."""
-    from mafs_tools.dataset.labels import decode_image, image_size
+    """The EISeg annotation of ``image`` (default folder: ``<image folder>/label/``);
+    ``coco``: that folder's ``annotations.json`` when the caller parsed it already."""
+    from mafs_tools.dataset.labels import decode_image
 
     image = Path(image)
     folder = Path(label_dir) if label_dir else image.parent / "label"
@@ -354,29 +292,16 @@ def read_annotation(
     pseudo = folder / f"{stem}_pseudo.png"
     if pseudo.is_file():
         return LabelledImage(image, _from_pseudo(pseudo, labels), "pseudo-colour")
-    order = {label.id: index for index, label in enumerate(labels or [])}
     coco_path = folder / "annotations.json"
-    if coco_path.is_file():
+    if coco is None and coco_path.is_file():
         coco = read_coco(coco_path)
-        found = _coco_regions(coco, image.name, order)
-        if found is not None:
-            shape, regions = found
-            return LabelledImage(image, _fill(shape, regions), "coco")
+    found = _from_coco(image, coco, labels) if coco is not None else None
+    if found is not None:
+        return found
     native = folder / f"{stem}.json"
     if native.is_file():
-        try:
-            items = json.loads(native.read_text(encoding="utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise FormatError(f"{native}: not valid JSON ({exc})") from None
-        if not isinstance(items, list) or not all(
-            isinstance(i, dict) and isinstance(i.get("labelIdx"), int) and "points" in i
-            for i in items
-        ):
-            raise FormatError(f"{native}: an EISeg 0.5 annotation is a JSON list of polygons")
-        width, height = image_size(image)
-        polygons = [(int(item["labelIdx"]), item["points"]) for item in items]
-        polygons.sort(key=lambda item: order.get(item[0], item[0]))
-        return LabelledImage(image, _fill((height, width), polygons), "eiseg-0.5-json")
+        items = _native_polygons(native)
+        return LabelledImage(image, _polygons(native, items, image, labels), "eiseg-0.5-json")
     labelme = folder / "labelme" / f"{stem}_labelme.json"
     if labelme.is_file():
         by_name = {label.name: label.id for label in labels or []}
@@ -386,10 +311,28 @@ def read_annotation(
             if name not in by_name:
                 raise FormatError(f"{labelme}: shape label {name!r} is in no label list")
             polygons.append((by_name[name], labelme_shape["points"]))
-        polygons.sort(key=lambda item: order.get(item[0], item[0]))
-        width, height = image_size(image)
-        return LabelledImage(image, _fill((height, width), polygons), "labelme")
+        return LabelledImage(image, _polygons(labelme, polygons, image, labels), "labelme")
     raise MissingFileError(folder / f"{stem}.png", f"EISeg annotation of {image.name}")
+
+
+def _native_polygons(path: Path) -> list[tuple[int, Any]]:
+    """(label id, points) of an EISeg 0.5 ``<stem>.json``."""
+    try:
+        items = json.loads(path.read_text(encoding="utf-8"), parse_constant=lambda c: math.nan)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise FormatError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(items, list) or not all(
+        isinstance(i, dict) and isinstance(i.get("labelIdx"), int) and "points" in i for i in items
+    ):
+        raise FormatError(f"{path}: an EISeg 0.5 annotation is a JSON list of polygons")
+    bad = [
+        i["labelIdx"]
+        for i in items
+        if isinstance(i["labelIdx"], bool) or not 1 <= i["labelIdx"] <= 255
+    ]
+    if bad:
+        raise FormatError(f"{path}: labelIdx {bad[0]!r} is not a label id in 1..255")
+    return [(int(item["labelIdx"]), item["points"]) for item in items]
 
 
 _NAME_TO_CLASS: list[tuple[str, SemanticClass]] = [
@@ -408,6 +351,13 @@ def class_mapping(
 ) -> NDArray[np.uint8]:
     """(256,) lookup: EISeg label id -> mafs class id, by label name (``overrides`` first);
     id 0 (unlabelled) and unknown ids -> 255 (ignore). Raises on a name it cannot place."""
+    names = {label.name.lower() for label in labels}
+    unknown = sorted(set(overrides or {}) - names)
+    if unknown:
+        raise FormatError(
+            f"--map {unknown[0]}=...: no label is named {unknown[0]!r} (labels: "
+            f"{', '.join(sorted(names))})"
+        )
     lut = np.full(256, IGNORE_INDEX, dtype=np.uint8)
     for label in labels:
         name = label.name.lower()

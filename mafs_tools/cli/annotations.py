@@ -67,14 +67,7 @@ def convert(
     from mafs_tools.dataset.guard import check_output_apart, output_lock
 
     check_output_apart(out, [image_dir, label_list])
-    overrides = {}
-    for item in mapping:
-        name, sep, value = item.partition("=")
-        if not sep or not value.isdigit() or int(value) > 6:
-            raise click.BadParameter(
-                f"expected NAME=ID with ID in 0..6, got {item!r}", param_hint="--map"
-            )
-        overrides[name.lower()] = int(value)
+    overrides = _overrides(mapping)
     labels = read_label_list(label_list) if label_list else None
     with output_lock(out):
         stats = convert_folder(image_dir, out, labels, overrides, unlabelled)
@@ -90,6 +83,25 @@ def convert(
     click.echo(f"  classes: {shares}; ignored {stats.ignored_pixels / max(total, 1):.1%}")
     if stats.problems:
         click.echo(f"  skipped {len(stats.problems)} images (see the warnings above)")
+
+
+def _overrides(mapping: tuple[str, ...]) -> dict[str, int]:
+    """``--map NAME=ID`` entries: a label name (not empty, once) and a class id 0..6."""
+    overrides: dict[str, int] = {}
+    for item in mapping:
+        name, sep, value = item.partition("=")
+        name, value = name.strip().lower(), value.strip()
+        if not sep or not name or not value.isdecimal() or int(value) > 6:
+            raise click.BadParameter(
+                f"expected NAME=ID with a label name and ID in 0..6, got {item!r}",
+                param_hint="--map",
+            )
+        if overrides.get(name, int(value)) != int(value):
+            raise click.BadParameter(
+                f"{name} is mapped twice ({overrides[name]} and {value})", param_hint="--map"
+            )
+        overrides[name] = int(value)
+    return overrides
 
 
 @annotations_group.command("from-route")

@@ -151,5 +151,5 @@ def test_coco_rle_of_the_wrong_size_is_refused(tmp_path: Path) -> None:
     coco = json.loads(path.read_text())
     coco["annotations"][0]["segmentation"] = {"counts": [0, 10], "size": [10, 1]}
     path.write_text(json.dumps(coco))
-    with pytest.raises(FormatError, match=r"annotations.json: annotation 0: an RLE .*\[80, 120\]"):
+    with pytest.raises(FormatError, match=r"annotation 0: RLE size \[10, 1\] is not .*\[80, 120\]"):
         read_annotation(folder / "a.jpg", labels=read_label_list(folder / "label" / "labels.txt"))
