@@ -147,7 +147,8 @@ def onnx_signature(model: Path, session: Any, card: ModelCard) -> ModelSignature
     batch, channels, height, width = (_fixed(d) for d in inputs[0].shape)
     if channels not in (None, 3):
         raise ModelError(
-            f"{model}: model input does not fit: it takes {channels} channels, mafs feeds 3 (RGB)"
+            f"{model}: model input does not fit: it takes {channels}-channel images, mafs "
+            "feeds 3-channel RGB"
         )
     if (height, width) != (None, None):
         size = card.input_size

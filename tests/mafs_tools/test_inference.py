@@ -70,7 +70,7 @@ def test_normalise_is_the_model_cards_formula(tmp_path) -> None:
 NAN = float("nan")
 MODEL_CASES: dict[str, tuple[str, dict[str, object] | str, list[str]]] = {
     # name: (model variant, its card, what the one error line must name)
-    "input of one channel": ("onechan", {}, ["onechan.onnx", "1 channels", "3 (RGB)"]),
+    "input of one channel": ("onechan", {}, ["onechan.onnx", "1-channel", "3-channel RGB"]),
     "fixed 64 x 64 input, card 32 x 32": ("fixed64", {}, ["64x64", "[32, 32]", "input_size"]),
     "fixed input, card of any size": ("fixed64", {"input_size": None}, ["64x64", "None"]),
     "int64 input": ("int64input", {}, ["int64input.onnx", "float32", "tensor(int64)"]),
