@@ -24,6 +24,12 @@ if TYPE_CHECKING:
 ModelName = Literal["segformer", "unet"]
 """SegFormer-B0 (UAV frames) or the VGG16 U-Net (satellite maps)."""
 MODEL_NAMES: tuple[ModelName, ...] = get_args(ModelName)
+Sampling = Literal["frame", "tile"]
+"""How a model meets its images, in training as at inference: ``frame``, the whole image
+resized to ``input_size`` x ``input_size`` (``mafs segment`` and ``localize --model`` feed
+UAV frames so); ``tile``, ``input_size`` crops at the image's own resolution (``mafs
+segment`` tiles a map so)."""
+SAMPLINGS: tuple[Sampling, ...] = get_args(Sampling)
 
 
 @dataclass
@@ -42,6 +48,9 @@ class TrainConfig:
     """``segformer`` (SegFormer-B0) or ``unet`` (VGG16 U-Net)."""
     num_classes: int = 7
     input_size: int = 512
+    sampling: Sampling = "frame"
+    """``frame`` (UAV frames: the whole image resized to the input) or ``tile`` (maps:
+    crops at the image's own resolution); augmentation scales around that view."""
     batch_norm: bool = False
     """U-Net only: the vgg16_bn encoder."""
     stages: list[StageConfig] = field(default_factory=lambda: [StageConfig()])
@@ -84,6 +93,8 @@ class TrainConfig:
         _check_types(self)
         if self.model not in ("segformer", "unet"):
             raise ConfigError(f"model must be segformer or unet, got {self.model!r}")
+        if self.sampling not in SAMPLINGS:
+            raise ConfigError(f"sampling must be frame or tile, got {self.sampling!r}")
         if self.variant not in ("mafs", "paper"):
             raise ConfigError(f"variant must be mafs or paper, got {self.variant!r}")
         if self.variant == "paper" and self.model == "unet" and self.batch_norm:

@@ -27,6 +27,7 @@ from mafs_tools.dataset.labels import decode_image, read_label_png
 from mafs_tools.dataset.route import find_route_dirs
 from mafs_tools.errors import DatasetError
 from mafs_tools.modelcard import IMAGENET_MEAN, IMAGENET_STD
+from training.config import Sampling
 
 if TYPE_CHECKING:
     import albumentations as A
@@ -114,34 +115,43 @@ def discover(root: str | Path) -> dict[str, list[Sample]]:
 
 
 def build_augmentation(
-    size: int, train: bool, scale: tuple[float, float] = (0.5, 2.0), rotate: float = 180.0
+    size: int,
+    train: bool,
+    sampling: Sampling = "frame",
+    scale: tuple[float, float] = (0.5, 2.0),
+    rotate: float = 180.0,
 ) -> A.Compose:
-    """albumentations pipeline: the paper's random scale, rotation, crop and flips, plus
-    colour jitter for training; a plain resize for validation."""
+    """albumentations pipeline in the model's input frame (``sampling``): for training the
+    paper's random scale, rotation, crop and flips, plus colour jitter; for validation the
+    input as inference makes it (the whole frame resized, or a centre tile).
+
+    ``scale`` and the crop act on the image as the model sees it: a ``frame`` is first
+    resized to ``size`` x ``size``, so scale 1 is the inference scale (a 4K frame fed at 512
+    px is 7.5x smaller than its pixels; crops of its own pixels would teach another scale).
+    """
     import albumentations as A
     import cv2
 
+    fit = (
+        [A.Resize(size, size, interpolation=cv2.INTER_AREA, mask_interpolation=cv2.INTER_NEAREST)]
+        if sampling == "frame"
+        else []
+    )
+    pad = A.PadIfNeeded(size, size, border_mode=cv2.BORDER_CONSTANT, fill=0, fill_mask=IGNORE_INDEX)
     if not train:
-        return A.Compose(
-            [
-                A.Resize(
-                    size, size, interpolation=cv2.INTER_AREA, mask_interpolation=cv2.INTER_NEAREST
-                )
-            ]
-        )
+        return A.Compose([*fit, pad, A.CenterCrop(size, size)] if sampling == "tile" else fit)
     return A.Compose(
         [
-            A.Affine(
-                scale=scale,
-                rotate=(-rotate, rotate),
+            *fit,
+            A.RandomScale(scale_limit=(scale[0] - 1, scale[1] - 1), p=1.0),
+            A.Rotate(
+                limit=(-rotate, rotate),
                 border_mode=cv2.BORDER_CONSTANT,
                 fill=0,
                 fill_mask=IGNORE_INDEX,
                 p=1.0,
             ),
-            A.PadIfNeeded(
-                size, size, border_mode=cv2.BORDER_CONSTANT, fill=0, fill_mask=IGNORE_INDEX
-            ),
+            pad,
             A.RandomCrop(size, size),
             A.HorizontalFlip(p=0.5),
             A.VerticalFlip(p=0.5),
@@ -162,7 +172,13 @@ class SegmentationDataset(torch.utils.data.Dataset):
     """Augmented (image, mask) tensors. ``set_epoch`` reseeds the augmentation."""
 
     def __init__(
-        self, samples: list[Sample], size: int, train: bool, seed: int = 0, num_classes: int = 7
+        self,
+        samples: list[Sample],
+        size: int,
+        train: bool,
+        seed: int = 0,
+        num_classes: int = 7,
+        sampling: Sampling = "frame",
     ) -> None:
         self.samples = samples
         self.size = size
@@ -170,7 +186,7 @@ class SegmentationDataset(torch.utils.data.Dataset):
         self.seed = seed
         self.epoch = 0
         self.num_classes = num_classes
-        self.transform = build_augmentation(size, train)
+        self.transform = build_augmentation(size, train, sampling)
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch

@@ -179,10 +179,20 @@ class Trainer:
         torch.manual_seed(config.seed)
         splits = discover(data)
         self.train_set = SegmentationDataset(
-            splits["train"], config.input_size, True, config.seed, config.num_classes
+            splits["train"],
+            config.input_size,
+            True,
+            config.seed,
+            config.num_classes,
+            config.sampling,
         )
         self.val_set = SegmentationDataset(
-            splits["val"], config.input_size, False, config.seed, config.num_classes
+            splits["val"],
+            config.input_size,
+            False,
+            config.seed,
+            config.num_classes,
+            config.sampling,
         )
         model, self.pretrained_report = build_model_with_report(config)
         self.model = model.to(self.device)

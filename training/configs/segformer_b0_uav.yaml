@@ -4,6 +4,7 @@
 model: segformer
 num_classes: 7
 input_size: 512
+sampling: frame   # UAV frames are fed whole, resized to input_size
 schema: mafs-uav
 stages:
   - {name: frozen, epochs: 50, batch_size: 32, freeze_encoder: true}

@@ -3,6 +3,7 @@
 model: unet
 num_classes: 7
 input_size: 256
+sampling: tile   # maps are segmented in tiles at their own resolution
 schema: mafs-sat
 batch_norm: false
 stages:

@@ -280,6 +280,9 @@ class SegFormer(nn.Module):
         self.segformer = SegformerModel(self.config)
         self.decode_head = DecodeHead(self.config, num_classes)
         self.apply(_init_weights)
+        # The classifier starts near zero (mmsegmentation's conv_seg: normal, std 0.01):
+        # uniform class scores, a loss of about ln(classes), no early saturation.
+        nn.init.normal_(self.decode_head.classifier.weight, 0.0, 0.01)
 
     @property
     def encoder(self) -> nn.Module:

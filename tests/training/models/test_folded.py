@@ -19,6 +19,7 @@ def _perturbed_segformer(seed: int) -> SegFormer:
         head.batch_norm.running_var.uniform_(0.5, 2.0)
         head.batch_norm.weight.uniform_(0.5, 1.5)
         head.batch_norm.bias.uniform_(-0.2, 0.2)
+        head.classifier.weight.normal_(0.0, 0.5)  # a trained classifier, not the ~0 start
         for mlp in head.linear_c:
             mlp.proj.bias.uniform_(-0.1, 0.1)
     return model.eval()
