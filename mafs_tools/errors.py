@@ -54,3 +54,8 @@ class MissingFileError(MafsError, FileNotFoundError):
     def __init__(self, path: object, what: str = "file") -> None:
         super().__init__(f"{path}: {what} not found")
         self.path = path
+
+
+class TileError(InputError):
+    """One tile cannot be used (too large, not an image, refused by its server...). A
+    stitch lists such a tile as missing with this message as the reason."""

@@ -14,7 +14,7 @@ Nothing here does I/O.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal, TypeVar
 
@@ -77,6 +77,19 @@ class Bounds:
 
     def as_dict(self) -> dict[str, float]:
         return {"west": self.west, "south": self.south, "east": self.east, "north": self.north}
+
+    @classmethod
+    def from_mercator(cls, left: float, bottom: float, right: float, top: float) -> Bounds:
+        """The lon/lat box of an EPSG:3857 rectangle (metres). An edge on the edge of the
+        Web Mercator square is exactly +-180 / +-85.0511 degrees: the rounding of the
+        inverse projection (-180.00000000000003) is clamped, within 1e-9 degrees only, so
+        a rectangle really past the square is still refused."""
+        lon, lat = mercator_to_lonlat(np.array([left, right]), np.array([bottom, top]))
+        lon = np.where(np.abs(np.abs(lon) - 180.0) < 1e-9, np.clip(lon, -180.0, 180.0), lon)
+        edge = np.abs(np.abs(lat) - MAX_MERCATOR_LAT) < 1e-9
+        lat = np.where(edge, np.clip(lat, -MAX_MERCATOR_LAT, MAX_MERCATOR_LAT), lat)
+        (west, east), (south, north) = lon.tolist(), lat.tolist()
+        return cls(west, south, east, north)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -202,12 +215,7 @@ def tile_mercator_bounds(tile: Tile) -> tuple[float, float, float, float]:
 
 def tile_bounds(tile: Tile) -> Bounds:
     """The lon/lat bounds of a tile."""
-    left, bottom, right, top = tile_mercator_bounds(tile)
-    west, south = mercator_to_lonlat(left, bottom)
-    east, north = mercator_to_lonlat(right, top)
-    # Rounding can put the antimeridian a hair past +-180 degrees.
-    west, east = np.clip([west, east], -180.0, 180.0)
-    return Bounds(float(west), float(south), float(east), float(north))
+    return Bounds.from_mercator(*tile_mercator_bounds(tile))
 
 
 def _fractional_tile(lon: float, lat: float, zoom: int) -> tuple[float, float]:
@@ -281,23 +289,30 @@ class MapGeoref:
     def from_bounds_at_zoom(cls, bounds: Bounds, zoom: int) -> MapGeoref:
         """A grid at the pixel size of XYZ ``zoom`` whose pixels align with the tile pyramid.
 
-        The bounds are expanded outwards to whole pixels of the pyramid.
+        The bounds are expanded outwards to whole pixels of the pyramid, and the grid stays
+        inside it: a box touching the antimeridian or the edge of Web Mercator (or the whole
+        world at zoom 0) ends exactly at +-180 degrees / +-85.0511 degrees, never a rounding
+        error past them.
         """
         res = mercator_resolution(zoom)
+        extent = TILE_SIZE_PX * (1 << zoom)
         x0, y0 = lonlat_to_mercator(bounds.west, bounds.south)
         x1, y1 = lonlat_to_mercator(bounds.east, bounds.north)
-        col0 = math.floor((float(x0) + ORIGIN_SHIFT_M) / res)
-        col1 = math.ceil((float(x1) + ORIGIN_SHIFT_M) / res)
-        row0 = math.floor((ORIGIN_SHIFT_M - float(y1)) / res)
-        row1 = math.ceil((ORIGIN_SHIFT_M - float(y0)) / res)
-        west, north = mercator_to_lonlat(col0 * res - ORIGIN_SHIFT_M, ORIGIN_SHIFT_M - row0 * res)
-        east, south = mercator_to_lonlat(col1 * res - ORIGIN_SHIFT_M, ORIGIN_SHIFT_M - row1 * res)
-        return cls(
-            width=col1 - col0,
-            height=row1 - row0,
-            bounds=Bounds(float(west), float(south), float(east), float(north)),
-            zoom=zoom,
+
+        def pixel(value: float, rounding: Callable[[float], int]) -> int:
+            return min(max(rounding(value), 0), extent)
+
+        col0 = pixel((float(x0) + ORIGIN_SHIFT_M) / res, math.floor)
+        col1 = pixel((float(x1) + ORIGIN_SHIFT_M) / res, math.ceil)
+        row0 = pixel((ORIGIN_SHIFT_M - float(y1)) / res, math.floor)
+        row1 = pixel((ORIGIN_SHIFT_M - float(y0)) / res, math.ceil)
+        bounds = Bounds.from_mercator(
+            col0 * res - ORIGIN_SHIFT_M,
+            ORIGIN_SHIFT_M - row1 * res,
+            col1 * res - ORIGIN_SHIFT_M,
+            ORIGIN_SHIFT_M - row0 * res,
         )
+        return cls(width=col1 - col0, height=row1 - row0, bounds=bounds, zoom=zoom)
 
     # -- projection helpers
 

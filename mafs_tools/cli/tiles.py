@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import math
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -16,23 +18,48 @@ if TYPE_CHECKING:
     from mafs_tools.geo import Bounds
     from mafs_tools.tiles.build import TileJob
 
-_SIZE = re.compile(r"^\s*([0-9.]+)\s*(m|km)?\s*(?:x\s*([0-9.]+)\s*(m|km)?)?\s*$", re.IGNORECASE)
+_NUMBER = r"([0-9]+(?:\.[0-9]*)?|\.[0-9]+)"
+_SIZE = re.compile(rf"^\s*{_NUMBER}\s*(m|km)?\s*(?:x\s*{_NUMBER}\s*(m|km)?)?\s*$", re.IGNORECASE)
 
 
-def _size_m(text: str) -> tuple[float, float]:
-    from mafs_tools.errors import InputError
-
+def _size_m(ctx: click.Context, param: click.Parameter, text: str) -> tuple[float, float]:
+    """``--size 2000m``, ``2km`` or ``2000mx1500m`` -> (width, height) in metres."""
     match = _SIZE.match(text)
     if not match:
-        raise InputError(f"--size {text!r}: expected e.g. 2000m, 2km or 2000mx1500m")
+        raise click.BadParameter(f"{text!r}: expected e.g. 2000m, 2km or 2000mx1500m")
     scale = {"km": 1000.0}
     width = float(match.group(1)) * scale.get((match.group(2) or "m").lower(), 1.0)
     height = width
     if match.group(3):
         height = float(match.group(3)) * scale.get((match.group(4) or "m").lower(), 1.0)
     if not (0 < width <= 100_000 and 0 < height <= 100_000):
-        raise InputError(f"--size {text!r}: must be positive and at most 100 km")
+        raise click.BadParameter(f"{text!r}: must be positive and at most 100 km")
     return width, height
+
+
+def _seconds(low: float, high: float, *, low_open: bool) -> Callable[..., float]:
+    """A click callback for a duration in seconds within ``low``..``high`` (finite)."""
+
+    def check(ctx: click.Context, param: click.Parameter, value: float) -> float:
+        above = value > low if low_open else value >= low
+        if not (math.isfinite(value) and above and value <= high):
+            bound = f"> {low:g}" if low_open else f">= {low:g}"
+            raise click.BadParameter(f"{value}: must be {bound} and at most {high:g} seconds")
+        return value
+
+    return check
+
+
+def _user_agent(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:
+    from mafs_tools.errors import ConfigError
+    from mafs_tools.tiles.download import check_user_agent
+
+    if value is None:
+        return None
+    try:
+        return check_user_agent(value)
+    except ConfigError as exc:
+        raise click.BadParameter(str(exc)) from None
 
 
 def _centre(lat: float, lon: float) -> tuple[float, float]:
@@ -60,7 +87,14 @@ def _rgb(r: float, g: float, b: float) -> tuple[int, int, int]:
     callback=comma_floats(("LAT", "LON"), _centre, "degrees"),
     help="Cover a box centred on LAT,LON (with --size).",
 )
-@click.option("--size", "size", default="2000m", show_default=True, help="Box size for --center.")
+@click.option(
+    "--size",
+    "size",
+    default="2000m",
+    show_default=True,
+    callback=_size_m,
+    help="Box size for --center (2000m, 2km, 2000mx1500m).",
+)
 @click.option(
     "--margin", type=float, help="Margin around a --route's track, metres (default: footprint)."
 )
@@ -100,15 +134,55 @@ def _rgb(r: float, g: float, b: float) -> tuple[int, int, int]:
 @click.option("--out", type=click.Path(path_type=Path), help="Map directory to write.")
 @click.option("--cache", type=click.Path(file_okay=False, path_type=Path), help="Tile cache.")
 @click.option(
-    "--concurrency", type=int, default=8, show_default=True, help="Tile downloads at once."
+    "--concurrency",
+    type=click.IntRange(1, 64),
+    default=8,
+    show_default=True,
+    help="Tile downloads at once.",
 )
-@click.option("--user-agent", help="User-Agent header of tile requests.")
-@click.option("--retries", type=int, default=5, show_default=True, help="Attempts per tile.")
-@click.option("--backoff", type=float, default=0.5, show_default=True, help="First back-off, s.")
 @click.option(
-    "--retry-after-max", type=float, default=60.0, show_default=True, help="Cap on Retry-After, s."
+    "--user-agent",
+    callback=_user_agent,
+    help="User-Agent header of tile requests (printable ASCII).",
 )
-@click.option("--timeout", type=float, default=20.0, show_default=True, help="Per request, s.")
+@click.option(
+    "--retries",
+    type=click.IntRange(1, 100),
+    default=5,
+    show_default=True,
+    help="Attempts per tile.",
+)
+@click.option(
+    "--backoff",
+    type=float,
+    default=0.5,
+    show_default=True,
+    callback=_seconds(0, 3600, low_open=False),
+    help="First back-off, s.",
+)
+@click.option(
+    "--retry-after-max",
+    type=float,
+    default=60.0,
+    show_default=True,
+    callback=_seconds(0, 3600, low_open=False),
+    help="Cap on Retry-After, s.",
+)
+@click.option(
+    "--timeout",
+    type=float,
+    default=20.0,
+    show_default=True,
+    callback=_seconds(0, 3600, low_open=True),
+    help="Total time limit of one tile request (connecting, redirects, whole body), s.",
+)
+@click.option(
+    "--max-tiles",
+    type=click.IntRange(min=1),
+    default=16_384,
+    show_default=True,
+    help="Refuse a map needing more tiles than this (16,384 tiles of 256 px: 3.2 GB of RGB).",
+)
 @click.option(
     "--allow-missing",
     is_flag=True,
@@ -147,7 +221,7 @@ class TilesArgs:
     route_dir: Path | None
     bbox: Bounds | None
     center: tuple[float, float] | None
-    size: str
+    size: tuple[float, float]
     margin: float | None
     zoom: int
     source: str | None
@@ -164,6 +238,7 @@ class TilesArgs:
     backoff: float
     retry_after_max: float
     timeout: float
+    max_tiles: int
     allow_missing: bool
     fill: tuple[int, int, int]
     cog: bool
@@ -231,7 +306,7 @@ def _bounds(args: TilesArgs) -> Bounds:
     if args.center is None:
         raise InputError("give --route, --bbox or --center")
     lat, lon = args.center
-    width_m, height_m = _size_m(args.size)
+    width_m, height_m = args.size
     return box_around(lat, lon, width_m, height_m)
 
 
@@ -266,6 +341,7 @@ def _tile_job(args: TilesArgs, out: Path) -> TileJob:
         force=args.force,
         attribution=args.attribution,
         progress=not args.quiet,
+        max_tiles=args.max_tiles,
     )
 
 

@@ -16,7 +16,6 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-from urllib.parse import urlsplit, urlunsplit
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,8 +32,8 @@ from mafs_tools.tiles.geotiff import (
     read_geotiff_georef,
     write_geotiff,
 )
-from mafs_tools.tiles.sources import UrlTemplate
-from mafs_tools.tiles.stitch import MosaicPlan, stitch_to_geotiff
+from mafs_tools.tiles.sources import UrlTemplate, public_url
+from mafs_tools.tiles.stitch import DEFAULT_MAX_TILES, MosaicPlan, stitch_to_geotiff
 
 MAP_FILES = ("img.png", "img.tif", "map.json", "detail.txt")
 STALE_FILES = ("label.png", "label.tif", "label_preview.png")
@@ -109,10 +108,10 @@ def route_coverage(route_dir: Path, margin_m: float | None = None) -> Bounds:
 
 
 def public_source_name(spec: str) -> str:
-    """A source as recorded in ``map.json``: URLs lose their query (API keys live there)."""
+    """A source as recorded in ``map.json`` and errors: URLs lose their credentials and
+    query (passwords and API keys live there)."""
     if spec.startswith(("http://", "https://")):
-        parts = urlsplit(spec)
-        return urlunsplit((parts.scheme, parts.netloc, parts.path, "", ""))
+        return public_url(spec)
     return Path(spec).name
 
 
@@ -176,6 +175,7 @@ class TileJob:
     attribution: tuple[str, ...] = ()
     progress: bool = True
     workers: int = 4
+    max_tiles: int = DEFAULT_MAX_TILES
 
 
 def default_cache_dir(template: str) -> Path:
@@ -196,7 +196,7 @@ def build_from_tiles(job: TileJob) -> MapInfo:
     source = open_source(job.source)
     check_out_dir(job.out, job.force)
     georef = MapGeoref.from_bounds_at_zoom(job.bounds, job.zoom)
-    plan = MosaicPlan.for_georef(georef)
+    plan = MosaicPlan.for_georef(georef).check_size(job.max_tiles)
     tiles = plan.tiles
     if isinstance(source, UrlTemplate):
         cache = TileCache(job.cache or default_cache_dir(source.template))

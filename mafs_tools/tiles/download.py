@@ -1,18 +1,21 @@
 """Fetching XYZ tiles over HTTP into an on-disk cache (requests).
 
 * Bounded concurrency: ``concurrency`` worker threads, one ``requests.Session`` each.
+* Every request is bounded (:mod:`mafs_tools.tiles.fetch`): a total deadline, a byte cap
+  on the body as sent and as inflated, a few redirects to http(s) only.
 * Retries with exponential back-off on timeouts, dropped connections, 429 and 5xx, and on
   bodies that do not decode as an image; ``Retry-After`` is honoured (capped).
-* 404/204 mean "the server has no such tile" and other 4xx "refused": neither is retried.
+* 404/204 mean "the server has no such tile" and other 4xx "refused": neither is retried,
+  nor are bodies over the cap or redirect loops.
 * Only bodies that fully decode as an image enter the cache, and they are written
-  atomically, so a truncated body or an HTML error page never looks like a tile.
-* A rerun reads what the cache holds and fetches only the rest.
+  atomically with their SHA-256 beside them; a cached tile is used only when its bytes still
+  match that hash, else it is fetched again. A rerun fetches only what is missing or bad.
 """
 
 from __future__ import annotations
 
 import email.utils
-import io
+import hashlib
 import math
 import threading
 import time
@@ -24,14 +27,34 @@ from typing import TYPE_CHECKING
 
 from mafs_tools import __version__
 from mafs_tools.dataset.atomic import atomic_write_bytes
-from mafs_tools.errors import ConfigError
-from mafs_tools.geo import TILE_SIZE_PX, Tile
-from mafs_tools.tiles.sources import TILE_SUFFIXES, FolderSource, UrlTemplate
+from mafs_tools.errors import ConfigError, TileError
+from mafs_tools.geo import Tile
+from mafs_tools.tiles.fetch import FetchFailure, FetchLimits, fetch, new_session
+from mafs_tools.tiles.sources import TILE_SUFFIXES, FolderSource, UrlTemplate, read_capped
+from mafs_tools.tiles.tileimage import decode_tile, probe_tile
 
 if TYPE_CHECKING:
     import requests
 
 DEFAULT_USER_AGENT = f"mafs/{__version__} (UAV localisation toolkit; tile download)"
+MAX_TIMEOUT_S = 3600.0
+MAX_USER_AGENT_CHARS = 256
+
+
+def check_user_agent(value: str) -> str:
+    """``value`` if it can be sent as a User-Agent header: 1..256 visible ASCII characters
+    or spaces (no CR/LF, so no header can be injected), else a ConfigError."""
+    if not value.strip():
+        raise ConfigError("the User-Agent must not be empty")
+    if len(value) > MAX_USER_AGENT_CHARS:
+        raise ConfigError(f"the User-Agent is {len(value)} characters, over {MAX_USER_AGENT_CHARS}")
+    bad = sorted({c for c in value if not " " <= c <= "~"})
+    if bad:
+        shown = ", ".join(repr(c) for c in bad[:3])
+        raise ConfigError(
+            f"the User-Agent holds {shown}: only printable ASCII characters and spaces are allowed"
+        )
+    return value
 
 
 @dataclass(frozen=True)
@@ -40,6 +63,7 @@ class RetryPolicy:
 
     The wait before retry ``k`` (0-based) is ``backoff_base_s * 2**k`` capped at
     ``backoff_max_s``, or the server's ``Retry-After`` capped at ``retry_after_max_s``.
+    ``timeout_s`` bounds each request in total (connecting, redirects, the whole body).
     """
 
     attempts: int = 5
@@ -51,10 +75,14 @@ class RetryPolicy:
     def __post_init__(self) -> None:
         if self.attempts < 1:
             raise ConfigError(f"retry attempts must be >= 1, got {self.attempts}")
-        for name in ("backoff_base_s", "backoff_max_s", "retry_after_max_s", "timeout_s"):
+        for name in ("backoff_base_s", "backoff_max_s", "retry_after_max_s"):
             value = getattr(self, name)
             if not (value >= 0 and math.isfinite(value)):
                 raise ConfigError(f"{name} must be a finite number >= 0, got {value}")
+        if not 0 < self.timeout_s <= MAX_TIMEOUT_S:
+            raise ConfigError(
+                f"timeout_s must be > 0 and at most {MAX_TIMEOUT_S:g} s, got {self.timeout_s}"
+            )
 
     def backoff_s(self, retry: int) -> float:
         return float(min(self.backoff_base_s * 2.0**retry, self.backoff_max_s))
@@ -68,37 +96,85 @@ class DownloadConfig:
     give_up_after: int = 32
     """Stop asking once this many tiles in a row failed every attempt (a server that
     refuses everything); the rest are reported missing as not tried."""
+    max_redirects: int = 5
 
     def __post_init__(self) -> None:
         if not 1 <= self.concurrency <= 64:
             raise ConfigError(f"concurrency must be in 1..64, got {self.concurrency}")
-        if not self.user_agent.strip():
-            raise ConfigError("the User-Agent must not be empty")
+        check_user_agent(self.user_agent)
+        if not 0 <= self.max_redirects <= 20:
+            raise ConfigError(f"max_redirects must be in 0..20, got {self.max_redirects}")
+
+    @property
+    def limits(self) -> FetchLimits:
+        return FetchLimits(timeout_s=self.retry.timeout_s, max_redirects=self.max_redirects)
 
 
-def tile_image_format(data: bytes) -> str | None:
-    """The file suffix (``.png``, ``.jpg``, ``.webp``) of bytes that fully decode as a
-    256 x 256 image, else ``None`` (truncated, HTML, wrong size)."""
-    from PIL import Image, UnidentifiedImageError
+HASH_SUFFIX = ".sha256"
+"""A cached ``Y.<ext>`` has its SHA-256 (hex) in ``Y.<ext>.sha256`` beside it."""
 
-    try:
-        with Image.open(io.BytesIO(data)) as image:
-            fmt = image.format
-            image.load()
-            if image.size != (TILE_SIZE_PX, TILE_SIZE_PX):
-                return None
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError):
-        return None
-    return {"PNG": ".png", "JPEG": ".jpg", "WEBP": ".webp"}.get(fmt or "")
+
+def sha256_hex(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
 
 
 class TileCache(FolderSource):
-    """An on-disk tile cache in the ``Z/X/Y.<ext>`` folder layout (readable as a source)."""
+    """An on-disk tile cache in the ``Z/X/Y.<ext>`` folder layout (readable as a folder
+    source), each tile with the SHA-256 of its bytes beside it (``Y.<ext>.sha256``).
+
+    :meth:`read` returns only bytes that still match their hash: a tile changed, replaced or
+    truncated since mafs wrote it (or one written by another program) is a TileError naming
+    the file, and :meth:`TileDownloader.download` fetches it again.
+    """
+
+    def _tile_path(self, tile: Tile, suffix: str) -> Path:
+        return self.root / str(tile.z) / str(tile.x) / f"{tile.y}{suffix}"
 
     def put(self, tile: Tile, data: bytes, suffix: str) -> Path:
+        """Store a tile's bytes and their hash (atomically; other formats of it removed)."""
         if suffix not in TILE_SUFFIXES:
             raise ValueError(f"unsupported tile suffix {suffix}")
-        return atomic_write_bytes(self.root / str(tile.z) / str(tile.x) / f"{tile.y}{suffix}", data)
+        for other in TILE_SUFFIXES:
+            if other != suffix:
+                stale = self._tile_path(tile, other)
+                stale.unlink(missing_ok=True)
+                stale.with_name(stale.name + HASH_SUFFIX).unlink(missing_ok=True)
+        path = self._tile_path(tile, suffix)
+        atomic_write_bytes(path, data)
+        atomic_write_bytes(path.with_name(path.name + HASH_SUFFIX), sha256_hex(data).encode())
+        return path
+
+    def read(self, tile: Tile) -> bytes | None:
+        """The cached bytes of ``tile`` (``None``: not cached), checked against their hash."""
+        path = self.path_of(tile)
+        if path is None:
+            return None
+        data = read_capped(path)
+        hash_path = path.with_name(path.name + HASH_SUFFIX)
+        try:
+            expected = read_capped(hash_path, 128).decode("ascii", "replace").strip()
+        except (OSError, TileError):
+            raise TileError(
+                f"the cached copy {path} has no readable {hash_path.name} (not written by "
+                "this mafs)"
+            ) from None
+        if sha256_hex(data) != expected.lower():
+            raise TileError(
+                f"the cached copy {path} does not match its SHA-256 (changed since mafs fetched it)"
+            )
+        return data
+
+    def verified(self, tile: Tile) -> bool:
+        """Whether a good copy of ``tile`` is cached; a TileError naming the file when a
+        copy is there but fails its hash or is not a tile image."""
+        data = self.read(tile)
+        if data is None:
+            return False
+        try:
+            probe_tile(data)
+        except TileError as exc:
+            raise TileError(f"the cached copy {self.path_of(tile)} {exc}") from None
+        return True
 
 
 @dataclass
@@ -123,6 +199,22 @@ def _retry_after_s(value: str | None) -> float | None:
     return max(0.0, when.timestamp() - time.time())
 
 
+def _printable(text: str, limit: int = 60) -> str:
+    """Server-sent text fit for a one-line message."""
+    return "".join(c if c.isprintable() else "?" for c in text[:limit])
+
+
+@dataclass(frozen=True)
+class _Outcome:
+    """One attempt: ``reason`` None on success, else why it failed and whether to retry
+    (after ``wait_s`` when the server said how long); ``answered``: the server works."""
+
+    reason: str | None
+    retry: bool = False
+    wait_s: float | None = None
+    answered: bool = False
+
+
 class TileDownloader:
     """Fetch tiles of a URL template into a :class:`TileCache`."""
 
@@ -135,92 +227,94 @@ class TileDownloader:
         self._failures_in_a_row = 0
 
     def _session(self) -> requests.Session:
-        import requests
-        from requests.adapters import HTTPAdapter
-
         session = getattr(self._local, "session", None)
         if session is None:
-            session = requests.Session()
-            adapter = HTTPAdapter(max_retries=0, pool_connections=1, pool_maxsize=1)
-            session.mount("http://", adapter)
-            session.mount("https://", adapter)
-            session.headers["User-Agent"] = self.config.user_agent
+            session = new_session(self.config.user_agent)
             self._local.session = session
         return session
 
+    def _attempt(self, tile: Tile, url: str) -> _Outcome:
+        try:
+            answer = fetch(self._session(), url, self.config.limits)
+        except FetchFailure as failure:
+            return _Outcome(failure.reason, retry=failure.retry)
+        status = answer.status
+        if status == 200:
+            try:
+                header = probe_tile(answer.body)
+                decode_tile(answer.body)
+            except TileError as exc:
+                kind = _printable(answer.headers.get("Content-Type", "unknown type"))
+                return _Outcome(f"HTTP 200 but the body ({kind}) {exc}", retry=True)
+            self.cache.put(tile, answer.body, header.suffix)
+            return _Outcome(None, answered=True)
+        if status in (204, 404):
+            return _Outcome(f"HTTP {status}: the server has no such tile", answered=True)
+        if status == 429 or status >= 500:
+            after = _retry_after_s(answer.headers.get("Retry-After"))
+            wait = None if after is None else min(after, self.config.retry.retry_after_max_s)
+            return _Outcome(f"HTTP {status}", retry=True, wait_s=wait)
+        return _Outcome(f"HTTP {status}: refused")
+
     def fetch(self, tile: Tile) -> str | None:
         """Fetch one tile into the cache; ``None`` on success, else why it failed."""
-        import requests
-
         if self._failures_in_a_row >= self.config.give_up_after:
             return "not tried: the server failed every tile before it"
         policy = self.config.retry
         url = self.template.url(tile)
-        session = self._session()
-        reason = "no attempt"
         for attempt in range(policy.attempts):
-            wait: float | None = None
-            try:
-                response = session.get(url, timeout=policy.timeout_s)
-                status = response.status_code
-                body = response.content
-            except requests.Timeout:
-                reason = f"timed out after {policy.timeout_s:g} s"
-            except (requests.ConnectionError, requests.exceptions.ChunkedEncodingError) as exc:
-                reason = f"connection failed ({type(exc).__name__})"
-            else:
-                if status == 200:
-                    suffix = tile_image_format(body)
-                    if suffix is not None:
-                        self.cache.put(tile, body, suffix)
-                        self._record(ok=True)
-                        return None
-                    kind = response.headers.get("Content-Type", "unknown type")
-                    reason = (
-                        f"HTTP 200 but the body ({len(body)} bytes, {kind}) is not a tile image"
-                    )
-                elif status in (204, 404):
-                    self._record(ok=True)  # the server answers; it just has no such tile
-                    return f"HTTP {status}: the server has no such tile"
-                elif status == 429 or status >= 500:
-                    reason = f"HTTP {status}"
-                    after = _retry_after_s(response.headers.get("Retry-After"))
-                    if after is not None:
-                        wait = min(after, policy.retry_after_max_s)
-                else:
-                    self._record(ok=False)
-                    return f"HTTP {status}: refused"
+            outcome = self._attempt(tile, url)
+            if outcome.reason is None or not outcome.retry:
+                self._record(ok=outcome.answered)
+                return outcome.reason
             if attempt + 1 < policy.attempts:
+                wait = outcome.wait_s
                 time.sleep(policy.backoff_s(attempt) if wait is None else wait)
         self._record(ok=False)
-        return f"{reason} ({policy.attempts} attempts)"
+        return f"{outcome.reason} ({policy.attempts} attempts)"
 
     def _record(self, ok: bool) -> None:
         with self._lock:
             self._failures_in_a_row = 0 if ok else self._failures_in_a_row + 1
 
+    def _todo(self, tiles: Sequence[Tile], report: DownloadReport) -> dict[Tile, str | None]:
+        """The tiles to fetch, each with why its cached copy failed its check (or None)."""
+        todo: dict[Tile, str | None] = {}
+        for tile in tiles:
+            try:
+                if self.cache.verified(tile):
+                    report.cached += 1
+                    continue
+                todo[tile] = None
+            except TileError as exc:
+                todo[tile] = str(exc)
+        return todo
+
     def download(self, tiles: Sequence[Tile], progress: bool = True) -> DownloadReport:
-        """Make every tile of ``tiles`` present in the cache (those already there are kept)."""
+        """Make every tile of ``tiles`` present and good in the cache: good cached copies
+        are kept, the others fetched. A tile whose bad cached copy could not be fetched
+        again names that file in its reason."""
         from tqdm import tqdm
 
         report = DownloadReport()
-        todo = []
-        for tile in tiles:
-            if self.cache.path_of(tile) is not None:
-                report.cached += 1
-            else:
-                todo.append(tile)
+        todo = self._todo(tiles, report)
         bar = tqdm(
             total=len(todo), desc="download tiles", unit="tile", disable=not progress or not todo
         )
         with ThreadPoolExecutor(self.config.concurrency, thread_name_prefix="tile") as pool:
             futures = {pool.submit(self.fetch, tile): tile for tile in todo}
             for future in as_completed(futures):
+                tile = futures[future]
                 failure = future.result()
                 if failure is None:
                     report.fetched += 1
                 else:
-                    report.missing[futures[future]] = failure
+                    bad_copy = todo[tile]
+                    report.missing[tile] = (
+                        failure
+                        if bad_copy is None
+                        else (f"{failure}; {bad_copy}: delete it, or rerun when the server answers")
+                    )
                 bar.update(1)
         bar.close()
         return report

@@ -194,10 +194,7 @@ def read_geotiff_georef(path: str | os.PathLike[str]) -> MapGeoref:
     left, top = transform.c, transform.f
     right, bottom = left + transform.a * width, top + transform.e * height
     if epsg == 3857:
-        west, south = mercator_to_lonlat(left, bottom)
-        east, north = mercator_to_lonlat(right, top)
-        bounds = Bounds(float(west), float(south), float(east), float(north))
-        return MapGeoref(width, height, bounds, "EPSG:3857")
+        return MapGeoref(width, height, Bounds.from_mercator(left, bottom, right, top))
     return MapGeoref(width, height, Bounds(left, bottom, right, top), "EPSG:4326")
 
 

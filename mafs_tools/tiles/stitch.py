@@ -7,7 +7,6 @@ whatever the size of the map.
 
 from __future__ import annotations
 
-import io
 import os
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
@@ -17,7 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from mafs_tools.errors import InputError
+from mafs_tools.errors import InputError, TileError
 from mafs_tools.geo import (
     ORIGIN_SHIFT_M,
     TILE_SIZE_PX,
@@ -27,27 +26,17 @@ from mafs_tools.geo import (
     mercator_resolution,
 )
 from mafs_tools.tiles.geotiff import BLOCK_PX, open_geotiff_writer
+from mafs_tools.tiles.tileimage import decode_tile
 
 if TYPE_CHECKING:
     from rasterio.io import DatasetWriter
 
 TileReader = Callable[[Tile], "bytes | None"]
+"""A tile's bytes, ``None`` when the source has none; a TileError when it cannot be used."""
 
-
-def decode_tile(data: bytes) -> NDArray[np.uint8] | None:
-    """(256, 256, 3) uint8 RGB of an encoded tile, or ``None`` if it does not fully decode
-    as a 256-px image."""
-    from PIL import Image, UnidentifiedImageError
-
-    try:
-        with Image.open(io.BytesIO(data)) as image:
-            image.load()
-            if image.size != (TILE_SIZE_PX, TILE_SIZE_PX):
-                return None
-            rgb = image if image.mode == "RGB" else image.convert("RGB")
-            return np.asarray(rgb)
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError):
-        return None
+DEFAULT_MAX_TILES = 16_384
+"""Default cap on the tiles of one map: 16,384 tiles of 256 px are 1.07 gigapixels, 3.2 GB of
+RGB (a 33 x 33 km map at zoom 19)."""
 
 
 @dataclass(frozen=True)
@@ -88,9 +77,27 @@ class MosaicPlan:
         )
 
     @property
+    def tile_count(self) -> int:
+        """How many tiles the map needs (counted, not listed)."""
+        return len(self.tile_rows) * len(self.tile_cols)
+
+    @property
     def tiles(self) -> list[Tile]:
         """Every tile the map needs, row by row from the north-west."""
         return [Tile(x, y, self.zoom) for y in self.tile_rows for x in self.tile_cols]
+
+    def check_size(self, max_tiles: int) -> MosaicPlan:
+        """``self`` if the map needs at most ``max_tiles`` tiles, else an InputError saying
+        how large it would be (before any tile is listed)."""
+        if self.tile_count > max_tiles:
+            g = self.georef
+            gigabytes = g.width * g.height * 3 / 1e9
+            raise InputError(
+                f"the box at zoom {self.zoom} needs {self.tile_count:,} tiles (a {g.width:,} x "
+                f"{g.height:,} px map, {gigabytes:,.1f} GB of RGB), over --max-tiles "
+                f"{max_tiles:,}; choose a smaller box or zoom, or raise --max-tiles"
+            )
+        return self
 
 
 @dataclass
@@ -154,11 +161,13 @@ def stitch_to_geotiff(
     left = plan.col0 - cols.start * TILE_SIZE_PX
 
     def load(tile: Tile) -> tuple[Tile, NDArray[np.uint8] | None, str]:
-        data = read(tile)
-        if data is None:
-            return tile, None, "not in the source"
-        pixels = decode_tile(data)
-        return tile, pixels, "" if pixels is not None else "does not decode as a 256-px image"
+        try:
+            data = read(tile)
+            if data is None:
+                return tile, None, "not in the source"
+            return tile, decode_tile(data), ""
+        except TileError as exc:
+            return tile, None, str(exc)
 
     bar = tqdm(
         total=len(plan.tile_rows) * len(cols), desc="stitch", unit="tile", disable=not progress

@@ -11,6 +11,7 @@ from pyproj import Geod
 
 from mafs_tools.errors import GeoreferenceError, InputError
 from mafs_tools.geo import (
+    MAX_MERCATOR_LAT,
     Bounds,
     MapGeoref,
     Pose,
@@ -142,6 +143,49 @@ def test_from_bounds_at_zoom_aligns_to_pyramid() -> None:
     assert georef.meters_per_pixel == pytest.approx(
         0.29858 * math.cos(math.radians(60.1717)), rel=1e-3
     )
+
+
+# boxes touching the antimeridian or the edge of Web Mercator (issue 26: TB10, TB12, TB13, TB15, TB16)
+EDGE_BOXES = [
+    pytest.param((-180, -85.05, 180, 85.05), 0, (256, 256), id="TB10-whole-world-z0"),
+    pytest.param((-179.9, -85, 179.9, 85), 0, (256, 256), id="TB12-inside-the-globe-z0"),
+    pytest.param((-179.9, -85, 179.9, 85), 1, (512, 512), id="TB13-inside-the-globe-z1"),
+    pytest.param((179.999, -16.5, 179.99999, -16.49), 17, (94, 973), id="TB15-fiji-east"),
+    pytest.param((-180, -16.5, -179.999, -16.49), 17, (94, 973), id="TB16-fiji-west"),
+]
+
+
+@pytest.mark.parametrize(("box", "zoom", "size"), EDGE_BOXES)
+def test_a_grid_at_the_edge_of_the_world_ends_exactly_there(
+    box: tuple[float, float, float, float], zoom: int, size: tuple[int, int]
+) -> None:
+    georef = MapGeoref.from_bounds_at_zoom(Bounds(*box), zoom)
+    assert (georef.width, georef.height) == size
+    b = georef.bounds
+    assert b.west >= -180.0 and b.east <= 180.0
+    assert b.south >= -MAX_MERCATOR_LAT and b.north <= MAX_MERCATOR_LAT
+    assert (b.west == -180.0) == (box[0] <= -179.9) and (b.east == 180.0) == (box[2] >= 179.9)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    west=st.floats(-180, 180),
+    width=st.floats(1e-7, 360),
+    south=st.floats(-85.05, 85.05),
+    height=st.floats(1e-7, 170.1),
+    zoom=st.integers(0, 22),
+)
+def test_every_box_in_the_globe_has_a_grid_inside_it(
+    west: float, width: float, south: float, height: float, zoom: int
+) -> None:
+    east, north = min(west + width, 180.0), min(south + height, 85.05)
+    assume(west < east and south < north)
+    box = Bounds(west, south, east, north)
+    georef = MapGeoref.from_bounds_at_zoom(box, zoom)
+    b = georef.bounds
+    assert -180.0 <= b.west <= box.west + 1e-9 and box.east - 1e-9 <= b.east <= 180.0
+    assert b.south <= box.south + 1e-9 and box.north - 1e-9 <= b.north
+    assert georef.width <= 256 << zoom and georef.height <= 256 << zoom
 
 
 def test_meters_pixels_conversion() -> None:

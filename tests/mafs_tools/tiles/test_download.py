@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -9,6 +10,7 @@ from tileserver import (
     TileServer,
     expected_crop,
     inner_bbox,
+    png_header_only,
     source_image,
 )
 
@@ -71,12 +73,15 @@ def test_faulty_server_gives_the_source_pixel_for_pixel(
     assert times[1] - times[0] >= 0.9
     assert [w for _, w in tile_server.served(names[5])] == ["html", "truncated_jpeg", "500", "tile"]
     assert {ua for *_, ua in tile_server.log} == {"mafs-test/1.0"}
-    # The cache holds exactly the tiles, each byte-identical to the served PNG; no debris.
+    # The cache holds exactly the tiles, each byte-identical to the served PNG and with its
+    # SHA-256 beside it; no debris.
     cached = sorted(p for p in cache.rglob("*") if p.is_file())
-    assert len(cached) == 9
+    assert len(cached) == 2 * 9
     for tile in tiles:
         path = cache / str(tile.z) / str(tile.x) / f"{tile.y}.png"
         assert path.read_bytes() == tile_server.tiles[tile]
+        digest = hashlib.sha256(tile_server.tiles[tile]).hexdigest()
+        assert path.with_name(path.name + ".sha256").read_text() == digest
     # Nothing left beside the output either.
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cache", "map"]
 
@@ -166,3 +171,91 @@ def test_retry_policy_backoff_is_capped() -> None:
     assert [policy.backoff_s(k) for k in range(5)] == [0.5, 1.0, 2.0, 3.0, 3.0]
     with pytest.raises(ValueError):
         RetryPolicy(attempts=0)
+
+
+# ----------------------------------------------------------------------------- cache integrity
+# issue 26: TC_poison, TC_poisonbomb, TC_poisonvalid
+
+
+def _magenta() -> bytes:
+    from tileserver import encode
+
+    return encode(np.full((256, 256, 3), (255, 0, 255), np.uint8))
+
+
+def _drop_hash(path: Path) -> None:
+    path.with_name(path.name + ".sha256").unlink()
+
+
+# how a cached tile is spoiled between two runs
+POISONS = [
+    pytest.param(lambda p: p.write_bytes(b"<html>blocked</html>"), id="TC_poison-html"),
+    pytest.param(
+        lambda p: p.write_bytes(png_header_only(15000, 15000)), id="TC_poisonbomb-15000px"
+    ),
+    pytest.param(lambda p: p.write_bytes(_magenta()), id="TC_poisonvalid-other-tile"),
+    pytest.param(lambda p: p.write_bytes(p.read_bytes()[:300]), id="truncated"),
+    pytest.param(_drop_hash, id="no-hash-file"),
+    pytest.param(lambda p: p.with_name(p.name + ".sha256").write_text("0" * 64), id="wrong-hash"),
+]
+
+
+@pytest.mark.parametrize("poison", POISONS)
+def test_a_spoiled_cached_tile_is_fetched_again(
+    tile_server: TileServer, tmp_path: Path, poison
+) -> None:
+    bbox = inner_bbox()
+    out, cache = tmp_path / "map", tmp_path / "cache"
+    args = _tiles_args(tile_server, bbox, out, cache)
+    assert main(args) == 0
+    tile = MosaicPlan.for_georef(_georef(bbox)).tiles[4]
+    cached = cache / str(tile.z) / str(tile.x) / f"{tile.y}.png"
+    poison(cached)
+    asked = len(tile_server.log)
+    assert main([*args, "--force"]) == 0
+    # Only the spoiled tile was asked for again; the map and the cache are right again.
+    assert [path for _, path, _, _ in tile_server.log[asked:]] == [
+        f"/{tile.z}/{tile.x}/{tile.y}.png"
+    ]
+    assert np.array_equal(
+        decode_image(out / "img.png"), expected_crop(source_image(), _georef(bbox))
+    )
+    assert cached.read_bytes() == tile_server.tiles[tile]
+
+
+def test_a_spoiled_cached_tile_that_cannot_be_fetched_names_the_cache_file(
+    tile_server: TileServer, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bbox = inner_bbox()
+    out, cache = tmp_path / "map", tmp_path / "cache"
+    args = _tiles_args(tile_server, bbox, out, cache)
+    assert main(args) == 0
+    tile = MosaicPlan.for_georef(_georef(bbox)).tiles[0]
+    cached = cache / str(tile.z) / str(tile.x) / f"{tile.y}.png"
+    cached.write_bytes(_magenta())
+    tile_server.always = "503"
+    capsys.readouterr()
+    assert main([*args, "--force", "--retries", "1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1, err
+    assert f"{tile.z}/{tile.x}/{tile.y} (HTTP 503" in err, err
+    assert f"the cached copy {cached} does not match its SHA-256" in err and "delete it" in err, err
+
+
+def test_the_cache_checks_a_tile_when_it_is_read(tmp_path: Path) -> None:
+    from mafs_tools.errors import TileError
+    from mafs_tools.geo import Tile
+
+    cache = TileCache(tmp_path)
+    tile = Tile(1, 2, 3)
+    data = _magenta()
+    path = cache.put(tile, data, ".png")
+    assert cache.read(tile) == data and cache.verified(tile)
+    assert cache.read(Tile(0, 0, 3)) is None and not cache.verified(Tile(0, 0, 3))
+    path.write_bytes(data[:-1] + b"\0")  # changed after the check of the download
+    with pytest.raises(TileError, match=f"the cached copy {path} does not match its SHA-256"):
+        cache.read(tile)
+    # A newer format of the tile replaces the old one and its hash.
+    jpeg = cache.put(tile, b"jpeg bytes", ".jpg")
+    assert not path.exists() and not path.with_name(path.name + ".sha256").exists()
+    assert cache.read(tile) == b"jpeg bytes" and jpeg.suffix == ".jpg"

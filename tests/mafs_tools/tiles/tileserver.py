@@ -1,13 +1,19 @@
 """Test helpers: a real XYZ tile server on loopback, serving PNG tiles cut from a known image, with
 faults injected per tile (429 + Retry-After, 500, dropped connection, truncated JPEG,
-HTML page with status 200, refusal)."""
+HTML page with status 200, refusal) and hostile answers (redirect loops and redirects to
+``file:``, a body dripping a byte at a time, headers dripping, a body declaring 10 GB, an
+endless body, a gzip bomb)."""
 
 from __future__ import annotations
 
 import contextlib
+import functools
+import gzip
 import io
+import struct
 import threading
 import time
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -40,6 +46,20 @@ def encode(array: np.ndarray, fmt: str = "PNG") -> bytes:
     buffer = io.BytesIO()
     Image.fromarray(array).save(buffer, format=fmt)
     return buffer.getvalue()
+
+
+def png_header_only(width: int, height: int) -> bytes:
+    """A small PNG whose header declares ``width`` x ``height`` RGB pixels (the shape of a
+    decompression bomb: Pillow refuses or warns from the header alone)."""
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return (
+            struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+        )
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
+    idat = chunk(b"IDAT", zlib.compress(b"\0" * 64))
+    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + idat + chunk(b"IEND", b"")
 
 
 def cut_tiles(image: np.ndarray, top_left: Tile = TOP_LEFT) -> dict[Tile, bytes]:
@@ -86,6 +106,8 @@ class TileServer:
     """(time, path, what was served, User-Agent) of every request."""
     port: int = 0
     lock: threading.Lock = field(default_factory=threading.Lock)
+    authorizations: list[str] = field(default_factory=list)
+    """The Authorization header of every request that had one."""
 
     @property
     def template(self) -> str:
@@ -93,6 +115,66 @@ class TileServer:
 
     def served(self, path: str) -> list[tuple[float, str]]:
         return [(t, what) for t, p, what, _ in self.log if p == path]
+
+
+DRIP_INTERVAL_S = 0.25
+HOSTILE_LIMIT_S = 10.0
+"""A dripping answer stops after this long, and an endless body after 64 MiB, so a client
+without its own limits fails in bounded time instead of hanging the test run."""
+GZIP_BOMB_BYTES = 64 * 1024 * 1024
+"""What the gzip bomb inflates to: 8 times the 8 MiB cap of a tile (its body is ~64 KB)."""
+
+
+@functools.cache
+def gzip_bomb() -> bytes:
+    return gzip.compress(bytes(GZIP_BOMB_BYTES), compresslevel=9)
+
+
+def _drip(handler: BaseHTTPRequestHandler, data: bytes) -> None:
+    """Send ``data`` a byte every DRIP_INTERVAL_S, for at most HOSTILE_LIMIT_S."""
+    end = time.monotonic() + HOSTILE_LIMIT_S
+    for i in range(len(data)):
+        if time.monotonic() > end:
+            return
+        handler.wfile.write(data[i : i + 1])
+        handler.wfile.flush()
+        time.sleep(DRIP_INTERVAL_S)
+
+
+def _hostile(handler: BaseHTTPRequestHandler, fault: str, body: bytes) -> bool:
+    """Serve one of the hostile answers; False if ``fault`` is not one of them."""
+    if fault in ("redirect", "redirect_file"):
+        handler.send_response(302)
+        handler.send_header(
+            "Location", handler.path if fault == "redirect" else "file:///etc/passwd"
+        )
+        handler.send_header("Content-Length", "0")
+        handler.end_headers()
+    elif fault == "gzip_bomb" or fault == "gzip":
+        payload = gzip_bomb() if fault == "gzip_bomb" else gzip.compress(body)
+        handler.send_response(200)
+        handler.send_header("Content-Type", "image/png")
+        handler.send_header("Content-Encoding", "gzip")
+        handler.send_header("Content-Length", str(len(payload)))
+        handler.end_headers()
+        handler.wfile.write(payload)
+    elif fault == "slow_headers":
+        handler.wfile.write(b"HTTP/1.0 200 OK\r\n")
+        _drip(handler, b"X-Slow: " + b"a" * 10_000)
+    elif fault in ("drip", "huge", "endless"):
+        handler.send_response(200)
+        handler.send_header("Content-Type", "image/png")
+        if fault != "endless":
+            handler.send_header("Content-Length", str(len(body) if fault == "drip" else 10**10))
+        handler.end_headers()
+        if fault == "drip":
+            _drip(handler, body)
+        else:
+            for _ in range(64):
+                handler.wfile.write(bytes(1 << 20))
+    else:
+        return False
+    return True
 
 
 def _handler(server: TileServer) -> type[BaseHTTPRequestHandler]:
@@ -112,7 +194,7 @@ def _handler(server: TileServer) -> type[BaseHTTPRequestHandler]:
             self.wfile.write(body)
 
         def do_GET(self) -> None:
-            parts = self.path.strip("/").removesuffix(".png").split("/")
+            parts = self.path.split("?")[0].strip("/").removesuffix(".png").split("/")
             try:
                 z, x, y = (int(p) for p in parts)
                 tile: Tile | None = Tile(x, y, z)
@@ -122,6 +204,8 @@ def _handler(server: TileServer) -> type[BaseHTTPRequestHandler]:
                 key = (tile.z, tile.x, tile.y) if tile else None
                 queue = server.faults.get(key, []) if key else []
                 fault = server.always or (queue.pop(0) if queue else None)
+                if self.headers.get("Authorization"):
+                    server.authorizations.append(self.headers["Authorization"])
                 server.log.append(
                     (
                         time.monotonic(),
@@ -147,6 +231,10 @@ def _handler(server: TileServer) -> type[BaseHTTPRequestHandler]:
                 self._send(200, jpeg[: len(jpeg) // 2], "image/jpeg")
             elif fault == "html":
                 self._send(200, b"<html><body>Service unavailable</body></html>", "text/html")
+            elif fault is not None and tile is not None:
+                with contextlib.suppress(OSError):  # the client hangs up on hostile answers
+                    if not _hostile(self, fault, server.tiles.get(tile, b"")):
+                        raise AssertionError(f"unknown fault {fault}")
             elif tile is None or tile not in server.tiles:
                 self._send(404, b"no such tile", "text/plain")
             else:
