@@ -210,7 +210,11 @@ def check_map_geotiffs(ctx: _Context, map_dir: MapDir) -> None:
             ctx.report.error(path, f"disagrees with map.json: {problem}")
             continue
         if name == "label.tif" and ctx.decode and map_dir.label_path is not None:
-            labels = read_geotiff_pixels(path)
+            try:
+                labels = read_geotiff_pixels(path)
+            except MafsError as exc:  # truncated, or over the image limit
+                ctx.report.error_from(path, exc)
+                continue
             if labels.shape != (georef.height, georef.width) or not np.array_equal(
                 labels, decode_image(map_dir.label_path)
             ):

@@ -46,6 +46,21 @@ class ModelError(InputError):
     classes, class ids among them)."""
 
 
+class OutputError(MafsError, OSError):
+    """An output cannot be written (no space left on the device, a file over the file
+    system's size limit). CLI exit code 2; ``reason`` says why, without the path."""
+
+    exit_code = 2
+
+    def __init__(self, target: object, reason: str) -> None:
+        super().__init__(
+            f"{target}: cannot write ({reason}); nothing was left half-written: free some "
+            "space or choose another output"
+        )
+        self.target = target
+        self.reason = reason
+
+
 class MissingFileError(MafsError, FileNotFoundError):
     """A required file does not exist. CLI exit code 2."""
 

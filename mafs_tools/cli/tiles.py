@@ -197,7 +197,11 @@ def _rgb(r: float, g: float, b: float) -> tuple[int, int, int]:
 )
 @click.option("--cog", is_flag=True, help="Write img.tif as a Cloud-Optimised GeoTIFF.")
 @click.option("--attribution", multiple=True, help="Attribution line for map.json (repeatable).")
-@click.option("--force", is_flag=True, help="Replace an existing map in --out.")
+@click.option(
+    "--force",
+    is_flag=True,
+    help="Replace the map files in --out (label files are kept where the grid stays the same).",
+)
 @click.option("--quiet", is_flag=True, help="No progress bars.")
 def tiles(**params: Any) -> None:
     """Write a map directory (img.png, img.tif in EPSG:3857, map.json, detail.txt).
@@ -342,6 +346,19 @@ def _tile_job(args: TilesArgs, out: Path) -> TileJob:
         attribution=args.attribution,
         progress=not args.quiet,
         max_tiles=args.max_tiles,
+        inputs=_route_inputs(args.route_dir),
+    )
+
+
+def _route_inputs(route_dir: Path | None) -> tuple[Path, ...]:
+    """The files of a ``--route`` that ``mafs tiles`` reads (its map may go in the route)."""
+    from mafs_tools.dataset.layout import RouteLayout
+
+    if route_dir is None:
+        return ()
+    layout = RouteLayout.at(route_dir)
+    return tuple(
+        p for p in (layout.telemetry_csv, layout.gps_txt, layout.camera_json) if p.exists()
     )
 
 
@@ -352,29 +369,42 @@ def _summary(info: MapInfo) -> str:
 
 def _import(args: TilesArgs, out: Path) -> None:
     """``--from-geotiff`` or ``--from-corners``: an image already georeferenced (or placed)."""
-    from mafs_tools.dataset.labels import decode_image
     from mafs_tools.errors import InputError
-    from mafs_tools.tiles.build import check_out_dir, write_imported_map
-    from mafs_tools.tiles.geotiff import Corners, place_by_corners, reproject_to_mercator
+    from mafs_tools.tiles.build import import_map
+    from mafs_tools.tiles.geotiff import Corners, Raster, place_by_corners, reproject_to_mercator
 
     if args.from_geotiff is not None:
-        check_out_dir(out, args.force, [args.from_geotiff])
-        raster = reproject_to_mercator(args.from_geotiff, args.resolution)
-        name = f"orthophoto {args.from_geotiff.name} reprojected to EPSG:3857"
+        source = args.from_geotiff
+
+        def make() -> Raster:
+            return reproject_to_mercator(source, args.resolution)
+
+        name = f"orthophoto {source.name} reprojected to EPSG:3857"
     else:
-        source = args.from_corners
-        if source is None or args.corners is None:
+        if args.from_corners is None or args.corners is None:
             raise InputError("--from-corners needs --corners")
-        check_out_dir(out, args.force, [source])
+        source = args.from_corners
         placement = Corners.parse(args.corners)
-        image = decode_image(source)
-        if image.ndim == 3 and image.shape[2] == 4:
-            image = image[..., :3]
-        if image.dtype != "uint8":
-            raise InputError(f"{source}: an 8-bit image is needed, got {image.dtype}")
-        raster = place_by_corners(image, placement, args.resolution)
+
+        def make() -> Raster:
+            return place_by_corners(_corner_image(source), placement, args.resolution)
+
         name = f"image {source.name} placed by its corners"
-    info = write_imported_map(
-        raster, out, source_name=name, cog=args.cog, attribution=args.attribution
-    )
+    info = import_map(
+        out, make, source_name=name, force=args.force, inputs=[source], cog=args.cog,
+        attribution=args.attribution,
+    )  # fmt: skip
     click.echo(f"wrote {out}: {_summary(info)}")
+
+
+def _corner_image(source: Path) -> Any:
+    """The 8-bit grey or RGB pixels of an image to place by its corners (alpha dropped)."""
+    from mafs_tools.dataset.labels import decode_image
+    from mafs_tools.errors import InputError
+
+    image = decode_image(source)
+    if image.ndim == 3 and image.shape[2] == 4:
+        image = image[..., :3]
+    if image.dtype != "uint8":
+        raise InputError(f"{source}: an 8-bit image is needed, got {image.dtype}")
+    return image

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from mafs_tools.errors import InputError
 
 
-def _default_mode() -> int:
+def default_file_mode() -> int:
     """The permission bits a plain ``open()`` would give a new file (0o666 less umask)."""
     umask = os.umask(0)
     os.umask(umask)
@@ -35,7 +35,7 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
             handle.write(data)
             handle.flush()
             os.fsync(handle.fileno())
-        os.chmod(tmp_name, _default_mode())
+        os.chmod(tmp_name, default_file_mode())
         os.replace(tmp_name, target)
     except BaseException:
         Path(tmp_name).unlink(missing_ok=True)

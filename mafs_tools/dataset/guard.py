@@ -5,7 +5,8 @@ command's inputs, must not contain one, and must not lie inside an input directo
 ``--force`` removes only the files an earlier run listed in its manifest
 (:func:`remove_previous_run`), never anything else. One writer per output directory at a
 time (:func:`output_lock`); stale temp files of an interrupted run are removed on resume
-(:func:`remove_stale_temp_files`).
+(:func:`remove_stale_temp_files`), and so are the staging folders of a killed run
+(:func:`make_staging_folder`, :func:`remove_abandoned_staging`).
 """
 
 from __future__ import annotations
@@ -183,6 +184,45 @@ def remove_stale_temp_files(root: str | os.PathLike[str]) -> list[Path]:
         if path.is_file():
             path.unlink(missing_ok=True)
             removed.append(path)
+    return removed
+
+
+STAGING_MARK = ".partial-"
+"""Staging folders are ``.<output name>.partial-<8 random characters>`` beside the output."""
+
+
+def make_staging_folder(output: str | os.PathLike[str]) -> Path:
+    """A new private (0700) staging folder beside ``output`` (resolved, so the final
+    renames stay on one file system), for files that move into ``output`` at the end."""
+    import tempfile
+
+    resolved = _resolved(output)
+    resolved.parent.mkdir(parents=True, exist_ok=True)
+    prefix = f".{resolved.name}{STAGING_MARK}"
+    return Path(tempfile.mkdtemp(prefix=prefix, dir=resolved.parent))
+
+
+def remove_abandoned_staging(output: str | os.PathLike[str], names: Iterable[str]) -> list[Path]:
+    """Delete the staging folders of ``output`` that a killed run left (see
+    :func:`make_staging_folder`); call it only while holding :func:`output_lock` on
+    ``output``, so no live run owns one. A folder holding anything but the command's own
+    ``names`` and ``*.part`` temp entries is left alone. Returns what was removed."""
+    import re
+    import shutil
+
+    resolved = _resolved(output)
+    pattern = re.compile(re.escape(f".{resolved.name}{STAGING_MARK}") + r"[a-z0-9_]{8}")
+    own = set(names)
+    removed: list[Path] = []
+    if not resolved.parent.is_dir():
+        return removed
+    for folder in sorted(resolved.parent.iterdir()):
+        if not (pattern.fullmatch(folder.name) and folder.is_dir() and not folder.is_symlink()):
+            continue
+        tops = {p.relative_to(folder).parts[0] for p in folder.rglob("*")}
+        if all(name in own or name.endswith(".part") for name in tops):
+            shutil.rmtree(folder, ignore_errors=True)
+            removed.append(folder)
     return removed
 
 

@@ -1,8 +1,13 @@
 """Build a ``map/`` directory from tiles, an orthophoto, a corner-placed image, or complete
 one that holds only a georeferenced ``img.tif``.
 
-Every builder writes into a staging folder beside ``--out`` and moves the files in at the
-end (``map.json`` last), so an interrupted or failed run leaves nothing half-written there.
+Every builder goes through :func:`map_output`: ``--out`` may not be, hold or lie inside an
+input; nothing there is replaced without ``force``; label files (``mafs segment``'s,
+``mafs osm``'s) are never deleted, only kept where the new grid is the old one. One writer
+at a time holds the output's lock; the files are written into a staging folder beside
+``--out`` and moved in at the end (``map.json`` last), so an interrupted or failed run
+(a full disk included) leaves nothing half-written there, and the staging folder a killed
+run leaves is removed by the next run.
 """
 
 from __future__ import annotations
@@ -11,8 +16,7 @@ import contextlib
 import math
 import os
 import shutil
-import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,24 +24,44 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from mafs_tools.dataset.guard import (
+    check_output_apart,
+    make_staging_folder,
+    output_lock,
+    remove_abandoned_staging,
+)
 from mafs_tools.dataset.layout import RouteLayout
-from mafs_tools.dataset.mapmeta import MapInfo
+from mafs_tools.dataset.mapmeta import MapInfo, read_map_json
 from mafs_tools.dataset.route import write_map_dir
-from mafs_tools.errors import DatasetError, GeoreferenceError, InputError, MissingFileError
+from mafs_tools.errors import (
+    DatasetError,
+    GeoreferenceError,
+    InputError,
+    MissingFileError,
+    OutputError,
+)
 from mafs_tools.geo import MAX_MERCATOR_LAT, Bounds, MapGeoref, Tile, offsets_to_lonlat
 from mafs_tools.tiles.download import DownloadConfig, TileCache, TileDownloader
 from mafs_tools.tiles.geotiff import (
     Raster,
+    check_map_geotiff,
+    disk_full_reason,
+    georefs_agree,
     geotiff_to_png,
     read_geotiff_georef,
     write_geotiff,
 )
 from mafs_tools.tiles.sources import UrlTemplate, public_url
-from mafs_tools.tiles.stitch import DEFAULT_MAX_TILES, MosaicPlan, stitch_to_geotiff
+from mafs_tools.tiles.stitch import DEFAULT_MAX_TILES, MosaicPlan, StitchResult, stitch_to_geotiff
 
 MAP_FILES = ("img.png", "img.tif", "map.json", "detail.txt")
-STALE_FILES = ("label.png", "label.tif", "label_preview.png")
-"""Files of an older map that no longer match a rebuilt grid (removed with ``force``)."""
+"""The files ``mafs tiles`` writes into a map directory (``force`` replaces them)."""
+LABEL_FILES = ("label.png", "label.tif", "label_preview.png")
+"""Files other commands derive from a map's grid (``mafs segment``, ``mafs osm``). ``mafs
+tiles`` never deletes them: a rebuild keeps them where the grid stays the same and is
+refused where it changes."""
+FLAT_BAND_VALUE = 128
+"""What a band holding a single value stretches to (mid grey): it has no contrast."""
 MAX_ZOOM = 22
 MAX_LISTED = 10
 
@@ -127,35 +151,89 @@ def list_tiles(missing: dict[Tile, str]) -> str:
 # ----------------------------------------------------------------------------- staging
 
 
-def check_out_dir(out: Path, force: bool, sources: Sequence[Path] = ()) -> None:
-    """Refuse to overwrite a map (without ``force``) or to write onto an input."""
-    for source in sources:
-        if out.resolve() == source.resolve().parent and source.name in MAP_FILES:
-            raise InputError(f"--out {out}: would overwrite the input {source}")
+def _present(out: Path, names: Sequence[str]) -> list[str]:
+    return [n for n in names if os.path.lexists(out / n)]
+
+
+def _previous_grid(out: Path) -> MapGeoref | None:
+    """The grid of the map already in ``out`` (its ``map.json``), None if none is readable."""
+    try:
+        return read_map_json(out / "map.json").georef if (out / "map.json").is_file() else None
+    except (InputError, OSError):
+        return None
+
+
+def check_out_dir(out: Path, force: bool, inputs: Sequence[Path] = ()) -> None:
+    """Refuse before any work: ``out`` onto, around or inside one of ``inputs``; ``out``
+    a file; map or label files there without ``force``; with ``force``, label files and no
+    ``map.json`` to tell their grid."""
+    check_output_apart(out, inputs)
     if out.exists() and not out.is_dir():
         raise InputError(f"--out {out}: exists and is not a directory")
-    existing = [n for n in MAP_FILES if (out / n).exists()]
+    existing = _present(out, (*MAP_FILES, *LABEL_FILES))
     if existing and not force:
         raise InputError(
-            f"--out {out}: already holds {', '.join(existing)}; pass --force to replace the map"
+            f"--out {out}: already holds {', '.join(existing)}; pass --force to replace the "
+            "map (label files are never deleted: they are kept where the grid stays the same)"
+        )
+    check_labels_fit(out, None)
+
+
+def check_labels_fit(out: Path, georef: MapGeoref | None) -> None:
+    """Refuse to rebuild ``out`` on ``georef`` (None: not known yet) when it holds label
+    files made for another grid, or for one no ``map.json`` states."""
+    labels = _present(out, LABEL_FILES)
+    if not labels:
+        return
+    previous = _previous_grid(out)
+    if previous is None:
+        why: str | None = "no readable map.json states their grid"
+    else:
+        why = None if georef is None else georefs_agree(georef, previous)
+    if why is not None:
+        raise InputError(
+            f"--out {out}: {', '.join(labels)} belong to the map there and would not fit the "
+            f"new one ({why}); mafs tiles deletes only what it writes: move them away, or "
+            "rebuild on the same grid"
         )
 
 
 @contextlib.contextmanager
-def staged_map_dir(out: Path) -> Iterator[Path]:
-    """A staging folder whose files move into ``out`` when the block succeeds."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+def staged_map_dir(out: Path, option: str = "--out") -> Iterator[Path]:
+    """A staging folder whose files move into ``out`` (``map.json`` last) when the block
+    succeeds; a write the disk cannot take is an :class:`OutputError` naming ``out`` (as
+    the command-line ``option`` that gave it)."""
+    staging = make_staging_folder(out)
     try:
         yield staging
         out.mkdir(exist_ok=True)
-        for name in STALE_FILES:
-            (out / name).unlink(missing_ok=True)
         names = sorted(p.name for p in staging.iterdir())
         for name in sorted(names, key=lambda n: n == "map.json"):  # map.json last
             os.replace(staging / name, out / name)
+    except Exception as exc:
+        reason = disk_full_reason(exc)
+        if reason is None:
+            raise
+        raise OutputError(f"{option} {out}", reason) from None
     finally:
         shutil.rmtree(staging, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def map_output(
+    out: Path, *, force: bool, inputs: Sequence[Path] = (), grid: MapGeoref | None = None
+) -> Iterator[Path]:
+    """Write a map into ``out``: checked (:func:`check_out_dir`; ``grid``, where known
+    beforehand, against the label files there), locked, staged. Yields the staging folder;
+    the label files are checked against the staged ``map.json`` before anything moves."""
+    with output_lock(out):
+        check_out_dir(out, force, inputs)
+        if grid is not None:
+            check_labels_fit(out, grid)
+        remove_abandoned_staging(out, MAP_FILES)
+        with staged_map_dir(out) as staging:
+            yield staging
+            check_labels_fit(out, read_map_json(staging / "map.json").georef)
 
 
 @dataclass(frozen=True)
@@ -176,6 +254,9 @@ class TileJob:
     progress: bool = True
     workers: int = 4
     max_tiles: int = DEFAULT_MAX_TILES
+    inputs: tuple[Path, ...] = ()
+    """Files the area was read from (a route's telemetry and camera): ``out`` never
+    touches them."""
 
 
 def default_cache_dir(template: str) -> Path:
@@ -194,42 +275,17 @@ def build_from_tiles(job: TileJob) -> MapInfo:
         raise InputError(f"--zoom {job.zoom}: must be in 0..{MAX_ZOOM}")
     check_coverage_box(job.bounds)
     source = open_source(job.source)
-    check_out_dir(job.out, job.force)
     georef = MapGeoref.from_bounds_at_zoom(job.bounds, job.zoom)
     plan = MosaicPlan.for_georef(georef).check_size(job.max_tiles)
-    tiles = plan.tiles
-    if isinstance(source, UrlTemplate):
-        cache = TileCache(job.cache or default_cache_dir(source.template))
-        report = TileDownloader(source, cache, job.download).download(tiles, job.progress)
-        if len(report.missing) == len(tiles):
-            raise InputError(
-                f"--source {public_source_name(job.source)}: no tile could be fetched: "
-                f"{list_tiles(report.missing)}"
-            )
-        reader: Any = cache.read
-        if report.missing and not job.allow_missing:
-            raise InputError(
-                f"--source {public_source_name(job.source)}: {len(report.missing)} of "
-                f"{len(tiles)} tiles missing: {list_tiles(report.missing)}; rerun to fetch "
-                "them (the cache keeps the rest), or pass --allow-missing"
-            )
-    else:
-        reader = source.read
-    with staged_map_dir(job.out) as staging:
+    local = () if isinstance(source, UrlTemplate) else (Path(job.source),)
+    inputs = (*job.inputs, *local)
+    with map_output(job.out, force=job.force, inputs=inputs, grid=georef) as staging:
+        reader = _tile_reader(job, source, plan.tiles)
         result = stitch_to_geotiff(
             plan, reader, staging / "img.tif", fill=job.fill, cog=job.cog,
             workers=job.workers, progress=job.progress,
         )  # fmt: skip
-        if len(result.missing) == len(tiles):
-            raise InputError(
-                f"--source {public_source_name(job.source)}: none of the {len(tiles)} tiles "
-                f"of the box at zoom {job.zoom} is there: {list_tiles(result.missing)}"
-            )
-        if result.missing and not job.allow_missing:
-            raise InputError(
-                f"--source {public_source_name(job.source)}: {len(result.missing)} tiles "
-                f"missing: {list_tiles(result.missing)}; pass --allow-missing to fill them"
-            )
+        _check_stitched(job, result, len(plan.tiles))
         extra: dict[str, Any] = {"image_source": f"XYZ tiles: {public_source_name(job.source)}"}
         if result.missing:
             extra["missing_tiles"] = sorted(tile_name(t) for t in result.missing)
@@ -240,45 +296,90 @@ def build_from_tiles(job: TileJob) -> MapInfo:
     return info
 
 
+def _tile_reader(job: TileJob, source: Any, tiles: Sequence[Tile]) -> Callable[[Tile], Any]:
+    """What reads a tile's bytes: the source itself, or (for a URL) the cache after
+    downloading the missing tiles; too many failed downloads are an InputError."""
+    if not isinstance(source, UrlTemplate):
+        return source.read
+    cache = TileCache(job.cache or default_cache_dir(source.template))
+    report = TileDownloader(source, cache, job.download).download(tiles, job.progress)
+    if len(report.missing) == len(tiles):
+        raise InputError(
+            f"--source {public_source_name(job.source)}: no tile could be fetched: "
+            f"{list_tiles(report.missing)}"
+        )
+    if report.missing and not job.allow_missing:
+        raise InputError(
+            f"--source {public_source_name(job.source)}: {len(report.missing)} of "
+            f"{len(tiles)} tiles missing: {list_tiles(report.missing)}; rerun to fetch "
+            "them (the cache keeps the rest), or pass --allow-missing"
+        )
+    return cache.read
+
+
+def _check_stitched(job: TileJob, result: StitchResult, count: int) -> None:
+    """Refuse a mosaic with no tile, or with missing tiles unless ``allow_missing``."""
+    if len(result.missing) == count:
+        raise InputError(
+            f"--source {public_source_name(job.source)}: none of the {count} tiles "
+            f"of the box at zoom {job.zoom} is there: {list_tiles(result.missing)}"
+        )
+    if result.missing and not job.allow_missing:
+        raise InputError(
+            f"--source {public_source_name(job.source)}: {len(result.missing)} tiles "
+            f"missing: {list_tiles(result.missing)}; pass --allow-missing to fill them"
+        )
+
+
 # ----------------------------------------------------------------------------- imports
 
 
 def to_rgb8(raster: Raster) -> NDArray[np.uint8]:
     """(H, W, 3) uint8 of any raster: uint8 bands are kept (1 band -> grey, first three of
     more); other dtypes are stretched linearly between the 0.5 and 99.5 percentiles of the
-    covered pixels of each band. Uncovered pixels are 0."""
+    valid pixels of each band (a band of one value is mid grey). Nodata pixels (and NaN or
+    infinite ones) are 0. The raster must hold a valid pixel."""
     pixels = raster.pixels
     bands = pixels[..., None] if pixels.ndim == 2 else pixels
     if bands.shape[2] >= 3:
         bands = bands[..., :3]
+    valid = ~raster.nodata if raster.nodata is not None else np.ones(bands.shape[:2], bool)
+    if bands.dtype.kind == "f":
+        valid = valid & np.isfinite(bands).all(axis=2)
     if bands.dtype != np.uint8:
-        valid = ~raster.nodata if raster.nodata is not None else np.ones(bands.shape[:2], bool)
         out = np.zeros(bands.shape, dtype=np.uint8)
         for b in range(bands.shape[2]):
-            values = bands[..., b].astype(np.float64)
-            sample = values[valid]
-            if sample.size == 0:
-                continue
-            low, high = np.percentile(sample, [0.5, 99.5])
-            scale = 255.0 / (high - low) if high > low else 0.0
-            out[..., b] = np.clip((values - low) * scale, 0, 255).round().astype(np.uint8)
+            out[..., b] = _stretch_band(bands[..., b], valid)
         bands = out
     if bands.shape[2] == 1:
         bands = np.repeat(bands, 3, axis=2)
-    rgb = np.ascontiguousarray(bands)
-    if raster.nodata is not None:
-        rgb[raster.nodata] = 0
-    return rgb
+    if valid.all():
+        return np.ascontiguousarray(bands)
+    return np.where(valid[..., None], bands, 0).astype(np.uint8)
 
 
-def write_imported_map(
-    raster: Raster, out: Path, *, source_name: str, cog: bool = False,
-    attribution: tuple[str, ...] = (),
+def _stretch_band(values: NDArray[np.generic], valid: NDArray[np.bool_]) -> NDArray[np.uint8]:
+    """(H, W) uint8 of one band, stretched over its valid pixels' 0.5..99.5 percentiles."""
+    band = np.where(valid, values, 0).astype(np.float64)
+    low, high = (float(v) for v in np.percentile(band[valid], [0.5, 99.5]))
+    if not math.isfinite(high - low):  # values near the float64 limits: halve them first
+        band, low, high = band / 2, low / 2, high / 2
+    if not high > low:
+        return np.where(valid, FLAT_BAND_VALUE, 0).astype(np.uint8)
+    stretched = (np.clip(band, low, high) - low) * (255.0 / (high - low))
+    return np.where(valid, stretched, 0).round().astype(np.uint8)
+
+
+def import_map(
+    out: Path, make: Callable[[], Raster], *, source_name: str, force: bool = False,
+    inputs: Sequence[Path] = (), cog: bool = False, attribution: tuple[str, ...] = (),
 ) -> MapInfo:  # fmt: skip
-    """Write ``img.tif``, ``img.png``, ``map.json`` and ``detail.txt`` of an imported raster."""
-    rgb = to_rgb8(raster)
-    info = MapInfo(raster.georef, attribution=attribution, extra={"image_source": source_name})
-    with staged_map_dir(out) as staging:
+    """Write ``img.tif``, ``img.png``, ``map.json`` and ``detail.txt`` of the raster that
+    ``make`` reads or places (called once ``out`` has passed its checks)."""
+    with map_output(out, force=force, inputs=inputs) as staging:
+        raster = make()
+        rgb = to_rgb8(raster)
+        info = MapInfo(raster.georef, attribution=attribution, extra={"image_source": source_name})
         write_geotiff(staging / "img.tif", rgb, raster.georef, cog=cog)
         geotiff_to_png(staging / "img.tif", staging / "img.png")
         write_map_dir(staging, info)
@@ -287,32 +388,27 @@ def write_imported_map(
 
 def complete_map_dir(map_dir: Path, force: bool = False) -> MapInfo:
     """Write ``map.json``, ``detail.txt`` and ``img.png`` of a folder holding only a
-    georeferenced ``img.tif`` (EPSG:3857), from the GeoTIFF's own georeference."""
-    import rasterio
-
+    georeferenced ``img.tif`` (EPSG:3857), from the GeoTIFF's own georeference. The
+    ``img.tif`` (the input) is never written; an ``img.png`` or ``detail.txt`` already
+    there is kept unless ``force``."""
     tif = map_dir / "img.tif"
     if not tif.is_file():
         raise MissingFileError(tif, "georeferenced img.tif")
-    if (map_dir / "map.json").exists() and not force:
-        raise InputError(
-            f"{map_dir / 'map.json'}: exists; the map is complete (pass --force to rewrite)"
+    with output_lock(map_dir):
+        if (map_dir / "map.json").exists() and not force:
+            raise InputError(
+                f"{map_dir / 'map.json'}: exists; the map is complete (pass --force to rewrite)"
+            )
+        georef = read_geotiff_georef(tif)
+        check_map_geotiff(tif)
+        info = MapInfo(
+            georef, extra={"image_source": "img.tif (georeference read from the GeoTIFF)"}
         )
-    georef = read_geotiff_georef(tif)
-    with rasterio.open(tif) as dataset:
-        dtypes, count = set(dataset.dtypes), dataset.count
-    if dtypes != {"uint8"} or count not in (1, 3, 4):
-        raise InputError(
-            f"{tif}: a map image must be 8-bit grey, RGB or RGBA (got {count} bands of "
-            f"{', '.join(sorted(dtypes))}); import it with --from-geotiff"
-        )
-    info = MapInfo(georef, extra={"image_source": "img.tif (georeference read from the GeoTIFF)"})
-    staging = Path(tempfile.mkdtemp(prefix=".complete-", dir=map_dir))
-    try:
-        if not (map_dir / "img.png").exists() or force:
-            geotiff_to_png(tif, staging / "img.png")
-        write_map_dir(staging, info)
-        for name in sorted((p.name for p in staging.iterdir()), key=lambda n: n == "map.json"):
-            os.replace(staging / name, map_dir / name)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+        remove_abandoned_staging(map_dir, MAP_FILES)
+        with staged_map_dir(map_dir, "--complete") as staging:
+            if force or not os.path.lexists(map_dir / "img.png"):
+                geotiff_to_png(tif, staging / "img.png")
+            write_map_dir(staging, info)
+            if not force and os.path.lexists(map_dir / "detail.txt"):
+                (staging / "detail.txt").unlink()  # keep the one there
     return info

@@ -97,7 +97,8 @@ def test_an_existing_map_is_not_replaced_without_force(
     _one_line_error(capsys, "--force")
     assert (out / "img.png").stat().st_mtime_ns == before
     assert main([*args, "--force"]) == 0
-    assert not (out / "label.png").exists()  # it belonged to the old grid
+    assert (out / "img.png").stat().st_mtime_ns != before
+    assert (out / "label.png").read_bytes() == b"stale"  # same grid: it still fits, kept
 
 
 def test_center_and_size_give_a_box_of_that_size() -> None:
