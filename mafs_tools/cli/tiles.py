@@ -50,6 +50,15 @@ def _seconds(low: float, high: float, *, low_open: bool) -> Callable[..., float]
     return check
 
 
+def _subdomains(ctx: click.Context, param: click.Parameter, value: str) -> tuple[str, ...]:
+    from mafs_tools.tiles.sources import parse_subdomains
+
+    try:
+        return parse_subdomains(value)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc)) from None
+
+
 def _user_agent(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:
     from mafs_tools.errors import ConfigError
     from mafs_tools.tiles.download import check_user_agent
@@ -101,8 +110,23 @@ def _rgb(r: float, g: float, b: float) -> tuple[int, int, int]:
 @click.option("--zoom", type=int, default=19, show_default=True, help="XYZ zoom level, 0..22.")
 @click.option(
     "--source",
-    help="URL template (https://host/{z}/{x}/{y}.png; {s} {q} {-y}), a Z/X/Y tile folder, or "
-    "an .mbtiles file. You are responsible for the terms of the service you use.",
+    help="URL template (https://host/{z}/{x}/{y}.png; {s} {q} {-y} {r}), a Z/X/Y tile folder, "
+    "or an .mbtiles file. You are responsible for the terms of the service you use.",
+)
+@click.option(
+    "--tile-size",
+    type=click.Choice(["auto", "256", "512", "1024"]),
+    default="auto",
+    show_default=True,
+    help="Pixels of a tile (auto: read from the first tile); the map keeps the tiles' own "
+    "resolution. With 256, {r} in a URL is empty, else @2x.",
+)
+@click.option(
+    "--subdomains",
+    default="abc",
+    show_default=True,
+    callback=_subdomains,
+    help="Values of {s} in a URL template: letters (abc) or a comma list (t0,t1,t2).",
 )
 @click.option(
     "--from-geotiff",
@@ -225,6 +249,8 @@ class TilesArgs:
     margin: float | None
     zoom: int
     source: str | None
+    tile_size: str
+    subdomains: tuple[str, ...]
     from_geotiff: Path | None
     from_corners: Path | None
     corners: str | None
@@ -342,6 +368,8 @@ def _tile_job(args: TilesArgs, out: Path) -> TileJob:
         attribution=args.attribution,
         progress=not args.quiet,
         max_tiles=args.max_tiles,
+        tile_size=None if args.tile_size == "auto" else int(args.tile_size),
+        subdomains=args.subdomains,
     )
 
 

@@ -24,7 +24,7 @@ from mafs_tools.dataset.layout import RouteLayout
 from mafs_tools.dataset.mapmeta import MapInfo
 from mafs_tools.dataset.route import write_map_dir
 from mafs_tools.errors import DatasetError, GeoreferenceError, InputError, MissingFileError
-from mafs_tools.geo import MAX_MERCATOR_LAT, Bounds, MapGeoref, Tile, offsets_to_lonlat
+from mafs_tools.geo import MAX_MERCATOR_LAT, Bounds, Tile, offsets_to_lonlat
 from mafs_tools.tiles.download import DownloadConfig, TileCache, TileDownloader
 from mafs_tools.tiles.geotiff import (
     Raster,
@@ -33,7 +33,13 @@ from mafs_tools.tiles.geotiff import (
     write_geotiff,
 )
 from mafs_tools.tiles.sources import UrlTemplate, public_url
-from mafs_tools.tiles.stitch import DEFAULT_MAX_TILES, MosaicPlan, stitch_to_geotiff
+from mafs_tools.tiles.stitch import (
+    DEFAULT_MAX_TILES,
+    MosaicPlan,
+    detect_tile_size,
+    stitch_to_geotiff,
+)
+from mafs_tools.tiles.tileimage import TILE_SIZES
 
 MAP_FILES = ("img.png", "img.tif", "map.json", "detail.txt")
 STALE_FILES = ("label.png", "label.tif", "label_preview.png")
@@ -176,6 +182,9 @@ class TileJob:
     progress: bool = True
     workers: int = 4
     max_tiles: int = DEFAULT_MAX_TILES
+    tile_size: int | None = None
+    """Pixels of a tile; None: read from the first tile (256, 512 or 1024)."""
+    subdomains: tuple[str, ...] = ("a", "b", "c")
 
 
 def default_cache_dir(template: str) -> Path:
@@ -193,14 +202,14 @@ def build_from_tiles(job: TileJob) -> MapInfo:
     if not 0 <= job.zoom <= MAX_ZOOM:
         raise InputError(f"--zoom {job.zoom}: must be in 0..{MAX_ZOOM}")
     check_coverage_box(job.bounds)
-    source = open_source(job.source)
+    source = open_source(job.source, job.subdomains, "" if job.tile_size == 256 else "@2x")
     check_out_dir(job.out, job.force)
-    georef = MapGeoref.from_bounds_at_zoom(job.bounds, job.zoom)
-    plan = MosaicPlan.for_georef(georef).check_size(job.max_tiles)
-    tiles = plan.tiles
+    tiles = MosaicPlan.for_box(job.bounds, job.zoom).check_size(job.max_tiles).tiles
+    sizes = (job.tile_size,) if job.tile_size else TILE_SIZES
     if isinstance(source, UrlTemplate):
-        cache = TileCache(job.cache or default_cache_dir(source.template))
-        report = TileDownloader(source, cache, job.download).download(tiles, job.progress)
+        cache = TileCache(job.cache or default_cache_dir(source.cache_key))
+        downloader = TileDownloader(source, cache, job.download, sizes)
+        report = downloader.download(tiles, job.progress)
         if len(report.missing) == len(tiles):
             raise InputError(
                 f"--source {public_source_name(job.source)}: no tile could be fetched: "
@@ -215,6 +224,8 @@ def build_from_tiles(job: TileJob) -> MapInfo:
             )
     else:
         reader = source.read
+    size = job.tile_size or detect_tile_size(reader, tiles, sizes) or TILE_SIZES[0]
+    plan = MosaicPlan.for_box(job.bounds, job.zoom, size)
     with staged_map_dir(job.out) as staging:
         result = stitch_to_geotiff(
             plan, reader, staging / "img.tif", fill=job.fill, cog=job.cog,
@@ -231,10 +242,11 @@ def build_from_tiles(job: TileJob) -> MapInfo:
                 f"missing: {list_tiles(result.missing)}; pass --allow-missing to fill them"
             )
         extra: dict[str, Any] = {"image_source": f"XYZ tiles: {public_source_name(job.source)}"}
+        extra.update(tile_zoom=job.zoom, tile_size=size)
         if result.missing:
             extra["missing_tiles"] = sorted(tile_name(t) for t in result.missing)
             extra["missing_tile_fill"] = list(job.fill)
-        info = MapInfo(georef, attribution=job.attribution, extra=extra)
+        info = MapInfo(plan.georef, attribution=job.attribution, extra=extra)
         geotiff_to_png(staging / "img.tif", staging / "img.png")
         write_map_dir(staging, info)
     return info

@@ -31,7 +31,7 @@ from mafs_tools.errors import ConfigError, TileError
 from mafs_tools.geo import Tile
 from mafs_tools.tiles.fetch import FetchFailure, FetchLimits, fetch, new_session
 from mafs_tools.tiles.sources import TILE_SUFFIXES, FolderSource, UrlTemplate, read_capped
-from mafs_tools.tiles.tileimage import decode_tile, probe_tile
+from mafs_tools.tiles.tileimage import TILE_SIZES, decode_tile, probe_tile
 
 if TYPE_CHECKING:
     import requests
@@ -164,14 +164,14 @@ class TileCache(FolderSource):
             )
         return data
 
-    def verified(self, tile: Tile) -> bool:
+    def verified(self, tile: Tile, sizes: tuple[int, ...] = TILE_SIZES) -> bool:
         """Whether a good copy of ``tile`` is cached; a TileError naming the file when a
-        copy is there but fails its hash or is not a tile image."""
+        copy is there but fails its hash or is not a tile image of one of ``sizes`` px."""
         data = self.read(tile)
         if data is None:
             return False
         try:
-            probe_tile(data)
+            probe_tile(data, sizes)
         except TileError as exc:
             raise TileError(f"the cached copy {self.path_of(tile)} {exc}") from None
         return True
@@ -216,12 +216,20 @@ class _Outcome:
 
 
 class TileDownloader:
-    """Fetch tiles of a URL template into a :class:`TileCache`."""
+    """Fetch tiles of a URL template into a :class:`TileCache`; ``tile_sizes``: the sizes
+    (px) a tile may have (the one given, or any of :data:`TILE_SIZES` to detect it)."""
 
-    def __init__(self, template: UrlTemplate, cache: TileCache, config: DownloadConfig) -> None:
+    def __init__(
+        self,
+        template: UrlTemplate,
+        cache: TileCache,
+        config: DownloadConfig,
+        tile_sizes: tuple[int, ...] = TILE_SIZES,
+    ) -> None:
         self.template = template
         self.cache = cache
         self.config = config
+        self.tile_sizes = tile_sizes
         self._local = threading.local()
         self._lock = threading.Lock()
         self._failures_in_a_row = 0
@@ -241,8 +249,8 @@ class TileDownloader:
         status = answer.status
         if status == 200:
             try:
-                header = probe_tile(answer.body)
-                decode_tile(answer.body)
+                header = probe_tile(answer.body, self.tile_sizes)
+                decode_tile(answer.body, self.tile_sizes)
             except TileError as exc:
                 kind = _printable(answer.headers.get("Content-Type", "unknown type"))
                 return _Outcome(f"HTTP 200 but the body ({kind}) {exc}", retry=True)
@@ -282,7 +290,7 @@ class TileDownloader:
         todo: dict[Tile, str | None] = {}
         for tile in tiles:
             try:
-                if self.cache.verified(tile):
+                if self.cache.verified(tile, self.tile_sizes):
                     report.cached += 1
                     continue
                 todo[tile] = None

@@ -30,7 +30,8 @@ from mafs_tools.tiles.tileimage import MAX_TILE_BYTES
 
 TILE_SUFFIXES = (".png", ".jpg", ".jpeg", ".webp")
 _PLACEHOLDER = re.compile(r"\{([^{}]*)\}")
-_KNOWN_PLACEHOLDERS = {"z", "x", "y", "-y", "s", "q"}
+_KNOWN_PLACEHOLDERS = {"z", "x", "y", "-y", "s", "q", "r"}
+_SUBDOMAIN = re.compile(r"^[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?$")
 _CONTROL_OR_SPACE = re.compile(r"[\x00-\x20\x7f]")
 
 
@@ -70,10 +71,28 @@ def public_url(url: str) -> str:
     return f"{scheme}://{host}{path}"
 
 
+def parse_subdomains(text: str) -> tuple[str, ...]:
+    """``--subdomains``: ``abc`` (one letter each, as Leaflet writes them) or
+    ``t0,t1,t2``; each a host name label. A ValueError says what is wrong."""
+    names = (
+        tuple(n for n in (p.strip() for p in text.split(",")) if n)
+        if "," in text
+        else tuple(text.strip())
+    )
+    bad = [n for n in names if not _SUBDOMAIN.match(n)]
+    if not names or bad:
+        raise ValueError(
+            f"{text!r}: give subdomains as letters (abc) or a comma list (t0,t1), each a host "
+            "name label of letters, digits and -"
+        )
+    return names
+
+
 @dataclass(frozen=True)
 class UrlTemplate:
-    """An XYZ URL template: ``{z}``, ``{x}``, ``{y}``, ``{-y}`` (TMS row), ``{q}`` (quadkey)
-    and ``{s}`` (one of ``subdomains``, chosen from the tile so a tile keeps its host).
+    """An XYZ URL template: ``{z}``, ``{x}``, ``{y}``, ``{-y}`` (TMS row), ``{q}`` (quadkey),
+    ``{s}`` (one of ``subdomains``, chosen from the tile so a tile keeps its host) and
+    ``{r}`` (``scale_suffix``: ``@2x`` for high-resolution tiles, as in Leaflet templates).
 
     Checked up front: http(s), a host, a port in 1..65535, no spaces or control characters,
     a URL that every subdomain turns into a valid request.
@@ -81,6 +100,12 @@ class UrlTemplate:
 
     template: str
     subdomains: tuple[str, ...] = ("a", "b", "c")
+    scale_suffix: str = "@2x"
+
+    @property
+    def cache_key(self) -> str:
+        """What identifies the tiles it serves: the template with ``{r}`` filled in."""
+        return self.template.replace("{r}", self.scale_suffix)
 
     def __post_init__(self) -> None:
         self._check_placeholders()
@@ -98,7 +123,7 @@ class UrlTemplate:
         if unknown:
             raise self._error(
                 f"unknown placeholder(s) {', '.join('{' + n + '}' for n in sorted(unknown))}; "
-                "use {z} {x} {y} {-y} {q} {s}"
+                "use {z} {x} {y} {-y} {q} {s} {r}"
             )
         if "q" not in names and not ({"z", "x"} <= names and names & {"y", "-y"}):
             raise self._error("a URL template needs {z}, {x} and {y} (or {-y}), or {q}")
@@ -134,6 +159,7 @@ class UrlTemplate:
             "-y": str(tms_row(tile)),
             "q": quadkey(tile),
             "s": subdomain,
+            "r": self.scale_suffix,
         }
         return _PLACEHOLDER.sub(lambda m: values[m.group(1)], self.template)
 
@@ -342,10 +368,13 @@ def write_mbtiles(
     return path
 
 
-def open_source(spec: str) -> UrlTemplate | FolderSource | MBTilesSource:
-    """Parse ``--source``: a URL template, a tile folder (``Z/X/Y.png``) or an ``.mbtiles`` file."""
+def open_source(
+    spec: str, subdomains: tuple[str, ...] = ("a", "b", "c"), scale_suffix: str = "@2x"
+) -> UrlTemplate | FolderSource | MBTilesSource:
+    """Parse ``--source``: a URL template (with its ``{s}`` and ``{r}`` values), a tile
+    folder (``Z/X/Y.png``) or an ``.mbtiles`` file."""
     if spec.startswith(("http://", "https://")):
-        return UrlTemplate(spec)
+        return UrlTemplate(spec, subdomains, scale_suffix)
     path = Path(spec)
     if path.is_dir():
         zooms = [p for p in path.iterdir() if p.is_dir() and p.name.isdigit()]

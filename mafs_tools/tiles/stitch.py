@@ -1,14 +1,14 @@
 """Streaming mosaic of XYZ tiles into a map GeoTIFF, cropped exactly to the map grid.
 
-Tiles are decoded one row of tiles at a time and written into the GeoTIFF in bands of
-whole 256-px blocks, so the peak memory is one row of tiles plus one band of the output,
-whatever the size of the map.
+Tiles (256 px, or 512 and more at their native resolution) are decoded one row of tiles at
+a time and written into the GeoTIFF in bands of whole 256-px blocks, so the peak memory is
+one row of tiles plus one band of the output, whatever the size of the map.
 """
 
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
@@ -20,19 +20,29 @@ from mafs_tools.errors import InputError, TileError
 from mafs_tools.geo import (
     ORIGIN_SHIFT_M,
     TILE_SIZE_PX,
+    Bounds,
     MapGeoref,
     Tile,
     lonlat_to_mercator,
     mercator_resolution,
 )
 from mafs_tools.tiles.geotiff import BLOCK_PX, open_geotiff_writer
-from mafs_tools.tiles.tileimage import decode_tile
+from mafs_tools.tiles.tileimage import decode_tile, probe_tile
 
 if TYPE_CHECKING:
     from rasterio.io import DatasetWriter
 
 TileReader = Callable[[Tile], "bytes | None"]
 """A tile's bytes, ``None`` when the source has none; a TileError when it cannot be used."""
+
+
+def _levels_above_256(tile_px: int) -> int:
+    """k of a tile of 256 * 2**k pixels (k >= 0), else an InputError."""
+    levels = tile_px.bit_length() - TILE_SIZE_PX.bit_length()
+    if levels < 0 or tile_px != TILE_SIZE_PX << levels:
+        raise InputError(f"a tile size must be 256 times a power of two, got {tile_px} px")
+    return levels
+
 
 DEFAULT_MAX_TILES = 16_384
 """Default cap on the tiles of one map: 16,384 tiles of 256 px are 1.07 gigapixels, 3.2 GB of
@@ -41,40 +51,57 @@ RGB (a 33 x 33 km map at zoom 19)."""
 
 @dataclass(frozen=True)
 class MosaicPlan:
-    """Which tiles a map grid needs and where its top-left pixel sits in the pyramid."""
+    """Which tiles a map grid needs and where its top-left pixel sits in the pyramid.
+
+    Tiles of ``tile_px`` = 256 * 2**k pixels at ``zoom`` are stitched at their native
+    resolution: the map grid is that of the 256-px pyramid at ``zoom + k`` (its
+    ``georef.zoom``), so a 512-px tile at zoom 18 gives the pixels of zoom 19.
+    """
 
     georef: MapGeoref
     zoom: int
+    """Zoom level of the tiles."""
     col0: int
     """Pyramid pixel column of the map's left edge (0 at the antimeridian)."""
     row0: int
     """Pyramid pixel row of the map's top edge (0 at the north edge of Web Mercator)."""
+    tile_px: int = TILE_SIZE_PX
+    """Width (and height) of a tile in pixels."""
 
     @classmethod
-    def for_georef(cls, georef: MapGeoref) -> MosaicPlan:
+    def for_georef(cls, georef: MapGeoref, tile_px: int = TILE_SIZE_PX) -> MosaicPlan:
+        """The plan of an EPSG:3857 grid aligned to the pixels of its zoom, from tiles of
+        ``tile_px`` pixels (256 * 2**k)."""
         if georef.zoom is None or georef.crs != "EPSG:3857":
             raise InputError("a tile mosaic needs an EPSG:3857 map grid with a zoom level")
+        levels = _levels_above_256(tile_px)
+        if georef.zoom < levels:
+            raise InputError(f"tiles of {tile_px} px need a map grid at zoom {levels} or more")
         res = mercator_resolution(georef.zoom)
         x, y = lonlat_to_mercator(georef.bounds.west, georef.bounds.north)
         col0 = (float(x) + ORIGIN_SHIFT_M) / res
         row0 = (ORIGIN_SHIFT_M - float(y)) / res
         if abs(col0 - round(col0)) > 1e-3 or abs(row0 - round(row0)) > 1e-3:
             raise InputError("the map grid is not aligned with the tile pyramid's pixels")
-        return cls(georef, georef.zoom, round(col0), round(row0))
+        return cls(georef, georef.zoom - levels, round(col0), round(row0), tile_px)
+
+    @classmethod
+    def for_box(cls, bounds: Bounds, zoom: int, tile_px: int = TILE_SIZE_PX) -> MosaicPlan:
+        """The plan of the smallest pixel-aligned grid covering ``bounds`` from the tiles of
+        ``zoom``, each ``tile_px`` pixels. Which tiles it needs does not depend on
+        ``tile_px``; only the pixels of the grid do."""
+        grid = MapGeoref.from_bounds_at_zoom(bounds, zoom + _levels_above_256(tile_px))
+        return cls.for_georef(grid, tile_px)
 
     @property
     def tile_rows(self) -> range:
-        return range(
-            self.row0 // TILE_SIZE_PX,
-            (self.row0 + self.georef.height - 1) // TILE_SIZE_PX + 1,
-        )
+        size = self.tile_px
+        return range(self.row0 // size, (self.row0 + self.georef.height - 1) // size + 1)
 
     @property
     def tile_cols(self) -> range:
-        return range(
-            self.col0 // TILE_SIZE_PX,
-            (self.col0 + self.georef.width - 1) // TILE_SIZE_PX + 1,
-        )
+        size = self.tile_px
+        return range(self.col0 // size, (self.col0 + self.georef.width - 1) // size + 1)
 
     @property
     def tile_count(self) -> int:
@@ -156,16 +183,16 @@ def stitch_to_geotiff(
 
     g = plan.georef
     result = StitchResult()
-    cols = plan.tile_cols
-    strip = np.empty((TILE_SIZE_PX, len(cols) * TILE_SIZE_PX, 3), dtype=np.uint8)
-    left = plan.col0 - cols.start * TILE_SIZE_PX
+    cols, size = plan.tile_cols, plan.tile_px
+    strip = np.empty((size, len(cols) * size, 3), dtype=np.uint8)
+    left = plan.col0 - cols.start * size
 
     def load(tile: Tile) -> tuple[Tile, NDArray[np.uint8] | None, str]:
         try:
             data = read(tile)
             if data is None:
                 return tile, None, "not in the source"
-            return tile, decode_tile(data), ""
+            return tile, decode_tile(data, (size,)), ""
         except TileError as exc:
             return tile, None, str(exc)
 
@@ -180,8 +207,8 @@ def stitch_to_geotiff(
         for y in plan.tile_rows:
             row_tiles = [Tile(x, y, plan.zoom) for x in cols]
             for tile, pixels, why in pool.map(load, row_tiles):
-                offset = (tile.x - cols.start) * TILE_SIZE_PX
-                target = strip[:, offset : offset + TILE_SIZE_PX]
+                offset = (tile.x - cols.start) * size
+                target = strip[:, offset : offset + size]
                 if pixels is None:
                     target[:] = fill
                     result.missing[tile] = why
@@ -189,9 +216,22 @@ def stitch_to_geotiff(
                     target[:] = pixels
                 result.tiles += 1
             bar.update(len(row_tiles))
-            top = max(plan.row0 - y * TILE_SIZE_PX, 0)
-            bottom = min(plan.row0 + g.height - y * TILE_SIZE_PX, TILE_SIZE_PX)
+            top = max(plan.row0 - y * size, 0)
+            bottom = min(plan.row0 + g.height - y * size, size)
             writer.write(strip[top:bottom, left : left + g.width])
         writer.flush()
     bar.close()
     return result
+
+
+def detect_tile_size(read: TileReader, tiles: Sequence[Tile], sizes: tuple[int, ...]) -> int | None:
+    """The pixel size of the first of ``tiles`` that ``read`` has as an image of one of
+    ``sizes`` (its header only is read), or ``None`` when none is."""
+    for tile in tiles:
+        try:
+            data = read(tile)
+            if data is not None:
+                return probe_tile(data, sizes).width
+        except TileError:
+            continue
+    return None

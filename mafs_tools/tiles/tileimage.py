@@ -1,5 +1,5 @@
-"""What a tile's bytes may be: a PNG, JPEG or WebP image of a tile's size, at most
-:data:`MAX_TILE_BYTES` long.
+"""What a tile's bytes may be: a PNG, JPEG or WebP image of a tile's size (256 px, or one of
+:data:`TILE_SIZES`), at most :data:`MAX_TILE_BYTES` long.
 
 The size is read from the image header before any pixel is decoded, so a
 decompression bomb (a small file declaring 20000 x 20000 pixels) is refused without
@@ -21,6 +21,9 @@ from mafs_tools.geo import TILE_SIZE_PX
 MAX_TILE_BYTES = 8 * 1024 * 1024
 """Cap on the encoded (and, over HTTP, the transfer-decoded) bytes of one tile: a 512-px
 RGBA PNG is at most ~1 MiB, so 8 MiB is never a real tile."""
+
+TILE_SIZES = (TILE_SIZE_PX, 2 * TILE_SIZE_PX, 4 * TILE_SIZE_PX)
+"""The tile sizes told apart by their header: 256 px, 512 px (``@2x``, Mapbox-style), 1024 px."""
 
 _SIGNATURES = (
     (b"\x89PNG\r\n\x1a\n", "PNG", ".png"),

@@ -62,23 +62,29 @@ def png_header_only(width: int, height: int) -> bytes:
     return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + idat + chunk(b"IEND", b"")
 
 
-def cut_tiles(image: np.ndarray, top_left: Tile = TOP_LEFT) -> dict[Tile, bytes]:
-    rows, cols = image.shape[0] // TILE_SIZE_PX, image.shape[1] // TILE_SIZE_PX
+def cut_tiles(
+    image: np.ndarray, top_left: Tile = TOP_LEFT, tile_px: int = TILE_SIZE_PX
+) -> dict[Tile, bytes]:
+    """``image`` cut into PNG tiles of ``tile_px`` pixels from ``top_left``."""
+    rows, cols = image.shape[0] // tile_px, image.shape[1] // tile_px
     tiles = {}
     for j in range(rows):
         for i in range(cols):
-            block = image[j * 256 : (j + 1) * 256, i * 256 : (i + 1) * 256]
+            block = image[j * tile_px : (j + 1) * tile_px, i * tile_px : (i + 1) * tile_px]
             tiles[Tile(top_left.x + i, top_left.y + j, top_left.z)] = encode(block)
     return tiles
 
 
-def expected_crop(image: np.ndarray, georef: MapGeoref, top_left: Tile = TOP_LEFT) -> np.ndarray:
-    """The pixels of ``image`` (the block from ``top_left``) that ``georef`` covers."""
+def expected_crop(
+    image: np.ndarray, georef: MapGeoref, top_left: Tile = TOP_LEFT, tile_px: int = TILE_SIZE_PX
+) -> np.ndarray:
+    """The pixels of ``image`` (the block of ``tile_px`` tiles from ``top_left``) that
+    ``georef`` covers."""
     from mafs_tools.tiles.stitch import MosaicPlan
 
-    plan = MosaicPlan.for_georef(georef)
-    r0 = plan.row0 - top_left.y * TILE_SIZE_PX
-    c0 = plan.col0 - top_left.x * TILE_SIZE_PX
+    plan = MosaicPlan.for_georef(georef, tile_px)
+    r0 = plan.row0 - top_left.y * tile_px
+    c0 = plan.col0 - top_left.x * tile_px
     assert r0 >= 0 and c0 >= 0
     return image[r0 : r0 + georef.height, c0 : c0 + georef.width]
 
@@ -194,7 +200,9 @@ def _handler(server: TileServer) -> type[BaseHTTPRequestHandler]:
             self.wfile.write(body)
 
         def do_GET(self) -> None:
-            parts = self.path.split("?")[0].strip("/").removesuffix(".png").split("/")
+            # /{z}/{x}/{y}.png, also after a subdomain folder and with an @2x suffix
+            path = self.path.split("?")[0].removesuffix(".png").removesuffix("@2x")
+            parts = path.strip("/").split("/")[-3:]
             try:
                 z, x, y = (int(p) for p in parts)
                 tile: Tile | None = Tile(x, y, z)
