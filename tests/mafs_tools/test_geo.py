@@ -89,14 +89,16 @@ def test_mercator_matches_mercantile() -> None:
     zoom=st.integers(0, 22),
 )
 def test_tile_math_matches_mercantile(lon: float, lat: float, zoom: int) -> None:
-    # Points within 1e-9 tile of a tile edge may round either way in either library.
+    # Points within 1e-7 tile of a tile edge may round either way in either library: lat
+    # 1.8e-12 N at zoom 18 (1.3e-9 tile north of the equator) is row 131071 here, rightly,
+    # and 131072 in mercantile, which projects latitude by another formula.
     fx, fy = mercantile.xy(lon, lat)
     n = 2**zoom
     frac = (
         (fx + 20037508.342789244) / 40075016.68557849 * n,
         (20037508.342789244 - fy) / 40075016.68557849 * n,
     )
-    assume(all(abs(f - round(f)) > 1e-9 for f in frac))
+    assume(all(abs(f - round(f)) > 1e-7 for f in frac))
     tile = tile_of(lon, lat, zoom)
     expected = mercantile.tile(lon, lat, zoom)
     assert (tile.x, tile.y, tile.z) == (expected.x, expected.y, expected.z)
