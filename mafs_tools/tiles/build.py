@@ -52,7 +52,14 @@ from mafs_tools.tiles.geotiff import (
     write_geotiff,
 )
 from mafs_tools.tiles.sources import UrlTemplate, public_url
-from mafs_tools.tiles.stitch import DEFAULT_MAX_TILES, MosaicPlan, StitchResult, stitch_to_geotiff
+from mafs_tools.tiles.stitch import (
+    DEFAULT_MAX_TILES,
+    MosaicPlan,
+    StitchResult,
+    detect_tile_size,
+    stitch_to_geotiff,
+)
+from mafs_tools.tiles.tileimage import TILE_SIZES
 
 MAP_FILES = ("img.png", "img.tif", "map.json", "detail.txt")
 """The files ``mafs tiles`` writes into a map directory (``force`` replaces them)."""
@@ -257,6 +264,9 @@ class TileJob:
     inputs: tuple[Path, ...] = ()
     """Files the area was read from (a route's telemetry and camera): ``out`` never
     touches them."""
+    tile_size: int | None = None
+    """Pixels of a tile; None: read from the first tile (256, 512 or 1024)."""
+    subdomains: tuple[str, ...] = ("a", "b", "c")
 
 
 def default_cache_dir(template: str) -> Path:
@@ -274,35 +284,43 @@ def build_from_tiles(job: TileJob) -> MapInfo:
     if not 0 <= job.zoom <= MAX_ZOOM:
         raise InputError(f"--zoom {job.zoom}: must be in 0..{MAX_ZOOM}")
     check_coverage_box(job.bounds)
-    source = open_source(job.source)
-    georef = MapGeoref.from_bounds_at_zoom(job.bounds, job.zoom)
-    plan = MosaicPlan.for_georef(georef).check_size(job.max_tiles)
+    source = open_source(job.source, job.subdomains, "" if job.tile_size == 256 else "@2x")
+    tiles = MosaicPlan.for_box(job.bounds, job.zoom).check_size(job.max_tiles).tiles
+    known = MosaicPlan.for_box(job.bounds, job.zoom, job.tile_size) if job.tile_size else None
     local = () if isinstance(source, UrlTemplate) else (Path(job.source),)
     inputs = (*job.inputs, *local)
-    with map_output(job.out, force=job.force, inputs=inputs, grid=georef) as staging:
-        reader = _tile_reader(job, source, plan.tiles)
+    grid = known.georef if known else None
+    with map_output(job.out, force=job.force, inputs=inputs, grid=grid) as staging:
+        sizes = (job.tile_size,) if job.tile_size else TILE_SIZES
+        reader = _tile_reader(job, source, tiles, sizes)
+        size = job.tile_size or detect_tile_size(reader, tiles, sizes) or TILE_SIZES[0]
+        plan = known or MosaicPlan.for_box(job.bounds, job.zoom, size)
         result = stitch_to_geotiff(
             plan, reader, staging / "img.tif", fill=job.fill, cog=job.cog,
             workers=job.workers, progress=job.progress,
         )  # fmt: skip
         _check_stitched(job, result, len(plan.tiles))
         extra: dict[str, Any] = {"image_source": f"XYZ tiles: {public_source_name(job.source)}"}
+        extra.update(tile_zoom=job.zoom, tile_size=size)
         if result.missing:
             extra["missing_tiles"] = sorted(tile_name(t) for t in result.missing)
             extra["missing_tile_fill"] = list(job.fill)
-        info = MapInfo(georef, attribution=job.attribution, extra=extra)
+        info = MapInfo(plan.georef, attribution=job.attribution, extra=extra)
         geotiff_to_png(staging / "img.tif", staging / "img.png")
         write_map_dir(staging, info)
     return info
 
 
-def _tile_reader(job: TileJob, source: Any, tiles: Sequence[Tile]) -> Callable[[Tile], Any]:
+def _tile_reader(
+    job: TileJob, source: Any, tiles: Sequence[Tile], sizes: tuple[int, ...]
+) -> Callable[[Tile], Any]:
     """What reads a tile's bytes: the source itself, or (for a URL) the cache after
-    downloading the missing tiles; too many failed downloads are an InputError."""
+    downloading the missing tiles (images of one of ``sizes`` pixels); too many failed
+    downloads are an InputError."""
     if not isinstance(source, UrlTemplate):
         return source.read
-    cache = TileCache(job.cache or default_cache_dir(source.template))
-    report = TileDownloader(source, cache, job.download).download(tiles, job.progress)
+    cache = TileCache(job.cache or default_cache_dir(source.cache_key))
+    report = TileDownloader(source, cache, job.download, sizes).download(tiles, job.progress)
     if len(report.missing) == len(tiles):
         raise InputError(
             f"--source {public_source_name(job.source)}: no tile could be fetched: "
