@@ -12,12 +12,15 @@ the fields equal a whole-map transform exactly), and with ``fields_path`` they l
 memory-mapped ``.npy`` file instead of RAM: a 10 km x 10 km map at 0.5 m/px is 2 GB of
 fields that the kernel pages in where the particles look. :meth:`SemanticMap.cached` keeps
 them in a cache folder under a key of the labels and the settings, so a later run on the
-same map maps the finished files instead of building them again.
+same map maps the finished files instead of building them again, once their contents
+match the digests recorded when they were built.
 """
 
 from __future__ import annotations
 
 import hashlib
+import logging
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,8 +31,12 @@ import torch
 from numpy.typing import NDArray
 
 from mafs_tools.classes import IGNORE_INDEX, SemanticClass
+from mafs_tools.dataset.atomic import atomic_npy, atomic_write_json
+from mafs_tools.dataset.jsonfile import read_json_object
 from mafs_tools.errors import InputError
 from mafs_tools.geo import MapGeoref
+
+_LOG = logging.getLogger(__name__)
 
 MODEL_CLASSES: tuple[SemanticClass, ...] = (
     SemanticClass.GROUND,
@@ -142,28 +149,50 @@ def distance_fields(
     return out
 
 
-def _memory_mapped_copy(array: NDArray[np.uint8], path: Path) -> NDArray[np.uint8]:
-    """``array`` written atomically to the ``.npy`` file ``path``, returned memory-mapped."""
-    buffer, partial = _partial_memmap(path, array.shape)
-    try:
+def _digest(array: NDArray[np.uint8]) -> str:
+    """BLAKE2b hex digest of the bytes of ``array`` (read in ~64 MB slices)."""
+    digest = hashlib.blake2b(digest_size=16)
+    flat = array.reshape(-1)
+    step = 64 << 20
+    for start in range(0, flat.size, step):
+        digest.update(np.ascontiguousarray(flat[start : start + step]).data)
+    return digest.hexdigest()
+
+
+def _write_npy(path: Path, array: NDArray[np.uint8]) -> str:
+    """``array`` written atomically to the ``.npy`` file ``path``; returns its digest."""
+    with atomic_npy(path, array.shape) as buffer:
         buffer[...] = array
-        buffer.flush()
-        del buffer
-        os.replace(partial, path)
-    finally:
-        partial.unlink(missing_ok=True)
-    return np.load(path, mmap_mode="r")
+        return _digest(buffer)
 
 
-def _partial_memmap(path: Path, shape: tuple[int, ...]) -> tuple[np.memmap, Path]:
-    """A writable ``.npy`` memory map of ``shape`` at a temporary name beside ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(f".{path.name}.{os.getpid()}.partial")
-    array = np.lib.format.open_memmap(partial, mode="w+", dtype=np.uint8, shape=shape)
-    return array, partial
+def _map_npy(
+    path: Path, shape: tuple[int, ...], mode: Literal["r", "c"]
+) -> NDArray[np.uint8] | None:
+    """The uint8 ``.npy`` file ``path`` memory-mapped, or None when it is not there, is a
+    symlink (never followed: a cache entry is a file this code wrote), or is not a uint8
+    array of ``shape`` and of that size (not ours, damaged or cut short)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
+    except OSError:
+        return None
+    with os.fdopen(fd, "rb") as handle:
+        try:
+            version = np.lib.format.read_magic(handle)
+            if version == (1, 0):
+                found, fortran, dtype = np.lib.format.read_array_header_1_0(handle)
+            else:
+                found, fortran, dtype = np.lib.format.read_array_header_2_0(handle)
+        except (OSError, ValueError):
+            return None
+        offset = handle.tell()
+        size = os.fstat(fd).st_size
+        if found != shape or fortran or dtype != np.uint8 or size != offset + math.prod(shape):
+            return None
+        return np.memmap(handle, dtype=np.uint8, mode=mode, offset=offset, shape=shape)
 
 
-FIELDS_CACHE_VERSION = 1
+FIELDS_CACHE_VERSION = 2
 """Part of every cache key: raise it when the fields' arithmetic or layout changes."""
 
 
@@ -222,23 +251,78 @@ def _clip_px(grid: MapGeoref, clip_m: float, outside_penalty: float) -> tuple[in
     return clip_px, int(min(255, round(clip_px * outside_penalty)))
 
 
-def _load_cached(
-    path: Path, shape: tuple[int, ...], mode: Literal["r", "c"]
-) -> NDArray[np.uint8] | None:
-    """The uint8 ``.npy`` file ``path`` memory-mapped, None when it is not there; a file
-    of another shape or type (not ours, or damaged) is an :class:`InputError`."""
-    if not path.is_file():
-        return None
-    try:
-        array = np.load(path, mmap_mode=mode, allow_pickle=False)
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{path}: unreadable cached distance fields ({exc}); delete it") from None
-    if array.shape != shape or array.dtype != np.uint8:
-        raise InputError(
-            f"{path}: cached fields are {array.shape} {array.dtype}, expected {shape} uint8; "
-            "delete it"
+@dataclass(frozen=True)
+class FieldsCacheEntry:
+    """The files of one set of memory-mapped fields: ``fields`` (``<stem>.npy``, the
+    (C, H + 2, W + 2) uint8 fields), ``labels`` (``<stem>.labels.npy``, the (H, W) uint8
+    working grid) and ``index`` (``<stem>.json``, written last: the shapes and the
+    BLAKE2b digest of each array's bytes). Every file is written to a fresh temporary
+    file and renamed into place, never through a name that already exists."""
+
+    fields: Path
+    labels: Path
+    index: Path
+
+    @classmethod
+    def at(cls, fields: Path) -> FieldsCacheEntry:
+        return cls(
+            fields,
+            fields.with_name(f"{fields.stem}.labels.npy"),
+            fields.with_name(f"{fields.stem}.json"),
         )
-    return array
+
+    def write(self, work: NDArray[np.uint8], clip_px: int, outside_px: int) -> dict[str, str]:
+        """Build the fields of ``work`` into the entry's files; returns the digests
+        (``fields``, ``labels``) that the index records."""
+        height, width = work.shape
+        with atomic_npy(self.fields, (len(MODEL_CLASSES), height + 2, width + 2)) as buffer:
+            distance_fields(work, clip_px, outside_px, out=buffer)
+            digests = {"fields": _digest(buffer)}
+        digests["labels"] = _write_npy(self.labels, work)
+        atomic_write_json(self.index, {"version": FIELDS_CACHE_VERSION, **digests})
+        return digests
+
+    def open(
+        self, shape: tuple[int, ...], digests: dict[str, str]
+    ) -> tuple[torch.Tensor, NDArray[np.uint8]]:
+        """The fields (a copy-on-write map: torch wants a writable array, nothing writes
+        to it) and the working labels, mapped and checked against ``digests``; an
+        :class:`InputError` when they do not match (a file changed under the run)."""
+        found = self._mapped(shape, digests)
+        if found is None:
+            raise InputError(f"{self.fields}: changed while it was being written; run again")
+        return found
+
+    def verified(self, shape: tuple[int, ...]) -> tuple[torch.Tensor, NDArray[np.uint8]] | None:
+        """:meth:`open` for a cache hit: None when the entry is absent, incomplete or does
+        not match its digests (damaged or tampered with: logged, then rebuilt)."""
+        if not self.index.is_file():
+            return None
+        try:
+            index = read_json_object(self.index, "fields cache index")
+        except InputError:
+            index = {}
+        digests = {name: index.get(name) for name in ("fields", "labels")}
+        valid = index.get("version") == FIELDS_CACHE_VERSION
+        found = self._mapped(shape, digests) if valid else None  # type: ignore[arg-type]
+        if found is None:
+            _LOG.warning(
+                "%s: cached distance fields do not match their checksum (damaged or "
+                "changed); building them again",
+                self.fields,
+            )
+        return found
+
+    def _mapped(
+        self, shape: tuple[int, ...], digests: dict[str, str]
+    ) -> tuple[torch.Tensor, NDArray[np.uint8]] | None:
+        fields = _map_npy(self.fields, shape, "c")
+        labels = _map_npy(self.labels, (shape[1] - 2, shape[2] - 2), "r")
+        if fields is None or labels is None:
+            return None
+        if _digest(fields) != digests["fields"] or _digest(labels) != digests["labels"]:
+            return None
+        return torch.from_numpy(fields), labels
 
 
 @dataclass(frozen=True)
@@ -273,9 +357,11 @@ class SemanticMap:
         """Prepare ``labels`` (satellite class ids on ``georef``'s grid).
 
         ``outside_penalty``: a view point off the map costs this many times ``clip_m``.
-        ``fields_path``: write the fields to this ``.npy`` file (atomically) and keep them
+        ``fields_path``: write the fields to this ``.npy`` file (atomically, its blocks
+        allocated first: a full disk is an :class:`OutputError`) and keep them
         memory-mapped from it (CPU only), the working-grid labels likewise beside it
-        (``<stem>.labels.npy``): big maps then need RAM only for what is read.
+        (``<stem>.labels.npy``) and their digests in ``<stem>.json``
+        (:class:`FieldsCacheEntry`): big maps then need RAM only for what is read.
         """
         if labels.shape != (georef.height, georef.width):
             raise InputError(
@@ -294,19 +380,9 @@ class SemanticMap:
         else:
             if torch.device(device).type != "cpu":
                 raise InputError(f"{fields_path}: memory-mapped fields are for CPU maps only")
-            buffer, partial = _partial_memmap(fields_path, shape)
-            try:
-                distance_fields(work, clip_px, outside_px, out=buffer)
-                buffer.flush()
-                del buffer
-                os.replace(partial, fields_path)
-            finally:
-                partial.unlink(missing_ok=True)
-            # Copy-on-write: torch wants a writable array; nothing ever writes to it.
-            tensor = torch.from_numpy(np.load(fields_path, mmap_mode="c"))
-            work = _memory_mapped_copy(
-                work, fields_path.with_name(f"{fields_path.stem}.labels.npy")
-            )
+            entry = FieldsCacheEntry.at(fields_path)
+            stored = entry.write(work, clip_px, outside_px)
+            tensor, work = entry.open(shape, stored)
         return cls(tensor, work, grid, factor, clip_px, outside_px)
 
     @classmethod
@@ -319,29 +395,28 @@ class SemanticMap:
         clip_m: float = 25.0,
         outside_penalty: float = 1.5,
     ) -> SemanticMap:
-        """:meth:`build` with memory-mapped fields kept in ``cache_dir`` (CPU): the files
-        ``fields-<key>.npy`` and ``fields-<key>.labels.npy`` (key:
-        :func:`fields_cache_key`) are mapped when both are there, else built (written
-        atomically, so a present file is complete). The same values either way."""
+        """:meth:`build` with memory-mapped fields kept in ``cache_dir`` (CPU): the entry
+        ``fields-<key>`` (key: :func:`fields_cache_key`; files: :class:`FieldsCacheEntry`)
+        is mapped when its files match the digests of its index, else built again and
+        replaced by rename (a damaged or tampered entry is never used, a planted symlink
+        never written through). The same values either way."""
         if labels.shape != (georef.height, georef.width):
             raise InputError(
                 f"label map is {labels.shape[1]}x{labels.shape[0]}, georeference says "
                 f"{georef.width}x{georef.height}"
             )
         key = fields_cache_key(labels, georef, resolution_m, clip_m, outside_penalty)
-        fields_path = Path(cache_dir) / f"fields-{key}.npy"
-        labels_path = fields_path.with_name(f"{fields_path.stem}.labels.npy")
+        entry = FieldsCacheEntry.at(Path(cache_dir) / f"fields-{key}.npy")
         factor = _factor(georef, resolution_m)
         grid = _working_grid(georef, factor)
         shape = (len(MODEL_CLASSES), grid.height + 2, grid.width + 2)
-        work = _load_cached(labels_path, (grid.height, grid.width), "r")
-        fields = _load_cached(fields_path, shape, "c") if work is not None else None
-        if work is None or fields is None:
+        found = entry.verified(shape)
+        if found is None:
             return cls.build(
-                labels, georef, resolution_m, clip_m, "cpu", outside_penalty, fields_path
+                labels, georef, resolution_m, clip_m, "cpu", outside_penalty, entry.fields
             )
         clip_px, outside_px = _clip_px(grid, clip_m, outside_penalty)
-        return cls(torch.from_numpy(fields), work, grid, factor, clip_px, outside_px)
+        return cls(found[0], found[1], grid, factor, clip_px, outside_px)
 
     @classmethod
     def imagery_only(

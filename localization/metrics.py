@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -32,8 +33,13 @@ class Metrics:
     median_yaw_error_deg: float
     rmse_all_m: float
 
-    def to_json(self) -> dict[str, float | int]:
-        return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in asdict(self).items()}
+    def to_json(self) -> dict[str, float | int | None]:
+        """The fields for ``metrics.json``: floats to 4 decimals, an undefined one (the
+        fitting times of a run that never converged) as None (JSON null)."""
+        return {
+            k: (round(v, 4) if math.isfinite(v) else None) if isinstance(v, float) else v
+            for k, v in asdict(self).items()
+        }
 
 
 METRIC_FIELDS: dict[str, str] = {
@@ -43,8 +49,9 @@ METRIC_FIELDS: dict[str, str] = {
     "median_m": "median horizontal error, metres, over the same frames as rmse_m",
     "recall_at_10": "share of those frames within 10 m (0 when the run never converged)",
     "fitting_frame": "index of the first converged frame (-1: never)",
-    "fitting_time_s": "processing (wall-clock) seconds until the first converged frame",
-    "fitting_flight_time_s": "flight seconds until the first converged frame",
+    "fitting_time_s": "processing (wall-clock) seconds until the first converged frame "
+    "(null: never converged)",
+    "fitting_flight_time_s": "flight seconds until the first converged frame (null: never)",
     "finish_time_s": "processing seconds for the whole route",
     "median_alt_error_m": "median |altitude error|, metres, over the rmse_m frames",
     "median_yaw_error_deg": "median |yaw error|, degrees, over the rmse_m frames",

@@ -12,9 +12,9 @@ import numpy as np
 
 from localization.models.motion import Odometry
 from mafs_tools.dataset import FrameTable
+from mafs_tools.dataset.frames import ODOMETRY_COLUMNS
+from mafs_tools.errors import DatasetError
 from mafs_tools.geo import angle_difference_deg, east_north_to_body, local_offsets_m
-
-ODOMETRY_COLUMNS = ("odom_forward_m", "odom_right_m", "odom_dyaw_deg", "odom_dalt_m")
 
 
 def has_odometry_columns(table: FrameTable) -> bool:
@@ -25,7 +25,12 @@ def odometry_sequence(table: FrameTable) -> tuple[list[Odometry | None], str]:
     """Odometry into each frame (None for the first) and where it came from."""
     if has_odometry_columns(table):
         columns = [np.asarray(table.extra[name], dtype=np.float64) for name in ODOMETRY_COLUMNS]
-        forward, right, dyaw, dalt = (np.nan_to_num(c) for c in columns)
+        for name, column in zip(ODOMETRY_COLUMNS, columns, strict=True):
+            bad = np.flatnonzero(~np.isfinite(column[1:]))
+            if len(bad):  # a route's reader refuses these already (FrameTable checks)
+                frame = table.frame[int(bad[0]) + 1]
+                raise DatasetError(f"odometry {name} into {frame} is {column[bad[0] + 1]}")
+        forward, right, dyaw, dalt = (np.nan_to_num(c) for c in columns)  # the first row
         return [None] + [
             Odometry(float(forward[i]), float(right[i]), float(dyaw[i]), float(dalt[i]))
             for i in range(1, len(table))

@@ -42,9 +42,11 @@ from mafs_tools.camera import Camera
 from mafs_tools.classes import uav_to_sat_lut
 from mafs_tools.dataset import RouteDir
 from mafs_tools.dataset.atomic import atomic_write_json, atomic_write_text
-from mafs_tools.errors import DatasetError, InputError, MissingFileError
+from mafs_tools.errors import DatasetError, GeoreferenceError, InputError, MissingFileError
+from mafs_tools.geo import Pose
 
 __all__ = [
+    "check_prior_on_map",
     "localize_route",
     "route_masks",
     "run_label",
@@ -86,6 +88,20 @@ def _check_route_on_map(route: RouteDir) -> None:
         )
 
 
+def check_prior_on_map(prior: Pose, route: RouteDir) -> None:
+    """Refuse a prior pose that lies off the route's map: the filter would start (and
+    report its first estimates) wherever it says, thousands of kilometres away."""
+    georef = route.map.georef
+    col, row = georef.lonlat_to_pixel(lon=prior.lon, lat=prior.lat)
+    if not bool(georef.contains_pixel(col, row)):
+        b = georef.bounds
+        raise GeoreferenceError(
+            f"prior lat={prior.lat:.6f} lon={prior.lon:.6f} lies outside the map "
+            f"{route.map.path} (lon {b.west:.5f}..{b.east:.5f}, lat {b.south:.5f}..{b.north:.5f}); "
+            "give a position on the map"
+        )
+
+
 def iterate_filter(
     route: RouteDir,
     semantic_map: SemanticMap,
@@ -101,6 +117,7 @@ def iterate_filter(
     pf = ParticleFilter(config, semantic_map, seed=options.seed)
     prior = None
     if options.prior is not None:
+        check_prior_on_map(options.prior, route)
         col, row = semantic_map.georef.lonlat_to_pixel(lon=options.prior.lon, lat=options.prior.lat)
         prior = PriorPose(
             col=float(col), row=float(row), alt=options.prior.alt_m, yaw=options.prior.yaw_deg

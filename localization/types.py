@@ -19,6 +19,7 @@ __all__ = [
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,6 +28,7 @@ from localization.filter import FilterConfig
 from localization.maps import SemanticMap
 from localization.metrics import Metrics
 from localization.names import LIKELIHOOD_SCALE, METHODS, Method
+from mafs_tools.config import NonNegative, Range
 from mafs_tools.geo import Pose
 
 MaskSource = Callable[[int], NDArray[np.uint8]]
@@ -43,11 +45,11 @@ class LocalizeOptions:
     search_samples: int = 128
     """Mask points per view of the cheap cost that scores a global search's candidates
     (SWA only; 0: no search cost, the filter's searches draw uniformly)."""
-    map_resolution_m: float = 0.5
+    map_resolution_m: Annotated[float, Range(0.05, 100.0, unit="m")] = 0.5
     """Working grid, metres per pixel."""
-    clip_m: float = 25.0
+    clip_m: Annotated[float, Range(0.0, 10_000.0, low_open=True, unit="m")] = 25.0
     """Distance fields saturate at this many metres."""
-    centre_weight: float = 1.0
+    centre_weight: NonNegative = 1.0
     seed: int = 0
     device: str = "cpu"
     prior: Pose | None = None

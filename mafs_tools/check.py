@@ -266,13 +266,36 @@ def check_camera(ctx: _Context) -> None:
         ctx.report.error_from(path, exc)
         return
     ctx.camera = camera
-    for name, (width, height) in ctx.frame_sizes.items():
-        if abs(height / width - camera.aspect) > 0.01:
+    _check_frame_sizes(ctx, camera)
+
+
+def _check_frame_sizes(ctx: _Context, camera: Camera) -> None:
+    """The frames share one size, which is camera.json's or a smaller copy of it with the
+    same aspect (resized frames keep the field of view; a larger frame, or another aspect,
+    means camera.json describes another camera)."""
+    sizes = iter(ctx.frame_sizes.items())
+    first = next(sizes, None)
+    if first is None:
+        return
+    width, height = first[1]
+    for name, size in sizes:
+        if size != (width, height):
             ctx.report.error(
                 ctx.layout.frame_path(name),
-                f"aspect {width}x{height} differs from camera.json {camera.width}x{camera.height}",
+                f"size {size[0]}x{size[1]} differs from {first[0]}'s {width}x{height}: a "
+                "route's frames share one size",
             )
             break
+    where = ctx.layout.frame_path(first[0])
+    native = f"camera.json {camera.width}x{camera.height}"
+    if abs(height / width - camera.aspect) > 0.01:
+        ctx.report.error(where, f"aspect {width}x{height} differs from {native}")
+    elif width > camera.width or height > camera.height:
+        ctx.report.error(
+            where,
+            f"size {width}x{height} is larger than the native size in {native}: frames may be "
+            "smaller copies, so camera.json describes another camera; fix its width and height",
+        )
 
 
 def check_paper_detail(ctx: _Context) -> None:

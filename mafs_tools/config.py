@@ -8,16 +8,31 @@ is dotted (``filter.motion.sigma_m``, ``stages.0.epochs``); a value is YAML
 (``yaml.safe_load``: ``0.2``, ``[100, 300]``, ``true``, ``null``, ``1e-3``) and is
 checked against the field's type. An unknown key or a mistyped value raises
 :class:`ConfigError` naming its source and listing the valid keys.
+
+Numbers: every float setting must be finite (``.nan``, ``.inf`` are refused by key), and a
+field may declare its physical range on its type with :class:`Range` (see its docstring),
+checked for every setting the same way. YAML is read with a bound on what its aliases
+expand to (:func:`load_yaml`), so a few hundred bytes cannot stand for 10^9 values.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import Field, dataclass, fields, is_dataclass
-from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_hints
+from typing import (
+    Annotated,
+    Any,
+    Literal,
+    TypeVar,
+    Union,
+    get_args,
+    get_origin,
+    get_type_hints,
+)
 
 import yaml
 
@@ -35,6 +50,108 @@ def dataclass_fields(cls: object) -> tuple[Field[Any], ...]:
 
 DEFAULT = "default"
 SET = "--set"
+
+
+@dataclass(frozen=True)
+class Range:
+    """The physical range of a number setting, declared on the field's type::
+
+        position_m: Annotated[float, Range(0, 1_000, unit="m")] = 4.0
+        share: Share = 0.3                      # the aliases below: Share, Positive, ...
+        altitude_range_m: Annotated[tuple[float, float], Range(0, 20_000, low_open=True)]
+
+    The range applies to the number (or to each number of a tuple or list). :func:`build`
+    refuses a value outside it (and any non-finite float, range or not) with a
+    :class:`ConfigError` naming the key and the value's source; :func:`check_ranges`
+    does the same for an instance built in code (call it from ``__post_init__``).
+    """
+
+    low: float = -math.inf
+    high: float = math.inf
+    low_open: bool = False
+    """``low`` itself is outside the range (``> low``, not ``>= low``)."""
+    high_open: bool = False
+    unit: str = ""
+
+    def describe(self) -> str:
+        """``"in [0, 1]"``, ``"> 0 m"``, ``">= 10 m"`` ..."""
+        unit = f" {self.unit}" if self.unit else ""
+        if math.isinf(self.high):
+            return f"{'>' if self.low_open else '>='} {self.low:g}{unit}"
+        if math.isinf(self.low):
+            return f"{'<' if self.high_open else '<='} {self.high:g}{unit}"
+        left, right = "(" if self.low_open else "[", ")" if self.high_open else "]"
+        return f"in {left}{self.low:g}, {self.high:g}{right}{unit}"
+
+    def contains(self, value: float) -> bool:
+        above = value > self.low if self.low_open else value >= self.low
+        below = value < self.high if self.high_open else value <= self.high
+        return above and below
+
+
+Positive = Annotated[float, Range(0.0, low_open=True)]
+"""A float setting that must be > 0 (a scale, a noise that may not vanish)."""
+NonNegative = Annotated[float, Range(0.0)]
+"""A float setting that must be >= 0 (a noise, a distance, a duration)."""
+Share = Annotated[float, Range(0.0, 1.0)]
+"""A float setting in [0, 1] (a probability, a share of the particles)."""
+
+
+def _number_problem(value: Any, bounds: Range | None) -> str | None:
+    """Why ``value`` (a number, or a tuple/list of numbers) is not a valid setting."""
+    values = value if isinstance(value, tuple | list) else (value,)
+    for number in values:
+        if isinstance(number, bool) or not isinstance(number, int | float):
+            continue
+        if isinstance(number, float) and not math.isfinite(number):
+            return f"must be a finite number, got {value!r}"
+        if bounds is not None and not bounds.contains(number):
+            return f"must be {bounds.describe()}, got {value!r}"
+    return None
+
+
+def _ranges(tp: Any) -> tuple[Any, Range | None]:
+    """``tp`` without its ``Annotated`` layer, and the :class:`Range` it declares."""
+    if get_origin(tp) is Annotated:
+        base, *extras = get_args(tp)
+        found = [e for e in extras if isinstance(e, Range)]
+        return base, (found[0] if found else None)
+    return tp, None
+
+
+def number_problems(instance: Any) -> Iterator[tuple[str, str]]:
+    """(dotted key, problem) of every number setting of the dataclass ``instance`` that is
+    not finite or lies outside the :class:`Range` its field declares."""
+    yield from _tree_problems(type(instance), _as_tree(instance), "")
+
+
+def _tree_problems(cls: type, tree: Any, prefix: str) -> Iterator[tuple[str, str]]:
+    """:func:`number_problems` of ``tree``, the nested dicts of a ``cls`` instance."""
+    if not isinstance(tree, dict):
+        return
+    hints = get_type_hints(cls, include_extras=True)
+    for f in fields(cls):
+        tp, bounds = _ranges(hints[f.name])
+        value = _as_tree(tree.get(f.name))
+        key = f"{prefix}{f.name}"
+        nested = tp if is_dataclass(tp) else _optional_dataclass(tp)
+        item = _list_item(tp)
+        if nested is not None and isinstance(value, dict):
+            yield from _tree_problems(typing.cast(type, nested), value, key + ".")
+        elif item is not None and is_dataclass(item) and isinstance(value, list):
+            for index, entry in enumerate(value):
+                yield from _tree_problems(typing.cast(type, item), entry, f"{key}.{index}.")
+        else:
+            problem = _number_problem(value, bounds)
+            if problem is not None:
+                yield key, problem
+
+
+def check_ranges(instance: Any) -> None:
+    """Raise :class:`ConfigError` naming the first setting of ``instance`` (a dataclass)
+    that is not finite or is outside its :class:`Range`."""
+    for key, problem in number_problems(instance):
+        raise ConfigError(f"{type(instance).__name__}.{key} {problem}")
 
 
 @dataclass(frozen=True)
@@ -64,6 +181,66 @@ class Configured(typing.Generic[T]):
         return "\n".join(lines) + "\n"
 
 
+MAX_YAML_NODES = 100_000
+"""Most nodes a YAML document of settings may stand for once its aliases are followed (a
+config has a few hundred; the 600-byte "billion laughs" of nine nested anchors, 10^9)."""
+
+
+def _children(node: yaml.Node) -> list[yaml.Node]:
+    if isinstance(node, yaml.MappingNode):
+        return [part for pair in node.value for part in pair]
+    if isinstance(node, yaml.SequenceNode):
+        return list(node.value)
+    return []
+
+
+def _expanded_size(root: yaml.Node, source: str) -> int:
+    """Nodes of ``root`` with every alias expanded (shared nodes counted each time they
+    are used, in one pass over the distinct nodes); a ConfigError past
+    :data:`MAX_YAML_NODES` or for an alias inside its own anchor."""
+    sizes: dict[int, int] = {}
+    open_nodes: set[int] = set()
+    stack: list[tuple[yaml.Node, bool]] = [(root, False)]
+    while stack:
+        node, finished = stack.pop()
+        if finished:
+            open_nodes.discard(id(node))
+            sizes[id(node)] = 1 + sum(sizes[id(child)] for child in _children(node))
+            if sizes[id(node)] > MAX_YAML_NODES:
+                raise ConfigError(
+                    f"{source}: the YAML expands to over {MAX_YAML_NODES:,} values through "
+                    "its aliases (&anchor/*alias); write the settings out"
+                )
+            continue
+        if id(node) in sizes:
+            continue
+        if id(node) in open_nodes:
+            raise ConfigError(f"{source}: a YAML alias refers to its own anchor (recursive)")
+        open_nodes.add(id(node))
+        stack.append((node, True))
+        stack.extend((child, False) for child in _children(node) if id(child) not in sizes)
+    return sizes[id(root)]
+
+
+def load_yaml(text: str, source: str) -> Any:
+    """The YAML document ``text`` (safe types only), refused with a :class:`ConfigError`
+    naming ``source`` when it is invalid or its aliases expand past
+    :data:`MAX_YAML_NODES`. Every YAML read of a user's file or value goes through here."""
+    loader = yaml.SafeLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _expanded_size(node, source)
+        return loader.construct_document(node)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{source}: not valid YAML ({' '.join(str(exc).split())})") from None
+    except RecursionError:
+        raise ConfigError(f"{source}: the YAML is nested too deeply") from None
+    finally:
+        loader.dispose()
+
+
 def parse_set(items: Sequence[str], source: str = SET) -> list[Setting]:
     """``KEY=VALUE`` strings -> settings (values parsed as YAML)."""
     settings = []
@@ -73,9 +250,11 @@ def parse_set(items: Sequence[str], source: str = SET) -> list[Setting]:
         if not sep or not key:
             raise ConfigError(f"{source} {item!r}: expected KEY=VALUE, e.g. {source} seed=3")
         try:
-            value = yaml.safe_load(raw) if raw.strip() else None
-        except yaml.YAMLError:
-            raise ConfigError(f"{source} {item!r}: the value is not valid YAML") from None
+            value = load_yaml(raw, f"{source} {item!r}") if raw.strip() else None
+        except ConfigError as exc:
+            if "not valid YAML" in str(exc):
+                raise ConfigError(f"{source} {item!r}: the value is not valid YAML") from None
+            raise
         settings.append(Setting(key, value, source))
     return settings
 
@@ -96,9 +275,10 @@ def read_yaml(path: Any, source: str | None = None) -> list[Setting]:
     """The settings of a YAML file (a mapping at the top), its source its file name."""
     name: str = source or str(getattr(path, "name", path))
     try:
-        data = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"{path}: cannot read config ({exc})") from None
+    data = load_yaml(text, str(path))
     if data is None:
         return []
     if not isinstance(data, Mapping):
@@ -213,14 +393,12 @@ def coerce(value: Any, tp: Any) -> Any:
             return value
         raise ValueError(f"expected an integer, got {value!r}")
     if tp is float:
-        if isinstance(value, int | float) and not isinstance(value, bool):
-            return float(value)
-        if isinstance(value, str):  # YAML 1.1 reads 1e-3 as text
-            try:
-                return float(value)
-            except ValueError:
-                pass
-        raise ValueError(f"expected a number, got {value!r}")
+        number = _as_float(value)
+        if number is None:
+            raise ValueError(f"expected a number, got {value!r}")
+        if not math.isfinite(number):
+            raise ValueError(f"expected a finite number, got {value!r}")
+        return number
     if tp is str:
         if isinstance(value, str):
             return value
@@ -228,6 +406,18 @@ def coerce(value: Any, tp: Any) -> Any:
     if isinstance(tp, type) and not isinstance(value, tp):
         raise ValueError(f"expected {_type_name(tp)}, got {value!r}")
     return value
+
+
+def _as_float(value: Any) -> float | None:
+    """A YAML number (or number text: YAML 1.1 reads ``1e-3`` as text) as a float."""
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return float(value)
+    if isinstance(value, str):
+        try:
+            return float(value)
+        except ValueError:
+            return None
+    return None
 
 
 def construct(cls: type[T], data: Mapping[str, Any]) -> T:
@@ -341,7 +531,20 @@ def build(cls: type[T], settings: Sequence[Setting], base: T | None = None) -> C
         keys = valid_keys(cls, tree)  # a list may have changed length
         sources = {k: sources.get(k, setting.source) for k in keys}
         sources.update((k, setting.source) for k in changed if k in sources)
+    for key, problem in _tree_problems(cls, tree, ""):
+        raise ConfigError(f"{_source_of(key, sources, settings)}: {key} {problem}")
     return Configured(_try_build(cls, tree, settings), sources)
+
+
+def _source_of(key: str, sources: dict[str, str], settings: Sequence[Setting]) -> str:
+    """The source of leaf ``key``, or of the nearest leaf above it (``localize.prior`` for
+    ``localize.prior.lat``)."""
+    parts = key.split(".")
+    for end in range(len(parts), 0, -1):
+        prefix = ".".join(parts[:end])
+        if prefix in sources:
+            return sources[prefix]
+    return _describe_sources(settings)
 
 
 def _try_build(cls: type[T], tree: dict[str, Any], settings: Sequence[Setting]) -> T:

@@ -46,6 +46,13 @@ class ModelError(InputError):
     classes, class ids among them)."""
 
 
+class OutputError(MafsError, OSError):
+    """An output cannot be written: the disk is full, a folder is read-only. CLI exit code
+    2; nothing partial is left under the output's name."""
+
+    exit_code = 2
+
+
 class MissingFileError(MafsError, FileNotFoundError):
     """A required file does not exist. CLI exit code 2."""
 

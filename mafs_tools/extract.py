@@ -37,6 +37,7 @@ from mafs_tools.dataset.atomic import atomic_write_bytes, atomic_write_json, enc
 from mafs_tools.dataset.frames import YAW_UNKNOWN
 from mafs_tools.dataset.guard import remove_previous_run, remove_stale_temp_files
 from mafs_tools.dataset.layout import RouteLayout
+from mafs_tools.dataset.plausible import MAX_ALTITUDE_M, altitude_problem, first_jump, jump_message
 from mafs_tools.dataset.route import MapDir, write_route_detail
 from mafs_tools.errors import ConfigError, FormatError, InputError
 from mafs_tools.geo import angle_difference_deg, local_offsets_m
@@ -202,6 +203,28 @@ def check_heights(telemetry: Telemetry, name: str) -> None:
             f"{name}: height {alt[i]:.1f} m above take-off at t={telemetry.time_s[i]:.2f} s "
             f"({len(bad)} of {len(alt)} records not above the take-off point); mafs needs the "
             "height above ground: use --telemetry with a flight log that has it"
+        )
+
+
+def check_plausible(telemetry: Telemetry, name: str) -> None:
+    """Refuse telemetry no UAV can have recorded, before any frame is decoded: a height
+    above :data:`~mafs_tools.dataset.plausible.MAX_ALTITUDE_M`, or a record reached from
+    the previous one faster than :data:`~mafs_tools.dataset.plausible.MAX_SPEED_MPS` (a
+    position glitch would put frames thousands of kilometres off)."""
+    alt = np.asarray(telemetry.alt_m, dtype=np.float64)
+    high = np.flatnonzero(alt > MAX_ALTITUDE_M)
+    if len(high):
+        i = int(high[0])
+        raise InputError(
+            f"{name}: height at t={telemetry.time_s[i]:.2f} s {altitude_problem(float(alt[i]))} "
+            f"({len(high)} of {len(alt)} records); the telemetry is damaged"
+        )
+    jump = first_jump(telemetry.time_s, telemetry.lat, telemetry.lon)
+    if jump is not None:
+        i, metres, seconds = jump
+        raise InputError(
+            f"{name}: the record at t={telemetry.time_s[i]:.2f} s "
+            f"{jump_message(metres, seconds)} from the previous record; remove or fix it"
         )
 
 
@@ -438,6 +461,9 @@ def prepare_output(out: Path, force: bool) -> RouteLayout:
     """The staging layout in ``out``, after removing a finished ``route/`` (with ``force``)."""
     final = RouteLayout.at(out)
     staging = RouteLayout.at(out, staging=True)
+    for folder in (final.route_dir, staging.route_dir):
+        if folder.is_symlink():  # never write or delete through a link someone else made
+            raise InputError(f"{folder}: is a symbolic link; extract writes real folders only")
     if final.route_dir.exists():
         if not force:
             raise InputError(f"{final.route_dir}: exists; pass --force to replace it")
@@ -464,6 +490,7 @@ def extract(
     info = probe(video)
     check_overlap(telemetry, info.duration_s, telemetry_name)
     check_heights(telemetry, telemetry_name)
+    check_plausible(telemetry, telemetry_name)
     source_map = MapDir.open(map_dir) if map_dir is not None else None
     layout = prepare_output(out, force)
     settings = {

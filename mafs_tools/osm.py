@@ -483,6 +483,27 @@ def map_info_for(
     )
 
 
+def check_covered(osm_file: Path, features: OsmFeatures, bounds: Bounds) -> None:
+    """Refuse a map that lies entirely outside the extract's coverage (its header box, or
+    the box of its nodes): it would be a complete-looking map of nothing but ground."""
+    coverage = header_bounds(osm_file) or features.extent
+    if coverage is None:
+        return
+    apart = (
+        bounds.east <= coverage.west
+        or bounds.west >= coverage.east
+        or bounds.north <= coverage.south
+        or bounds.south >= coverage.north
+    )
+    if apart:
+        raise InputError(
+            f"{osm_file}: the map (lon {bounds.west:.5f}..{bounds.east:.5f}, lat "
+            f"{bounds.south:.5f}..{bounds.north:.5f}) lies outside the extract (lon "
+            f"{coverage.west:.5f}..{coverage.east:.5f}, lat {coverage.south:.5f}.."
+            f"{coverage.north:.5f}): it would hold only ground; use a box inside the extract"
+        )
+
+
 MAP_BYTES_PER_PIXEL = 6
 """Peak memory per map pixel, bytes: label.png (1), the rasteriser's masks and the PNG
 encoder's copy."""
@@ -515,6 +536,7 @@ def build_map_dir(
     features = read_osm(osm_file)
     info = map_info_for(osm_file, map_dir, features, zoom, bbox)
     georef = info.georef
+    check_covered(osm_file, features, georef.bounds)
     per_pixel = MAP_BYTES_PER_PIXEL + (IMAGE_BYTES_PER_PIXEL if image else 0)
     check_memory(
         float(georef.width) * georef.height * per_pixel,

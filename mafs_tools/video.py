@@ -14,11 +14,12 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from mafs_tools.dataset.atomic import atomic_path
 from mafs_tools.errors import ConfigError, FormatError, MissingFileError
 
 if TYPE_CHECKING:
@@ -148,9 +149,22 @@ def write_video(
     import av
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(f".{path.name}.part.mp4")
-    container = av.open(str(partial), "w")
+    with atomic_path(path, suffix=".part.mp4") as partial:
+        _encode_into(av.open(str(partial), "w"), frames, fps, codec, crf, preset)
+    return path
+
+
+def _encode_into(
+    container: Any,
+    frames: Iterator[NDArray[np.uint8]],
+    fps: float,
+    codec: str,
+    crf: int,
+    preset: str,
+) -> None:
+    """Encode ``frames`` into the open PyAV output ``container``, then close it."""
+    import av
+
     stream: av.VideoStream | None = None
     try:
         for rgb in frames:
@@ -169,5 +183,3 @@ def write_video(
                 container.mux(packet)
     finally:
         container.close()
-    partial.replace(path)
-    return path

@@ -203,8 +203,25 @@ class SegmentationDataset(torch.utils.data.Dataset):
             raise DatasetError(
                 f"{sample.mask}: {mask.shape[::-1]} px, its image is {image.shape[1::-1]}"
             )
-        mask = np.where(mask < self.num_classes, mask, IGNORE_INDEX).astype(np.uint8)
-        return image, mask
+        return image, self._checked(mask, sample.mask)
+
+    def _checked(self, mask: NDArray[np.uint8], path: Path) -> NDArray[np.uint8]:
+        """``mask`` when it holds only class ids below ``num_classes`` and the ignore id;
+        any other id is a :class:`DatasetError` (the dataset contract allows 0..6, 255)."""
+        bad = np.unique(mask[(mask >= self.num_classes) & (mask != IGNORE_INDEX)])
+        if len(bad):
+            ids = ", ".join(str(int(v)) for v in bad[:5])
+            raise DatasetError(
+                f"{path}: class ids {ids} are not among 0..{self.num_classes - 1} and "
+                f"{IGNORE_INDEX} (ignore); fix the mask or set num_classes"
+            )
+        return mask
+
+    def check_masks(self) -> None:
+        """Read every mask once and refuse one with a class id outside the model's (before
+        training starts, not in its middle)."""
+        for sample in self.samples:
+            self._checked(read_label_png(sample.mask), sample.mask)
 
     def __getitem__(self, index: int) -> tuple[torch.Tensor, torch.Tensor]:
         image, mask = self.load(index)

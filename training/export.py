@@ -12,6 +12,7 @@ Each format gets its own file and its own model card (:mod:`mafs_tools.modelcard
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -19,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from mafs_tools.dataset.atomic import atomic_path
 from mafs_tools.dataset.guard import check_output_apart
 from mafs_tools.errors import CheckpointError, InputError, MafsError
 from mafs_tools.modelcard import ModelCard, card_path, write_model_card
@@ -97,22 +99,53 @@ def export(
 ) -> ExportResult:
     """Write ``STEM.onnx`` or ``STEM.torchscript.pt`` and its model card beside the
     checkpoint (or at ``out``); refuses an output that is the checkpoint."""
+    if not (math.isfinite(tolerance) and tolerance > 0):
+        raise InputError(f"tolerance must be a finite number above 0, got {tolerance}")
     checkpoint = Path(checkpoint)
     target = export_target(checkpoint, fmt, out)
     check_output_apart(target, [checkpoint])
     check_output_apart(card_path(target), [checkpoint])
-    suffix = ".onnx" if fmt == "onnx" else ".pt"
     model, config, weights = load_checkpoint(checkpoint)
+    size = config.input_size
+    with atomic_path(target, suffix=".part" + (".onnx" if fmt == "onnx" else ".pt")) as partial:
+        _write_graph(partial, fmt, model, config, opset)
+        sample = torch.randn(2, 3, size, size, generator=torch.Generator().manual_seed(1))
+        with torch.no_grad():
+            expected = model(sample).numpy()
+        got = _run_export(partial, fmt, sample.numpy())
+        difference = float(np.max(np.abs(expected - got)))
+        if not difference <= tolerance:  # raising deletes the partial file
+            raise ExportMismatchError(_mismatch(target, difference, tolerance))
+    card = ModelCard(
+        model=config.model, format=fmt, file=target.name, input_size=(size, size), mean=MEAN,
+        std=STD, num_classes=config.num_classes, schema=config.schema, max_abs_difference=difference,
+    )  # fmt: skip
+    write_model_card(target, card)
+    return ExportResult(target, difference, tolerance, weights.describe())
+
+
+def _mismatch(target: Path, difference: float, tolerance: float) -> str:
+    if not math.isfinite(difference):
+        return (
+            f"{target}: the export or PyTorch gives non-finite logits (NaN or infinity) on a "
+            "random sample: the model is unusable"
+        )
+    return f"{target}: export differs from PyTorch by {difference:.2e} (> {tolerance:.0e})"
+
+
+def _write_graph(
+    path: Path, fmt: str, model: torch.nn.Module, config: TrainConfig, opset: int
+) -> None:
+    """The inference graph of ``model`` as ONNX or TorchScript at ``path``."""
     size = config.input_size
     graph = inference_graph(model)  # SegFormer's decode head folded (same logits)
     labelled = config.num_classes <= LABEL_CLASSES_MAX  # class ids as a second output
     example = torch.randn(1, 3, size, size, generator=torch.Generator().manual_seed(0))
-    partial = target.with_name(f".{target.name}.part{suffix}")
     if fmt == "onnx":
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             torch.onnx.export(
-                WithLabels(graph) if labelled else graph, (example,), str(partial),
+                WithLabels(graph) if labelled else graph, (example,), str(path),
                 input_names=["image"], output_names=["logits", "labels"][: 1 + labelled],
                 dynamic_axes={
                     "image": {0: "batch", 2: "height", 3: "width"},
@@ -124,24 +157,9 @@ def export(
     elif fmt == "torchscript":
         with torch.no_grad():
             traced = torch.jit.trace(graph, example, check_trace=False)
-        traced.save(str(partial))
-    sample = torch.randn(2, 3, size, size, generator=torch.Generator().manual_seed(1))
-    with torch.no_grad():
-        expected = model(sample).numpy()
-    got = _run_export(partial, fmt, sample.numpy())
-    difference = float(np.max(np.abs(expected - got)))
-    if not difference <= tolerance:
-        partial.unlink(missing_ok=True)
-        raise ExportMismatchError(
-            f"{target}: export differs from PyTorch by {difference:.2e} (> {tolerance:.0e})"
-        )
-    partial.replace(target)
-    card = ModelCard(
-        model=config.model, format=fmt, file=target.name, input_size=(size, size), mean=MEAN,
-        std=STD, num_classes=config.num_classes, schema=config.schema, max_abs_difference=difference,
-    )  # fmt: skip
-    write_model_card(target, card)
-    return ExportResult(target, difference, tolerance, weights.describe())
+        traced.save(str(path))
+    else:
+        raise InputError(f"unknown export format {fmt!r}: use onnx or torchscript")
 
 
 def export_int8(result: ExportResult, calibration: str | Path, limit: int = 32) -> Path:

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from mafs_tools.dataset.atomic import atomic_path
 from mafs_tools.errors import InputError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -39,6 +40,18 @@ def calibration_images(directory: Path, limit: int) -> list[Path]:
     if len(found) > limit:
         found = [found[i] for i in np.linspace(0, len(found) - 1, limit).round().astype(int)]
     return found
+
+
+def check_calibration(directory: Path, limit: int) -> list[Path]:
+    """:func:`calibration_images`, each one decoded once: a folder that cannot calibrate
+    is refused before any export work (and before any file is written)."""
+    import cv2
+
+    images = calibration_images(directory, limit)
+    for path in images:
+        if cv2.imread(str(path), cv2.IMREAD_COLOR) is None:
+            raise InputError(f"{path}: not a readable image to calibrate the quantisation on")
+    return images
 
 
 def _batches(
@@ -94,24 +107,22 @@ def quantize_int8(
     import onnx
 
     name = onnx.load(str(model), load_external_data=False).graph.input[0].name
-    partial = out.with_name(f".{out.name}.partial.onnx")
-    with tempfile.TemporaryDirectory(prefix="mafs-quantize-") as tmp:
+    with (
+        tempfile.TemporaryDirectory(prefix="mafs-quantize-") as tmp,
+        atomic_path(out, suffix=".partial.onnx") as partial,
+    ):
         prepared = Path(tmp) / "prepared.onnx"
         quant_pre_process(str(model), str(prepared), skip_symbolic_shape=True)
-        try:
-            quantize_static(
-                str(prepared),
-                str(partial),
-                Reader(name),
-                quant_format=QuantFormat.QDQ,
-                per_channel=True,
-                op_types_to_quantize=list(QUANTIZED_OPS),
-                activation_type=QuantType.QUInt8,
-                weight_type=QuantType.QInt8,
-                calibrate_method=CalibrationMethod.MinMax,
-                extra_options={"CalibTensorRangeSymmetric": False},
-            )
-            partial.replace(out)
-        finally:
-            partial.unlink(missing_ok=True)
+        quantize_static(
+            str(prepared),
+            str(partial),
+            Reader(name),
+            quant_format=QuantFormat.QDQ,
+            per_channel=True,
+            op_types_to_quantize=list(QUANTIZED_OPS),
+            activation_type=QuantType.QUInt8,
+            weight_type=QuantType.QInt8,
+            calibrate_method=CalibrationMethod.MinMax,
+            extra_options={"CalibTensorRangeSymmetric": False},
+        )
     return len(images)

@@ -27,6 +27,7 @@ import torch
 from torch import nn
 
 from mafs_tools.confusion import SegmentationScores
+from mafs_tools.dataset.archive import check_zip_sizes
 from mafs_tools.dataset.atomic import atomic_write_bytes, atomic_write_text
 from mafs_tools.errors import ConfigError, InputError
 from training.config import TrainConfig, dump
@@ -34,7 +35,13 @@ from training.data import SegmentationDataset, class_weights, discover
 from training.losses import segmentation_loss
 from training.metrics import scores, update_confusion
 from training.models import PaperUNetVGG16, SegFormer, UNetVGG16
-from training.models.checkpoints import LoadReport, WeightsFile, load_weights, open_weights
+from training.models.checkpoints import (
+    MAX_WEIGHTS_BYTES,
+    LoadReport,
+    WeightsFile,
+    load_weights,
+    open_weights,
+)
 from training.models.segformer import PAPER_MIT_B0
 
 if TYPE_CHECKING:
@@ -142,6 +149,7 @@ def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
         raise InputError(f"{path}: checkpoint not found")
     if path.stat().st_size == 0:
         raise InputError(f"{path}: empty file, not a mafs training checkpoint")
+    check_zip_sizes(path, MAX_WEIGHTS_BYTES)  # before torch inflates anything
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as exc:  # torch raises many types for a bad file
@@ -166,10 +174,17 @@ class Trainer:
     """Runs a :class:`TrainConfig` on a data folder, writing into ``run_dir``."""
 
     def __init__(
-        self, config: TrainConfig, data: str | Path, run_dir: str | Path, device: str | None = None
+        self,
+        config: TrainConfig,
+        data: str | Path,
+        run_dir: str | Path,
+        device: str | None = None,
+        progress: bool = True,
     ) -> None:
         self.config = config = with_pretrained_variant(config)
         self.run_dir = Path(run_dir)
+        self.progress = progress
+        """Show the per-epoch progress bar (``mafs train --quiet``: no bar)."""
         self._board: SummaryWriter | None = None
         self._board_checked = False
         self.dist = _distributed()
@@ -194,6 +209,8 @@ class Trainer:
             config.num_classes,
             config.sampling,
         )
+        self.train_set.check_masks()
+        self.val_set.check_masks()
         model, self.pretrained_report = build_model_with_report(config)
         self.model = model.to(self.device)
         if config.sync_bn and self.dist.world > 1:
@@ -265,6 +282,12 @@ class Trainer:
             raise ConfigError(
                 f"{path}: was written with another config; resume with the same settings"
             )
+        epoch, total = state.get("epoch"), self.config.total_epochs
+        if not isinstance(epoch, int) or isinstance(epoch, bool) or not 0 <= epoch <= total:
+            raise InputError(
+                f"{path}: epoch {epoch!r} is not within this schedule's 0..{total} epochs; "
+                "not a checkpoint of this run (delete it, or train without --resume)"
+            )
         try:
             self.model.load_state_dict(state["model"])
             self.optimizer.load_state_dict(state["optimizer"])
@@ -322,7 +345,7 @@ class Trainer:
             loader,
             desc=f"epoch {self.epoch + 1}/{self.config.total_epochs} ({stage.name})",
             unit="batch",
-            disable=not self.dist.main,
+            disable=not (self.dist.main and self.progress),
             leave=False,
         )
         for step, (images, masks) in enumerate(bar):

@@ -7,10 +7,12 @@ The noise is zero-mean (the reference code adds N(2, 15), a bias of 2 px per ste
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Annotated
 
 import torch
 
 from localization.state import Particles
+from mafs_tools.config import Range, check_ranges
 from mafs_tools.geo import Planar, body_to_east_north
 
 
@@ -55,12 +57,15 @@ class Odometry:
 class MotionNoise:
     """1-sigma noise added per step. ``position_m`` 4 m is the paper's 15 px at 0.26 m/px."""
 
-    position_m: float = 4.0
-    relative: float = 0.05
+    position_m: Annotated[float, Range(0.0, 1_000.0, unit="m")] = 4.0
+    relative: Annotated[float, Range(0.0, 10.0)] = 0.05
     """Extra position noise as a share of the step length."""
-    altitude_m: float = 2.0
-    yaw_deg: float = 2.0
-    min_alt_m: float = 10.0
+    altitude_m: Annotated[float, Range(0.0, 1_000.0, unit="m")] = 2.0
+    yaw_deg: Annotated[float, Range(0.0, 180.0, unit="deg")] = 2.0
+    min_alt_m: Annotated[float, Range(0.0, 20_000.0, unit="m")] = 10.0
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
 
 
 def predict(

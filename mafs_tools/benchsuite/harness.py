@@ -17,6 +17,7 @@ from __future__ import annotations
 import fcntl
 import hashlib
 import json
+import math
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
@@ -33,7 +34,7 @@ from mafs_tools.benchsuite.tables import FALSE_LOCK_M, Run
 from mafs_tools.camera import camera_preset
 from mafs_tools.data import HELSINKI_OSM, bundled_file
 from mafs_tools.dataset import RouteDir
-from mafs_tools.dataset.atomic import atomic_write_json, atomic_write_text
+from mafs_tools.dataset.atomic import atomic_write_json, atomic_write_text, json_safe
 from mafs_tools.dataset.manifest import MANIFEST_NAME
 from mafs_tools.errors import InputError
 from mafs_tools.osm import build_map_dir
@@ -268,7 +269,7 @@ def store(folder: Path, spec: RunSpec, output: RunOutput) -> None:
     """Keep a finished run: its trajectory, then (last, atomically) its ``run.json``."""
     atomic_write_text(folder / spec.key / "trajectory.csv", output.trajectory_csv)
     atomic_write_json(
-        folder / spec.key / RUN_FILE, {"spec": asdict(spec), "run": asdict(output.run)}
+        folder / spec.key / RUN_FILE, {"spec": asdict(spec), "run": json_safe(asdict(output.run))}
     )
 
 
@@ -278,10 +279,22 @@ def finished(folder: Path) -> dict[str, Run]:
     for path in sorted(folder.glob(f"*/{RUN_FILE}")):
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
-            runs[path.parent.name] = Run(**data["run"])
+            undefined = {k: math.nan for k, v in data["run"].items() if v is None}  # null: NaN
+            runs[path.parent.name] = Run(**{**data["run"], **undefined})
         except (OSError, ValueError, KeyError, TypeError) as exc:
             raise InputError(f"{path}: not a finished run ({exc}); delete its folder") from None
     return runs
+
+
+def check_shard(suite: Suite, shard: tuple[int, int] | None) -> None:
+    """Refuse a shard that holds no route seed (shard ``i`` holds the seeds ``r % n == i``
+    of ``0 .. seeds - 1``), e.g. a job array larger than the suite."""
+    if shard is not None and not 0 <= shard[0] < min(shard[1], suite.seeds):
+        index, count = shard
+        raise InputError(
+            f"shard {index}/{count} holds no route seed: the suite has {suite.seeds} "
+            f"(0..{suite.seeds - 1}); use at most {suite.seeds} shards, or more --seeds"
+        )
 
 
 def select_shard(grid: Sequence[RunSpec], shard: tuple[int, int] | None) -> list[RunSpec]:
@@ -305,6 +318,7 @@ def run_suite(
     disk are reused, the others run serially, on ``jobs`` processes or on Ray."""
     from tqdm import tqdm
 
+    check_shard(suite, shard)  # before any folder is made
     folder = runs_dir(work, suite)
     atomic_write_json(
         folder / SUITE_FILE, {"fingerprint": fingerprint(suite), "suite": _tree(suite)}

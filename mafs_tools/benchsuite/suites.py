@@ -10,13 +10,20 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Annotated
 
 from localization.filter import FilterConfig
 from localization.types import LocalizeOptions, Method
-from mafs_tools.config import Configured, Setting, build, flatten, read_yaml
+from mafs_tools.config import Configured, Range, Setting, build, check_ranges, flatten, read_yaml
 from mafs_tools.configs import config_file, config_names
+from mafs_tools.errors import ConfigError
 
 SUITE_NAMES: tuple[str, ...] = config_names("suites")
+MAX_SEEDS = 10_000
+"""Most route seeds (each a simulated flight) a suite may ask for."""
+MAX_FILTER_SEEDS = 100
+MAX_RUNS = 100_000
+"""Most runs (route seeds x filter seeds x methods) in one suite's grid."""
 
 
 @dataclass(frozen=True)
@@ -25,33 +32,46 @@ class Suite:
 
     name: str = "suite"
     description: str = ""
-    zoom: int = 18
+    zoom: Annotated[int, Range(12, 21)] = 18
     """XYZ zoom of the Helsinki map's grid (18: 0.30 m/px)."""
     preset: str = "paper"
     """Disagreement preset of the simulated flights (``mafs_tools/configs/presets``)."""
-    altitude_m: float | tuple[float, float] = 200.0
+    altitude_m: Annotated[float | tuple[float, float], Range(1.0, 10_000.0, unit="m")] = 200.0
     """A fixed flight height, or a (low, high) range, metres."""
-    length_m: float = 4000.0
-    rate_hz: float = 0.2
+    length_m: Annotated[float, Range(1.0, 1_000_000.0, unit="m")] = 4000.0
+    rate_hz: Annotated[float, Range(0.0, 60.0, low_open=True, unit="Hz")] = 0.2
     """0.2 Hz at 10 m/s: a frame every 50 m, as MAFS-10 (76 frames over ~4 km)."""
-    frame_width: int = 480
+    frame_width: Annotated[int, Range(16, 8192, unit="px")] = 480
     kidnap_frame: int | None = None
     methods: tuple[Method, ...] = ("swa",)
-    seeds: int = 20
+    seeds: Annotated[int, Range(1, MAX_SEEDS)] = 20
     """Route seeds: each simulates its own flight."""
-    filter_seeds: int = 1
+    filter_seeds: Annotated[int, Range(1, MAX_FILTER_SEEDS)] = 1
     """Filter seeds per route: independent runs of the filter on the same flight (the
     bundled suites but ``smoke`` set 3)."""
     map: str = "helsinki"
     """``helsinki`` (the bundled OSM extract at ``zoom``) or ``town`` (a generated suburb
     of near-identical houses, :mod:`mafs_tools.simulate.town`)."""
-    barometer_sigma_m: float | None = None
+    barometer_sigma_m: Annotated[float | None, Range(0.0, 1_000.0, unit="m")] = None
     """When set, an altitude prior from take-off height plus barometric relative height is
     simulated: the first frame's altitude plus a seeded error of this 1-sigma, +- 2 sigma,
     becomes the filter's altitude range."""
     filter: FilterConfig = field(default_factory=FilterConfig)
     localize: LocalizeOptions = field(default_factory=LocalizeOptions)
     """Measurement options; ``method`` and ``seed`` are set per run of the grid."""
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
+        if not self.methods:
+            raise ConfigError("methods must name at least one method (e.g. swa,ncc)")
+        if len(set(self.methods)) != len(self.methods):
+            raise ConfigError(f"methods lists a method twice: {', '.join(self.methods)}")
+        runs = self.seeds * self.filter_seeds * len(self.methods)
+        if runs > MAX_RUNS:
+            raise ConfigError(
+                f"seeds x filter_seeds x methods is {runs:,} runs, over {MAX_RUNS:,}: shrink "
+                "the grid (or run several suites)"
+            )
 
 
 def load_suite(name_or_path: str | Path, overrides: Sequence[Setting] = ()) -> Configured[Suite]:

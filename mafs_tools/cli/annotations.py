@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 
 import click
 
-from mafs_tools.cli.options import json_option, out_option
+from mafs_tools.cli.options import echo_json, json_option, out_option
 
 
 @click.group(name="annotations")
@@ -74,7 +73,7 @@ def convert(
     for problem in stats.problems:
         click.echo(f"mafs: warning: {problem}", err=True)
     if as_json:
-        click.echo(json.dumps(dataclasses.asdict(stats)))
+        echo_json(dataclasses.asdict(stats))
         return
     sources = ", ".join(f"{count} {name}" for name, count in stats.sources.items())
     total = sum(stats.pixels.values()) + stats.ignored_pixels
@@ -137,11 +136,7 @@ def from_route(
         raise click.BadParameter(f"{out} is inside the route {route_dir}", param_hint="--out")
     summary = write_eiseg_annotations(route_dir, out, every, max_frames)
     if as_json:
-        click.echo(
-            json.dumps(
-                {"out": str(out), "frames": len(summary.frames), "polygons": summary.polygons}
-            )
-        )
+        echo_json({"out": str(out), "frames": len(summary.frames), "polygons": summary.polygons})
     else:
         click.echo(
             f"wrote {out}: {len(summary.frames)} frames with EISeg annotations "

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from mafs_tools.cli.options import json_option
+from mafs_tools.cli.options import echo_json, json_option
 
 
 @click.command()
@@ -27,13 +27,12 @@ def check(path: Path, as_json: bool, headers_only: bool) -> int:
       mafs check helsinki/200m
       mafs check datasets/ --json
     """
-    import json
 
     from mafs_tools.check import check_path, iter_lines
 
     report = check_path(path, decode=not headers_only)
     if as_json:
-        click.echo(json.dumps(report.to_json(), indent=2))
+        echo_json(report.to_json(), indent=2)
     else:
         for line in iter_lines(report):
             click.echo(line)

@@ -6,7 +6,10 @@ from pathlib import Path
 
 import click
 
-from mafs_tools.cli.options import json_option
+from mafs_tools.cli.options import FiniteFloat, echo_json, json_option
+
+INT8_CALIBRATION_IMAGES = 32
+"""Calibration images of ``--quantize int8`` (spread evenly over the folder)."""
 
 
 @click.command()
@@ -26,7 +29,7 @@ from mafs_tools.cli.options import json_option
 )
 @click.option(
     "--tolerance",
-    type=float,
+    type=FiniteFloat(0.0, low_open=True),
     default=1e-4,
     show_default=True,
     help="Largest allowed difference from PyTorch.",
@@ -73,25 +76,25 @@ def export(
         )
     if calibration is not None and not calibration.is_dir():
         raise click.BadParameter(f"{calibration}: not a directory", param_hint="--calibration")
+    if quantize is not None and calibration is not None:
+        from training.quantize import check_calibration
+
+        check_calibration(calibration, INT8_CALIBRATION_IMAGES)  # before any work
     result = run_export(checkpoint, fmt, out, tolerance)
     int8 = None
     if quantize is not None and calibration is not None:
         from training.export import export_int8
 
-        int8 = export_int8(result, calibration)
+        int8 = export_int8(result, calibration, INT8_CALIBRATION_IMAGES)
     if as_json:
-        import json
-
-        click.echo(
-            json.dumps(
-                {
-                    "out": str(result.path),
-                    "max_abs_difference": result.max_abs_difference,
-                    "tolerance": result.tolerance,
-                    "source": result.source,
-                    "int8": None if int8 is None else str(int8),
-                }
-            )
+        echo_json(
+            {
+                "out": str(result.path),
+                "max_abs_difference": result.max_abs_difference,
+                "tolerance": result.tolerance,
+                "source": result.source,
+                "int8": None if int8 is None else str(int8),
+            }
         )
         return
     click.echo(f"read {checkpoint}: {result.source}")

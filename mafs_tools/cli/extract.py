@@ -9,7 +9,13 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from mafs_tools.cli.options import json_option, options_object, out_option, verbosity_options
+from mafs_tools.cli.options import (
+    echo_json,
+    json_option,
+    options_object,
+    out_option,
+    verbosity_options,
+)
 
 if TYPE_CHECKING:
     from mafs_tools.extract import ExtractConfig, ExtractReport, PhotoReport
@@ -281,8 +287,6 @@ def _extract_config(args: ExtractArgs) -> ExtractConfig:
 def _report(args: ExtractArgs, route: Path, report: ExtractReport) -> None:
     """One summary line, or one JSON object with ``--json``."""
     if args.as_json:
-        import json
-
         summary = {
             "out": str(route),
             "kept": report.kept,
@@ -292,7 +296,7 @@ def _report(args: ExtractArgs, route: Path, report: ExtractReport) -> None:
             "skipped_hover": report.skipped_hover,
             "yaw_source": report.yaw_source,
         }
-        click.echo(json.dumps(summary))
+        echo_json(summary)
         return
     click.echo(
         f"wrote {route}: {report.kept} frames ({report.reused} reused) from {report.decoded} "

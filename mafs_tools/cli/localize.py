@@ -19,6 +19,7 @@ from mafs_tools.cli.limits import max_memory_option
 from mafs_tools.cli.options import (
     comma_floats,
     device_option,
+    echo_json,
     existing_dirs_argument,
     json_option,
     options_object,
@@ -317,6 +318,7 @@ def _checked_settings(
     """The run's settings with the device resolved, after checking every input."""
     from dataclasses import replace
 
+    from localization.run import check_prior_on_map
     from mafs_tools.dataset import RouteDir
     from mafs_tools.dataset.guard import check_output_apart
     from mafs_tools.resources import check_memory
@@ -349,14 +351,15 @@ def _checked_settings(
     if len(set(names)) != len(names):
         raise click.BadParameter("two routes share a folder name", param_hint="ROUTE_DIR")
     for path in args.route_dirs:
-        RouteDir.open(path)  # every route is valid before any work starts
+        route = RouteDir.open(path)  # every route is valid before any work starts
+        if options.prior is not None:
+            check_prior_on_map(options.prior, route)
     return config, options
 
 
 def _run_jobs(args: LocalizeArgs, jobs: list[RouteJob]) -> None:
     """Run the routes (a pool or Ray for several, skipping finished ones) and print each
     route's summary line (or JSON object)."""
-    import json
     from dataclasses import replace
 
     from localization.batch import is_finished, run_job
@@ -378,6 +381,6 @@ def _run_jobs(args: LocalizeArgs, jobs: list[RouteJob]) -> None:
             if args.as_json:
                 dropped = ("line",) if several else ("line", "route", "out")
                 summary = {k: v for k, v in summary.items() if k not in dropped}
-                click.echo(json.dumps(summary))
+                echo_json(summary)
             elif "line" in summary:
                 click.echo(summary["line"])

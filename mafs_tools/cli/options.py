@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar
@@ -90,6 +91,41 @@ def out_option(help: str, *, file: bool = False) -> Callable[[F], F]:
         type=click.Path(file_okay=file, dir_okay=not file, path_type=Path),
         help=help,
     )
+
+
+class FiniteFloat(click.ParamType):
+    """A float option that must be finite (click's ``FloatRange`` lets NaN through: every
+    comparison with NaN is false) and within ``low``..``high``."""
+
+    name = "float"
+
+    def __init__(
+        self, low: float = -math.inf, high: float = math.inf, low_open: bool = False
+    ) -> None:
+        self.low, self.high, self.low_open = low, high, low_open
+
+    def convert(
+        self, value: Any, param: click.Parameter | None, ctx: click.Context | None
+    ) -> float:
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a number", param, ctx)
+        if not math.isfinite(number):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        above = number > self.low if self.low_open else number >= self.low
+        if not above or number > self.high:
+            low = f"{'>' if self.low_open else '>='} {self.low:g}"
+            high = "" if math.isinf(self.high) else f" and <= {self.high:g}"
+            self.fail(f"{value!r} is not {low}{high}", param, ctx)
+        return number
+
+
+def echo_json(obj: Any, indent: int | None = None) -> None:
+    """Print ``obj`` as one strict JSON document on stdout (NaN and infinities as null)."""
+    from mafs_tools.dataset.atomic import json_safe, strict_json
+
+    click.echo(strict_json(json_safe(obj), indent=indent))
 
 
 def json_option(func: F) -> F:

@@ -10,6 +10,7 @@ import click
 from mafs_tools.cli.limits import max_memory_option
 from mafs_tools.cli.options import (
     bbox_option,
+    echo_json,
     json_option,
     verbosity_options,
 )
@@ -66,7 +67,6 @@ def osm(
     Example:
       mafs osm data/osm/Helsinki.osm.pbf --map helsinki/map --zoom 18 --image
     """
-    import json
     import logging
 
     from mafs_tools.dataset.guard import check_output_apart, output_lock
@@ -88,16 +88,14 @@ def osm(
     summary = ", ".join(f"{name} {share:.1%}" for name, share in shares.items())
     if as_json:
         georef = info.georef
-        click.echo(
-            json.dumps(
-                {
-                    "label": str(map_dir / "label.png"),
-                    "width": georef.width,
-                    "height": georef.height,
-                    "meters_per_pixel": round(georef.meters_per_pixel, 4),
-                    "class_shares": {name: round(share, 4) for name, share in shares.items()},
-                }
-            )
+        echo_json(
+            {
+                "label": str(map_dir / "label.png"),
+                "width": georef.width,
+                "height": georef.height,
+                "meters_per_pixel": round(georef.meters_per_pixel, 4),
+                "class_shares": {name: round(share, 4) for name, share in shares.items()},
+            }
         )
         return
     click.echo(

@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from mafs_tools.cli.options import (
+    echo_json,
     existing_dirs_argument,
     json_option,
     out_option,
@@ -46,7 +47,6 @@ def report(
     Example:
       mafs report demo/swa demo/ncc --train demo/segformer --out demo/report.html
     """
-    import json
 
     from localization.report import write_report
 
@@ -56,6 +56,6 @@ def report(
             click.echo(f"mafs: warning: {run.path}: the run has no estimated positions", err=True)
     size = out.stat().st_size
     if as_json:
-        click.echo(json.dumps({"out": str(out), "bytes": size, "runs": [str(p) for p in run_dirs]}))
+        echo_json({"out": str(out), "bytes": size, "runs": [str(p) for p in run_dirs]})
     else:
         click.echo(f"wrote {out} ({size / 1e6:.1f} MB, {len(run_dirs)} runs)")

@@ -9,7 +9,13 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from mafs_tools.cli.limits import max_memory_option
-from mafs_tools.cli.options import json_option, options_object, out_option, verbosity_options
+from mafs_tools.cli.options import (
+    echo_json,
+    json_option,
+    options_object,
+    out_option,
+    verbosity_options,
+)
 from mafs_tools.cli.settings import settings_options, show
 from mafs_tools.configs import config_names
 
@@ -286,8 +292,6 @@ def _report(args: SimulateArgs, result: SimulationResult) -> None:
     """One summary line, or one JSON object with ``--json``."""
     frames = len(result.route.frames)
     if args.as_json:
-        import json
-
         summary = {
             "out": str(args.out),
             "frames": frames,
@@ -296,7 +300,7 @@ def _report(args: SimulateArgs, result: SimulationResult) -> None:
             "mask_miou": round(result.mask_miou, 4),
             "map_view_miou": round(result.map_view_miou, 4),
         }
-        click.echo(json.dumps(summary))
+        echo_json(summary)
         return
     click.echo(
         f"wrote {args.out}: {frames} frames, preset {args.preset}, seed {args.seed}; "

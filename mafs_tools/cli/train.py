@@ -6,7 +6,13 @@ from pathlib import Path
 
 import click
 
-from mafs_tools.cli.options import device_option, json_option, out_option, verbosity_options
+from mafs_tools.cli.options import (
+    device_option,
+    echo_json,
+    json_option,
+    out_option,
+    verbosity_options,
+)
 from mafs_tools.cli.settings import settings_options, show
 from training.config import MODEL_NAMES
 
@@ -82,7 +88,7 @@ def train(
     config = configured.value
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        trainer = Trainer(config, data, out, None if device == "auto" else device)
+        trainer = Trainer(config, data, out, None if device == "auto" else device, not quiet)
     for warning in caught:
         logging.getLogger("mafs_tools.cli").warning("%s", warning.message)
     if trainer.pretrained_report is not None and trainer.dist.main:
@@ -95,17 +101,13 @@ def train(
     if not trainer.dist.main:
         return  # rank 0 validated, wrote and reports the run
     if as_json:
-        import json
-
-        click.echo(
-            json.dumps(
-                {
-                    "model": config.model,
-                    "epochs": result["epochs"],
-                    "best_miou": round(result["best_miou"], 5),
-                    "checkpoint": str(out / "best.pt"),
-                }
-            )
+        echo_json(
+            {
+                "model": config.model,
+                "epochs": result["epochs"],
+                "best_miou": round(result["best_miou"], 5),
+                "checkpoint": str(out / "best.pt"),
+            }
         )
         return
     click.echo(

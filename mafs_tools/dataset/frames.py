@@ -14,6 +14,15 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from mafs_tools.dataset.atomic import atomic_write_text
+from mafs_tools.dataset.plausible import (
+    MAX_ALTITUDE_M,
+    MAX_CLIMB_MPS,
+    MAX_SPEED_MPS,
+    altitude_problem,
+    ground_distances_m,
+    jump_message,
+    too_fast,
+)
 from mafs_tools.errors import DatasetError, MissingFileError
 from mafs_tools.geo import Pose
 
@@ -32,6 +41,12 @@ def is_bare_name(name: str) -> bool:
 
 
 REQUIRED_COLUMNS = ("frame", "time_s", "lat", "lon", "alt_m", "yaw_deg")
+ODOMETRY_COLUMNS = ("odom_forward_m", "odom_right_m", "odom_dyaw_deg", "odom_dalt_m")
+"""Optional odometry into each frame from the previous one (docs/dataset-format.md)."""
+KIDNAPPED_COLUMN = "kidnapped"
+"""Optional column: 1 on a row whose position was moved on purpose since the previous row
+(a simulated kidnapping, ``mafs simulate --kidnap-frame``); the speed limit does not apply
+to that one step."""
 TEXT_COLUMNS = frozenset({"frame", "yaw_source"})
 """Columns kept as text; every other optional column is parsed as a float."""
 
@@ -131,52 +146,102 @@ class FrameTable:
         return marked & ~np.isfinite(self.yaw_deg)
 
     def validation_issues(self) -> list[RowIssue]:
-        """Semantic problems, with the file line of each row (header = line 1)."""
+        """Semantic problems, with the file line of each row (header = line 1): names,
+        finite values in their ranges, increasing times, and the physical limits of
+        :mod:`mafs_tools.dataset.plausible` (height, speed and climb between rows, the
+        odometry columns' steps)."""
         issues: list[RowIssue] = []
         if len(self) == 0:
             issues.append(RowIssue(1, "no frames listed"))
         seen: dict[str, int] = {}
-        yaw_unknown = self.yaw_unknown
-        for i, name in enumerate(self.frame):
-            line = i + 2
-            if not name:
-                issues.append(RowIssue(line, "empty frame name"))
-            elif not is_bare_name(name):
+        for i in range(len(self)):
+            issues.extend(self._row_issues(i, seen))
+        issues.extend(self._motion_issues())
+        issues.extend(self._odometry_issues())
+        issues.sort(key=lambda issue: issue.line)
+        return issues
+
+    def _row_issues(self, i: int, seen: dict[str, int]) -> list[RowIssue]:
+        """The problems of row ``i`` on its own (``seen``: frame name -> its first line)."""
+        line, name, issues = i + 2, self.frame[i], []
+        if not name:
+            issues.append("empty frame name")
+        elif not is_bare_name(name):
+            issues.append(
+                f"frame name {name!r} is not a bare file name inside route/ (no folders, no '..')"
+            )
+        elif name in seen:
+            issues.append(f"frame {name} listed twice (first on line {seen[name]})")
+        else:
+            seen[name] = line
+        yaw_unknown = bool(self.yaw_unknown[i])
+        for column in ("time_s", "lat", "lon", "alt_m", "yaw_deg"):
+            skipped = column == "yaw_deg" and yaw_unknown
+            if not skipped and not math.isfinite(float(getattr(self, column)[i])):
+                issues.append(f"{column} is not a finite number")
+        if not -90 <= self.lat[i] <= 90:
+            issues.append(f"lat {self.lat[i]} outside [-90, 90]")
+        if not -180 <= self.lon[i] <= 180:
+            issues.append(f"lon {self.lon[i]} outside [-180, 180]")
+        if not yaw_unknown and not 0 <= self.yaw_deg[i] < 360:
+            issues.append(f"yaw_deg {self.yaw_deg[i]} outside [0, 360)")
+        if self.alt_m[i] <= 0:
+            issues.append(f"alt_m {self.alt_m[i]} is not above the ground")
+        elif self.alt_m[i] > MAX_ALTITUDE_M:
+            issues.append(f"alt_m {altitude_problem(float(self.alt_m[i]))}")
+        if i > 0 and not self.time_s[i] > self.time_s[i - 1]:
+            issues.append(
+                f"time_s {self.time_s[i]} does not increase (previous row {self.time_s[i - 1]})"
+            )
+        return [RowIssue(line, message) for message in issues]
+
+    def _motion_issues(self) -> list[RowIssue]:
+        """Rows reached from the previous one faster than a UAV can fly or climb."""
+        if len(self) < 2:
+            return []
+        seconds = np.diff(self.time_s)
+        distance = ground_distances_m(self.lat, self.lon)
+        climb = np.abs(np.diff(self.alt_m))
+        kidnapped = np.asarray(self.extra.get(KIDNAPPED_COLUMN, np.zeros(len(self))), dtype=float)
+        issues = []
+        for i in range(1, len(self)):
+            dt = float(seconds[i - 1])
+            if kidnapped[i] == 1:
+                continue
+            if too_fast(float(distance[i - 1]), dt, MAX_SPEED_MPS):
+                message = jump_message(float(distance[i - 1]), dt, "moves")
+                issues.append(RowIssue(i + 2, f"{message} from the previous row"))
+            elif too_fast(float(climb[i - 1]), dt, MAX_CLIMB_MPS):
                 issues.append(
                     RowIssue(
-                        line,
-                        f"frame name {name!r} is not a bare file name inside route/ "
-                        "(no folders, no '..')",
+                        i + 2,
+                        f"alt_m changes {climb[i - 1]:,.1f} m in {dt:.3g} s from the previous "
+                        f"row (no UAV climbs faster than {MAX_CLIMB_MPS:g} m/s)",
                     )
                 )
-            elif name in seen:
-                issues.append(
-                    RowIssue(line, f"frame {name} listed twice (first on line {seen[name]})")
-                )
-            else:
-                seen[name] = line
-            for column in ("time_s", "lat", "lon", "alt_m", "yaw_deg"):
-                if column == "yaw_deg" and yaw_unknown[i]:
-                    continue
-                value = float(getattr(self, column)[i])
-                if not math.isfinite(value):
-                    issues.append(RowIssue(line, f"{column} is not a finite number"))
-            if not -90 <= self.lat[i] <= 90:
-                issues.append(RowIssue(line, f"lat {self.lat[i]} outside [-90, 90]"))
-            if not -180 <= self.lon[i] <= 180:
-                issues.append(RowIssue(line, f"lon {self.lon[i]} outside [-180, 180]"))
-            if yaw_unknown[i]:
-                pass
-            elif not 0 <= self.yaw_deg[i] < 360:
-                issues.append(RowIssue(line, f"yaw_deg {self.yaw_deg[i]} outside [0, 360)"))
-            if self.alt_m[i] <= 0:
-                issues.append(RowIssue(line, f"alt_m {self.alt_m[i]} is not above the ground"))
-            if i > 0 and not self.time_s[i] > self.time_s[i - 1]:
+        return issues
+
+    def _odometry_issues(self) -> list[RowIssue]:
+        """The ``odom_*`` columns into every frame but the first: finite, and steps a UAV
+        can make in the time between the rows."""
+        present = [name for name in ODOMETRY_COLUMNS if name in self.extra]
+        issues = []
+        for i in range(1, len(self)):
+            values = {name: float(self.extra[name][i]) for name in present}
+            bad = [name for name, value in values.items() if not math.isfinite(value)]
+            if bad:
+                issues.append(RowIssue(i + 2, f"{', '.join(bad)}: not a finite number"))
+                continue
+            dt = float(self.time_s[i] - self.time_s[i - 1])
+            step = math.hypot(values.get("odom_forward_m", 0.0), values.get("odom_right_m", 0.0))
+            if too_fast(step, dt, MAX_SPEED_MPS):
+                issues.append(RowIssue(i + 2, jump_message(step, dt, "the odometry step is")))
+            elif too_fast(abs(values.get("odom_dalt_m", 0.0)), dt, MAX_CLIMB_MPS):
                 issues.append(
                     RowIssue(
-                        line,
-                        f"time_s {self.time_s[i]} does not increase "
-                        f"(previous row {self.time_s[i - 1]})",
+                        i + 2,
+                        f"odom_dalt_m {values['odom_dalt_m']:g} m in {dt:.3g} s (no UAV "
+                        f"climbs faster than {MAX_CLIMB_MPS:g} m/s)",
                     )
                 )
         return issues
@@ -240,9 +305,20 @@ def parse_telemetry_csv(path: str | os.PathLike[str]) -> tuple[FrameTable | None
         yaw_deg=columns["yaw_deg"],
         extra={name: columns[name] for name in header if name not in REQUIRED_COLUMNS},
     )
-    issues.extend(i for i in table.validation_issues() if "finite" not in i.message)
+    issues.extend(_new_issues(table.validation_issues(), issues))
     issues.sort(key=lambda issue: issue.line)
     return table, issues
+
+
+def _new_issues(found: list[RowIssue], reported: list[RowIssue]) -> list[RowIssue]:
+    """``found`` less the "not a finite number" of a cell already ``reported`` as empty or
+    not a number (one problem, one finding)."""
+    cells = {(issue.line, issue.message.split()[0]) for issue in reported}
+    return [
+        issue
+        for issue in found
+        if not ("finite" in issue.message and (issue.line, issue.message.split()[0]) in cells)
+    ]
 
 
 def _cell(header: list[str], row: list[str], name: str) -> str:

@@ -29,6 +29,7 @@ from mafs_tools.classes import IGNORE_INDEX, NUM_CLASSES, UAV_SCHEMA, uav_to_sat
 from mafs_tools.confusion import confusion_matrix, mean_iou
 from mafs_tools.dataset import FrameTable, MapDir, RouteDir
 from mafs_tools.dataset.atomic import atomic_write_image, atomic_write_json, link_or_copy
+from mafs_tools.dataset.frames import KIDNAPPED_COLUMN
 from mafs_tools.dataset.guard import remove_stale_temp_files
 from mafs_tools.dataset.labels import read_label_png, write_label_png
 from mafs_tools.dataset.layout import SIMULATION_FILE, RouteLayout
@@ -342,6 +343,8 @@ def _frame_table(
         **odometry,
         "yaw_source": ["simulated"] * len(names),
     }
+    if traj.jump is not None:  # the deliberate teleport is marked, so check accepts it
+        extra[KIDNAPPED_COLUMN] = np.arange(len(names)) == traj.jump[0]
     return FrameTable.build(
         frame=names,
         time_s=traj.time_s,

@@ -103,3 +103,66 @@ def test_gis_writers_keep_full_precision(tmp_path: Path) -> None:
     points = json.loads((tmp_path / "trajectory.geojson").read_text())["features"][1:]
     assert [p["properties"]["converged"] for p in points] == [i > 2 for i in range(6)]
     assert np.abs(np.array([p["geometry"]["coordinates"][0] for p in points]) - lon).max() < 1e-12
+
+
+def _estimate(i: int, **changes: object) -> FrameEstimate:
+    values: dict[str, object] = {
+        "frame": f"{i:06d}.jpg",
+        "time_s": i * 2.0,
+        "lat": 60.1 + i * 1e-4,
+        "lon": 24.9 + i * 1e-4,
+        "alt_m": 200.0,
+        "yaw_deg": 10.0,
+        "converged": False,
+        "spread_m": 5.0,
+        "particles": 100,
+        "processing_s": 0.1,
+    }
+    return FrameEstimate(**{**values, **changes})  # type: ignore[arg-type]
+
+
+NAN, INF = float("nan"), float("inf")
+HOSTILE_TRACKS = {
+    # name: (the run's name, the estimates, frames that keep a position)
+    "NaN position (a NaN noise setting)": ("r", [_estimate(0), _estimate(1, lat=NAN, lon=NAN)], 1),
+    "infinite latitude": ("r", [_estimate(0, lat=INF), _estimate(1)], 1),
+    "NaN altitude, yaw and spread": (
+        "r",
+        [_estimate(0, alt_m=NAN, yaw_deg=NAN, spread_m=INF), _estimate(1)],
+        2,
+    ),
+    "every frame NaN": ("r", [_estimate(i, lat=NAN, lon=NAN) for i in range(3)], 0),
+    "BEL in the route name": ("bell\x07name: SWA-PF", [_estimate(0), _estimate(1)], 2),
+    "every C0 control in a frame name": (
+        "r",
+        [_estimate(0, frame="".join(map(chr, range(32))) + ".jpg"), _estimate(1)],
+        2,
+    ),
+    "non-UTF-8 file name (surrogate escape)": ("caf\udce9", [_estimate(0), _estimate(1)], 2),
+}
+
+
+@pytest.mark.parametrize(("name", "points", "kept"), HOSTILE_TRACKS.values(), ids=HOSTILE_TRACKS)
+def test_gis_files_stay_valid_whatever_the_run_produced(
+    tmp_path: Path, name: str, points: list[FrameEstimate], kept: int
+) -> None:
+    import xml.dom.minidom
+
+    write_gis(tmp_path, points, name)
+    for suffix in ("geojson", "gpx", "kml"):
+        raw = (tmp_path / f"trajectory.{suffix}").read_bytes()
+        text = raw.decode("utf-8")  # valid UTF-8
+        assert "nan" not in text.lower().replace("name", "") and "inf" not in text.lower()
+    collection = json.loads(
+        (tmp_path / "trajectory.geojson").read_text(),
+        parse_constant=lambda c: pytest.fail(f"bare {c} in GeoJSON"),
+    )
+    assert len(collection["features"][0]["geometry"]["coordinates"]) == kept
+    assert len(collection["features"]) == 1 + len(points)  # every frame keeps its feature
+    located = [f for f in collection["features"][1:] if f["geometry"] is not None]
+    assert len(located) == kept
+    for suffix in ("gpx", "kml"):  # well-formed XML (expat), whatever the names held
+        xml.dom.minidom.parse(str(tmp_path / f"trajectory.{suffix}"))
+    gpx = gpxpy.parse((tmp_path / "trajectory.gpx").read_text())
+    assert len(gpx.tracks[0].segments[0].points) == kept
+    assert gpx.tracks[0].name is not None and "\x07" not in gpx.tracks[0].name

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 import cv2
@@ -14,7 +15,6 @@ from localization.maps import MODEL_CLASSES, SemanticMap, distance_fields, downs
 from localization.models.measurement.swa import swa_costs
 from localization.observation import Observation
 from localization.state import Particles
-from mafs_tools.errors import InputError
 from mafs_tools.geo import Bounds, MapGeoref
 
 
@@ -126,11 +126,11 @@ def test_cached_fields_are_built_once_then_mapped_with_the_same_values(tmp_path:
     cache = tmp_path / "cache"
     built = SemanticMap.cached(cache, labels, georef, resolution_m=2 * mpp, clip_m=10 * mpp)
     files = sorted(cache.iterdir())
-    assert [f.name.endswith(".labels.npy") for f in files] == [True, False]
+    assert [f.suffixes[-2:] for f in files] == [[".json"], [".labels", ".npy"], [".npy"]]
     stamps = [f.stat().st_mtime_ns for f in files]
     again = SemanticMap.cached(cache, labels, georef, resolution_m=2 * mpp, clip_m=10 * mpp)
     assert [f.stat().st_mtime_ns for f in files] == stamps  # mapped, not rebuilt
-    assert str(files[1]) in Path("/proc/self/maps").read_text()  # the fields, paged
+    assert str(files[2]) in Path("/proc/self/maps").read_text()  # the fields, paged
     for smap in (built, again):
         assert torch.equal(smap.fields, in_ram.fields)
         assert np.array_equal(smap.labels, in_ram.labels)
@@ -143,20 +143,130 @@ def test_cached_fields_are_built_once_then_mapped_with_the_same_values(tmp_path:
     other = labels.copy()
     other[0, 0] = 3  # another map (one pixel): another key, its own files
     SemanticMap.cached(cache, other, georef, resolution_m=2 * mpp, clip_m=10 * mpp)
-    assert len(list(cache.iterdir())) == 4
+    assert len(list(cache.iterdir())) == 6
     SemanticMap.cached(cache, labels, georef, resolution_m=2 * mpp, clip_m=12 * mpp)
-    assert len(list(cache.iterdir())) == 6  # other settings: other fields
+    assert len(list(cache.iterdir())) == 9  # other settings: other fields
 
 
-def test_a_damaged_cached_field_file_is_a_clear_error(tmp_path: Path) -> None:
+def _cache_map() -> tuple[np.ndarray, MapGeoref, float]:
     labels = _sparse_labels(6, 60, 80)
     georef = MapGeoref(80, 60, Bounds(24.94, 60.17, 24.9413, 60.1705))
-    mpp = georef.meters_per_pixel
+    return labels, georef, georef.meters_per_pixel
+
+
+def _entry(cache: Path) -> tuple[Path, Path, Path]:
+    """(fields, labels, index) files of the one cache entry in ``cache``."""
+    fields = next(p for p in cache.glob("fields-*.npy") if not p.name.endswith(".labels.npy"))
+    return fields, fields.with_name(f"{fields.stem}.labels.npy"), fields.with_suffix(".json")
+
+
+def _random_bytes(path: Path) -> None:
+    """Same shape and type, other contents (the red team's cache poisoning)."""
+    array = np.load(path, mmap_mode="r+")
+    array[:] = np.random.default_rng(1).integers(0, 255, array.shape, dtype=np.uint8)
+    array.flush()
+
+
+def _one_byte(path: Path) -> None:
+    array = np.load(path, mmap_mode="r+")
+    array.reshape(-1)[array.size // 2] ^= 1
+    array.flush()
+
+
+DAMAGE = {
+    "fields tampered (same shape)": lambda f, lab, idx: _random_bytes(f),
+    "one bit of the fields": lambda f, lab, idx: _one_byte(f),
+    "labels tampered": lambda f, lab, idx: _random_bytes(lab),
+    "fields of another shape": lambda f, lab, idx: np.save(f, np.zeros((5, 3, 3), np.uint8)),
+    "fields not an npy file": lambda f, lab, idx: f.write_bytes(b"not an npy file"),
+    "fields cut short": lambda f, lab, idx: f.write_bytes(f.read_bytes()[:-100]),
+    "fields deleted": lambda f, lab, idx: f.unlink(),
+    "index not JSON": lambda f, lab, idx: idx.write_text("{"),
+    "index of another version": lambda f, lab, idx: idx.write_text('{"version": 1}'),
+    "fields a symlink to a copy": lambda f, lab, idx: (
+        f.rename(f.with_name("copy")),
+        f.symlink_to(f.with_name("copy")),
+    ),
+}
+"""Ways a cache entry is damaged or tampered with after it was built."""
+
+
+@pytest.mark.parametrize("damage", DAMAGE.values(), ids=DAMAGE.keys())
+def test_a_cache_entry_that_fails_its_digests_is_rebuilt_never_used(
+    tmp_path: Path, damage: object, caplog: pytest.LogCaptureFixture
+) -> None:
+    labels, georef, mpp = _cache_map()
+    in_ram = SemanticMap.build(labels, georef, resolution_m=mpp, clip_m=6 * mpp)
     SemanticMap.cached(tmp_path, labels, georef, resolution_m=mpp, clip_m=6 * mpp)
-    fields_file = next(p for p in tmp_path.iterdir() if not p.name.endswith(".labels.npy"))
-    np.save(fields_file, np.zeros((5, 3, 3), dtype=np.uint8))
-    with pytest.raises(InputError, match=r"cached fields are \(5, 3, 3\).*delete it"):
-        SemanticMap.cached(tmp_path, labels, georef, resolution_m=mpp, clip_m=6 * mpp)
-    fields_file.write_bytes(b"not an npy file")
-    with pytest.raises(InputError, match="unreadable cached distance fields"):
-        SemanticMap.cached(tmp_path, labels, georef, resolution_m=mpp, clip_m=6 * mpp)
+    fields, label_file, index = _entry(tmp_path)
+    damage(fields, label_file, index)  # type: ignore[operator]
+    logger = logging.getLogger("localization.maps")  # the CLI may have detached it
+    logger.addHandler(caplog.handler)
+    try:
+        with caplog.at_level(logging.WARNING, logger="localization"):
+            again = SemanticMap.cached(tmp_path, labels, georef, resolution_m=mpp, clip_m=6 * mpp)
+    finally:
+        logger.removeHandler(caplog.handler)
+    assert torch.equal(again.fields, in_ram.fields)
+    assert np.array_equal(again.labels, in_ram.labels)
+    assert "building them again" in caplog.text
+    assert not fields.is_symlink()  # replaced by a file of its own, by rename
+    assert np.array_equal(np.load(fields), in_ram.fields.numpy())
+    assert not list(tmp_path.glob(".*"))  # no temporary left
+
+
+def test_planted_symlinks_are_never_written_through(tmp_path: Path) -> None:
+    """The critical one: another user plants symlinks to a victim file at every name the
+    cache could write (the old predictable ``.fields-<key>.npy.<pid>.partial``, and the
+    final names); the victim outside the cache stays as it was."""
+    import os
+
+    labels, georef, mpp = _cache_map()
+    probe = tmp_path / "probe"
+    SemanticMap.cached(probe, labels, georef, resolution_m=mpp, clip_m=6 * mpp)
+    names = [p.name for p in _entry(probe)]
+    victim = tmp_path / "victim.txt"
+    victim.write_bytes(b"VICTIM-CONTENT-DO-NOT-TOUCH\n")
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    pid = os.getpid()
+    for name in names:
+        (cache / name).symlink_to(victim)
+        for n in range(pid - 50, pid + 50):
+            (cache / f".{name}.{n}.partial").symlink_to(victim)
+            (cache / f".{name}.{n}.part").symlink_to(victim)
+    smap = SemanticMap.cached(cache, labels, georef, resolution_m=mpp, clip_m=6 * mpp)
+    assert victim.read_bytes() == b"VICTIM-CONTENT-DO-NOT-TOUCH\n"
+    in_ram = SemanticMap.build(labels, georef, resolution_m=mpp, clip_m=6 * mpp)
+    assert torch.equal(smap.fields, in_ram.fields)
+    assert all(not (cache / name).is_symlink() for name in names)
+
+
+def test_a_full_disk_is_an_output_error_with_no_partial_file(tmp_path: Path) -> None:
+    """RLIMIT_FSIZE stands for a full disk (EFBIG, as ENOSPC): the space is allocated
+    before the file is mapped, so the write fails with an error, not a SIGBUS."""
+    import subprocess
+    import sys
+
+    script = f"""
+import resource, signal, sys
+import numpy as np
+from localization.maps import SemanticMap
+from mafs_tools.geo import Bounds, MapGeoref
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+resource.setrlimit(resource.RLIMIT_FSIZE, (20_000, 20_000))
+labels = np.zeros((300, 400), np.uint8)
+georef = MapGeoref(400, 300, Bounds(24.94, 60.17, 24.947, 60.1727))
+try:
+    SemanticMap.cached(__import__("pathlib").Path({str(tmp_path)!r}), labels, georef,
+                       resolution_m=georef.meters_per_pixel, clip_m=5.0)
+except OSError as exc:  # OutputError is one
+    print(type(exc).__name__, exc)
+    sys.exit(2)
+"""
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert done.returncode == 2, done.stderr
+    assert done.stdout.startswith("OutputError ")
+    assert "cannot write: File too large" in done.stdout
+    assert str(tmp_path) in done.stdout and "\n" not in done.stdout.strip()
+    assert list(tmp_path.iterdir()) == []  # nothing partial, nothing that looks complete

@@ -71,8 +71,7 @@ def test_estimate_ignores_ground_truth_columns(paper_route: Path, tmp_path: Path
     shutil.copytree(paper_route, copy)
     (copy / "manifest.json").unlink()
     table = read_telemetry_csv(copy / "route" / "telemetry.csv")
-    rng = np.random.default_rng(0)
-    perm = rng.permutation(len(table))
+    perm = np.arange(len(table))[::-1]  # the truth flown backwards: a plausible flight
     shuffled = type(table)(
         table.frame,
         table.time_s,
@@ -241,7 +240,7 @@ def test_fields_cache_gives_the_in_memory_trajectory(
     assert expected.count(b"\n") == 7
     assert (tmp_path / "mapped" / "trajectory.csv").read_bytes() == expected
     files = sorted(cache.iterdir())
-    assert len(files) == 2 and all(f.suffix == ".npy" for f in files)
+    assert [f.suffix for f in files] == [".json", ".npy", ".npy"]  # index, labels, fields
     stamps = [f.stat().st_mtime_ns for f in files]
     assert main([*args, "--out", str(tmp_path / "again"), "--fields-cache", str(cache)]) == 0
     assert [f.stat().st_mtime_ns for f in files] == stamps  # the second run mapped them
@@ -251,3 +250,77 @@ def test_fields_cache_gives_the_in_memory_trajectory(
     inside = route / "route" / "fields"
     assert main([*args, "--out", str(tmp_path / "o"), "--fields-cache", str(inside)]) == 2
     assert "--fields-cache" in capsys.readouterr().err and not inside.exists()
+
+
+def _with_odometry(root: Path, row: int, column: str, value: str) -> Path:
+    """The route's telemetry with odometry columns (plausible steps), ``column`` of data
+    row ``row`` (0-based) set to ``value``."""
+    path = root / "route" / "telemetry.csv"
+    table = read_telemetry_csv(path)
+    n = len(table)
+    extra = {**table.extra, "odom_forward_m": np.full(n, 10.0), "odom_right_m": np.zeros(n)}
+    extra |= {"odom_dyaw_deg": np.zeros(n), "odom_dalt_m": np.zeros(n)}
+    write_telemetry_csv(path, type(table).build(**{**_columns(table), "extra": extra}))
+    rows = list(csv.reader(path.open()))
+    rows[row + 1][rows[0].index(column)] = value
+    with path.open("w", newline="") as handle:
+        csv.writer(handle).writerows(rows)
+    return root
+
+
+def _columns(table: object) -> dict[str, object]:
+    names = ("frame", "time_s", "lat", "lon", "alt_m", "yaw_deg")
+    return {name: getattr(table, name) for name in names}
+
+
+BAD_ODOMETRY = {
+    "NaN step": ("odom_forward_m", "nan", "odom_forward_m: not a finite number"),
+    "infinite step": ("odom_forward_m", "inf", "odom_forward_m: not a finite number"),
+    "-inf turn": ("odom_dyaw_deg", "-inf", "odom_dyaw_deg: not a finite number"),
+    "1e300 m step": ("odom_right_m", "1e300", "the odometry step is 1e+300 m in 1 s"),
+    "a 5 km step in a second": ("odom_forward_m", "5000", "no UAV is faster than 150 m/s"),
+    "a 1 km climb in a second": ("odom_dalt_m", "-1000", "odom_dalt_m -1000 m in 1 s"),
+}
+
+
+@pytest.mark.parametrize(("column", "value", "message"), BAD_ODOMETRY.values(), ids=BAD_ODOMETRY)
+def test_odometry_no_uav_can_have_is_refused_in_one_line(
+    make_route, tmp_path: Path, refused, column: str, value: str, message: str
+) -> None:
+    root = _with_odometry(make_route(), 2, column, value)
+    args = ["localize", root, "--masks", "--particles", "300", "--out", tmp_path / "o"]
+    line = refused([*args, "--quiet", "--no-plots"], [root], "telemetry.csv:4", message)
+    assert line.startswith("mafs: error: ")
+    assert not (tmp_path / "o").exists()
+
+
+def test_first_row_odometry_may_be_empty(make_route) -> None:
+    root = _with_odometry(make_route(), 0, "odom_forward_m", "")
+    assert read_telemetry_csv(root / "route" / "telemetry.csv").extra["odom_forward_m"][1] == 10
+
+
+@pytest.mark.parametrize(
+    "prior",
+    ["10,10,200,0", "61.3823,-23.5622,200,0", "-61.3823,23.5622,200,0"],
+    ids=["Nigeria", "the other hemisphere", "south of the equator"],
+)
+def test_a_prior_off_the_map_is_refused_before_any_work(
+    make_route, tmp_path: Path, refused, prior: str
+) -> None:
+    root = make_route()
+    args = ["localize", root, "--masks", "--init", "prior", "--prior", prior]
+    line = refused([*args, "--out", tmp_path / "o", "--quiet"], [root], "outside the map")
+    assert str(root / "map") in line
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_run_that_never_converges_writes_strict_json(make_route, tmp_path: Path) -> None:
+    root = make_route()
+    out = tmp_path / "o"
+    args = ["localize", str(root), "--masks", "--particles", "100", "--max-frames", "2"]
+    assert main([*args, "--out", str(out), "--quiet", "--no-plots", "--json"]) == 0
+    text = (out / "metrics.json").read_text()
+    metrics = json.loads(text, parse_constant=lambda c: pytest.fail(f"bare {c} in metrics.json"))
+    assert metrics["fitting_frame"] == -1
+    assert metrics["fitting_time_s"] is None and metrics["fitting_flight_time_s"] is None
+    assert "null" in metrics["fields"]["fitting_time_s"]

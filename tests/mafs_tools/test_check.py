@@ -100,6 +100,35 @@ def _map_size(root: Path) -> None:
     (root / "map" / "map.json").write_text(json.dumps(obj))
 
 
+def _set_cell(root: Path, row: int, column: int, value: str) -> None:
+    path = root / "route" / "telemetry.csv"
+    lines = path.read_text().splitlines()
+    fields = lines[row].split(",")
+    fields[column] = value
+    lines[row] = ",".join(fields)
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _camera(root: Path, width: int, height: int) -> None:
+    obj = json.loads((root / "route" / "camera.json").read_text())
+    (root / "route" / "camera.json").write_text(
+        json.dumps({**obj, "width": width, "height": height})
+    )
+
+
+def _hop(root: Path) -> None:
+    """Frame 2 placed 300 m north of where it was, a second after frame 1."""
+    lat = float((root / "route" / "telemetry.csv").read_text().splitlines()[3].split(",")[2])
+    _set_cell(root, 3, 2, str(lat + 300 / 111_195))
+
+
+def _resize_frame(root: Path) -> None:
+    import cv2
+
+    path = root / "route" / "000003.png"
+    cv2.imwrite(str(path), cv2.resize(cv2.imread(str(path)), (128, 72)))
+
+
 CORRUPTIONS: dict[str, tuple[Callable[[Path], None], str]] = {
     "missing frame": (_drop_frame, "route/000002.png: frame listed in the telemetry but missing"),
     "truncated png": (_truncate_png, "route/000003.png: cannot decode image"),
@@ -112,6 +141,33 @@ CORRUPTIONS: dict[str, tuple[Callable[[Path], None], str]] = {
     "unlisted frame": (_unlisted_frame, "route/extra.png: frame on disk but not listed"),
     "yaw out of range": (_bad_yaw, "telemetry.csv:2: yaw_deg 400.0 outside [0, 360)"),
     "map size": (_map_size, "img.png: size 512x512 does not match map georeference 600x512"),
+    # physical limits (issue 26): telemetry no UAV can have recorded
+    "altitude 1e12 m": (
+        lambda r: _set_cell(r, 2, 4, "1e12"),
+        "telemetry.csv:3: alt_m 1e+12 m is above 10000 m",
+    ),
+    "altitude nan": (lambda r: _set_cell(r, 2, 4, "nan"), "telemetry.csv:3: alt_m is not a finite"),
+    "a 16,000 km jump": (
+        lambda r: (_set_cell(r, 3, 2, "-60.0"), _set_cell(r, 3, 3, "170.0")),
+        "telemetry.csv:4: moves 18,223 km in 1 s",
+    ),
+    "a 300 m hop in a second": (
+        _hop,
+        "telemetry.csv:4: moves 293.3 m in 1 s (293 m/s; no UAV is faster than 150",
+    ),
+    "a 500 m climb in a second": (
+        lambda r: _set_cell(r, 3, 4, "620"),
+        "telemetry.csv:4: alt_m changes 500.0 m in 1 s",
+    ),
+    "frames larger than camera.json": (
+        lambda r: _camera(r, 32, 18),
+        "route/000000.png: size 64x36 is larger than the native size in camera.json 32x18",
+    ),
+    "camera.json of another aspect": (
+        lambda r: _camera(r, 4000, 3000),
+        "route/000000.png: aspect 64x36 differs from camera.json 4000x3000",
+    ),
+    "frames of two sizes": (_resize_frame, "route/000003.png: size 128x72 differs from 000000"),
 }
 
 

@@ -182,3 +182,146 @@ def test_show_config_on_simulate_and_bench(
     out = yaml.safe_load(capsys.readouterr().out)
     assert out["seeds"] == 1 and out["filter.particles"] == 1500
     assert out["methods"] == ["swa", "ncc"]
+
+
+# ----------------------------------------------------------------------------- numbers
+
+NON_FINITE_OR_OUT_OF_RANGE = [
+    # (a --set item, what the one-line error must say): every float setting is finite,
+    # and a declared Range (mafs_tools.config.Range) is enforced by key
+    ("filter.motion.position_m=.nan", "--set: filter.motion.position_m: expected a finite"),
+    ("filter.motion.position_m=.inf", "--set: filter.motion.position_m: expected a finite"),
+    ("filter.motion.position_m=-.inf", "--set: filter.motion.position_m: expected a finite"),
+    ("filter.motion.position_m=-5", "--set: filter.motion.position_m must be in [0, 1000] m"),
+    ("filter.motion.yaw_deg=400", "--set: filter.motion.yaw_deg must be in [0, 180] deg"),
+    ("filter.motion.altitude_m=-1", "--set: filter.motion.altitude_m must be in [0, 1000]"),
+    ("filter.motion.relative=nan", "--set: filter.motion.relative: expected a finite"),
+    ("filter.roughening=.nan", "--set: filter.roughening: expected a finite number"),
+    ("filter.ess_share=.inf", "--set: filter.ess_share: expected a finite number"),
+    ("filter.altitude_range_m=[100, .inf]", "--set: filter.altitude_range_m: expected a finite"),
+    ("filter.exp_scale=.nan", "--set: filter.exp_scale: expected"),
+    ("localize.clip_m=0", "--set: localize.clip_m must be in (0, 10000] m, got 0.0"),
+    ("localize.map_resolution_m=0.001", "--set: localize.map_resolution_m must be in [0.05"),
+    ("localize.centre_weight=-1", "--set: localize.centre_weight must be >= 0, got -1.0"),
+    ("localize.prior={lat: 60, lon: .nan, alt_m: 100, yaw_deg: 0}", "--set: localize.prior"),
+]
+
+
+@pytest.mark.parametrize(("item", "message"), NON_FINITE_OR_OUT_OF_RANGE)
+def test_a_non_finite_or_unphysical_number_is_refused_by_key(item: str, message: str) -> None:
+    with pytest.raises(ConfigError) as raised:
+        build(RunConfig, parse_set([item]))
+    assert str(raised.value).startswith(message), str(raised.value)
+    assert "\n" not in str(raised.value)
+
+
+@pytest.mark.parametrize(
+    ("yaml_text", "message"),
+    [
+        ("filter:\n  motion:\n    position_m: .nan\n", "run.yaml: filter.motion.position_m"),
+        ("filter:\n  motion:\n    yaw_deg: -3\n", "run.yaml: filter.motion.yaw_deg must be"),
+        ("localize:\n  clip_m: .inf\n", "run.yaml: localize.clip_m: expected a finite"),
+    ],
+)
+def test_a_file_setting_is_refused_naming_the_file(
+    tmp_path: Path, yaml_text: str, message: str
+) -> None:
+    path = tmp_path / "run.yaml"
+    path.write_text(yaml_text)
+    with pytest.raises(ConfigError) as raised:
+        build(RunConfig, read_yaml(path))
+    assert str(raised.value).startswith(message), str(raised.value)
+
+
+def test_motion_noise_built_in_code_is_checked_too() -> None:
+    from localization.models.motion import MotionNoise
+
+    with pytest.raises(ConfigError, match=r"^MotionNoise.position_m must be in \[0, 1000\] m"):
+        MotionNoise(position_m=-5.0)
+    with pytest.raises(ConfigError, match=r"^MotionNoise.yaw_deg must be a finite number"):
+        MotionNoise(yaw_deg=float("nan"))
+
+
+# ----------------------------------------------------------------------------- YAML aliases
+
+
+def _laughs(levels: int, fan: int = 10) -> str:
+    """The 'billion laughs': ``levels`` anchors, each a list of ``fan`` aliases of the last."""
+    lines = ["    - &x0 [" + ",".join(["1"] * fan) + "]"]
+    for i in range(1, levels):
+        lines.append(f"    - &x{i} [" + ",".join([f"*x{i - 1}"] * fan) + "]")
+    return "filter:\n  layers:\n" + "\n".join(lines) + "\n"
+
+
+ALIAS_BOMBS = {
+    "nine levels (10^9 values, 600 bytes)": (_laughs(9), "expands to over 100,000 values"),
+    "five levels (10^5)": (_laughs(6), "expands to over 100,000 values"),
+    "wide fan-out": (
+        "a: &a [" + ",".join(["1"] * 400) + "]\nb: [" + ",".join(["*a"] * 400) + "]\n",
+        "expands to over 100,000 values",
+    ),
+    "mapping merge keys": (
+        "a: &a {"
+        + ",".join(f"k{i}: {i}" for i in range(500))
+        + "}\n"
+        + "".join(f"b{j}: {{<<: *a}}\n" for j in range(300)),
+        "expands to over 100,000 values",
+    ),
+    "an alias inside its own anchor": ("filter: &a\n  layers: [*a]\n", "refers to its own anchor"),
+}
+
+
+@pytest.mark.parametrize(("text", "message"), ALIAS_BOMBS.values(), ids=ALIAS_BOMBS.keys())
+def test_a_yaml_alias_bomb_is_refused_in_bounded_time(
+    tmp_path: Path, text: str, message: str
+) -> None:
+    path = tmp_path / "bomb.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as raised:
+        read_yaml(path)
+    assert str(raised.value).startswith(f"{path}: ") and message in str(raised.value)
+    from mafs_tools.config import load_yaml
+
+    with pytest.raises(ConfigError, match=f"^--set: .*{message}"):
+        load_yaml(text, "--set")
+
+
+def test_aliases_within_the_bound_still_work(tmp_path: Path) -> None:
+    path = tmp_path / "ok.yaml"
+    path.write_text("base: &b {particles: 300, layers: 2}\nfilter:\n  <<: *b\n")
+    settings = [s for s in read_yaml(path) if s.key.startswith("filter.")]
+    assert build(RunConfig, settings).value.filter.particles == 300
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["localize", "ROUTE", "--out", "OUT", "--masks", "--config", "BOMB"],
+        ["train", "segformer", "--data", "ROUTE", "--out", "OUT", "--config", "BOMB"],
+        ["bench", "BOMB", "--work", "OUT"],
+    ],
+    ids=["localize --config", "train --config", "bench suite file"],
+)
+def test_every_command_refuses_an_alias_bomb_in_one_line(
+    command: list[str], make_route, tmp_path: Path, refused
+) -> None:
+    root = make_route()
+    bomb = tmp_path / "bomb.yaml"
+    bomb.write_text(_laughs(9))
+    names = {"ROUTE": str(root), "OUT": str(tmp_path / "o"), "BOMB": str(bomb)}
+    refused([names.get(a, a) for a in command], [root, bomb], "bomb.yaml", "aliases")
+    assert not (tmp_path / "o").exists()
+
+
+def test_a_set_value_alias_bomb_is_refused(refused, make_route, tmp_path: Path) -> None:
+    root = make_route()
+    value = (
+        "[&a [1,1,1,1,1,1,1,1,1,1], &b [*a,*a,*a,*a,*a,*a,*a,*a,*a,*a], "
+        + ", ".join(
+            f"&{c} [" + ",".join([f"*{p}"] * 10) + "]"
+            for p, c in zip("bcdefgh", "cdefghi", strict=True)
+        )
+        + "]"
+    )
+    args = ["localize", root, "--out", tmp_path / "o", "--masks", "--set", f"filter.layers={value}"]
+    refused(args, [root], "--set", "aliases")

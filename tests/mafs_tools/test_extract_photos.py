@@ -239,7 +239,7 @@ def test_tiff_photos_with_exif_and_xmp_are_read(tmp_path: Path):
     folder = tmp_path / "photos"
     folder.mkdir()
     for i, row in enumerate(M300):
-        exif = _exif(row[0], row[1], taken=f"2022:05:04 10:00:0{i}")
+        exif = _exif(row[0], row[1], taken=f"2022:05:04 10:00:0{5 * i}")
         exif[0x02BC] = _xmp(row)  # TIFF tag 700: XMP packet
         Image.fromarray(_pattern(160, 120)).save(folder / f"p{i}.tif", exif=exif.tobytes())
     meta = read_photo_meta(folder / "p1.tif")

@@ -104,3 +104,51 @@ def test_a_semantic_only_map_passes_check_with_a_warning(
     report = capsys.readouterr().out
     assert "semantic-only map" in report and "RGB baselines" in report
     assert "error" not in report
+
+
+def _glitch(kind: str, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """lat, lon, height of a hovering SRT with one kind of impossible record."""
+    lat, lon, alt = np.full(len(t), LAT), np.full(len(t), LON), np.full(len(t), 80.0)
+    if kind == "altitude 1e12 m":
+        alt[:] = 1e12
+    elif kind == "one record 16,000 km away":
+        lat[10], lon[10] = -60.0, 170.0
+    elif kind == "a 50 m hop in 0.1 s":
+        lat[10:] += 50 / 111_195
+    return lat, lon, alt
+
+
+@pytest.mark.parametrize(
+    ("kind", "message"),
+    [
+        ("altitude 1e12 m", "height at t=0.00 s 1e+12 m is above 10000 m"),
+        ("one record 16,000 km away", "the record at t=1.00 s moves 18,"),
+        ("a 50 m hop in 0.1 s", "the record at t=1.00 s moves 50.1 m in 0.1 s (501 m/s"),
+    ],
+)
+def test_telemetry_no_uav_can_record_is_refused_before_decoding(
+    tmp_path: Path, refused, kind: str, message: str
+) -> None:
+    video = _clip(tmp_path / "clip")
+    t = np.arange(0, 3.0 + 1e-9, 0.1)
+    srt = write_srt(video.with_suffix(".SRT"), t, *_glitch(kind, t))
+    out = tmp_path / "out"
+    refused(["extract", video, "--out", out, "--quiet"], [video, srt], str(srt), message)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("name", ["route.partial", "route"])
+def test_a_planted_route_folder_link_is_never_written_through(
+    tmp_path: Path, refused, name: str
+) -> None:
+    video = _clip(tmp_path / "clip")
+    srt = _hover_srt(video)
+    elsewhere = tmp_path / "victim"
+    elsewhere.mkdir()
+    (elsewhere / "keep.jpg").write_bytes(b"victim")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / name).symlink_to(elsewhere, target_is_directory=True)
+    args = ["extract", video, "--out", out, "--quiet", "--force"]
+    refused(args, [video, srt, elsewhere], f"{out / name}: is a symbolic link")
+    assert [p.name for p in elsewhere.iterdir()] == ["keep.jpg"]

@@ -209,3 +209,21 @@ def test_image_flag_renders_a_stand_in_image(tmp_path: Path) -> None:
         > green[labels == SemanticClass.BUILDING].mean() + 20
     )
     assert json.loads((map_dir / "map.json").read_text())["image_source"].startswith("rendered")
+
+
+@pytest.mark.parametrize(
+    "bbox",
+    [
+        "10,10,10.01,10.01",
+        "24.96,60.165,24.97,60.17",
+        "24.94,60.18,24.945,60.19",
+        "24.90,60.165,24.935,60.17",
+    ],
+    ids=["Nigeria", "east of the extract", "north of it", "west, touching its edge"],
+)
+def test_a_box_outside_the_extract_is_refused(tmp_path: Path, refused, bbox: str) -> None:
+    """It would be a complete-looking map of nothing but ground."""
+    map_dir = tmp_path / "m"
+    args = ["osm", HELSINKI, "--map", map_dir, "--bbox", bbox, "--zoom", "17"]
+    refused(args, [HELSINKI], "lies outside the extract", "use a box inside the extract")
+    assert not map_dir.exists()

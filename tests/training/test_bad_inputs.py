@@ -124,7 +124,97 @@ def _pretrained_case(tmp: Path) -> tuple[list[str], list[Path], str]:
     return args, [data, weights], str(weights)
 
 
+def _zip_bomb(path: Path) -> Path:
+    """A torch checkpoint whose one tensor record is 200 MB of zeros deflated to ~0.2 MB
+    (torch reads deflated records; it would inflate them whole before any check)."""
+    import zipfile
+
+    config = TrainConfig(model="segformer", input_size=64)
+    buffer = io.BytesIO()
+    torch.save({"model": {"w": torch.zeros(50_000_000)}, "config": config.to_dict()}, buffer)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with zipfile.ZipFile(buffer) as plain, zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as out:
+        for record in plain.infolist():
+            out.writestr(record.filename, plain.read(record))
+    return path
+
+
+def _non_finite(path: Path) -> Path:
+    config = TrainConfig(model="segformer", input_size=64)
+    state = build_model(config).state_dict()
+    first, second = list(state)[:2]
+    state[first] = state[first].clone().fill_(float("nan"))
+    state[second] = state[second].clone()
+    state[second].view(-1)[0] = float("inf")
+    torch.save({"model": state, "config": config.to_dict()}, path)
+    return path
+
+
+def _resume_epoch(epoch: object) -> Callable[[Path], tuple[list[str], list[Path], str]]:
+    """--resume from a last.pt of this very run, but for its ``epoch``."""
+
+    def case(tmp: Path) -> tuple[list[str], list[Path], str]:
+        from training.config import configure
+        from training.trainer import Trainer
+
+        def write(path: Path) -> None:
+            config = configure(None, ["input_size=64", "stages.0.epochs=1"], "segformer").value
+            state = Trainer(config, tmp / "data", tmp / "run", "cpu").state()
+            torch.save({**state, "epoch": epoch}, path)
+
+        args, inputs, named = _bad_resume(tmp, write)
+        return args, inputs, f"{named}: epoch {epoch!r} is not within this schedule's 0..201"
+
+    return case
+
+
+def _bad_class_id(tmp: Path) -> tuple[list[str], list[Path], str]:
+    data = _dataset(tmp / "data")
+    mask = data / "masks" / "s2.png"
+    ids = np.asarray(Image.open(mask)).copy()
+    ids[:20, :20] = 100
+    Image.fromarray(ids).save(mask)
+    args = [*TRAIN, "--data", str(data), "--out", str(tmp / "run")]
+    return args, [data], f"{mask}: class ids 100 are not among 0..6 and 255"
+
+
+def _pretrained_file(write: Callable[[Path], object]) -> Callable[..., tuple]:
+    def case(tmp: Path) -> tuple[list[str], list[Path], str]:
+        data = _dataset(tmp / "data")
+        weights = tmp / "weights.pt"
+        write(weights)
+        args = [*TRAIN, "--data", str(data), "--out", str(tmp / "run"), "--pretrained", weights]
+        return [str(a) for a in args], [data, weights], str(weights)
+
+    return case
+
+
+def _export_option(*options: str) -> Callable[[Path], tuple[list[str], list[Path], str]]:
+    def case(tmp: Path) -> tuple[list[str], list[Path], str]:
+        checkpoint = _checkpoint(tmp / "run" / "best.pt")
+        (tmp / "calib").mkdir()
+        return ["export", str(checkpoint), *options], [tmp / "run"], options[0]
+
+    return case
+
+
 CASES: dict[str, Callable[[Path], tuple[list[str], list[Path], str]]] = {
+    # issue 26: bounded work, numbers and options, each refused before the work
+    "export zip bomb": _export_case(_zip_bomb),
+    "pretrained zip bomb": _pretrained_file(_zip_bomb),
+    "resume zip bomb": lambda tmp: _bad_resume(tmp, _zip_bomb),
+    "export non-finite weights": _export_case(_non_finite),
+    "pretrained non-finite weights": _pretrained_file(_non_finite),
+    "export --tolerance -1": _export_option("--tolerance", "-1"),
+    "export --tolerance nan": _export_option("--tolerance", "nan"),
+    "export --tolerance inf": _export_option("--tolerance", "inf"),
+    "export --tolerance 0": _export_option("--tolerance", "0"),
+    "export --calibration of no image": lambda tmp: _calibration_case(tmp, b""),
+    "export --calibration of an unreadable image": lambda tmp: _calibration_case(tmp, b"no"),
+    "resume epoch -100": _resume_epoch(-100),
+    "resume epoch 10^15": _resume_epoch(10**15),
+    "resume epoch text": _resume_epoch("3"),
+    "mask with class id 100": _bad_class_id,
     "export payload": _export_case(lambda p: _payload(p, p.parent / "pwned")),
     "export random bytes": _export_case(
         lambda p: p.write_bytes(np.random.default_rng(0).bytes(4096))
@@ -150,6 +240,16 @@ CASES: dict[str, Callable[[Path], tuple[list[str], list[Path], str]]] = {
 }
 
 
+def _calibration_case(tmp: Path, image: bytes) -> tuple[list[str], list[Path], str]:
+    checkpoint = _checkpoint(tmp / "run" / "best.pt")
+    calibration = tmp / "calib"
+    calibration.mkdir()
+    if image:
+        (calibration / "frame.png").write_bytes(image)
+    args = ["export", str(checkpoint), "--quantize", "int8", "--calibration", str(calibration)]
+    return args, [tmp / "run", calibration], str(calibration)
+
+
 @pytest.mark.parametrize("name", list(CASES))
 def test_bad_input_is_refused_in_one_line(name: str, tmp_path: Path, refused) -> None:
     args, inputs, named = CASES[name](tmp_path)
@@ -157,6 +257,45 @@ def test_bad_input_is_refused_in_one_line(name: str, tmp_path: Path, refused) ->
     args = [a.replace("{checkpoint}", str(checkpoint)) for a in args]
     refused(args, inputs, named)
     assert not (tmp_path / "run" / "pwned").exists()  # the payload ran nothing
+    written = {p.name for p in (tmp_path / "run").glob("*")} - {"best.pt", "last.pt"}
+    assert not {n for n in written if n.endswith((".onnx", ".json", ".part"))}  # nothing began
+
+
+def test_the_non_finite_tensors_are_named(tmp_path: Path, refused) -> None:
+    checkpoint = _non_finite(tmp_path / "best.pt")
+    line = refused(["export", checkpoint], [checkpoint], "non-finite values (NaN or infinity)")
+    first, second = list(build_model(TrainConfig(model="segformer", input_size=64)).state_dict())[
+        :2
+    ]
+    assert f"{first} (" in line and f"{second} (1 of" in line
+    assert "differs from PyTorch" not in line
+
+
+def test_a_zip_bomb_is_refused_before_it_inflates(tmp_path: Path) -> None:
+    """The check reads the zip directory only: refusing 200 MB allocates none of it."""
+    import resource
+
+    from mafs_tools.errors import CheckpointError
+    from training.models.checkpoints import read_state_dict
+
+    bomb = _zip_bomb(tmp_path / "bomb.pt")
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    with pytest.raises(CheckpointError, match="inflates 191 MiB from"):
+        read_state_dict(bomb)
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before < 100_000  # KiB
+
+
+def test_train_quiet_shows_no_progress_bar(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    from mafs_tools.cli.main import main
+
+    data = _dataset(tmp_path / "data")
+    args = [*TRAIN, "--set", "stages.1.epochs=0", "--set", "stages.0.batch_size=4"]
+    assert main([*args, "--data", str(data), "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    captured = capfd.readouterr()
+    assert "batch/s" not in captured.err and "epoch 1/1" not in captured.err
+    assert captured.err.strip() == ""
 
 
 def test_exports_get_their_own_files_and_cards(tmp_path: Path, capsys) -> None:

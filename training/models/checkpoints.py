@@ -38,6 +38,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from mafs_tools.dataset.archive import check_zip_sizes
 from mafs_tools.errors import CheckpointError, MissingFileError
 
 LAYOUT_DESCRIPTIONS = {
@@ -177,6 +178,11 @@ class WeightsFile:
         return f"{layout} layout, {model}{classes}, {len(self.state)} tensors"
 
 
+MAX_WEIGHTS_BYTES = 2 << 30
+"""Most bytes a weights file may inflate to (the paper's VGG16 U-Net is ~100 MB, a training
+checkpoint with its optimiser state ~3x that): checked on the zip records before loading."""
+
+
 def read_state_dict(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, Any] | None]:
     """The tensors of a weights file and, for a mafs training checkpoint, its config.
 
@@ -194,6 +200,7 @@ def read_state_dict(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str
             return load_file(str(path)), None
         except (SafetensorError, OSError) as exc:
             raise CheckpointError(f"{path}: not a readable safetensors file ({exc})") from None
+    check_zip_sizes(path, MAX_WEIGHTS_BYTES, CheckpointError)  # before anything inflates
     try:
         obj = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many kinds of error for a bad file
@@ -212,7 +219,25 @@ def read_state_dict(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str
     bad = [str(k) for k, v in obj.items() if not (isinstance(k, str) and torch.is_tensor(v))]
     if bad:
         raise CheckpointError(f"{path}: entries that are not named tensors: {', '.join(bad[:3])}")
+    check_finite(obj, path)
     return obj, config
+
+
+def check_finite(state: dict[str, torch.Tensor], path: str | Path) -> None:
+    """Refuse weights holding NaN or infinity (a diverged run, a damaged file), naming
+    the tensors: an export or a fine-tuning of them would only spread the NaN."""
+    bad = []
+    for name, tensor in state.items():
+        if tensor.is_floating_point() or tensor.is_complex():
+            count = int((~torch.isfinite(tensor)).sum())
+            if count:
+                bad.append(f"{name} ({count} of {tensor.numel()})")
+    if bad:
+        more = f" and {len(bad) - 3} more" if len(bad) > 3 else ""
+        raise CheckpointError(
+            f"{path}: non-finite values (NaN or infinity) in {', '.join(bad[:3])}{more}: the "
+            "weights are damaged (a diverged training run?); use an earlier checkpoint"
+        )
 
 
 def detect_layout(state: dict[str, torch.Tensor], source: str = "weights") -> tuple[str, str]:
