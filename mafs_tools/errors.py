@@ -48,15 +48,15 @@ class ModelError(InputError):
 
 class OutputError(MafsError, OSError):
     """An output cannot be written (no space left on the device, a file over the file
-    system's size limit). CLI exit code 2; ``reason`` says why, without the path."""
+    system's size limit, a read-only folder). CLI exit code 2; nothing partial is left under
+    the output's name. ``reason`` says why, without the path."""
 
     exit_code = 2
 
-    def __init__(self, target: object, reason: str) -> None:
-        super().__init__(
-            f"{target}: cannot write ({reason}); nothing was left half-written: free some "
-            "space or choose another output"
-        )
+    def __init__(
+        self, target: object, reason: str, hint: str = "free some space or write elsewhere"
+    ) -> None:
+        super().__init__(f"{target}: cannot write: {reason}" + (f"; {hint}" if hint else ""))
         self.target = target
         self.reason = reason
 
