@@ -84,10 +84,12 @@ def test_512_px_tiles_from_a_server_keep_their_resolution(
 @pytest.mark.parametrize("kind", ["folder", "mbtiles"])
 def test_512_px_tiles_from_a_folder_or_mbtiles(tmp_path: Path, kind: str) -> None:
     tiles = cut_tiles(IMAGE, TOP_LEFT_18, 512)
-    if kind == "folder":
-        source = _folder(tmp_path / "tiles", tiles)
-    else:
-        source = write_mbtiles(tmp_path / "t.mbtiles", tiles)
+    folder = kind == "folder"
+    source = (
+        _folder(tmp_path / "tiles", tiles)
+        if folder
+        else write_mbtiles(tmp_path / "t.mbtiles", tiles)
+    )
     assert _tiles(tmp_path, str(source), 18) == 0
     _assert_native_512_map(tmp_path)
 
@@ -126,7 +128,9 @@ def test_a_tile_of_another_size_among_512_px_tiles_is_listed_missing(
     assert info["missing_tiles"] == [f"18/{odd.x}/{odd.y}"] and info["tile_size"] == 512
 
 
-@pytest.mark.parametrize(("option", "expected"), [("xy", ["x", "y"]), ("t0,t1,t2", ["t0", "t1", "t2"])])
+@pytest.mark.parametrize(
+    ("option", "expected"), [("xy", ["x", "y"]), ("t0,t1,t2", ["t0", "t1", "t2"])]
+)
 def test_subdomains_fill_s_and_each_tile_keeps_its_own(
     tmp_path: Path, option: str, expected: list[str]
 ) -> None:
