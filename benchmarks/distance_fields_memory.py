@@ -170,7 +170,8 @@ def big_square(km: float, steps: int, particles: int) -> dict[str, object]:
     import torch
 
     from localization import init
-    from localization.filter import FilterConfig, ParticleFilter
+    from localization.config import AdaptiveConfig, ExploreConfig, FilterConfig, SearchConfig
+    from localization.filter import ParticleFilter
     from localization.maps import SemanticMap
     from localization.models.measurement.swa import swa_costs
     from localization.models.motion import Odometry
@@ -206,7 +207,11 @@ def big_square(km: float, steps: int, particles: int) -> dict[str, object]:
     g.manual_seed(0)
     for phase in ("global", "prior"):
         anon = AnonPeak()
-        config = FilterConfig(particles=particles, adaptive="fixed", explore_share=0.0)
+        config = FilterConfig(
+            particles=particles,
+            adaptive=AdaptiveConfig(scheme="fixed"),
+            search=SearchConfig(explore=ExploreConfig(share=0.0)),
+        )
         pf = ParticleFilter(config, smap, seed=0)
         if phase == "global":
             pf.particles = init.uniform(particles, smap, (150.0, 250.0), g)

@@ -41,7 +41,7 @@ def route(frames: int) -> RouteDir:
 def main() -> None:
     import torch
 
-    from localization.filter import FilterConfig
+    from localization.config import AdaptiveConfig, AltitudeConfig, FilterConfig
     from localization.run import localize_route
     from localization.types import LocalizeOptions
 
@@ -53,9 +53,8 @@ def main() -> None:
     flight = route(args.frames)
     config = FilterConfig(
         particles=args.particles,
-        min_particles=args.particles,
-        adaptive="fixed",
-        altitude_range_m=(150.0, 250.0),
+        adaptive=AdaptiveConfig(scheme="fixed", min_particles=args.particles),
+        altitude=AltitudeConfig(range_m=(150.0, 250.0)),
     )
     # Warm-up (numba compilation, CUDA context) on a few frames, not timed.
     localize_route(

@@ -258,7 +258,7 @@ def _miou(segmenter, route_dir: Path) -> float:  # type: ignore[no-untyped-def]
 
 
 def accuracy_and_localisation(work: Path, epochs: int, particles: int) -> dict[str, object]:
-    from localization.filter import FilterConfig
+    from localization.config import AltitudeConfig, FilterConfig
     from localization.run import localize_route
     from localization.types import LocalizeOptions
     from mafs_tools.cli.main import main
@@ -304,7 +304,7 @@ def accuracy_and_localisation(work: Path, epochs: int, particles: int) -> dict[s
     results["miou_int8_minus_fp32_points"] = round(100 * (miou["int8"] - miou["fp32"]), 2)
 
     route = RouteDir.open(demo)
-    config_pf = FilterConfig(particles=particles, altitude_range_m=(100.0, 300.0))
+    config_pf = FilterConfig(particles=particles, altitude=AltitudeConfig(range_m=(100.0, 300.0)))
     options = LocalizeOptions()
     for name, path, prefetch in (
         ("fp32", fp32.path, True),

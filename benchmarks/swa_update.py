@@ -44,7 +44,8 @@ def main() -> None:
     import torch
 
     from localization import init
-    from localization.filter import FilterConfig, ParticleFilter
+    from localization.config import AdaptiveConfig, FilterConfig
+    from localization.filter import ParticleFilter
     from localization.maps import SemanticMap
     from localization.models.measurement.dense import reference_loop_costs
     from localization.models.measurement.projection import project
@@ -129,7 +130,8 @@ def main() -> None:
 
     step_ms = {}
     for name, cost in (("default", swa_costs), ("torch", swa_costs_torch)):
-        pf = ParticleFilter(FilterConfig(particles=args.particles, adaptive="fixed"), smap, seed=0)
+        config = FilterConfig(particles=args.particles, adaptive=AdaptiveConfig(scheme="fixed"))
+        pf = ParticleFilter(config, smap, seed=0)
         pf.initialise()
 
         def full_step(cost: Callable[..., torch.Tensor] = cost, pf: ParticleFilter = pf) -> None:

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from localization.filter import FilterConfig
+from localization.config import FilterConfig
 from localization.plots import metrics_line
 from localization.run import localize_route, run_label, write_outputs
 from localization.snapshots import (

@@ -30,4 +30,4 @@ LIKELIHOOD_SCALE: dict[Method, float] = {
     "orb": 0.02,
 }
 """Cost per e-fold of the exponential likelihood, per method (cost units differ): the value
-``FilterConfig.exp_scale`` takes when it is left unset (None)."""
+``FilterConfig.likelihood.scale`` takes when it is left unset (None)."""

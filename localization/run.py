@@ -12,14 +12,14 @@ import csv
 import io
 import time
 from collections.abc import Callable, Iterator, Mapping
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from localization.filter import FilterConfig, ParticleFilter, StepResult
+from localization.config import FilterConfig
+from localization.filter import ParticleFilter, StepResult
 from localization.gis import write_gis
 from localization.init import PriorPose
 from localization.maps import SemanticMap
@@ -179,17 +179,17 @@ def _cost_factory(
     if options.method != "swa":
         from localization.models.measurement.baselines import baseline_cost_factory
 
-        nominal_alt_m = sum(config.altitude_range_m) / 2
+        nominal_alt_m = sum(config.altitude.range_m) / 2
         factory = baseline_cost_factory(
             options.method, route, semantic_map, camera, options, nominal_alt_m
         )
-        if config.init == "semantic":
+        if config.init.method == "semantic":
             raise InputError("semantic initialisation needs semantic masks (--method swa)")
         return (lambda index: Measurement(factory(index))), None
     if masks is None:
         masks = route_masks(route)
     centre_class = None
-    if config.init == "semantic":
+    if config.init.method == "semantic":
         first = masks(0)
         centre_class = int(uav_to_sat_lut()[first[first.shape[0] // 2, first.shape[1] // 2]])
     return _swa_cost_factory(route, semantic_map, camera, options, masks), centre_class
@@ -236,11 +236,11 @@ def localize_route(
     ``on_step(index, particles)``: called after each frame (e.g. a
     :class:`~localization.snapshots.ParticleRecorder`).
 
-    An unset ``config.exp_scale`` takes the method's scale (``LIKELIHOOD_SCALE``).
+    An unset ``config.likelihood.scale`` takes the method's scale (``LIKELIHOOD_SCALE``).
     """
     from tqdm import tqdm
 
-    config = replace(config, exp_scale=config.likelihood_scale(options.method))
+    config = config.with_likelihood_scale(options.method)
 
     if route.camera is None:
         raise DatasetError(

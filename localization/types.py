@@ -24,7 +24,7 @@ from typing import Annotated
 import numpy as np
 from numpy.typing import NDArray
 
-from localization.filter import FilterConfig
+from localization.config import FilterConfig
 from localization.maps import SemanticMap
 from localization.metrics import Metrics
 from localization.names import LIKELIHOOD_SCALE, METHODS, Method

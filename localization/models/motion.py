@@ -11,6 +11,7 @@ from typing import Annotated
 
 import torch
 
+from localization.config import MotionNoise
 from localization.state import Particles
 from mafs_tools.config import Range, check_ranges
 from mafs_tools.geo import Planar, body_to_east_north
@@ -51,21 +52,6 @@ class Odometry:
         if isinstance(yaw_deg, torch.Tensor):
             return torch.full_like(yaw_deg, self.east_m), torch.full_like(yaw_deg, self.north_m)
         return self.east_m, self.north_m  # type: ignore[return-value]
-
-
-@dataclass(frozen=True)
-class MotionNoise:
-    """1-sigma noise added per step. ``position_m`` 4 m is the paper's 15 px at 0.26 m/px."""
-
-    position_m: Annotated[float, Range(0.0, 1_000.0, unit="m")] = 4.0
-    relative: Annotated[float, Range(0.0, 10.0)] = 0.05
-    """Extra position noise as a share of the step length."""
-    altitude_m: Annotated[float, Range(0.0, 1_000.0, unit="m")] = 2.0
-    yaw_deg: Annotated[float, Range(0.0, 180.0, unit="deg")] = 2.0
-    min_alt_m: Annotated[float, Range(0.0, 20_000.0, unit="m")] = 10.0
-
-    def __post_init__(self) -> None:
-        check_ranges(self)
 
 
 def predict(

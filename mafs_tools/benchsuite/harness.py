@@ -228,7 +228,8 @@ def localize(suite: Suite, route: RouteDir, spec: RunSpec) -> LocalizeResult:
         sigma = suite.barometer_sigma_m
         error = float(np.random.default_rng([spec.route_seed, 77]).normal(0.0, sigma))
         prior = float(route.frames.alt_m[0]) + error
-        config = replace(config, altitude_range_m=(max(1.0, prior - 2 * sigma), prior + 2 * sigma))
+        window = (max(1.0, prior - 2 * sigma), prior + 2 * sigma)
+        config = replace(config, altitude=replace(config.altitude, range_m=window))
     return localize_route(route, config, options, progress=False)
 
 

@@ -1,7 +1,7 @@
 """The benchmark scenarios: one YAML file each in ``mafs_tools/configs/suites/``.
 
 A suite file sets any key of :class:`Suite` (``filter.*`` is every
-:class:`localization.filter.FilterConfig` field, ``localize.*`` the measurement options);
+:class:`localization.config.FilterConfig` field, ``localize.*`` the measurement options);
 ``mafs bench SUITE --set KEY=VALUE`` overrides one, ``--show-config`` lists them all.
 """
 
@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated
 
-from localization.filter import FilterConfig
+from localization.config import FilterConfig
 from localization.types import LocalizeOptions, Method
 from mafs_tools.config import Configured, Range, Setting, build, check_ranges, flatten, read_yaml
 from mafs_tools.configs import config_file, config_names

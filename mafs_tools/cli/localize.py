@@ -31,7 +31,7 @@ from mafs_tools.cli.settings import given_options, settings_options, show
 
 if TYPE_CHECKING:
     from localization.batch import RouteJob
-    from localization.filter import FilterConfig
+    from localization.config import FilterConfig
     from localization.types import LocalizeOptions, RunConfig
     from mafs_tools.config import Setting
     from mafs_tools.geo import Pose
@@ -39,15 +39,15 @@ if TYPE_CHECKING:
 OPTION_KEYS = {
     "method": "localize.method",
     "particles": "filter.particles",
-    "min_particles": "filter.min_particles",
-    "adaptive": "filter.adaptive",
-    "init_method": "filter.init",
+    "min_particles": "filter.adaptive.min_particles",
+    "adaptive": "filter.adaptive.scheme",
+    "init_method": "filter.init.method",
     "prior": "localize.prior",
-    "altitude_range": "filter.altitude_range_m",
-    "altitude_prior": "filter.altitude_range_m",
-    "likelihood": "filter.likelihood",
-    "likelihood_scale": "filter.exp_scale",
-    "resampler": "filter.resampler",
+    "altitude_range": "filter.altitude.range_m",
+    "altitude_prior": "filter.altitude.range_m",
+    "likelihood": "filter.likelihood.function",
+    "likelihood_scale": "filter.likelihood.scale",
+    "resampler": "filter.resampling.scheme",
     "samples": "localize.samples",
     "map_resolution": "localize.map_resolution_m",
     "seed": "localize.seed",
@@ -323,7 +323,11 @@ def _checked_settings(
     from mafs_tools.dataset.guard import check_output_apart
     from mafs_tools.resources import check_memory
 
-    config = replace(run.filter, min_particles=min(run.filter.min_particles, run.filter.particles))
+    adaptive = run.filter.adaptive
+    config = replace(
+        run.filter,
+        adaptive=replace(adaptive, min_particles=min(adaptive.min_particles, run.filter.particles)),
+    )
     chosen = any(s.key == "localize.device" for s in settings)
     options = replace(
         run.localize, device=resolve_device(run.localize.device if chosen else "auto")
@@ -343,7 +347,7 @@ def _checked_settings(
     )
     if options.method == "swa" and args.use_masks == (args.model is not None):
         raise click.UsageError("--method swa needs exactly one of --masks or --model")
-    if config.init == "prior" and options.prior is None:
+    if config.init.method == "prior" and options.prior is None:
         raise click.BadParameter(
             "--init prior needs --prior LAT,LON,ALT_M,YAW_DEG", param_hint="--prior"
         )

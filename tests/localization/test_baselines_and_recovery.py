@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 import torch
 
-from localization.filter import FilterConfig
+from localization.config import (
+    AdaptiveConfig,
+    AltitudeConfig,
+    ExploreConfig,
+    FilterConfig,
+    SearchConfig,
+)
 from localization.maps import SemanticMap
 from localization.metrics import horizontal_errors_m
 from localization.models.measurement.features import FeatureMap, feature_costs, match_frame
@@ -101,7 +107,10 @@ def test_kidnapped_uav_reconverges(helsinki_map: Path, tmp_path: Path) -> None:
     route = RouteDir.open(out)
     # The divergence re-seeding alone (exploration off), so this tests that mechanism.
     config = FilterConfig(
-        particles=4000, min_particles=1000, altitude_range_m=(150.0, 250.0), explore_share=0.0
+        particles=4000,
+        adaptive=AdaptiveConfig(min_particles=1000),
+        altitude=AltitudeConfig(range_m=(150.0, 250.0)),
+        search=SearchConfig(explore=ExploreConfig(share=0.0)),
     )
     # Filter seeds 0-3 reconverged after 11, 11, 11 and 17 frames before the SWA kernel
     # summed exactly; after it, after never (a lock 30 m off), 11, 11 and 17: seed 1.

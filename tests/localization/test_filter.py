@@ -7,7 +7,8 @@ from functools import partial
 import numpy as np
 import torch
 
-from localization.filter import FilterConfig, ParticleFilter, StepResult
+from localization.config import AdaptiveConfig, FilterConfig
+from localization.filter import ParticleFilter, StepResult
 from localization.maps import SemanticMap
 from localization.models.measurement.swa import swa_costs
 from localization.models.motion import Odometry
@@ -45,7 +46,9 @@ def _run(threads: int, particles: int) -> tuple[list[StepResult], torch.Tensor]:
     swa_costs(ParticleFilter(FilterConfig(), smap).initialise(), _observation(0), smap)
     torch.set_num_threads(threads)
     try:
-        config = FilterConfig(particles=particles, min_particles=particles // 2)
+        config = FilterConfig(
+            particles=particles, adaptive=AdaptiveConfig(min_particles=particles // 2)
+        )
         pf = ParticleFilter(config, smap, seed=3)
         pf.initialise()
         results = []
@@ -73,7 +76,8 @@ def test_one_and_two_torch_threads_give_the_same_run_bit_for_bit() -> None:
 
 def test_a_step_leaves_the_callers_thread_setting() -> None:
     smap = _blocky_map(1)
-    pf = ParticleFilter(FilterConfig(particles=500, min_particles=100), smap, seed=0)
+    config = FilterConfig(particles=500, adaptive=AdaptiveConfig(min_particles=100))
+    pf = ParticleFilter(config, smap, seed=0)
     pf.initialise()
     seen: list[int] = []
 

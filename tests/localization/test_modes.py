@@ -12,6 +12,16 @@ import torch
 from numpy.typing import NDArray
 
 from localization.adaptive import mode_budget
+from localization.config import (
+    AdaptiveConfig,
+    AltitudeConfig,
+    ExploreConfig,
+    FilterConfig,
+    InitConfig,
+    MotionNoise,
+    RecheckConfig,
+    SearchConfig,
+)
 from localization.consistency import (
     ConsistencyMonitor,
     is_inconsistent,
@@ -19,11 +29,11 @@ from localization.consistency import (
     sustained,
 )
 from localization.estimate import Mode, cluster_modes, estimate, mode_ratio, single_mode
-from localization.filter import FilterConfig, ParticleFilter, assign_modes
+from localization.filter import ParticleFilter, assign_modes
 from localization.init import PriorPose
 from localization.maps import SemanticMap
 from localization.models.measurement.swa import swa_costs
-from localization.models.motion import MotionNoise, Odometry
+from localization.models.motion import Odometry
 from localization.observation import frame_offsets, observation_from_mask
 from localization.state import Particles
 from mafs_tools.camera import Camera
@@ -196,8 +206,8 @@ def _fly(
     mpp = smap.meters_per_pixel
     config = FilterConfig(
         particles=3000,
-        min_particles=1500,
-        altitude_range_m=(55.0, 65.0),
+        adaptive=AdaptiveConfig(min_particles=1500),
+        altitude=AltitudeConfig(range_m=(55.0, 65.0)),
         motion=MotionNoise(position_m=1.5, altitude_m=0.5, yaw_deg=1.0),
     )
     pf = ParticleFilter(config, smap, seed=seed)
@@ -297,12 +307,14 @@ def test_a_recheck_finds_the_true_place_when_the_filter_holds_its_twin(
     col, row = 80.0, 120.0
     config = FilterConfig(
         particles=3000,
-        min_particles=1500,
-        altitude_range_m=(55.0, 65.0),
+        adaptive=AdaptiveConfig(min_particles=1500),
+        altitude=AltitudeConfig(range_m=(55.0, 65.0)),
         motion=MotionNoise(position_m=1.5, altitude_m=0.5, yaw_deg=1.0),
-        init="prior",
-        explore_share=0.0,  # exploring finds the true place too: the recheck alone here
-        recheck_frames=recheck_frames,
+        init=InitConfig(method="prior"),
+        search=SearchConfig(
+            explore=ExploreConfig(share=0.0),  # exploring finds the true place too
+            recheck=RecheckConfig(frames=recheck_frames),  # so the recheck alone here
+        ),
     )
     pf = ParticleFilter(config, smap, seed=0)
     pf.initialise(prior=PriorPose(col=col + period, row=row, alt=ALT, yaw=0.0))

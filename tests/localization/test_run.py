@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from localization.filter import FilterConfig
+from localization.config import AdaptiveConfig, AltitudeConfig, FilterConfig
 from localization.maps import SemanticMap
 from localization.models.measurement.swa import swa_costs
 from localization.observation import observation_from_mask
@@ -19,7 +19,11 @@ from localization.types import LocalizeOptions
 from mafs_tools.cli.main import main
 from mafs_tools.dataset import RouteDir, read_telemetry_csv, write_telemetry_csv
 
-FAST = FilterConfig(particles=3000, min_particles=800, altitude_range_m=(150.0, 250.0))
+FAST = FilterConfig(
+    particles=3000,
+    adaptive=AdaptiveConfig(min_particles=800),
+    altitude=AltitudeConfig(range_m=(150.0, 250.0)),
+)
 
 
 def test_true_pose_scores_best_among_perturbed_poses(clean_route: Path) -> None:

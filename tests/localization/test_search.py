@@ -9,8 +9,9 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from localization.config import MotionNoise
 from localization.maps import SemanticMap
-from localization.models.motion import MotionNoise, Odometry, predict
+from localization.models.motion import Odometry, predict
 from localization.search import Ranked, best_of_uniform, refine, retrace, scatter, sequence_cost
 from localization.state import CostFunction, Particles
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from localization.filter import FilterConfig
+from localization.config import FilterConfig
 from localization.types import RunConfig
 from mafs_tools.cli.main import main
 from mafs_tools.config import Setting, build, flatten, parse_set, read_yaml
@@ -19,10 +19,11 @@ def test_dotted_keys_and_yaml_values_reach_nested_fields() -> None:
     settings = parse_set(
         [
             "filter.particles=200",
-            "filter.altitude_range_m=[120, 300]",
+            "filter.altitude.range_m=[120, 300]",
             "filter.motion.position_m=2.5",
-            "filter.exp_scale=1e-3",
-            "filter.recovery=false",
+            "filter.likelihood.scale=1e-3",
+            "filter.recovery.enabled=false",
+            "filter.search.recheck.frames=4",
             "localize.prior=null",
             "localize.max_frames=7",
         ]
@@ -30,37 +31,43 @@ def test_dotted_keys_and_yaml_values_reach_nested_fields() -> None:
     configured = build(RunConfig, settings)
     f = configured.value.filter
     assert f.particles == 200
-    assert f.altitude_range_m == (120.0, 300.0)
+    assert f.altitude.range_m == (120.0, 300.0)
     assert f.motion.position_m == 2.5
-    assert f.exp_scale == 0.001
-    assert f.recovery is False
+    assert f.likelihood.scale == 0.001
+    assert f.recovery.enabled is False
+    assert f.search.recheck.frames == 4
     assert configured.value.localize.max_frames == 7
     assert configured.sources["filter.motion.position_m"] == "--set"
     assert configured.sources["filter.motion.yaw_deg"] == "default"
 
 
 def test_every_filter_field_is_a_key() -> None:
-    from dataclasses import fields
+    from dataclasses import fields, is_dataclass
 
-    from localization.models.motion import MotionNoise
+    def leaves(cls: type, prefix: str) -> set[str]:
+        found: set[str] = set()
+        for f in fields(cls):
+            value = getattr(cls(), f.name)
+            if is_dataclass(value):
+                found |= leaves(type(value), f"{prefix}{f.name}.")
+            else:
+                found.add(f"{prefix}{f.name}")
+        return found
 
     keys = set(build(RunConfig, []).sources)
-    for f in fields(FilterConfig):
-        if f.name == "motion":
-            assert {f"filter.motion.{m.name}" for m in fields(MotionNoise)} <= keys
-        else:
-            assert f"filter.{f.name}" in keys
+    assert leaves(FilterConfig, "filter.") == {k for k in keys if k.startswith("filter.")}
+    assert {"filter.motion.position_m", "filter.search.explore.share"} <= keys
 
 
 def test_later_layers_win_and_sources_follow(tmp_path: Path) -> None:
     path = tmp_path / "mine.yaml"
-    path.write_text("filter:\n  particles: 300\n  layers: 2\n")
+    path.write_text("filter:\n  particles: 300\n  init:\n    layers: 2\n")
     settings = [*read_yaml(path), *parse_set(["filter.particles=400"])]
     configured = build(RunConfig, settings)
     assert configured.value.filter.particles == 400
-    assert configured.value.filter.layers == 2
+    assert configured.value.filter.init.layers == 2
     assert configured.sources["filter.particles"] == "--set"
-    assert configured.sources["filter.layers"] == "mine.yaml"
+    assert configured.sources["filter.init.layers"] == "mine.yaml"
 
 
 def test_unknown_key_names_its_source_and_lists_valid_keys(tmp_path: Path) -> None:
@@ -79,16 +86,29 @@ def test_unknown_key_names_its_source_and_lists_valid_keys(tmp_path: Path) -> No
     ("item", "message"),
     [
         ("particles=abc", "--set: particles: expected an integer, got 'abc'"),
-        ("recovery=3", "--set: recovery: expected true or false, got 3"),
-        ("altitude_range_m=[1, 2, 3]", "--set: altitude_range_m: expected a list of 2 values"),
-        ("resampler=nope", "--set: resampler: expected one of systematic, stratified"),
+        ("recovery.enabled=3", "--set: recovery.enabled: expected true or false, got 3"),
+        (
+            "altitude.range_m=[1, 2, 3]",
+            "--set: altitude.range_m: expected a list of 2 values",
+        ),
+        ("altitude.range_m=[300, 100]", "--set: altitude.range_m must satisfy 0 < low <= high"),
+        (
+            "resampling.scheme=nope",
+            "--set: resampling.scheme: expected one of systematic, stratified",
+        ),
+        ("recovery=3", "--set: unknown setting 'recovery'"),
         ("particles", "--set 'particles': expected KEY=VALUE"),
         ("particles=[1", "--set 'particles=[1': the value is not valid YAML"),
         ("particles=5", "--set: the filter needs at least 10 particles"),
-        ("search_candidates=-1", "--set: search_candidates must be 0 or more, got -1"),
-        ("recheck_history=0", "--set: recheck_keep and recheck_history must be at least 1"),
-        ("explore_weight=0", "--set: explore_weight must be in (0, 1], got 0"),
-        ("recheck_ratio=0", "--set: recheck_ratio must be positive, got 0"),
+        ("adaptive.min_particles=5", "--set: the filter needs at least 10 particles"),
+        ("likelihood.scale=0", "--set: likelihood.scale must be positive, got 0"),
+        ("search.candidates=-1", "--set: search.candidates must be 0 or more, got -1"),
+        (
+            "search.recheck.history=0",
+            "--set: search.recheck.keep and search.recheck.history must be at least 1",
+        ),
+        ("search.explore.weight=0", "--set: search.explore.weight must be in (0, 1], got 0"),
+        ("search.recheck.ratio=0", "--set: search.recheck.ratio must be positive, got 0"),
     ],
 )
 def test_bad_values_give_one_line(item: str, message: str) -> None:
@@ -115,7 +135,7 @@ def test_show_lists_every_key_as_yaml_with_its_source() -> None:
     assert "filter.particles:" in lines[0] and lines[0].endswith("# --particles")
     parsed = yaml.safe_load(text)
     assert parsed["filter.particles"] == 123
-    assert parsed["filter.altitude_range_m"] == [100.0, 500.0]
+    assert parsed["filter.altitude.range_m"] == [100.0, 500.0]
     assert parsed["localize.prior"] is None
 
 
@@ -155,17 +175,17 @@ def test_show_config_on_localize_names_options_files_and_set(
 ) -> None:
     root = make_route()
     config = tmp_path / "run.yaml"
-    config.write_text("filter:\n  layers: 3\n  particles: 700\n")
+    config.write_text("filter:\n  init:\n    layers: 3\n  particles: 700\n")
     args = ["localize", str(root), "--out", str(tmp_path / "o"), "--masks", "--show-config"]
     extra = ["--config", str(config), "--particles", "900", "--set", "localize.samples=64"]
     assert main([*args, *extra]) == 0
     shown = {
         line.split(":")[0]: line.rsplit("# ", 1)[1] for line in capsys.readouterr().out.splitlines()
     }
-    assert shown["filter.layers"] == "run.yaml"
+    assert shown["filter.init.layers"] == "run.yaml"
     assert shown["filter.particles"] == "--particles"
     assert shown["localize.samples"] == "--set"
-    assert shown["filter.roughening"] == "default"
+    assert shown["filter.roughening.constant"] == "default"
     assert not (tmp_path / "o").exists()
 
 

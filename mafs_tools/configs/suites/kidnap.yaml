@@ -4,4 +4,5 @@ kidnap_frame: 40
 filter_seeds: 3
 filter:
   particles: 5000
-  altitude_range_m: [100, 300]
+  altitude:
+    range_m: [100, 300]

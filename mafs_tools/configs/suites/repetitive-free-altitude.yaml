@@ -4,7 +4,9 @@ map: town
 filter_seeds: 3
 filter:
   particles: 10000
-  min_particles: 2000
-  altitude_range_m: [100, 300]
-  altitude_noise_m: null
-  altitude_bounded: false
+  adaptive:
+    min_particles: 2000
+  altitude:
+    range_m: [100, 300]
+    noise_m: null
+    bounded: false

@@ -4,5 +4,7 @@ map: town
 filter_seeds: 3
 filter:
   particles: 10000
-  min_particles: 2000
-  altitude_range_m: [100, 300]
+  adaptive:
+    min_particles: 2000
+  altitude:
+    range_m: [100, 300]

@@ -8,5 +8,7 @@ methods: [swa, ncc]
 seeds: 2
 filter:
   particles: 1500
-  min_particles: 500
-  altitude_range_m: [150, 250]
+  adaptive:
+    min_particles: 500
+  altitude:
+    range_m: [150, 250]

@@ -4,5 +4,7 @@ altitude_m: [150, 500]
 filter_seeds: 3
 filter:
   particles: 40000
-  min_particles: 2000
-  altitude_range_m: [100, 550]
+  adaptive:
+    min_particles: 2000
+  altitude:
+    range_m: [100, 550]

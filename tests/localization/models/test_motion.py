@@ -7,7 +7,8 @@ from collections.abc import Callable
 import pytest
 import torch
 
-from localization.models.motion import MotionNoise, Odometry, predict
+from localization.config import MotionNoise
+from localization.models.motion import Odometry, predict
 from localization.state import Particles
 
 

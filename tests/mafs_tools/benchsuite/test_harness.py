@@ -25,7 +25,7 @@ from mafs_tools.dataset import MapDir, RouteDir
 
 TINY = [
     "--seeds", "1", "--methods", "swa",
-    "--set", "length_m=150", "--set", "filter.particles=300", "--set", "filter.min_particles=100",
+    "--set", "length_m=150", "--set", "filter.particles=300", "--set", "filter.adaptive.min_particles=100",
 ]  # fmt: skip
 
 
@@ -44,12 +44,12 @@ def test_every_bundled_suite_loads_from_package_data() -> None:
     )  # fmt: skip
     assert load_suite("hard").value.filter_seeds == 3  # every real suite: 3 filter seeds
     town = load_suite("repetitive-free-altitude").value
-    assert town.map == "town" and town.filter.altitude_noise_m is None
+    assert town.map == "town" and town.filter.altitude.noise_m is None
     assert load_suite("repetitive-barometer").value.barometer_sigma_m == 5.0
     fixed = load_suite("fixed200").value
     assert fixed.methods == ("swa", "ncc", "hist", "mi", "orb")
-    assert fixed.filter.particles == 5000 and fixed.filter.altitude_range_m == (100.0, 300.0)
-    assert fixed.filter.exp_scale is None  # each method's own likelihood scale
+    assert fixed.filter.particles == 5000 and fixed.filter.altitude.range_m == (100.0, 300.0)
+    assert fixed.filter.likelihood.scale is None  # each method's own likelihood scale
     assert load_suite("variable").value.altitude_m == (150.0, 500.0)
     assert load_suite("kidnap").value.kidnap_frame == 40
 
@@ -102,7 +102,13 @@ def test_bench_writes_table_ii_and_the_document_section(
 
 TIMES = ("fitting_time_s", "finish_time_s")
 GRID = parse_set(
-    ["seeds=2", "methods=[swa]", "length_m=150", "filter.particles=300", "filter.min_particles=100"]
+    [
+        "seeds=2",
+        "methods=[swa]",
+        "length_m=150",
+        "filter.particles=300",
+        "filter.adaptive.min_particles=100",
+    ]
 )
 
 
@@ -179,7 +185,7 @@ def test_shards_merge_into_the_unsharded_table(
 ) -> None:
     args = ["--seeds", "2", "--methods", "swa", "--quiet"]
     sets = ["--set", "length_m=150", "--set", "filter.particles=300"]
-    sets += ["--set", "filter.min_particles=100"]
+    sets += ["--set", "filter.adaptive.min_particles=100"]
     shards = []
     for index in range(2):
         shard = _copy_map(work, tmp_path / f"shard{index}")

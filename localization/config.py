@@ -1,0 +1,319 @@
+"""Every setting of the filter, nested by concern: the keys ``filter.<concern>.<name>``.
+
+:class:`FilterConfig` holds one frozen part per concern of the loop (the start, the
+altitude prior, the motion noise, the likelihood, resampling and roughening, the
+particle count, the modes and convergence, recovery, the global search) and the two
+settings every part shares (``particles``, ``cost_floor``). Each part checks its own
+values; ``mafs localize --show-config`` lists every key.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from typing import Annotated
+
+from localization.names import (
+    LIKELIHOOD_NAMES,
+    LIKELIHOOD_SCALE,
+    RESAMPLER_NAMES,
+    AdaptiveScheme,
+    InitMethod,
+    LikelihoodName,
+    Method,
+    ResamplerName,
+)
+from mafs_tools.config import Range, check_ranges
+from mafs_tools.errors import ConfigError
+
+
+def _not_negative(value: int, name: str) -> None:
+    if value < 0:
+        raise ConfigError(f"{name} must be 0 or more, got {value}")
+
+
+@dataclass(frozen=True)
+class InitConfig:
+    """How the first particles are drawn (``filter.init.*``)."""
+
+    method: InitMethod = "uniform"
+    """uniform over the map, ``layered`` altitudes, ``semantic`` (on the class seen at
+    the view centre) or ``prior`` (around a given pose). A uniform start is replaced by
+    the global search's best poses when the measurement has a search cost (see
+    :attr:`SearchConfig.candidates`)."""
+    layers: int = 4
+    """Altitude layers of the layered start."""
+
+
+@dataclass(frozen=True)
+class AltitudeConfig:
+    """What the filter knows of the height above ground (``filter.altitude.*``), metres."""
+
+    range_m: tuple[float, float] = (100.0, 500.0)
+    """Altitudes the UAV may fly at on the first frame (low, high)."""
+    noise_m: float | None = 1.0
+    """Altitude follows the odometry's height deltas (a barometer): this is their assumed
+    1-sigma error per frame, used as the altitude noise of the prediction and as the cap
+    of the altitude roughening, so a particle cannot drift to whatever height makes a
+    wrong place fit. None: the motion noise and free roughening (the paper's way)."""
+    bounded: bool = True
+    """Keep every particle inside ``range_m`` shifted by the odometry's measured climb
+    (and widened by its accumulated error): the range is a prior on the whole flight,
+    not only on the first frame."""
+
+    def __post_init__(self) -> None:
+        low, high = self.range_m
+        if not 0 < low <= high:
+            raise ConfigError(
+                f"altitude.range_m must satisfy 0 < low <= high, got {list(self.range_m)}"
+            )
+
+
+@dataclass(frozen=True)
+class MotionNoise:
+    """1-sigma noise added per prediction step (``filter.motion.*``). ``position_m`` 4 m
+    is the paper's 15 px at 0.26 m/px."""
+
+    position_m: Annotated[float, Range(0.0, 1_000.0, unit="m")] = 4.0
+    relative: Annotated[float, Range(0.0, 10.0)] = 0.05
+    """Extra position noise as a share of the step length."""
+    altitude_m: Annotated[float, Range(0.0, 1_000.0, unit="m")] = 2.0
+    """Altitude noise when ``altitude.noise_m`` is None (else that value is used)."""
+    yaw_deg: Annotated[float, Range(0.0, 180.0, unit="deg")] = 2.0
+    min_alt_m: Annotated[float, Range(0.0, 20_000.0, unit="m")] = 10.0
+    """No particle is predicted below this height."""
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
+
+
+@dataclass(frozen=True)
+class LikelihoodConfig:
+    """Costs -> weights (``filter.likelihood.*``, :mod:`localization.likelihood`)."""
+
+    function: LikelihoodName = "exponential"
+    """``exponential``: ``exp(-cost / scale)``; ``inverse_square``: the paper's
+    ``(1 / (cost + gamma))^2``."""
+    gamma: float = 1.0
+    """Normalisation constant of the inverse-square likelihood (working pixels)."""
+    scale: float | None = None
+    """Cost per e-fold of the exponential likelihood (the measurement model's cost units);
+    None: the model's own scale, :data:`localization.names.LIKELIHOOD_SCALE`."""
+    ess_share: float = 0.3
+    """Tempering keeps the effective sample size above this share of the particles."""
+
+    def scale_for(self, method: Method = "swa") -> float:
+        """``scale``, or ``method``'s scale when it is unset."""
+        return LIKELIHOOD_SCALE[method] if self.scale is None else self.scale
+
+    def __post_init__(self) -> None:
+        if self.function not in LIKELIHOOD_NAMES:
+            raise ConfigError(
+                f"unknown likelihood {self.function!r}: use {', '.join(LIKELIHOOD_NAMES)}"
+            )
+        if self.scale is not None and not self.scale > 0:
+            raise ConfigError(f"likelihood.scale must be positive, got {self.scale}")
+
+
+@dataclass(frozen=True)
+class ResamplingConfig:
+    """When and how the particles are resampled (``filter.resampling.*``)."""
+
+    threshold: float = 0.6
+    """Resample when the effective sample size falls below this share of the particles."""
+    scheme: ResamplerName = "systematic"
+
+    def __post_init__(self) -> None:
+        if self.scheme not in RESAMPLER_NAMES:
+            raise ConfigError(
+                f"unknown resampler {self.scheme!r}: use {', '.join(RESAMPLER_NAMES)}"
+            )
+
+
+@dataclass(frozen=True)
+class RougheningConfig:
+    """Jitter after resampling (``filter.roughening.*``, :mod:`localization.roughening`)."""
+
+    constant: float = 0.15
+    """Gordon's roughening constant K: jitter sigma = K * spread * N^(-1/4)."""
+    min_m: float = 0.5
+    """Least horizontal jitter, metres."""
+    min_alt_m: float = 0.5
+    """Least altitude jitter, metres (at most ``altitude.noise_m`` when that is set)."""
+    min_yaw_deg: float = 0.3
+    """Least yaw jitter, degrees."""
+
+
+@dataclass(frozen=True)
+class AdaptiveConfig:
+    """How many particles the next step gets (``filter.adaptive.*``,
+    :mod:`localization.adaptive`)."""
+
+    scheme: AdaptiveScheme = "shrink"
+    """``shrink``: the paper's schedule; ``kld``: KLD-sampling; ``fixed``: never changes."""
+    min_particles: int = 1000
+    """Fewest particles the schedule goes down to."""
+    shrink_factor: float = 0.8
+    """The shrinking schedule's factor per resampling."""
+    shrink_after_convergence: bool = True
+    """Apply the shrinking schedule only once the estimate has converged (the paper shrinks
+    from the first step, which can starve the search of the right mode)."""
+
+    def __post_init__(self) -> None:
+        if self.min_particles < 10:
+            raise ConfigError("the filter needs at least 10 particles")
+
+
+@dataclass(frozen=True)
+class ModeConfig:
+    """Modes and convergence (``filter.modes.*``, :mod:`localization.estimate`,
+    :mod:`localization.tracker`)."""
+
+    eps_m: float = 12.0
+    """DBSCAN radius of the clustering of the cloud into modes, metres."""
+    converge_m: float = 15.0
+    """A mode is tight when its spread is under this, metres; a tracked mode may move at
+    most this far from where the odometry predicts it."""
+    rival_share: float = 0.05
+    """A second DBSCAN cluster holding this share of the mass is a competing mode: no
+    convergence is declared while one exists."""
+    converge_frames: int = 3
+    """Convergence is declared once a single tight mode has held this many consecutive
+    frames, each where the odometry predicts it."""
+    floor_share: float = 0.1
+    """While modes compete, every mode that still explains the view (see
+    ``rival_cost_ratio``) holds at least this share of the mass, and resampling is done
+    mode by mode with at least this share of the particles each: a look-alike place is
+    not dropped on the luck of a few frames."""
+    rival_cost_ratio: float = 1.5
+    """A mode explains the view while the cost at its centre is within this multiple of
+    the best mode's."""
+
+
+@dataclass(frozen=True)
+class RecoveryConfig:
+    """Wrong-mode detection and recovery (``filter.recovery.*``,
+    :mod:`localization.consistency`)."""
+
+    enabled: bool = True
+    divergence_ratio: float = 2.5
+    """A frame whose cost at the estimate is over this multiple of the running reference
+    (median of the recent consistent tracked frames) is inconsistent."""
+    divergence_frames: int = 3
+    """Consecutive inconsistent frames that start a recovery."""
+    cooldown: int = 6
+    """Frames after a recovery before the next may start (the search needs them)."""
+    reseed_share: float = 0.5
+    """A recovery adds this share of ``particles`` as fresh particles."""
+    reseed_candidates: int = 4
+    """Without a search cost, a recovery draws this many uniform candidates per fresh
+    particle and keeps the best-fitting ones."""
+
+
+@dataclass(frozen=True)
+class ExploreConfig:
+    """Fresh particles every frame while not converged (``filter.search.explore.*``)."""
+
+    share: float = 0.05
+    """This share of the configured particles is drawn afresh every frame (see
+    ``candidates``), so a wrong early mode cannot lock the search."""
+    candidates: int = 20_000
+    """The explored particles are the best of this many uniform poses under the search
+    cost (0: uniform draws)."""
+    weight: float = 0.1
+    """Searched explored particles start at this multiple of the lightest kept particle's
+    weight: they were chosen for fitting this frame's view, and the next view, which
+    overlaps it, would otherwise count that fit a second time, so one blurred or
+    mis-segmented frame would hand the mass to look-alikes."""
+
+    def __post_init__(self) -> None:
+        _not_negative(self.candidates, "search.explore.candidates")
+        if not 0 < self.weight <= 1:
+            raise ConfigError(f"search.explore.weight must be in (0, 1], got {self.weight}")
+
+
+@dataclass(frozen=True)
+class RecheckConfig:
+    """Periodic global rechecks for a far look-alike (``filter.search.recheck.*``)."""
+
+    frames: int = 10
+    """Every this many frames (counted from the first declaration while converged) a
+    global search asks whether a place far from every mode fits the recent views as well
+    as the estimate; one that does is added as a rival mode (0: never)."""
+    candidates: int = 50_000
+    """Uniform poses a recheck scores under the search cost."""
+    keep: int = 32
+    """Best candidates of a recheck that are refined and compared with the estimate."""
+    history: int = 5
+    """Frames a recheck compares over (:func:`localization.search.sequence_cost`): a
+    look-alike that fits one view rarely fits several in a row."""
+    ratio: float = 1.1
+    """A far place is a rival when its cost over the recent frames is at most this
+    multiple of the estimate's: one within 10 % is a look-alike that the views have not
+    ruled out yet (a street of identical houses), so no convergence is declared while it
+    lives."""
+
+    def __post_init__(self) -> None:
+        _not_negative(self.frames, "search.recheck.frames")
+        _not_negative(self.candidates, "search.recheck.candidates")
+        if self.keep < 1 or self.history < 1:
+            raise ConfigError(
+                "search.recheck.keep and search.recheck.history must be at least 1, got "
+                f"{self.keep} and {self.history}"
+            )
+        if not self.ratio > 0:
+            raise ConfigError(f"search.recheck.ratio must be positive, got {self.ratio}")
+
+
+@dataclass(frozen=True)
+class SearchConfig:
+    """The global search over the whole map (``filter.search.*``, :mod:`localization.search`
+    for the ranking, :mod:`localization.moves` for the moves that use it)."""
+
+    candidates: int = 400_000
+    """A uniform start (``init.method`` uniform; the layered, semantic and prior starts
+    are kept as chosen) and a recovery's re-seeding draw their particles as the best of
+    this many uniform poses under the frame's search cost (a cheap version of the
+    measurement); 0, or a measurement without a search cost: uniform."""
+    explore: ExploreConfig = field(default_factory=ExploreConfig)
+    recheck: RecheckConfig = field(default_factory=RecheckConfig)
+
+    def __post_init__(self) -> None:
+        _not_negative(self.candidates, "search.candidates")
+
+
+@dataclass(frozen=True)
+class FilterConfig:
+    """Every setting of the filter. Defaults are what ``mafs localize`` uses."""
+
+    particles: int = 5000
+    """Particles at the start (and after a recovery)."""
+    init: InitConfig = field(default_factory=InitConfig)
+    altitude: AltitudeConfig = field(default_factory=AltitudeConfig)
+    motion: MotionNoise = field(default_factory=MotionNoise)
+    likelihood: LikelihoodConfig = field(default_factory=LikelihoodConfig)
+    resampling: ResamplingConfig = field(default_factory=ResamplingConfig)
+    roughening: RougheningConfig = field(default_factory=RougheningConfig)
+    adaptive: AdaptiveConfig = field(default_factory=AdaptiveConfig)
+    modes: ModeConfig = field(default_factory=ModeConfig)
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
+    search: SearchConfig = field(default_factory=SearchConfig)
+    cost_floor: float = 0.1
+    """Every comparison of costs by ratio (a frame's divergence, a rival's plausibility, a
+    recheck) takes a cost as at least this (working px): a near-perfect match must not
+    make an ordinary one look wrong."""
+
+    def __post_init__(self) -> None:
+        if self.particles < 10:
+            raise ConfigError("the filter needs at least 10 particles")
+
+    def prediction_noise(self) -> MotionNoise:
+        """The motion noise of a prediction: ``motion`` with ``altitude.noise_m`` as its
+        altitude noise when that is set."""
+        if self.altitude.noise_m is None:
+            return self.motion
+        return replace(self.motion, altitude_m=self.altitude.noise_m)
+
+    def with_likelihood_scale(self, method: Method) -> FilterConfig:
+        """This config with ``likelihood.scale`` resolved for ``method``."""
+        scale = self.likelihood.scale_for(method)
+        return replace(self, likelihood=replace(self.likelihood, scale=scale))
