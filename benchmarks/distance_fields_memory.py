@@ -176,6 +176,7 @@ def big_square(km: float, steps: int, particles: int) -> dict[str, object]:
     from localization.models.measurement.swa import swa_costs
     from localization.models.motion import Odometry
     from localization.observation import observation_from_mask
+    from localization.state import Measurement
     from mafs_tools.dataset import RouteDir
 
     route = RouteDir.open(helsinki_route(work_dir()))
@@ -225,10 +226,12 @@ def big_square(km: float, steps: int, particles: int) -> dict[str, object]:
                 pose=init.PriorPose(col=centre, row=centre, alt=200.0, yaw=0.0),
             )
         times = []
-        pf.step(Odometry(10.0, 0.0, 0.0, 0.0), lambda p: swa_costs(p, obs, smap))  # warm-up
+        pf.step(
+            Odometry(10.0, 0.0, 0.0, 0.0), Measurement(lambda p: swa_costs(p, obs, smap))
+        )  # warm-up
         for _ in range(steps):
             begin = time.perf_counter()
-            pf.step(Odometry(10.0, 0.0, 0.0, 0.0), lambda p: swa_costs(p, obs, smap))
+            pf.step(Odometry(10.0, 0.0, 0.0, 0.0), Measurement(lambda p: swa_costs(p, obs, smap)))
             times.append(time.perf_counter() - begin)
         results[f"{phase}_step_ms_median"] = round(1000 * float(np.median(times)), 0)
         results[f"{phase}_peak_anon_mb"] = round(anon.stop(), 0)

@@ -57,6 +57,7 @@ def main() -> None:
     )
     from localization.models.motion import Odometry
     from localization.observation import observation_from_mask
+    from localization.state import Measurement
     from mafs_tools.dataset import RouteDir
 
     parser = argparse.ArgumentParser()
@@ -135,7 +136,7 @@ def main() -> None:
         pf.initialise()
 
         def full_step(cost: Callable[..., torch.Tensor] = cost, pf: ParticleFilter = pf) -> None:
-            pf.step(Odometry(10.0, 0.0, 0.0, 0.0), lambda p: cost(p, obs, smap))
+            pf.step(Odometry(10.0, 0.0, 0.0, 0.0), Measurement(lambda p: cost(p, obs, smap)))
 
         step_ms[name] = median_ms(full_step, max(5, args.repeats // 2), sync)
     results["full_filter_step_ms_median"] = round(step_ms["default"], 2)

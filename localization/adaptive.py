@@ -6,6 +6,7 @@ import math
 
 import torch
 
+from localization.config import AdaptiveConfig
 from localization.state import Particles
 
 
@@ -44,6 +45,24 @@ def kld_count(
     a = 2.0 / (9.0 * (k - 1))
     needed = (k - 1) / (2.0 * epsilon) * (1.0 - a + math.sqrt(a) * z) ** 3
     return int(min(max(needed, floor), ceiling))
+
+
+def next_count(
+    count: int,
+    particles: Particles,
+    converged: bool,
+    settings: AdaptiveConfig,
+    ceiling: int,
+    meters_per_pixel: float,
+) -> int:
+    """How many particles the resampling after this step draws, ``count`` before it:
+    ``settings.scheme`` applied to a ``converged`` (or not) cloud, at most ``ceiling``
+    with KLD-sampling, never below ``settings.min_particles`` (``fixed``: ``count``)."""
+    if settings.scheme == "shrink" and (converged or not settings.shrink_after_convergence):
+        return shrink(count, settings.shrink_factor, settings.min_particles)
+    if settings.scheme == "kld":
+        return kld_count(particles, meters_per_pixel, floor=settings.min_particles, ceiling=ceiling)
+    return count
 
 
 def mode_budget(

@@ -166,12 +166,12 @@ class AdaptiveConfig:
 @dataclass(frozen=True)
 class ModeConfig:
     """Modes and convergence (``filter.modes.*``, :mod:`localization.estimate`,
-    :mod:`localization.tracker`)."""
+    :mod:`localization.convergence`)."""
 
     eps_m: float = 12.0
     """DBSCAN radius of the clustering of the cloud into modes, metres."""
     converge_m: float = 15.0
-    """A mode is tight when its spread is under this, metres; a tracked mode may move at
+    """A mode is tight when its spread is under this, metres; a locked mode may move at
     most this far from where the odometry predicts it."""
     rival_share: float = 0.05
     """A second DBSCAN cluster holding this share of the mass is a competing mode: no
@@ -197,7 +197,7 @@ class RecoveryConfig:
     enabled: bool = True
     divergence_ratio: float = 2.5
     """A frame whose cost at the estimate is over this multiple of the running reference
-    (median of the recent consistent tracked frames) is inconsistent."""
+    (median of the recent consistent locked frames) is inconsistent."""
     divergence_frames: int = 3
     """Consecutive inconsistent frames that start a recovery."""
     cooldown: int = 6

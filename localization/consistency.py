@@ -1,10 +1,11 @@
 """Wrong-mode detection: is the view still explained by the pose the filter holds?
 
-While the filter is converged on the right place, the observation cost at its estimate
-stays near a typical level. A wrong place that fitted for a while (a look-alike patch of
-houses), or a kidnapping, shows as a cost far above the level of the recent consistent
-frames, and it stays there. One bad frame (a blurred view, a wrong segmentation) must
-not start a recovery, so the detector asks for several inconsistent frames in a row.
+While the filter is locked on the right place (:mod:`localization.convergence`), the
+observation cost at its estimate stays near a typical level. A wrong place that fitted
+for a while (a look-alike patch of houses), or a kidnapping, shows as a cost far above
+the level of the recent consistent frames, and it stays there. One bad frame (a blurred
+view, a wrong segmentation) must not start a recovery, so the detector asks for several
+inconsistent frames in a row.
 """
 
 from __future__ import annotations
@@ -42,9 +43,9 @@ class ConsistencyMonitor:
     """Running reference and recent verdicts of the cost at the estimate.
 
     A recovery should start when the reference has at least ``min_reference`` frames
-    (tracked, consistent ones) and the last ``frames`` frames were all inconsistent. The reference survives recovery
-    (a re-convergence onto a wrong place is caught as well); after a recovery the
-    monitor waits ``cooldown`` frames before it may fire again.
+    (locked, consistent ones) and the last ``frames`` frames were all inconsistent. The
+    reference survives recovery (a re-convergence onto a wrong place is caught as well);
+    after a recovery the monitor waits ``cooldown`` frames before it may fire again.
     """
 
     ratio: float = 2.5
@@ -60,18 +61,18 @@ class ConsistencyMonitor:
     def reference(self) -> float | None:
         return reference_cost(self.references) if len(self.references) else None
 
-    def update(self, cost: float, tracking: bool) -> tuple[bool, bool]:
-        """Judge one frame's ``cost`` at the estimate; ``tracking``: the filter holds a
+    def update(self, cost: float, locked: bool) -> tuple[bool, bool]:
+        """Judge one frame's ``cost`` at the estimate; ``locked``: the filter holds a
         stable single mode. Returns (this frame is inconsistent, start a recovery).
 
-        Before the reference exists (the filter has not tracked yet) nothing is judged.
-        After it, every frame is: a frame where tracking was lost is judged at the
+        Before the reference exists (the filter has not locked yet) nothing is judged.
+        After it, every frame is: a frame where the lock was lost is judged at the
         heaviest cluster, so a wrong mode that dissolves is caught as well.
         """
         if self.wait > 0:
             self.wait -= 1
         if len(self.references) < self.min_reference:
-            if tracking:
+            if locked:
                 self._trust(cost)
             return False, False
         bad = is_inconsistent(cost, reference_cost(self.references), self.ratio, self.floor)
@@ -79,7 +80,7 @@ class ConsistencyMonitor:
         while len(self.flags) > self.frames:
             self.flags.popleft()
         if not bad:
-            if tracking:
+            if locked:
                 self._trust(cost)
             return False, False
         if self.wait == 0 and sustained(self.flags, self.frames):
@@ -89,7 +90,7 @@ class ConsistencyMonitor:
         return True, False
 
     def restart(self) -> None:
-        """Forget the reference and the verdicts: the next tracked frames set a new level
+        """Forget the reference and the verdicts: the next locked frames set a new level
         (after a global search confirmed the mode the filter holds)."""
         self.references.clear()
         self.flags.clear()

@@ -39,39 +39,16 @@ class Mode:
 
 @dataclass(frozen=True)
 class Estimate:
-    """Pose estimate on the working grid: ``col``/``row`` px, ``alt`` m, ``yaw`` deg;
-    ``spread_m``: RMS horizontal distance of the cluster's particles from its mean;
-    ``mass``: share of the particle mass in the cluster; ``modes``: every cluster,
-    heaviest first (the estimate is the first); ``converged``: one tight mode holds most
-    of the mass and no rival holds ``rival_share`` or more (the filter also asks this to
-    last, see ``ParticleFilter``)."""
+    """The pose estimate: ``mode``, the heaviest cluster (its mean pose on the working
+    grid, spread and mass; the whole cloud as one when DBSCAN finds no cluster);
+    ``modes``: every cluster, heaviest first; ``converged``: one tight mode holds most of
+    the mass and no rival holds ``rival_share`` or more (the filter also asks this to
+    last, see :class:`localization.convergence.Convergence`)."""
 
-    col: float
-    row: float
-    alt: float
-    yaw: float
-    spread_m: float
-    mass: float
+    mode: Mode
     converged: bool
     modes: tuple[Mode, ...] = ()
     rival_share: float = 0.05
-
-    @classmethod
-    def at_mode(
-        cls, best: Mode, *, converged: bool, modes: tuple[Mode, ...], rival_share: float
-    ) -> Estimate:
-        """The estimate at the mode ``best`` (its position, spread and mass)."""
-        return cls(
-            col=best.col,
-            row=best.row,
-            alt=best.alt,
-            yaw=best.yaw,
-            spread_m=best.spread_m,
-            mass=best.mass,
-            converged=converged,
-            modes=modes,
-            rival_share=rival_share,
-        )
 
     @property
     def mode_count(self) -> int:
@@ -181,7 +158,7 @@ def estimate(
     """
     count = min(len(particles), max_points)
     index = systematic(particles.normalised_weights(), count, generator)
-    sample = particles.take(index)
+    sample = particles.resample(index)
     xy = (
         torch.stack([sample.col, sample.row], dim=1).cpu().numpy().astype(np.float64)
         * meters_per_pixel
@@ -197,14 +174,14 @@ def estimate(
         centre = xy.mean(axis=0)
         spread = math.sqrt(float(np.mean(np.sum((xy - centre) ** 2, axis=1))))
         best = Mode(
-            float(centre[0] / meters_per_pixel),
-            float(centre[1] / meters_per_pixel),
-            float(alt.mean()),
-            circular_mean_deg(yaw),
-            spread,
-            1.0,
+            col=float(centre[0] / meters_per_pixel),
+            row=float(centre[1] / meters_per_pixel),
+            alt=float(alt.mean()),
+            yaw=circular_mean_deg(yaw),
+            spread_m=spread,
+            mass=1.0,
         )
-    return Estimate.at_mode(
+    return Estimate(
         best,
         converged=single_mode(
             modes, converge_m, converge_mass, rival_share, meters_per_pixel, eps_m

@@ -45,7 +45,7 @@ class TrackPoint(Protocol):
     @property
     def spread_m(self) -> float: ...
     @property
-    def particles(self) -> int: ...
+    def particle_count(self) -> int: ...
 
 
 _NOT_XML = re.compile("[^\t\n\r\x20-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
@@ -77,7 +77,7 @@ def point_properties(point: TrackPoint) -> dict[str, Any]:
         "yaw_deg": _rounded(point.yaw_deg, 2),
         "converged": bool(point.converged),
         "spread_m": _rounded(point.spread_m, 2),
-        "particles": int(point.particles),
+        "particles": int(point.particle_count),
     }
 
 

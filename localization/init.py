@@ -10,8 +10,10 @@ from dataclasses import dataclass
 
 import torch
 
+from localization.config import InitConfig
 from localization.maps import SemanticMap
 from localization.state import Particles
+from mafs_tools.errors import ConfigError
 
 
 def _particles(
@@ -120,3 +122,33 @@ def prior(
         (pose.alt + normal() * sigma_alt_m).clamp(min=max(low, 10.0), max=high),
         torch.remainder(pose.yaw + normal() * sigma_yaw_deg, 360.0),
     )
+
+
+def start(
+    settings: InitConfig,
+    n: int,
+    semantic_map: SemanticMap,
+    alt_range: tuple[float, float],
+    generator: torch.Generator,
+    *,
+    centre_class: int | None = None,
+    prior_pose: PriorPose | None = None,
+) -> Particles:
+    """The first ``n`` particles as ``settings.method`` draws them: ``centre_class`` is
+    the satellite class under the first view's centre (semantic start), ``prior_pose``
+    the pose of a prior start; either missing when its start needs it is a
+    :class:`~mafs_tools.errors.ConfigError`."""
+    method = settings.method
+    if method == "uniform":
+        return uniform(n, semantic_map, alt_range, generator)
+    if method == "layered":
+        return layered(n, semantic_map, alt_range, generator, layers=settings.layers)
+    if method == "semantic":
+        if centre_class is None:
+            raise ConfigError("semantic initialisation needs the class at the view centre")
+        return semantic(n, semantic_map, alt_range, generator, centre_class=centre_class)
+    if method == "prior":
+        if prior_pose is None:
+            raise ConfigError("prior initialisation needs a prior pose (--prior LAT,LON,ALT,YAW)")
+        return prior(n, semantic_map, alt_range, generator, pose=prior_pose)
+    raise ConfigError(f"unknown initialisation {method!r}")

@@ -131,7 +131,7 @@ def iterate_filter(
     for index in range(count):
         start = time.perf_counter()
         measurement = measure_frame(index)
-        result = pf.step(odometry[index], measurement.cost, measurement.search)
+        result = pf.step(odometry[index], measurement)
         seconds = time.perf_counter() - start
         if on_step is not None and pf.particles is not None:
             on_step(index, pf.particles)
@@ -270,25 +270,26 @@ def localize_route(
     for index, result, seconds in bar:
         total += seconds
         e = result.estimate
-        lon, lat = semantic_map.georef.pixel_to_lonlat(e.col, e.row)
+        pose = e.mode
+        lon, lat = semantic_map.georef.pixel_to_lonlat(pose.col, pose.row)
         estimates.append(
             FrameEstimate(
                 frame=route.frames.frame[index],
                 time_s=float(route.frames.time_s[index]),
                 lat=float(lat),
                 lon=float(lon),
-                alt_m=e.alt,
-                yaw_deg=e.yaw,
+                alt_m=pose.alt,
+                yaw_deg=pose.yaw,
                 converged=e.converged,
-                spread_m=e.spread_m,
-                particles=result.particles,
+                spread_m=pose.spread_m,
+                particle_count=result.particle_count,
                 processing_s=total,
                 modes=e.mode_count,
                 top_two_ratio=e.top_two_ratio,
                 inconsistent=result.inconsistent,
             )
         )
-        bar.set_postfix(spread=f"{e.spread_m:.0f}m", n=result.particles)
+        bar.set_postfix(spread=f"{pose.spread_m:.0f}m", n=result.particle_count)
     metrics = score(route, estimates)
     return LocalizeResult(estimates, metrics, semantic_map, odometry_source, options.method)
 

@@ -31,7 +31,14 @@ class Particles:
         return self.col.device
 
     def take(self, index: torch.Tensor) -> Particles:
-        """Particles at ``index`` (resampling), with equal weights."""
+        """Particles at ``index``, keeping their weights."""
+        return Particles(
+            self.col[index], self.row[index], self.alt[index], self.yaw[index], self.log_w[index]
+        )
+
+    def resample(self, index: torch.Tensor) -> Particles:
+        """Particles at ``index`` with equal weights (log weight 0): the draw of a
+        resampling scheme, ``index`` (M,) int64 from :mod:`localization.resampling`."""
         return Particles(
             self.col[index],
             self.row[index],
@@ -47,12 +54,6 @@ class Particles:
             Particles(*(getattr(self, n)[start : start + size] for n in names))
             for start in range(0, len(self), size)
         ]
-
-    def take_weighted(self, index: torch.Tensor) -> Particles:
-        """Particles at ``index``, keeping their weights."""
-        return Particles(
-            self.col[index], self.row[index], self.alt[index], self.yaw[index], self.log_w[index]
-        )
 
     def replace(self, **tensors: torch.Tensor) -> Particles:
         values = {

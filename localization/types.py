@@ -93,7 +93,8 @@ class FrameEstimate:
     yaw_deg: float
     converged: bool
     spread_m: float
-    particles: int
+    particle_count: int
+    """Particles after the frame's step."""
     processing_s: float
     """Cumulative processing time up to and including this frame."""
     modes: int = 1

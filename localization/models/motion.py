@@ -80,16 +80,27 @@ def predict(
     return particles.replace(col=col, row=row, alt=alt, yaw=new_yaw)
 
 
-def altitude_window(
-    base: tuple[float, float], climb_m: float, steps: int, noise_m: float
-) -> tuple[float, float]:
+@dataclass(frozen=True)
+class Climb:
+    """The height change the odometry has measured since the first frame: ``metres``
+    over ``steps`` frames."""
+
+    metres: float = 0.0
+    steps: int = 0
+
+    def after(self, odometry: Odometry) -> Climb:
+        """The climb one frame later."""
+        return Climb(self.metres + odometry.dalt_m, self.steps + 1)
+
+
+def altitude_window(base: tuple[float, float], climb: Climb, noise_m: float) -> tuple[float, float]:
     """Where the UAV can be now, metres above ground, given that it started within ``base``
-    and the odometry has measured ``climb_m`` of height change over ``steps`` frames,
-    each with ``noise_m`` of 1-sigma error: ``base`` shifted by the climb and widened by
-    three sigma of the accumulated error."""
-    slack = 3.0 * noise_m * steps**0.5
+    and the odometry has measured ``climb``, each frame's height change with ``noise_m``
+    of 1-sigma error: ``base`` shifted by the climb and widened by three sigma of the
+    accumulated error."""
+    slack = 3.0 * noise_m * climb.steps**0.5
     low, high = base
-    return max(1.0, low + climb_m - slack), max(1.0, high + climb_m + slack)
+    return max(1.0, low + climb.metres - slack), max(1.0, high + climb.metres + slack)
 
 
 def clamp_altitude(particles: Particles, window: tuple[float, float]) -> Particles:

@@ -13,7 +13,7 @@ from localization.maps import SemanticMap
 from localization.models.measurement.swa import swa_costs
 from localization.models.motion import Odometry
 from localization.observation import Observation
-from localization.state import Particles
+from localization.state import Measurement, Particles
 from mafs_tools.geo import Bounds, MapGeoref
 
 
@@ -55,7 +55,8 @@ def _run(threads: int, particles: int) -> tuple[list[StepResult], torch.Tensor]:
         for frame in range(4):
             obs = _observation(frame)
             odometry = None if frame == 0 else Odometry(forward_m=4.0, dyaw_deg=2.0)
-            results.append(pf.step(odometry, partial(swa_costs, obs=obs, semantic_map=smap)))
+            cost = partial(swa_costs, obs=obs, semantic_map=smap)
+            results.append(pf.step(odometry, Measurement(cost)))
         assert pf.particles is not None
         state = torch.stack([pf.particles.col, pf.particles.row, pf.particles.alt])
     finally:
@@ -71,7 +72,7 @@ def test_one_and_two_torch_threads_give_the_same_run_bit_for_bit() -> None:
     two, two_state = _run(2, 40_000)
     assert torch.equal(one_state, two_state)
     assert repr(one) == repr(two)  # repr: NaN estimate costs compare equal
-    assert len({r.estimate.col for r in one}) > 1  # the estimate moved: a real run
+    assert len({r.estimate.mode.col for r in one}) > 1  # the estimate moved: a real run
 
 
 def test_a_step_leaves_the_callers_thread_setting() -> None:
@@ -88,7 +89,7 @@ def test_a_step_leaves_the_callers_thread_setting() -> None:
     before = torch.get_num_threads()
     torch.set_num_threads(2)
     try:
-        pf.step(None, cost)
+        pf.step(None, Measurement(cost))
         after = torch.get_num_threads()
     finally:
         torch.set_num_threads(before)

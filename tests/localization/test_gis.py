@@ -90,7 +90,7 @@ def test_gis_writers_keep_full_precision(tmp_path: Path) -> None:
             yaw_deg=10.0 * i,
             converged=i > 2,
             spread_m=5.0,
-            particles=100,
+            particle_count=100,
             processing_s=0.1,
         )
         for i in range(6)

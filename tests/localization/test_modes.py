@@ -29,13 +29,14 @@ from localization.consistency import (
     sustained,
 )
 from localization.estimate import Mode, cluster_modes, estimate, mode_ratio, single_mode
-from localization.filter import ParticleFilter, assign_modes
+from localization.filter import ParticleFilter, StepResult
 from localization.init import PriorPose
 from localization.maps import SemanticMap
 from localization.models.measurement.swa import swa_costs
 from localization.models.motion import Odometry
+from localization.modes import assign_modes
 from localization.observation import frame_offsets, observation_from_mask
-from localization.state import Particles
+from localization.state import Measurement, Particles
 from mafs_tools.camera import Camera
 from mafs_tools.geo import MapGeoref, Tile
 
@@ -91,7 +92,7 @@ def test_estimate_reports_two_modes_of_a_two_place_cloud() -> None:
     particles = Particles(col, row, torch.full((n,), 150.0), torch.zeros(n), torch.zeros(n))
     e = estimate(particles, 1.0, g)
     assert e.mode_count == 2 and not e.converged
-    assert abs(e.col - 200) < 1 and e.mass == pytest.approx(0.65, abs=0.03)
+    assert abs(e.mode.col - 200) < 1 and e.mode.mass == pytest.approx(0.65, abs=0.03)
     assert e.top_two_ratio == pytest.approx(0.35 / 0.65, abs=0.08)
     lone = estimate(particles.take(torch.nonzero(~side).reshape(-1)), 1.0, g)
     assert lone.mode_count == 1 and lone.converged and lone.top_two_ratio == 0.0
@@ -131,20 +132,20 @@ def test_reference_and_inconsistency() -> None:
 
 def test_monitor_ignores_one_bad_frame_and_fires_on_a_sustained_run() -> None:
     fresh = ConsistencyMonitor()
-    assert fresh.update(50.0, tracking=False) == (False, False)  # nothing to compare with
+    assert fresh.update(50.0, locked=False) == (False, False)  # nothing to compare with
     assert fresh.reference() is None
     monitor = ConsistencyMonitor(ratio=2.0, floor=0.5, frames=3, cooldown=5)
     for cost in (1.0, 1.1, 0.9, 1.0):
-        assert monitor.update(cost, tracking=True) == (False, False)
-    assert monitor.update(5.0, tracking=True) == (True, False)  # one bad frame
-    assert monitor.update(1.0, tracking=True) == (False, False)
-    assert monitor.update(5.0, tracking=True) == (True, False)
-    assert monitor.update(5.0, tracking=False) == (True, False)  # a lost mode counts too
-    assert monitor.update(5.0, tracking=True) == (True, True)  # third in a row
-    assert monitor.update(0.2, tracking=False) == (False, False)
-    assert monitor.reference() == 1.0  # bad and untracked frames never enter the reference
+        assert monitor.update(cost, locked=True) == (False, False)
+    assert monitor.update(5.0, locked=True) == (True, False)  # one bad frame
+    assert monitor.update(1.0, locked=True) == (False, False)
+    assert monitor.update(5.0, locked=True) == (True, False)
+    assert monitor.update(5.0, locked=False) == (True, False)  # a lost mode counts too
+    assert monitor.update(5.0, locked=True) == (True, True)  # third in a row
+    assert monitor.update(0.2, locked=False) == (False, False)
+    assert monitor.reference() == 1.0  # bad and unlocked frames never enter the reference
     # cooldown of five frames: the fifth frame after the alarm is the first that may fire
-    assert [monitor.update(5.0, tracking=True)[1] for _ in range(5)] == [
+    assert [monitor.update(5.0, locked=True)[1] for _ in range(5)] == [
         False, False, False, True, False,
     ]  # fmt: skip
 
@@ -199,7 +200,7 @@ def _render(smap: SemanticMap, col: float, row: float, yaw_deg: float) -> NDArra
 
 def _fly(
     kidnap_frame: int | None, seed: int = 0, search: bool = False
-) -> tuple[list[tuple[float, float]], list[object], SemanticMap, int, float]:
+) -> tuple[list[tuple[float, float]], list[StepResult], SemanticMap, int, float]:
     """36 frames north along the left half (the channel comes into view on the way);
     ``search``: the filter gets a 128-point search cost beside the 512-point cost."""
     smap, period = _twin_map()
@@ -215,7 +216,7 @@ def _fly(
     step_m = 6.0
     col, row = 80.0, smap.labels.shape[0] - 45 / mpp
     truth: list[tuple[float, float]] = []
-    results: list[object] = []
+    results: list[StepResult] = []
     for frame in range(36):
         if frame > 0:
             row -= step_m / mpp
@@ -228,8 +229,10 @@ def _fly(
         results.append(
             pf.step(
                 odometry,
-                lambda p, o=obs: swa_costs(p, o, smap),
-                (lambda p, o=coarse: swa_costs(p, o, smap)) if search else None,
+                Measurement(
+                    lambda p, o=obs: swa_costs(p, o, smap),
+                    (lambda p, o=coarse: swa_costs(p, o, smap)) if search else None,
+                ),
             )
         )
         truth.append((col, row))
@@ -239,8 +242,8 @@ def _fly(
     return truth, results, smap, channel_frame, mpp
 
 
-def _error_m(result: object, truth: tuple[float, float], mpp: float) -> float:
-    e = result.estimate  # type: ignore[attr-defined]
+def _error_m(result: StepResult, truth: tuple[float, float], mpp: float) -> float:
+    e = result.estimate.mode
     return math.hypot(e.col - truth[0], e.row - truth[1]) * mpp
 
 
@@ -255,20 +258,17 @@ def test_twin_halves_no_convergence_until_an_asymmetric_view(seed: int, search: 
     truth, results, _, channel_frame, mpp = _fly(kidnap_frame=None, seed=seed, search=search)
     assert 9 <= channel_frame <= 16
     before = results[:channel_frame]
-    assert not any(r.estimate.converged for r in before)  # type: ignore[attr-defined]
+    assert not any(r.estimate.converged for r in before)
     # both places stay alive while the views cannot tell them apart
     late = before[-3:]
-    assert all(r.estimate.mode_count >= 2 for r in late), [  # type: ignore[attr-defined]
-        r.estimate.mode_count
-        for r in before  # type: ignore[attr-defined]
-    ]
-    assert all(r.estimate.top_two_ratio > 0.09 for r in late)  # type: ignore[attr-defined]
+    assert all(r.estimate.mode_count >= 2 for r in late), [r.estimate.mode_count for r in before]
+    assert all(r.estimate.top_two_ratio > 0.09 for r in late)
     after = results[channel_frame : channel_frame + 8]
-    fixed = [i for i, r in enumerate(after) if r.estimate.converged]  # type: ignore[attr-defined]
-    assert fixed, [r.estimate.mode_count for r in after]  # type: ignore[attr-defined]
+    fixed = [i for i, r in enumerate(after) if r.estimate.converged]
+    assert fixed, [r.estimate.mode_count for r in after]
     first = channel_frame + fixed[0]
     assert all(_error_m(results[i], truth[i], mpp) < 5.0 for i in range(first, len(truth)))
-    assert all(r.estimate.converged for r in results[first + 3 :])  # type: ignore[attr-defined]
+    assert all(r.estimate.converged for r in results[first + 3 :])
 
 
 @pytest.mark.parametrize(("seed", "search"), SEARCHED_RUNS)
@@ -277,18 +277,18 @@ def test_twin_halves_recover_when_kidnapped_into_the_twin(seed: int, search: boo
     truth, results, _, channel_frame, mpp = _fly(kidnap_frame=kidnap, seed=seed, search=search)
     assert channel_frame < kidnap - 5
     assert _error_m(results[kidnap - 1], truth[kidnap - 1], mpp) < 5.0
-    assert results[kidnap - 1].estimate.converged  # type: ignore[attr-defined]
-    assert any(r.reseeded for r in results[kidnap : kidnap + 6])  # type: ignore[attr-defined]
+    assert results[kidnap - 1].estimate.converged
+    assert any(r.reseeded for r in results[kidnap : kidnap + 6])
     back = [
         i
         for i in range(kidnap, len(truth))
-        if results[i].estimate.converged and _error_m(results[i], truth[i], mpp) < 5.0  # type: ignore[attr-defined]
+        if results[i].estimate.converged and _error_m(results[i], truth[i], mpp) < 5.0
     ]
     assert back and back[0] - kidnap <= 12, back
     wrong = [
         i
         for i in range(kidnap, len(truth))
-        if results[i].estimate.converged and _error_m(results[i], truth[i], mpp) > 20.0  # type: ignore[attr-defined]
+        if results[i].estimate.converged and _error_m(results[i], truth[i], mpp) > 20.0
     ]
     assert not wrong  # never declared converged in the wrong half
 
@@ -329,10 +329,12 @@ def test_a_recheck_finds_the_true_place_when_the_filter_holds_its_twin(
         coarse = observation_from_mask(view, CAMERA, samples=128)
         result = pf.step(
             None if frame == 0 else Odometry(forward_m=step_m),
-            lambda p, o=obs: swa_costs(p, o, smap),
-            lambda p, o=coarse: swa_costs(p, o, smap),
+            Measurement(
+                lambda p, o=obs: swa_costs(p, o, smap),
+                lambda p, o=coarse: swa_costs(p, o, smap),
+            ),
         )
-        errors.append(math.hypot(result.estimate.col - col, result.estimate.row - row) * mpp)
+        errors.append(_error_m(result, (col, row), mpp))
         rivals.append(result.rival)
         converged.append(result.estimate.converged)
         assert not result.reseeded  # no recovery: the monitor trusts the twin

@@ -145,7 +145,7 @@ def test_swa_costs_selects_the_fused_kernel_on_cpu_and_handles_no_particles() ->
     obs = _random_observation(rng, 50, "cpu")
     particles = _random_particles(rng, 100, smap, "cpu")
     assert torch.equal(swa_costs(particles, obs, smap), swa_costs_fused(particles, obs, smap))
-    empty = swa_costs(particles.take_weighted(torch.arange(0)), obs, smap)
+    empty = swa_costs(particles.take(torch.arange(0)), obs, smap)
     assert empty.shape == (0,)
 
 

@@ -1,0 +1,188 @@
+"""The filter's moves over the whole map: the global start, exploration, a recovery's
+re-seeding and the recheck for a far rival.
+
+Each move draws its particles from one global search (:meth:`SearchMoves.rank`: the
+best of many uniform poses under the frame's cheap search cost, :mod:`localization.search`),
+or uniformly when the measurement has no search cost (the RGB baselines). The filter
+decides when a move runs; a move only changes the particle set it is given.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable
+from functools import partial
+
+import torch
+
+from localization import init, search
+from localization.config import FilterConfig
+from localization.estimate import Estimate
+from localization.maps import SemanticMap
+from localization.models.motion import Odometry
+from localization.modes import mode_reach_m, pose_particles
+from localization.search import Ranked
+from localization.state import CostFunction, Particles
+
+AltitudeWindow = tuple[float, float]
+"""The altitudes (low, high) metres a particle may hold now."""
+
+RECHECK_FINALISTS = 8
+"""Refined recheck candidates (the best) whose cost over the recent frames is computed."""
+RIVAL_CLOUD_SIGMA = (3.0, 5.0, 3.0)
+"""Spread (horizontal m, altitude m, yaw deg) of the cloud a recheck adds at a rival."""
+
+
+def is_search(candidates: int, count: int) -> bool:
+    """Whether drawing ``count`` particles from ``candidates`` is a search (a choice of the
+    best), not ``count`` plain uniform draws."""
+    return candidates > count
+
+
+class SearchMoves:
+    """The global moves of one flight; ``recent`` keeps the latest frames' cost functions
+    and the odometry into each, for the recheck's comparison over several views."""
+
+    def __init__(
+        self, config: FilterConfig, semantic_map: SemanticMap, generator: torch.Generator
+    ) -> None:
+        self.config = config
+        self.map = semantic_map
+        self.generator = generator
+        self.recent: deque[tuple[CostFunction, Odometry | None]] = deque(
+            maxlen=max(1, config.search.recheck.history)
+        )
+
+    def remember(self, cost: CostFunction, odometry: Odometry | None) -> None:
+        """Keep this frame's cost function and the odometry into it (rechecks)."""
+        self.recent.append((cost, odometry))
+
+    def rank(
+        self, candidates: int, keep: int, cost: CostFunction, window: AltitudeWindow
+    ) -> Ranked:
+        """The global search every move draws from: the ``keep`` best of ``candidates``
+        uniform poses over the map, ``window`` and all yaws under ``cost``, best first."""
+        return search.best_of_uniform(candidates, keep, cost, self.map, window, self.generator)
+
+    def draw(
+        self,
+        count: int,
+        search_cost: CostFunction | None,
+        candidates: int,
+        window: AltitudeWindow,
+    ) -> Particles:
+        """``count`` equally weighted particles over the whole map (``window``, all
+        yaws): the best of ``candidates`` under ``search_cost``, or uniform ones without
+        it (or when ``candidates`` are no more than ``count``)."""
+        if search_cost is None or not is_search(candidates, count):
+            return init.uniform(count, self.map, window, self.generator)
+        return self.rank(candidates, count, search_cost, window).particles
+
+    def explore(
+        self, particles: Particles, search_cost: CostFunction | None, window: AltitudeWindow
+    ) -> Particles:
+        """Replace the lightest ``search.explore.share`` of the configured particles by
+        fresh ones drawn over the whole map (:meth:`draw` of ``search.explore.candidates``),
+        weighted like the lightest kept particle (a searched draw ``search.explore.weight``
+        times that)."""
+        settings = self.config.search.explore
+        count = min(len(particles) // 2, round(settings.share * self.config.particles))
+        if count == 0:
+            return particles
+        keep = torch.argsort(particles.log_w, descending=True)[: len(particles) - count]
+        fresh = self.draw(count, search_cost, settings.candidates, window)
+        weight = float(particles.log_w[keep].min())
+        if search_cost is not None and is_search(settings.candidates, count):
+            weight += math.log(settings.weight)
+        fresh = fresh.replace(log_w=torch.full((count,), weight, device=particles.device))
+        return Particles.concat([particles.take(keep), fresh])
+
+    def reseed(
+        self,
+        particles: Particles,
+        log_w: torch.Tensor,
+        log_likelihood: Callable[[torch.Tensor], torch.Tensor],
+        cost: CostFunction,
+        search_cost: CostFunction | None,
+        window: AltitudeWindow,
+    ) -> tuple[Particles, int]:
+        """Recovery: add ``recovery.reseed_share x particles`` fresh particles, weighed by
+        this frame's view like the others (``log_likelihood``: costs -> the tempered
+        log-likelihood this frame used) and holding as much prior mass as the current
+        cloud (``log_w``: its unnormalised log weights). Returns the particles and the
+        count added.
+
+        The fresh particles are the best of a global search (:meth:`draw`), or without
+        a search cost the best-fitting ``1 / recovery.reseed_candidates`` of uniform
+        candidates. The current cloud is kept: if it was right after all, it wins again,
+        and the false alarm cost one frame of extra particles."""
+        c = self.config
+        count = round(c.recovery.reseed_share * c.particles)
+        if search_cost is not None and c.search.candidates > 0:
+            fresh = self.draw(count, search_cost, c.search.candidates, window)
+            fresh_costs = cost(fresh)
+        else:
+            candidates = init.uniform(
+                count * c.recovery.reseed_candidates, self.map, window, self.generator
+            )
+            candidate_costs = cost(candidates)
+            best = torch.topk(candidate_costs, count, largest=False).indices
+            fresh, fresh_costs = candidates.take(best), candidate_costs[best]
+        fresh_log_w = log_likelihood(fresh_costs) - math.log(count)
+        shift = torch.maximum(log_w.max(), fresh_log_w.max())
+        kept = particles.replace(log_w=log_w - shift)
+        return Particles.concat([kept, fresh.replace(log_w=fresh_log_w - shift)]), count
+
+    def recheck(
+        self,
+        particles: Particles,
+        current: Estimate,
+        search_cost: CostFunction,
+        window: AltitudeWindow,
+    ) -> tuple[Particles, int]:
+        """Ask a global search for a place more than three DBSCAN radii from every mode
+        that, once refined, fits the recent views at least as well
+        (``search.recheck.ratio``) as the estimate refined the same way; add a cloud there
+        holding ``modes.floor_share`` of the mass and of the particles. The modes then
+        compete (no convergence is declared while both explain the view) and the views
+        to come decide. Returns the particles and the count added (0: no rival)."""
+        c = self.config
+        mpp = self.map.meters_per_pixel
+        ranked = self._far_candidates(current, search_cost, window)
+        if len(ranked) == 0:
+            return particles, 0
+        refine = partial(search.refine, cost=search_cost, meters_per_pixel=mpp, alt_range=window)
+        finalists = refine(ranked, generator=self.generator).take(
+            torch.arange(min(RECHECK_FINALISTS, len(ranked)), device=particles.device)
+        )
+        held = pose_particles([current.mode], particles.device)
+        held_refined = refine(Ranked(held, search_cost(held)), generator=self.generator)
+        recent = search.sequence_cost(list(self.recent), mpp)
+        rival_costs = recent(finalists.particles)
+        held_cost = float(torch.min(recent(Particles.concat([held, held_refined.particles]))))
+        best = int(torch.argmin(rival_costs))
+        if not float(rival_costs[best]) <= c.search.recheck.ratio * max(held_cost, c.cost_floor):
+            return particles, 0
+        count = max(10, round(c.modes.floor_share * len(particles)))
+        rival = finalists.particles.take(torch.tensor([best], device=particles.device))
+        cloud = search.scatter(rival, count, RIVAL_CLOUD_SIGMA, mpp, window, self.generator)
+        share = c.modes.floor_share
+        total = torch.logsumexp(particles.log_w, dim=0)
+        log_w = total + math.log(share / (1 - share)) - math.log(count)
+        cloud = cloud.replace(log_w=torch.full((count,), float(log_w), device=particles.device))
+        return Particles.concat([particles, cloud]), count
+
+    def _far_candidates(
+        self, current: Estimate, search_cost: CostFunction, window: AltitudeWindow
+    ) -> Ranked:
+        """The best ``search.recheck.keep`` poses of a recheck's global search that lie
+        more than :func:`localization.modes.mode_reach_m` from every mode, best first."""
+        settings = self.config.search.recheck
+        ranked = self.rank(settings.candidates, 4 * settings.keep, search_cost, window)
+        far = torch.ones(len(ranked), dtype=torch.bool, device=ranked.costs.device)
+        reach_m = mode_reach_m(self.config.modes)
+        for mode in current.modes or (current.mode,):
+            gap = torch.hypot(ranked.particles.col - mode.col, ranked.particles.row - mode.row)
+            far &= gap * self.map.meters_per_pixel > reach_m
+        return ranked.take(torch.nonzero(far).reshape(-1)[: settings.keep])
