@@ -55,12 +55,14 @@ def score(track: dict[str, tuple[float, float]], truth: dict[str, tuple[float, f
     """Median, RMSE and Recall@10 of ``track`` against ``truth`` (metres, %)."""
     import numpy as np
 
-    from localization.metrics import horizontal_errors_m
+    from localization.scored import horizontal_errors_m
 
     names = [n for n in truth if n in track]
     est = np.array([track[n] for n in names])
     ref = np.array([truth[n] for n in names])
-    errors = horizontal_errors_m(est[:, 0], est[:, 1], ref[:, 0], ref[:, 1])
+    errors = horizontal_errors_m(
+        lat=est[:, 0], lon=est[:, 1], true_lat=ref[:, 0], true_lon=ref[:, 1]
+    )
     return {
         "frames": len(names),
         "median_m": round(float(np.median(errors)), 1),

@@ -18,34 +18,12 @@ import re
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any
 
+from localization.trajectory import FrameEstimate
 from mafs_tools.dataset.atomic import atomic_write_text, finite_or_none, strict_json
 
 KML_NAMESPACE = "http://www.opengis.net/kml/2.2"
-
-
-class TrackPoint(Protocol):
-    """What the writers read of one frame's estimate (``localization.run.FrameEstimate``)."""
-
-    @property
-    def frame(self) -> str: ...
-    @property
-    def time_s(self) -> float: ...
-    @property
-    def lat(self) -> float: ...
-    @property
-    def lon(self) -> float: ...
-    @property
-    def alt_m(self) -> float: ...
-    @property
-    def yaw_deg(self) -> float: ...
-    @property
-    def converged(self) -> bool: ...
-    @property
-    def spread_m(self) -> float: ...
-    @property
-    def particle_count(self) -> int: ...
 
 
 _NOT_XML = re.compile("[^\t\n\r\x20-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
@@ -62,12 +40,12 @@ def _rounded(value: float, digits: int) -> float | None:
     return None if number is None else round(number, digits)
 
 
-def has_position(point: TrackPoint) -> bool:
+def has_position(point: FrameEstimate) -> bool:
     """Whether the frame's estimate is a finite longitude and latitude."""
     return math.isfinite(float(point.lat)) and math.isfinite(float(point.lon))
 
 
-def point_properties(point: TrackPoint) -> dict[str, Any]:
+def point_properties(point: FrameEstimate) -> dict[str, Any]:
     """The per-frame properties every format carries (metres, degrees, seconds; None:
     undefined)."""
     return {
@@ -81,7 +59,7 @@ def point_properties(point: TrackPoint) -> dict[str, Any]:
     }
 
 
-def trajectory_geojson(points: Sequence[TrackPoint], name: str) -> dict[str, Any]:
+def trajectory_geojson(points: Sequence[FrameEstimate], name: str) -> dict[str, Any]:
     """A FeatureCollection: the track as a LineString, then one Point feature per frame
     (a frame without a finite position has a null geometry)."""
     name = clean_text(name)
@@ -105,12 +83,12 @@ def trajectory_geojson(points: Sequence[TrackPoint], name: str) -> dict[str, Any
     return {"type": "FeatureCollection", "name": name, "features": features}
 
 
-def write_geojson(path: Path, points: Sequence[TrackPoint], name: str) -> Path:
+def write_geojson(path: Path, points: Sequence[FrameEstimate], name: str) -> Path:
     """``trajectory.geojson`` (RFC 7946: WGS 84, [lon, lat])."""
     return atomic_write_text(path, strict_json(trajectory_geojson(points, name), indent=1) + "\n")
 
 
-def write_gpx(path: Path, points: Sequence[TrackPoint], name: str) -> Path:
+def write_gpx(path: Path, points: Sequence[FrameEstimate], name: str) -> Path:
     """``trajectory.gpx``: one track, one segment, a point per frame (``ele``: altitude, m)."""
     import gpxpy.gpx
 
@@ -137,7 +115,7 @@ def write_gpx(path: Path, points: Sequence[TrackPoint], name: str) -> Path:
     return atomic_write_text(path, gpx.to_xml())
 
 
-def _kml_coordinates(points: Sequence[TrackPoint]) -> str:
+def _kml_coordinates(points: Sequence[FrameEstimate]) -> str:
     """``lon,lat[,alt]`` of the frames with a position (no altitude where it is undefined)."""
     return " ".join(
         f"{float(p.lon)!r},{float(p.lat)!r}"
@@ -147,7 +125,7 @@ def _kml_coordinates(points: Sequence[TrackPoint]) -> str:
     )
 
 
-def write_kml(path: Path, points: Sequence[TrackPoint], name: str) -> Path:
+def write_kml(path: Path, points: Sequence[FrameEstimate], name: str) -> Path:
     """``trajectory.kml``: a LineString placemark and a folder of per-frame point placemarks.
 
     Altitudes are metres above the take-off ground (``altitudeMode`` relativeToGround).
@@ -182,7 +160,7 @@ def write_kml(path: Path, points: Sequence[TrackPoint], name: str) -> Path:
     return atomic_write_text(path, text + "\n")
 
 
-def write_gis(out: Path, points: Sequence[TrackPoint], name: str) -> list[Path]:
+def write_gis(out: Path, points: Sequence[FrameEstimate], name: str) -> list[Path]:
     """All three: ``trajectory.geojson``, ``trajectory.gpx``, ``trajectory.kml`` in ``out``."""
     return [
         write_geojson(out / "trajectory.geojson", points, name),

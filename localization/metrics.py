@@ -1,4 +1,4 @@
-"""The paper's metrics: RMSE, median, Recall@10, convergence (fitting) time."""
+"""The paper's metrics of a scored run: RMSE, median, Recall@10, convergence (fitting) time."""
 
 from __future__ import annotations
 
@@ -6,9 +6,8 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
-from mafs_tools.geo import angle_difference_deg, local_offsets_m
+from localization.scored import Scored
 
 
 @dataclass(frozen=True)
@@ -60,39 +59,16 @@ METRIC_FIELDS: dict[str, str] = {
 """What each :class:`Metrics` field of ``metrics.json`` means (written beside them)."""
 
 
-def horizontal_errors_m(
-    lat: NDArray[np.float64],
-    lon: NDArray[np.float64],
-    true_lat: NDArray[np.float64],
-    true_lon: NDArray[np.float64],
-) -> NDArray[np.float64]:
-    """(N,) ground distance in metres between estimated and true positions."""
-    east, north = local_offsets_m(
-        lon=lon, lat=lat, lon0=float(true_lon.mean()), lat0=float(true_lat.mean())
-    )
-    te, tn = local_offsets_m(
-        lon=true_lon, lat=true_lat, lon0=float(true_lon.mean()), lat0=float(true_lat.mean())
-    )
-    return np.hypot(east - te, north - tn)
-
-
-def compute_metrics(
-    errors_m: NDArray[np.float64],
-    alt_errors_m: NDArray[np.float64],
-    yaw_est: NDArray[np.float64],
-    yaw_true: NDArray[np.float64],
-    converged: NDArray[np.bool_],
-    time_s: NDArray[np.float64],
-    processing_s: NDArray[np.float64],
-) -> Metrics:
-    """Metrics of one run. ``processing_s``: cumulative wall-clock seconds after each frame."""
-    hits = np.flatnonzero(converged)
-    first = int(hits[0]) if len(hits) else -1
-    after = slice(first, None) if first >= 0 else slice(None)
-    e = errors_m[after]
-    yaw_err = np.abs(angle_difference_deg(yaw_est, yaw_true))[after]
+def compute_metrics(scored: Scored) -> Metrics:
+    """Metrics of one scored run (at least one frame); the processing times are each
+    frame's cumulative wall-clock seconds, the flight time the telemetry's."""
+    first = scored.fitting_frame
+    after = scored.after_convergence
+    e = scored.error_m[after]
+    processing_s = np.array([p.processing_s for p in scored.points])
+    time_s = scored.truth.time_s
     return Metrics(
-        frames=len(errors_m),
+        frames=len(scored),
         rmse_m=float(np.sqrt(np.mean(e**2))),
         median_m=float(np.median(e)),
         recall_at_10=float(np.mean(e <= 10.0)) if first >= 0 else 0.0,
@@ -100,7 +76,7 @@ def compute_metrics(
         fitting_time_s=float(processing_s[first]) if first >= 0 else float("nan"),
         fitting_flight_time_s=float(time_s[first] - time_s[0]) if first >= 0 else float("nan"),
         finish_time_s=float(processing_s[-1]),
-        median_alt_error_m=float(np.median(np.abs(alt_errors_m[after]))),
-        median_yaw_error_deg=float(np.median(yaw_err)),
-        rmse_all_m=float(np.sqrt(np.mean(errors_m**2))),
+        median_alt_error_m=float(np.median(np.abs(scored.alt_error_m[after]))),
+        median_yaw_error_deg=float(np.median(np.abs(scored.yaw_error_deg[after]))),
+        rmse_all_m=float(np.sqrt(np.mean(scored.error_m**2))),
     )

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from localization.plots import ErrorSeries, draw_errors
 from localization.report_inputs import (
     MASKS_DIR,
     TRAINING_LOG,
@@ -160,7 +161,7 @@ def map_figure(view: MapView, runs: Sequence[Run]) -> bytes:
     tc, tr = view.to_pixels(view.route.frames.lon, view.route.frames.lat)
     ax.plot(tc, tr, "-", color="black", lw=2.2, label="truth (telemetry)")
     for i, run in enumerate(runs):
-        ec, er = view.to_pixels(run.track.lon, run.track.lat)
+        ec, er = view.to_pixels(run.frames.lon, run.frames.lat)
         colour = RUN_COLOURS[i % len(RUN_COLOURS)]
         ax.plot(ec, er, "-", color=colour, lw=0.8, alpha=0.6)
         ax.scatter(ec, er, s=9, color=colour, label=f"estimate: {plain(run.label)}", zorder=3)
@@ -219,9 +220,9 @@ def _cloud_axes(ax: Any, view: MapView, snapshots: ParticleSnapshots, i: int, ru
     pc, pr = view.to_pixels(lon[ok], lat[ok])
     size = 2 + 40 * w[ok] / max(float(np.nanmax(w)), 1e-12)
     ax.scatter(pc, pr, s=size, color="tab:red", alpha=0.5, lw=0)
-    k = run.track.frame.index(snapshots.frame[i]) if snapshots.frame[i] in run.track.frame else -1
-    if run.track.true_lat is not None and run.track.true_lon is not None and k >= 0:
-        tc, tr = view.to_pixels(run.track.true_lon[k : k + 1], run.track.true_lat[k : k + 1])
+    k = run.frames.frame.index(snapshots.frame[i]) if snapshots.frame[i] in run.frames.frame else -1
+    if run.frames.true_lat is not None and run.frames.true_lon is not None and k >= 0:
+        tc, tr = view.to_pixels(run.frames.true_lon[k : k + 1], run.frames.true_lat[k : k + 1])
         ax.scatter(tc, tr, marker="+", s=120, color="black", lw=2)
     h, wd = view.background.shape[:2]
     ax.set_xlim(0, wd)
@@ -278,25 +279,21 @@ def particles_gif(view: MapView, run: Run, side_px: int = 360) -> bytes:
 
 
 def error_figure(runs: Sequence[Run]) -> bytes:
-    """Horizontal error (solid) and cluster spread (dashed) over flight time, every run."""
+    """Horizontal error (solid) and cluster spread (dashed) over flight time, every run
+    (:func:`localization.plots.draw_errors`, as each run's ``error.png``)."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(9, 3.8))
-    for i, run in enumerate(runs):
-        colour = RUN_COLOURS[i % len(RUN_COLOURS)]
-        t = run.track.time_s
-        if run.track.error_m is not None:
-            ax.semilogy(
-                t,
-                np.maximum(run.track.error_m, 0.1),
-                color=colour,
-                label=f"{plain(run.label)}: error",
-            )
-        ax.semilogy(t, np.maximum(run.track.spread_m, 0.1), "--", color=colour, lw=0.9,
-                    label=f"{plain(run.label)}: cluster spread")  # fmt: skip
-    ax.axhline(10, color="grey", lw=0.8, ls=":", label="10 m")
-    ax.set_xlabel("flight time (s)")
-    ax.set_ylabel("metres (log)")
-    ax.grid(alpha=0.3, which="both")
+    series = [
+        ErrorSeries(
+            run.frames.time_s,
+            run.frames.error_m,
+            run.frames.spread_m,
+            label=plain(run.label),
+            colour=RUN_COLOURS[i % len(RUN_COLOURS)],
+        )
+        for i, run in enumerate(runs)
+    ]
+    draw_errors(ax, series)
     ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8)
     return _png(fig)
 
@@ -455,7 +452,7 @@ def build_report(inputs: ReportInputs, title: str = "mafs report") -> str:
         metrics_table(runs),
     ]
     for run in runs:
-        if run.track.positions == 0:
+        if run.frames.positions == 0:
             parts.append(
                 f'<p class="warning">{html.escape(run.label)} ({html.escape(str(run.path))}): '
                 "no estimated positions; the run never produced an estimate.</p>"

@@ -1,7 +1,7 @@
 """What ``mafs report`` reads, each file parsed once at the edge into a validated object.
 
 A ``mafs localize`` output folder (:func:`read_run`): ``metrics.json``
-(:class:`RunMetrics`), ``trajectory.csv`` and ``scored.csv`` (:class:`Track`),
+(:class:`RunMetrics`), ``trajectory.csv`` and ``scored.csv`` (:class:`RunFrames`),
 ``particles.npz`` (:mod:`localization.snapshots`), ``masks/`` and the route named in
 ``metrics.json``; a ``mafs train`` folder's ``log.csv`` (:class:`TrainingLog`). A value of
 the wrong type, a missing column, a file that is not UTF-8 or not JSON is a one-line
@@ -142,7 +142,7 @@ def _numbers(
 
 
 @dataclass(frozen=True)
-class Track:
+class RunFrames:
     """Per-frame columns of ``trajectory.csv`` (estimate) and ``scored.csv`` (when there).
 
     ``lat`` / ``lon``: (F,) degrees, NaN where the frame has no estimate; ``time_s``: (F,)
@@ -181,7 +181,7 @@ def _coordinates(
     return lats, lons
 
 
-def read_track(run_dir: Path) -> Track:
+def read_run_frames(run_dir: Path) -> RunFrames:
     """``trajectory.csv`` of a run, with ``scored.csv`` when there (same frames)."""
     path = run_dir / TRAJECTORY_CSV
     columns = ("frame", "time_s", "lat", "lon", "spread_m", "converged")
@@ -192,10 +192,10 @@ def read_track(run_dir: Path) -> Track:
         raise DatasetError(f"{path}: converged must be 0 or 1")
     frames = tuple(r["frame"] for r in rows)
     spread = _numbers(rows, "spread_m", path, finite=False)
-    track = Track(frames, _numbers(rows, "time_s", path), lat, lon, spread, converged > 0)
+    estimate = RunFrames(frames, _numbers(rows, "time_s", path), lat, lon, spread, converged > 0)
     scored_path = run_dir / SCORED_CSV
     if not scored_path.is_file():
-        return track
+        return estimate
     scored = read_csv_rows(
         scored_path, ("frame", "error_m", "true_lat", "true_lon"), "mafs localize scored.csv"
     )
@@ -203,7 +203,9 @@ def read_track(run_dir: Path) -> Track:
         raise DatasetError(f"{scored_path}: frames differ from {path}")
     true_lat, true_lon = _coordinates(scored, scored_path, "true_lat", "true_lon", finite=True)
     error = _numbers(scored, "error_m", scored_path, finite=False)
-    return Track(frames, track.time_s, lat, lon, spread, track.converged, error, true_lat, true_lon)
+    return RunFrames(
+        frames, estimate.time_s, lat, lon, spread, estimate.converged, error, true_lat, true_lon
+    )
 
 
 @dataclass(frozen=True)
@@ -239,7 +241,7 @@ class Run:
 
     path: Path
     metrics: RunMetrics
-    track: Track
+    frames: RunFrames
     snapshots: ParticleSnapshots | None = None
     route: RouteDir | None = None
     notes: list[str] = field(default_factory=list)
@@ -263,12 +265,12 @@ class Run:
 def read_run(run_dir: Path) -> Run:
     """Read a run folder; missing optional parts become notes in the report."""
     metrics = read_metrics(run_dir / METRICS_JSON)
-    run = Run(run_dir, metrics, read_track(run_dir))
+    run = Run(run_dir, metrics, read_run_frames(run_dir))
     if (run_dir / SNAPSHOT_FILE).is_file():
         run.snapshots = read_snapshots(run_dir / SNAPSHOT_FILE)
     else:
         run.notes.append(f"no {SNAPSHOT_FILE} (run mafs localize with --save-particles)")
-    if run.track.positions == 0:
+    if run.frames.positions == 0:
         run.notes.append(
             f"no estimated positions: every lat/lon of {TRAJECTORY_CSV} is NaN (the run never "
             "produced an estimate), so the map shows no estimated track"

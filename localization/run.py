@@ -8,8 +8,6 @@ the paper does with GNSS deltas (``odometry_source`` in ``metrics.json`` says wh
 
 from __future__ import annotations
 
-import csv
-import io
 import time
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
@@ -23,21 +21,16 @@ from localization.filter import ParticleFilter, StepResult
 from localization.gis import write_gis
 from localization.init import PriorPose
 from localization.maps import SemanticMap
-from localization.metrics import METRIC_FIELDS, Metrics, compute_metrics, horizontal_errors_m
+from localization.metrics import METRIC_FIELDS, compute_metrics
 from localization.models.measurement.swa import swa_costs
 from localization.models.motion import Odometry
 from localization.observation import observation_from_mask
 from localization.odometry import odometry_sequence
 from localization.plots import plot_errors, plot_trajectory
-from localization.scored import write_scored_csv
+from localization.scored import score, write_scored_csv
 from localization.state import CostFunction, Measurement, MeasurementFactory, Particles
-from localization.types import (
-    ESTIMATE_COLUMNS,
-    FrameEstimate,
-    LocalizeOptions,
-    LocalizeResult,
-    MaskSource,
-)
+from localization.trajectory import FrameEstimate, trajectory_csv
+from localization.types import LocalizeOptions, LocalizeResult, MaskSource
 from mafs_tools.camera import Camera
 from mafs_tools.classes import uav_to_sat_lut
 from mafs_tools.dataset import RouteDir
@@ -47,11 +40,10 @@ from mafs_tools.geo import Pose
 
 __all__ = [
     "check_prior_on_map",
+    "frame_estimate",
     "localize_route",
     "route_masks",
     "run_label",
-    "score",
-    "trajectory_csv",
     "write_outputs",
 ]
 
@@ -78,7 +70,15 @@ def route_masks(route: RouteDir) -> MaskSource:
     return read
 
 
-def _check_route_on_map(route: RouteDir) -> None:
+def _check_route(route: RouteDir) -> Camera:
+    """The camera of a route the filter can run on (a camera model, frames, a path over
+    the map)."""
+    if route.camera is None:
+        raise DatasetError(
+            f"{route.layout.camera_json}: missing; the footprint needs the camera model"
+        )
+    if len(route.frames) == 0:
+        raise DatasetError(f"{route.layout.telemetry_csv}: no frames")
     col, row = route.map.georef.lonlat_to_pixel(lon=route.frames.lon, lat=route.frames.lat)
     inside = route.map.georef.contains_pixel(col, row)
     if not inside.any():
@@ -86,6 +86,13 @@ def _check_route_on_map(route: RouteDir) -> None:
             f"{route.layout.telemetry_csv}: the route lies entirely outside the map "
             f"{route.map.path}; is this the right map?"
         )
+    return route.camera
+
+
+def _frame_count(route: RouteDir, options: LocalizeOptions) -> int:
+    """Frames a run localises: the route's, at most ``options.max_frames``."""
+    frames = len(route.frames)
+    return frames if options.max_frames is None else min(options.max_frames, frames)
 
 
 def check_prior_on_map(prior: Pose, route: RouteDir) -> None:
@@ -123,12 +130,7 @@ def iterate_filter(
             col=float(col), row=float(row), alt=options.prior.alt_m, yaw=options.prior.yaw_deg
         )
     pf.initialise(centre_class=centre_class, prior=prior)
-    count = (
-        len(route.frames)
-        if options.max_frames is None
-        else min(options.max_frames, len(route.frames))
-    )
-    for index in range(count):
+    for index in range(_frame_count(route, options)):
         start = time.perf_counter()
         measurement = measure_frame(index)
         result = pf.step(odometry[index], measurement)
@@ -138,7 +140,7 @@ def iterate_filter(
         yield index, result, seconds
 
 
-def _swa_cost_factory(
+def _swa_measurements(
     route: RouteDir,
     semantic_map: SemanticMap,
     camera: Camera,
@@ -166,7 +168,7 @@ def _swa_cost_factory(
     return swa_measurement
 
 
-def _cost_factory(
+def _measurements(
     route: RouteDir,
     semantic_map: SemanticMap,
     camera: Camera,
@@ -174,25 +176,26 @@ def _cost_factory(
     options: LocalizeOptions,
     masks: MaskSource | None,
 ) -> tuple[MeasurementFactory, int | None]:
-    """The measurement model of ``options.method`` and, for semantic initialisation, the
-    satellite class under the first frame's centre."""
+    """The measurement model of ``options.method`` (frame index -> that frame's
+    measurement) and, for semantic initialisation, the satellite class under the first
+    frame's centre."""
     if options.method != "swa":
-        from localization.models.measurement.baselines import baseline_cost_factory
+        from localization.models.measurement.baselines import baseline_measurements
 
         nominal_alt_m = sum(config.altitude.range_m) / 2
-        factory = baseline_cost_factory(
+        factory = baseline_measurements(
             options.method, route, semantic_map, camera, options, nominal_alt_m
         )
         if config.init.method == "semantic":
             raise InputError("semantic initialisation needs semantic masks (--method swa)")
-        return (lambda index: Measurement(factory(index))), None
+        return factory, None
     if masks is None:
         masks = route_masks(route)
     centre_class = None
     if config.init.method == "semantic":
         first = masks(0)
         centre_class = int(uav_to_sat_lut()[first[first.shape[0] // 2, first.shape[1] // 2]])
-    return _swa_cost_factory(route, semantic_map, camera, options, masks), centre_class
+    return _swa_measurements(route, semantic_map, camera, options, masks), centre_class
 
 
 def _semantic_map(route: RouteDir, options: LocalizeOptions) -> SemanticMap:
@@ -232,7 +235,8 @@ def localize_route(
     progress: bool = True,
     on_step: Callable[[int, Particles], None] | None = None,
 ) -> LocalizeResult:
-    """Localise every frame of ``route``. ``masks``: UAV masks per frame index (SWA);
+    """Localise every frame of ``route``, then score the run against its telemetry once
+    (:func:`localization.scored.score`). ``masks``: UAV masks per frame index (SWA);
     ``on_step(index, particles)``: called after each frame (e.g. a
     :class:`~localization.snapshots.ParticleRecorder`).
 
@@ -241,101 +245,58 @@ def localize_route(
     from tqdm import tqdm
 
     config = config.with_likelihood_scale(options.method)
-
-    if route.camera is None:
-        raise DatasetError(
-            f"{route.layout.camera_json}: missing; the footprint needs the camera model"
-        )
-    if len(route.frames) == 0:
-        raise DatasetError(f"{route.layout.telemetry_csv}: no frames")
-    _check_route_on_map(route)
+    camera = _check_route(route)
     semantic_map = _semantic_map(route, options)
     odometry, odometry_source = odometry_sequence(route.frames)
-    measure_frame, centre_class = _cost_factory(
-        route, semantic_map, route.camera, config, options, masks
-    )
-    estimates: list[FrameEstimate] = []
-    total = 0.0
+    measure_frame, centre_class = _measurements(route, semantic_map, camera, config, options, masks)
     steps = iterate_filter(
         route, semantic_map, config, options, measure_frame, centre_class, odometry, on_step
     )
-    frames = len(route.frames)
     bar = tqdm(
         steps,
-        total=frames if options.max_frames is None else min(options.max_frames, frames),
+        total=_frame_count(route, options),
         desc=f"localize ({options.method})",
         unit="frame",
         disable=not progress,
     )
+    estimates: list[FrameEstimate] = []
+    total = 0.0
     for index, result, seconds in bar:
         total += seconds
-        e = result.estimate
-        pose = e.mode
-        lon, lat = semantic_map.georef.pixel_to_lonlat(pose.col, pose.row)
-        estimates.append(
-            FrameEstimate(
-                frame=route.frames.frame[index],
-                time_s=float(route.frames.time_s[index]),
-                lat=float(lat),
-                lon=float(lon),
-                alt_m=pose.alt,
-                yaw_deg=pose.yaw,
-                converged=e.converged,
-                spread_m=pose.spread_m,
-                particle_count=result.particle_count,
-                processing_s=total,
-                modes=e.mode_count,
-                top_two_ratio=e.top_two_ratio,
-                inconsistent=result.inconsistent,
-            )
-        )
-        bar.set_postfix(spread=f"{pose.spread_m:.0f}m", n=result.particle_count)
-    metrics = score(route, estimates)
-    return LocalizeResult(estimates, metrics, semantic_map, odometry_source, options.method)
+        estimates.append(frame_estimate(route, semantic_map, index, result, total))
+        bar.set_postfix(spread=f"{estimates[-1].spread_m:.0f}m", n=result.particle_count)
+    scored = score(estimates, route.frames) if estimates else None
+    metrics = compute_metrics(scored) if scored is not None else None
+    return LocalizeResult(estimates, scored, metrics, semantic_map, odometry_source, options.method)
 
 
-def score(route: RouteDir, estimates: list[FrameEstimate]) -> Metrics | None:
-    """Metrics against the telemetry's positions (after the run; None without estimates)."""
-    if not estimates:
-        return None
-    n = len(estimates)
-    truth = route.frames.take(np.arange(n))
-    lat = np.array([e.lat for e in estimates])
-    lon = np.array([e.lon for e in estimates])
-    errors = horizontal_errors_m(lat, lon, truth.lat, truth.lon)
-    return compute_metrics(
-        errors,
-        np.array([e.alt_m for e in estimates]) - truth.alt_m,
-        np.array([e.yaw_deg for e in estimates]),
-        truth.yaw_deg,
-        np.array([e.converged for e in estimates]),
-        truth.time_s,
-        np.array([e.processing_s for e in estimates]),
+def frame_estimate(
+    route: RouteDir,
+    semantic_map: SemanticMap,
+    index: int,
+    result: StepResult,
+    processing_s: float,
+) -> FrameEstimate:
+    """Frame ``index``'s step result in degrees and metres; ``processing_s``: the run's
+    cumulative processing time up to it."""
+    e = result.estimate
+    pose = e.mode
+    lon, lat = semantic_map.georef.pixel_to_lonlat(pose.col, pose.row)
+    return FrameEstimate(
+        frame=route.frames.frame[index],
+        time_s=float(route.frames.time_s[index]),
+        lat=float(lat),
+        lon=float(lon),
+        alt_m=pose.alt,
+        yaw_deg=pose.yaw,
+        converged=e.converged,
+        spread_m=pose.spread_m,
+        particle_count=result.particle_count,
+        processing_s=processing_s,
+        modes=e.mode_count,
+        top_two_ratio=e.top_two_ratio,
+        inconsistent=result.inconsistent,
     )
-
-
-def trajectory_csv(estimates: list[FrameEstimate]) -> str:
-    """The text of ``trajectory.csv``: one row per frame (degrees, metres)."""
-    buffer = io.StringIO()
-    writer = csv.writer(buffer, lineterminator="\n")
-    writer.writerow([*ESTIMATE_COLUMNS, "modes", "top_two_ratio", "inconsistent"])
-    for e in estimates:
-        writer.writerow(
-            [
-                e.frame,
-                f"{e.time_s:.3f}",
-                f"{e.lat:.8f}",
-                f"{e.lon:.8f}",
-                f"{e.alt_m:.2f}",
-                f"{e.yaw_deg:.2f}",
-                int(e.converged),
-                f"{e.spread_m:.2f}",
-                e.modes,
-                f"{e.top_two_ratio:.3f}",
-                int(e.inconsistent),
-            ]
-        )
-    return buffer.getvalue()
 
 
 def run_label(method: str, model: Path | None) -> str:
@@ -359,22 +320,31 @@ def write_outputs(
     telemetry), ``trajectory.png`` and ``error.png``. ``label`` names the run in titles
     (default: the method's name); ``details`` go into ``metrics.json`` as they are."""
     label = label or METHOD_NAMES.get(result.method, result.method)
+    title = f"{route.root.name}: {label}"
     atomic_write_text(out / "trajectory.csv", trajectory_csv(result.estimates))
-    write_gis(out, result.estimates, f"{route.root.name}: {label}")
-    if result.metrics is not None:
-        write_scored_csv(out / "scored.csv", result.estimates, route.frames)
-        atomic_write_json(
-            out / "metrics.json",
-            {
-                **result.metrics.to_json(),
-                "odometry_source": result.odometry_source,
-                "route": str(route.root),
-                "method": result.method,
-                "label": label,
-                **(details or {}),
-                "fields": METRIC_FIELDS,
-            },
-        )
+    write_gis(out, result.estimates, title)
+    if result.scored is None or result.metrics is None:
+        return
+    write_scored_csv(out / "scored.csv", result.scored)
+    atomic_write_json(
+        out / "metrics.json",
+        {
+            **result.metrics.to_json(),
+            "odometry_source": result.odometry_source,
+            "route": str(route.root),
+            "method": result.method,
+            "label": label,
+            **(details or {}),
+            "fields": METRIC_FIELDS,
+        },
+    )
     if plots:
-        plot_trajectory(out / "trajectory.png", route, result, label)
-        plot_errors(out / "error.png", route, result, label)
+        plot_trajectory(
+            out / "trajectory.png",
+            result.scored,
+            result.semantic_map,
+            route.map,
+            title,
+            result.metrics,
+        )
+        plot_errors(out / "error.png", result.scored, title, result.metrics)

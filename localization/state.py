@@ -93,15 +93,14 @@ def effective_sample_size(log_w: torch.Tensor) -> float:
 CostFunction = Callable[[Particles], torch.Tensor]
 """A measurement model bound to one frame: particles -> (N,) float32 costs (lower is better)."""
 
-CostFactory = Callable[[int], CostFunction]
-"""Frame index -> that frame's :data:`CostFunction`."""
-
 
 @dataclass(frozen=True)
 class Measurement:
-    """One frame's measurement model: ``cost`` weighs the filter's particles; ``search``,
-    when the model has one, is a cheap version of the same cost for scoring the many
-    poses of a global search (:mod:`localization.search`)."""
+    """One frame's measurement model, the seam between every model and the filter:
+    ``cost`` weighs the filter's particles; ``search``, when the model has one, is a cheap
+    version of the same cost for scoring the many poses of a global search
+    (:mod:`localization.moves`). A new kind of measurement (another level of detail, a
+    confidence) is a new field here, read by the steps that use it."""
 
     cost: CostFunction
     search: CostFunction | None = None

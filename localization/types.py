@@ -1,7 +1,8 @@
 """The value types of a localisation run, below every module that uses them.
 
 ``run`` builds them, ``plots`` and ``models.measurement.baselines`` read them; keeping them
-here (and not in ``run``) is what keeps the import graph free of cycles.
+here (and not in ``run``) is what keeps the import graph free of cycles. The per-frame
+record is :class:`localization.trajectory.FrameEstimate`.
 """
 
 from __future__ import annotations
@@ -9,7 +10,6 @@ from __future__ import annotations
 __all__ = [
     "LIKELIHOOD_SCALE",
     "METHODS",
-    "FrameEstimate",
     "LocalizeOptions",
     "LocalizeResult",
     "MaskSource",
@@ -28,6 +28,8 @@ from localization.config import FilterConfig
 from localization.maps import SemanticMap
 from localization.metrics import Metrics
 from localization.names import LIKELIHOOD_SCALE, METHODS, Method
+from localization.scored import Scored
+from localization.trajectory import FrameEstimate
 from mafs_tools.config import NonNegative, Range
 from mafs_tools.geo import Pose
 
@@ -68,46 +70,13 @@ class RunConfig:
     localize: LocalizeOptions = field(default_factory=LocalizeOptions)
 
 
-ESTIMATE_COLUMNS: tuple[str, ...] = (
-    "frame",
-    "time_s",
-    "lat",
-    "lon",
-    "alt_m",
-    "yaw_deg",
-    "converged",
-    "spread_m",
-)
-"""The per-frame estimate columns that ``trajectory.csv`` and ``scored.csv`` both begin with."""
-
-
-@dataclass(frozen=True, kw_only=True)
-class FrameEstimate:
-    """The filter's estimate at one frame (degrees, metres, seconds); built by keyword."""
-
-    frame: str
-    time_s: float
-    lat: float
-    lon: float
-    alt_m: float
-    yaw_deg: float
-    converged: bool
-    spread_m: float
-    particle_count: int
-    """Particles after the frame's step."""
-    processing_s: float
-    """Cumulative processing time up to and including this frame."""
-    modes: int = 1
-    """DBSCAN clusters holding at least the rival share of the mass (0: none)."""
-    top_two_ratio: float = 0.0
-    """Mass of the second mode over the first (0: a single mode)."""
-    inconsistent: bool = False
-    """The view's cost at the estimate was far above the recent consistent frames'."""
-
-
 @dataclass(frozen=True)
 class LocalizeResult:
+    """A finished run: every frame's estimate, and (when there are any) the run scored
+    against the telemetry and its metrics, both made once after the run."""
+
     estimates: list[FrameEstimate]
+    scored: Scored | None
     metrics: Metrics | None
     semantic_map: SemanticMap
     odometry_source: str

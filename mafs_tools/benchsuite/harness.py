@@ -26,8 +26,9 @@ from typing import Any
 
 import numpy as np
 
-from localization.metrics import horizontal_errors_m
-from localization.run import localize_route, trajectory_csv
+from localization.run import localize_route
+from localization.scored import Scored
+from localization.trajectory import trajectory_csv
 from localization.types import LocalizeResult, Method
 from mafs_tools.benchsuite.suites import Suite, suite_from_tree
 from mafs_tools.benchsuite.tables import FALSE_LOCK_M, Run
@@ -193,30 +194,19 @@ def simulate(suite: Suite, map_dir: Path, out: Path, seed: int) -> RouteDir:
     return RouteDir.open(out)
 
 
-def reconverge_frames(suite: Suite, route: RouteDir, result: LocalizeResult) -> int:
+def reconverge_frames(suite: Suite, scored: Scored) -> int:
     """Kidnap suite: frames from the jump to the first converged estimate within 10 m
-    (-1: never; 0 for suites without a jump). Scored after the run."""
+    (-1: never; 0 for suites without a jump)."""
     if suite.kidnap_frame is None:
         return 0
-    lat = np.array([e.lat for e in result.estimates])
-    lon = np.array([e.lon for e in result.estimates])
-    errors = horizontal_errors_m(lat, lon, route.frames.lat, route.frames.lon)
-    back = [
-        i
-        for i in range(suite.kidnap_frame, len(errors))
-        if result.estimates[i].converged and errors[i] <= 10.0
-    ]
-    return back[0] - suite.kidnap_frame if back else -1
+    back = np.flatnonzero(scored.converged & (scored.error_m <= 10.0))
+    back = back[back >= suite.kidnap_frame]
+    return int(back[0]) - suite.kidnap_frame if len(back) else -1
 
 
-def false_lock_frames(route: RouteDir, result: LocalizeResult) -> int:
+def false_lock_frames(scored: Scored) -> int:
     """Frames declared converged whose horizontal error is over ``FALSE_LOCK_M``."""
-    lat = np.array([e.lat for e in result.estimates])
-    lon = np.array([e.lon for e in result.estimates])
-    n = len(lat)
-    errors = horizontal_errors_m(lat, lon, route.frames.lat[:n], route.frames.lon[:n])
-    converged = np.array([e.converged for e in result.estimates], dtype=bool)
-    return int(np.sum(converged & (errors > FALSE_LOCK_M)))
+    return int(np.sum(scored.converged & (scored.error_m > FALSE_LOCK_M)))
 
 
 def localize(suite: Suite, route: RouteDir, spec: RunSpec) -> LocalizeResult:
@@ -235,8 +225,8 @@ def localize(suite: Suite, route: RouteDir, spec: RunSpec) -> LocalizeResult:
 
 def score_run(suite: Suite, route: RouteDir, spec: RunSpec, result: LocalizeResult) -> Run:
     """One row of ``runs.csv``."""
-    m = result.metrics
-    if m is None:
+    m, scored = result.metrics, result.scored
+    if m is None or scored is None:
         raise ValueError(f"{route.root}: no frames were localised")
     return Run(
         suite=suite.name,
@@ -252,8 +242,8 @@ def score_run(suite: Suite, route: RouteDir, spec: RunSpec, result: LocalizeResu
         recall_at_10=m.recall_at_10,
         median_alt_error_m=m.median_alt_error_m,
         median_yaw_error_deg=m.median_yaw_error_deg,
-        reconverge_frames=reconverge_frames(suite, route, result),
-        false_lock_frames=false_lock_frames(route, result),
+        reconverge_frames=reconverge_frames(suite, scored),
+        false_lock_frames=false_lock_frames(scored),
     )
 
 

@@ -52,7 +52,7 @@ def report(
 
     inputs = write_report(out, run_dirs, training_dirs, title)
     for run in inputs.runs:
-        if run.track.positions == 0:
+        if run.frames.positions == 0:
             click.echo(f"mafs: warning: {run.path}: the run has no estimated positions", err=True)
     size = out.stat().st_size
     if as_json:

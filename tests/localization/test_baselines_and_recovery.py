@@ -16,7 +16,6 @@ from localization.config import (
     SearchConfig,
 )
 from localization.maps import SemanticMap
-from localization.metrics import horizontal_errors_m
 from localization.models.measurement.features import FeatureMap, feature_costs, match_frame
 from localization.models.measurement.intensity import GrayMap, hist_costs, mi_costs, ncc_costs
 from localization.observation import observation_from_gray
@@ -115,9 +114,8 @@ def test_kidnapped_uav_reconverges(helsinki_map: Path, tmp_path: Path) -> None:
     # Filter seeds 0-3 reconverged after 11, 11, 11 and 17 frames before the SWA kernel
     # summed exactly; after it, after never (a lock 30 m off), 11, 11 and 17: seed 1.
     result = localize_route(route, config, LocalizeOptions(seed=1), progress=False)
-    lat = np.array([e.lat for e in result.estimates])
-    lon = np.array([e.lon for e in result.estimates])
-    errors = horizontal_errors_m(lat, lon, route.frames.lat, route.frames.lon)
+    assert result.scored is not None
+    errors = result.scored.error_m
     assert errors[15:20].max() < 10  # localised before the jump
     assert errors[20] > 400  # the jump: 500 m the odometry did not see
     back = [i for i in range(21, len(errors)) if result.estimates[i].converged and errors[i] < 10]

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from localization.gis import KML_NAMESPACE, write_gis
-from localization.types import FrameEstimate
+from localization.trajectory import FrameEstimate
 from mafs_tools.cli.main import main
 
 TOLERANCE_DEG = 1e-7

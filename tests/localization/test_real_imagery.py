@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from localization.metrics import horizontal_errors_m
+from localization.scored import horizontal_errors_m
 from mafs_tools.cli.main import main
 
 DATA = Path(__file__).resolve().parents[1] / "data" / "seneca"
@@ -48,8 +48,8 @@ def _errors_against_registration(run: Path) -> np.ndarray:
         return np.array([float(rows[n][key]) for n in names])
 
     return horizontal_errors_m(
-        column(track, "lat"), column(track, "lon"),
-        column(truth, "lat_visual"), column(truth, "lon_visual"),
+        lat=column(track, "lat"), lon=column(track, "lon"),
+        true_lat=column(truth, "lat_visual"), true_lon=column(truth, "lon_visual"),
     )  # fmt: skip
 
 

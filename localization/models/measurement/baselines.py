@@ -1,4 +1,5 @@
-"""Glue: build the per-frame cost function of a baseline method for a route."""
+"""Glue: the per-frame measurement of a baseline method on a route (no search cost: the
+filter's global moves draw uniformly for the baselines)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from localization.maps import SemanticMap
 from localization.models.measurement.features import FeatureMap, feature_costs, match_frame
 from localization.models.measurement.intensity import GrayMap, hist_costs, mi_costs, ncc_costs
 from localization.observation import observation_from_gray
-from localization.state import CostFactory, CostFunction
+from localization.state import Measurement, MeasurementFactory
 from localization.types import LocalizeOptions
 from mafs_tools.camera import Camera
 from mafs_tools.dataset import RouteDir
@@ -21,15 +22,15 @@ INTENSITY_MODELS = {"ncc": ncc_costs, "hist": hist_costs, "mi": mi_costs}
 FEATURE_DETECTORS = {"orb": "orb"}
 
 
-def baseline_cost_factory(
+def baseline_measurements(
     method: str,
     route: RouteDir,
     semantic_map: SemanticMap,
     camera: Camera,
     options: LocalizeOptions,
     nominal_alt_m: float,
-) -> CostFactory:
-    """``frame index -> (particles -> costs)`` for an RGB baseline on ``route``.
+) -> MeasurementFactory:
+    """``frame index -> Measurement`` of an RGB baseline on ``route``.
 
     Frame samples average a grid cell of the view; the map is smoothed to the cell size
     the view has at ``nominal_alt_m`` so both are compared at the same scale.
@@ -57,11 +58,11 @@ def baseline_cost_factory(
     if method in INTENSITY_MODELS:
         model = INTENSITY_MODELS[method]
 
-        def intensity_for_frame(index: int) -> CostFunction:
+        def intensity_for_frame(index: int) -> Measurement:
             obs = observation_from_gray(
                 frame_gray(index), camera, options.samples, device=options.device
             )
-            return lambda particles: model(particles, obs, gray_map)
+            return Measurement(lambda particles: model(particles, obs, gray_map))
 
         return intensity_for_frame
 
@@ -71,10 +72,12 @@ def baseline_cost_factory(
         covered=None if gray_map.covered is None else gray_map.covered.cpu().numpy(),
     )
 
-    def features_for_frame(index: int) -> CostFunction:
+    def features_for_frame(index: int) -> Measurement:
         frame = match_frame(frame_gray(index), feature_map, camera.hfov_deg, device=options.device)
         if frame is None:
-            return lambda particles: torch.ones(len(particles), device=particles.device)
-        return lambda particles: feature_costs(particles, frame, semantic_map.meters_per_pixel)
+            return Measurement(
+                lambda particles: torch.ones(len(particles), device=particles.device)
+            )
+        return Measurement(lambda particles: feature_costs(particles, frame, mpp))
 
     return features_for_frame
