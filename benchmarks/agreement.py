@@ -19,10 +19,10 @@ def main() -> None:
     import torch
     from scipy.stats import spearmanr
 
-    from localization import init
+    from localization import initial
     from localization.maps import SemanticMap
-    from localization.models.measurement.dense import dense_swa_costs
-    from localization.models.measurement.swa import swa_costs
+    from localization.measurement.dense import dense_swa_costs
+    from localization.measurement.swa import swa_costs
     from localization.observation import observation_from_mask
     from localization.state import Particles
     from mafs_tools.dataset import RouteDir
@@ -42,7 +42,7 @@ def main() -> None:
         pose = route.frames.pose(index)
         col, row = smap.georef.lonlat_to_pixel(lon=pose.lon, lat=pose.lat)
         half = args.particles // 2
-        far = init.uniform(half, smap, (150.0, 250.0), g)
+        far = initial.uniform(half, smap, (150.0, 250.0), g)
         t = lambda a: torch.tensor(a, dtype=torch.float32)  # noqa: E731
         near = Particles(
             t(col + rng.uniform(-60, 60, half) / smap.meters_per_pixel),

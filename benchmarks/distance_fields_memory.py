@@ -169,12 +169,12 @@ def big_square(km: float, steps: int, particles: int) -> dict[str, object]:
     import numpy as np
     import torch
 
-    from localization import init
+    from localization import initial
     from localization.config import AdaptiveConfig, ExploreConfig, FilterConfig, SearchConfig
     from localization.filter import ParticleFilter
     from localization.maps import SemanticMap
-    from localization.models.measurement.swa import swa_costs
-    from localization.models.motion import Odometry
+    from localization.measurement.swa import swa_costs
+    from localization.motion import Odometry
     from localization.observation import observation_from_mask
     from localization.state import Measurement
     from mafs_tools.dataset import RouteDir
@@ -215,15 +215,15 @@ def big_square(km: float, steps: int, particles: int) -> dict[str, object]:
         )
         pf = ParticleFilter(config, smap, seed=0)
         if phase == "global":
-            pf.particles = init.uniform(particles, smap, (150.0, 250.0), g)
+            pf.particles = initial.uniform(particles, smap, (150.0, 250.0), g)
         else:
             centre = smap.georef.width / 2
-            pf.particles = init.prior(
+            pf.particles = initial.prior(
                 particles,
                 smap,
                 (150.0, 250.0),
                 g,
-                pose=init.PriorPose(col=centre, row=centre, alt=200.0, yaw=0.0),
+                pose=initial.PriorPose(col=centre, row=centre, alt=200.0, yaw=0.0),
             )
         times = []
         pf.step(

@@ -43,19 +43,19 @@ def median_ms(fn: Callable[[], object], repeats: int, sync: Callable[[], None]) 
 def main() -> None:
     import torch
 
-    from localization import init
+    from localization import initial
     from localization.config import AdaptiveConfig, FilterConfig
     from localization.filter import ParticleFilter
     from localization.maps import SemanticMap
-    from localization.models.measurement.dense import reference_loop_costs
-    from localization.models.measurement.projection import project
-    from localization.models.measurement.swa import (
+    from localization.measurement.dense import reference_loop_costs
+    from localization.measurement.projection import project
+    from localization.measurement.swa import (
         locality_order,
         swa_costs,
         swa_costs_fused,
         swa_costs_torch,
     )
-    from localization.models.motion import Odometry
+    from localization.motion import Odometry
     from localization.observation import observation_from_mask
     from localization.state import Measurement
     from mafs_tools.dataset import RouteDir
@@ -78,7 +78,7 @@ def main() -> None:
     obs = observation_from_mask(mask, route.camera, 1024, device=args.device)
     g = torch.Generator(device=args.device)
     g.manual_seed(0)
-    particles = init.uniform(args.particles, smap, (150.0, 250.0), g)
+    particles = initial.uniform(args.particles, smap, (150.0, 250.0), g)
     points = args.particles * len(obs)
 
     results: dict[str, object] = {
@@ -147,7 +147,7 @@ def main() -> None:
         cpu_map = smap.to("cpu")
         cpu_generator = torch.Generator()
         cpu_generator.manual_seed(1)
-        sample = init.uniform(args.reference_particles, cpu_map, (150.0, 250.0), cpu_generator)
+        sample = initial.uniform(args.reference_particles, cpu_map, (150.0, 250.0), cpu_generator)
         start = time.perf_counter()
         reference_loop_costs(sample, mask, route.camera, cpu_map)
         per_particle = (time.perf_counter() - start) * 1000 / args.reference_particles

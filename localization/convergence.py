@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from localization.config import FilterConfig
 from localization.consistency import ConsistencyMonitor
 from localization.estimate import Estimate
-from localization.models.motion import Odometry
+from localization.motion import Odometry
 
 
 @dataclass(frozen=True)

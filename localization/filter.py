@@ -2,7 +2,7 @@
 recover -> resample -> explore -> recheck (:meth:`ParticleFilter.step`).
 
 The loop holds no model code: it is given each frame's measurement (a cost function of
-any model of :mod:`localization.models.measurement`, and optionally its cheap search
+any model of :mod:`localization.measurement`, and optionally its cheap search
 cost) and odometry, and composes the other modules: the motion model, the likelihood,
 :mod:`localization.estimate` and :mod:`localization.modes` (the modes),
 :mod:`localization.convergence` (locks, consistency, recovery), :mod:`localization.moves`
@@ -11,6 +11,7 @@ cost) and odometry, and composes the other modules: the motion model, the likeli
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
@@ -18,18 +19,20 @@ from functools import partial
 
 import torch
 
-from localization import adaptive, init
+from localization import adaptive, initial
 from localization.config import FilterConfig
 from localization.convergence import Convergence, Verdict
 from localization.estimate import Estimate, estimate
 from localization.likelihood import LIKELIHOODS, LikelihoodParams, temper
 from localization.maps import SemanticMap
-from localization.models.motion import Climb, Odometry, altitude_window, clamp_altitude, predict
 from localization.modes import keep_rivals, pose_particles, resample
+from localization.motion import Climb, Odometry, altitude_window, clamp_altitude, predict
 from localization.moves import AltitudeWindow, SearchMoves
 from localization.resampling import RESAMPLERS
 from localization.roughening import roughen
 from localization.state import CostFunction, Measurement, Particles
+
+_log = logging.getLogger(__name__)
 
 FILTER_THREADS = 1
 """Torch threads for the filter's own arithmetic. Its sums over all particles (weights,
@@ -127,11 +130,11 @@ class ParticleFilter:
         self.moves = SearchMoves(config, semantic_map, self.generator)
 
     def initialise(
-        self, centre_class: int | None = None, prior: init.PriorPose | None = None
+        self, centre_class: int | None = None, prior: initial.PriorPose | None = None
     ) -> Particles:
-        """Draw the first particles (:func:`localization.init.start`)."""
+        """Draw the first particles (:func:`localization.initial.start`)."""
         c = self.config
-        self.particles = init.start(
+        self.particles = initial.start(
             c.init,
             c.particles,
             self.map,
@@ -164,16 +167,17 @@ class ParticleFilter:
         particles = self._predict(particles, odometry)
         weighed = self._weigh(particles, cost)
         weighed, current, mode_costs = self._find_modes(weighed, cost)
-        verdict = self.convergence.judge(
-            current, odometry, partial(self._cost_at_estimate, current, mode_costs, cost)
+        cost_at_estimate = partial(
+            _cost_at_estimate, current, mode_costs, cost, self.map.fields.device
         )
+        verdict = self.convergence.judge(current, odometry, cost_at_estimate)
         current = replace(current, converged=verdict.converged)
         particles, reseeded = self._recover(weighed, verdict, measurement)
         particles, ess = self._resample(particles, current, reseeded)
         particles = self._explore(particles, current, search)
         particles, rival = self._recheck(particles, current, reseeded, search)
         self.particles = particles
-        return StepResult(
+        result = StepResult(
             estimate=current,
             particle_count=len(particles),
             ess=ess,
@@ -184,6 +188,8 @@ class ParticleFilter:
             inconsistent=verdict.inconsistent,
             rival=rival,
         )
+        _log_step(self.convergence.frame - 1, result)
+        return result
 
     def altitude_window(self) -> AltitudeWindow:
         """Altitudes (m) a particle may hold now: the configured range moved by the
@@ -333,11 +339,32 @@ class ParticleFilter:
     def _log_likelihood(self, costs: torch.Tensor) -> torch.Tensor:
         return LIKELIHOODS[self.config.likelihood.function](costs, self.likelihood_params)
 
-    def _cost_at_estimate(
-        self, current: Estimate, mode_costs: list[float], cost: CostFunction
-    ) -> float:
-        """The view's cost at the estimate: the heaviest mode's, known when several modes
-        were weighed, else asked of ``cost``."""
-        if mode_costs:
-            return mode_costs[0]
-        return float(cost(pose_particles([current.mode], self.map.fields.device))[0])
+
+def _log_step(frame: int, result: StepResult) -> None:
+    """The frame's outcome on the ``localization.filter`` logger: a recovery and a rival
+    found by a recheck at info level, every frame at debug (the library is quiet unless
+    the caller configures logging, as ``mafs -v`` does)."""
+    if result.reseeded:
+        _log.info("frame %d: recovery, %d fresh particles", frame, result.reseeded)
+    if result.rival:
+        _log.info("frame %d: a recheck found a far rival, %d particles there", frame, result.rival)
+    _log.debug(
+        "frame %d: %d particles, ESS %.0f, beta %.3f, %d modes, converged %s, cost %.3f",
+        frame,
+        result.particle_count,
+        result.ess,
+        result.beta,
+        result.estimate.mode_count,
+        result.estimate.converged,
+        result.estimate_cost,
+    )
+
+
+def _cost_at_estimate(
+    current: Estimate, mode_costs: list[float], cost: CostFunction, device: torch.device
+) -> float:
+    """The view's cost at the estimate: the heaviest mode's, known when several modes
+    were weighed, else asked of ``cost`` (a particle on ``device``)."""
+    if mode_costs:
+        return mode_costs[0]
+    return float(cost(pose_particles([current.mode], device))[0])

@@ -16,12 +16,12 @@ from functools import partial
 
 import torch
 
-from localization import init, search
+from localization import initial, search
 from localization.config import FilterConfig
 from localization.estimate import Estimate
 from localization.maps import SemanticMap
-from localization.models.motion import Odometry
 from localization.modes import mode_reach_m, pose_particles
+from localization.motion import Odometry
 from localization.search import Ranked
 from localization.state import CostFunction, Particles
 
@@ -76,7 +76,7 @@ class SearchMoves:
         yaws): the best of ``candidates`` under ``search_cost``, or uniform ones without
         it (or when ``candidates`` are no more than ``count``)."""
         if search_cost is None or not is_search(candidates, count):
-            return init.uniform(count, self.map, window, self.generator)
+            return initial.uniform(count, self.map, window, self.generator)
         return self.rank(candidates, count, search_cost, window).particles
 
     def explore(
@@ -123,7 +123,7 @@ class SearchMoves:
             fresh = self.draw(count, search_cost, c.search.candidates, window)
             fresh_costs = cost(fresh)
         else:
-            candidates = init.uniform(
+            candidates = initial.uniform(
                 count * c.recovery.reseed_candidates, self.map, window, self.generator
             )
             candidate_costs = cost(candidates)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from localization.models.motion import Odometry
+from localization.motion import Odometry
 from mafs_tools.dataset import FrameTable
 from mafs_tools.dataset.frames import ODOMETRY_COLUMNS
 from mafs_tools.errors import DatasetError

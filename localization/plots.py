@@ -80,7 +80,6 @@ def plot_trajectory(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
     g = semantic_map.georef
     step = max(1, max(g.width, g.height) // 1500)
@@ -107,30 +106,33 @@ def plot_trajectory(
     fig.colorbar(points, ax=ax, fraction=0.04, label="horizontal error (m, clipped at 50)")
     ax.set_xlim(0, g.width)
     ax.set_ylim(g.height, 0)
-    mpp = (
-        float(g.meters_per_pixel_at(float(np.mean(truth.lat))))
-        if len(scored)
-        else g.meters_per_pixel
-    )
-    bar_m = scale_bar_length_m(g.width * mpp)
-    ax.add_artist(
-        AnchoredSizeBar(
-            ax.transData,
-            bar_m / mpp,
-            f"{bar_m:g} m",
-            "lower left",
-            pad=0.5,
-            color="black",
-            frameon=True,
-            size_vertical=max(1.0, g.height / 300),
-        )
-    )
+    mpp = float(g.meters_per_pixel_at(float(np.mean(truth.lat))))
+    _add_scale_bar(ax, g.width, g.height, mpp)
     ax.set_title(f"{title}\n{metrics_line(metrics)}", fontsize=9)
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.01), ncol=2, fontsize=8, frameon=False)
     ax.set_xticks([])
     ax.set_yticks([])
     _save(fig, path)
     plt.close(fig)
+
+
+def _add_scale_bar(ax: Any, width_px: int, height_px: int, meters_per_pixel: float) -> None:
+    """A round-length scale bar in the lower left of a map ``width_px`` x ``height_px``."""
+    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
+
+    bar_m = scale_bar_length_m(width_px * meters_per_pixel)
+    ax.add_artist(
+        AnchoredSizeBar(
+            ax.transData,
+            bar_m / meters_per_pixel,
+            f"{bar_m:g} m",
+            "lower left",
+            pad=0.5,
+            color="black",
+            frameon=True,
+            size_vertical=max(1.0, height_px / 300),
+        )
+    )
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ the paper does with GNSS deltas (``odometry_source`` in ``metrics.json`` says wh
 
 from __future__ import annotations
 
+import logging
 import time
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
@@ -19,11 +20,11 @@ from numpy.typing import NDArray
 from localization.config import FilterConfig
 from localization.filter import ParticleFilter, StepResult
 from localization.gis import write_gis
-from localization.init import PriorPose
+from localization.initial import PriorPose
 from localization.maps import SemanticMap
+from localization.measurement.swa import swa_costs
 from localization.metrics import METRIC_FIELDS, compute_metrics
-from localization.models.measurement.swa import swa_costs
-from localization.models.motion import Odometry
+from localization.motion import Odometry
 from localization.observation import observation_from_mask
 from localization.odometry import odometry_sequence
 from localization.plots import plot_errors, plot_trajectory
@@ -46,6 +47,8 @@ __all__ = [
     "run_label",
     "write_outputs",
 ]
+
+_log = logging.getLogger(__name__)
 
 METHOD_NAMES: dict[str, str] = {
     "swa": "SWA-PF",
@@ -180,7 +183,7 @@ def _measurements(
     measurement) and, for semantic initialisation, the satellite class under the first
     frame's centre."""
     if options.method != "swa":
-        from localization.models.measurement.baselines import baseline_measurements
+        from localization.measurement.baselines import baseline_measurements
 
         nominal_alt_m = sum(config.altitude.range_m) / 2
         factory = baseline_measurements(
@@ -248,6 +251,13 @@ def localize_route(
     camera = _check_route(route)
     semantic_map = _semantic_map(route, options)
     odometry, odometry_source = odometry_sequence(route.frames)
+    _log.info(
+        "%s: %d frames, method %s, odometry from %s",
+        route.root.name,
+        _frame_count(route, options),
+        options.method,
+        odometry_source,
+    )
     measure_frame, centre_class = _measurements(route, semantic_map, camera, config, options, masks)
     steps = iterate_filter(
         route, semantic_map, config, options, measure_frame, centre_class, odometry, on_step

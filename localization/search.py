@@ -21,9 +21,9 @@ from dataclasses import dataclass
 
 import torch
 
-from localization import init
+from localization import initial
 from localization.maps import SemanticMap
-from localization.models.motion import Odometry
+from localization.motion import Odometry
 from localization.state import CostFunction, Particles
 
 SEARCH_CHUNK = 131_072
@@ -58,7 +58,7 @@ def best_of_uniform(
     keep = min(keep, candidates)
     best: Ranked | None = None
     for start in range(0, candidates, SEARCH_CHUNK):
-        batch = init.uniform(
+        batch = initial.uniform(
             min(SEARCH_CHUNK, candidates - start), semantic_map, alt_range, generator
         )
         ranked = Ranked(batch, cost(batch))
@@ -152,7 +152,7 @@ def _lowest(costs: torch.Tensor, keep: int) -> torch.Tensor:
 
 def retrace(particles: Particles, odometry: Odometry, meters_per_pixel: float) -> Particles:
     """The poses one frame earlier, undoing ``odometry`` exactly (no noise): the inverse
-    of :func:`localization.models.motion.predict` without its noise."""
+    of :func:`localization.motion.predict` without its noise."""
     yaw = torch.remainder(particles.yaw - odometry.dyaw_deg, 360.0)
     east, north = odometry.east_north(yaw)
     return particles.replace(

@@ -1,6 +1,6 @@
 """The value types of a localisation run, below every module that uses them.
 
-``run`` builds them, ``plots`` and ``models.measurement.baselines`` read them; keeping them
+``run`` builds them, ``plots`` and ``measurement.baselines`` read them; keeping them
 here (and not in ``run``) is what keeps the import graph free of cycles. The per-frame
 record is :class:`localization.trajectory.FrameEstimate`.
 """

@@ -58,9 +58,10 @@ OPTION_KEYS = {
 """Each option's key in :class:`localization.types.RunConfig` (``--set`` reaches them all)."""
 
 PARTICLE_BYTES = 256
-"""Memory per particle, bytes, over a whole run: the (N, 4) float64 state and its
-resampled and propagated copies, weights, log-likelihoods and index arrays (measured
-temporaries are chunked, so they do not grow with N)."""
+"""Memory per particle, bytes, over a whole run: the state (five (N,) float32 tensors,
+:class:`localization.state.Particles`) and its resampled and propagated copies,
+weights, log-likelihoods and index arrays (measurement temporaries are chunked, so they
+do not grow with N)."""
 
 
 def _pose(lat: float, lon: float, alt_m: float, yaw_deg: float) -> Pose:

@@ -6,7 +6,7 @@ from collections.abc import Callable
 
 import torch
 
-from localization import adaptive, init
+from localization import adaptive, initial
 from localization.maps import SemanticMap
 
 
@@ -14,13 +14,13 @@ def test_kld_needs_more_particles_for_a_wider_cloud(
     tiny_map: SemanticMap, seeded: Callable[..., torch.Generator]
 ) -> None:
     smap = tiny_map
-    wide = init.uniform(5000, smap, (100, 300), seeded())
-    tight = init.prior(
+    wide = initial.uniform(5000, smap, (100, 300), seeded())
+    tight = initial.prior(
         5000,
         smap,
         (100, 300),
         seeded(),
-        pose=init.PriorPose(col=150, row=100, alt=200, yaw=30),
+        pose=initial.PriorPose(col=150, row=100, alt=200, yaw=30),
         sigma_m=2,
         sigma_alt_m=2,
         sigma_yaw_deg=2,

@@ -16,8 +16,8 @@ from localization.config import (
     SearchConfig,
 )
 from localization.maps import SemanticMap
-from localization.models.measurement.features import FeatureMap, feature_costs, match_frame
-from localization.models.measurement.intensity import GrayMap, hist_costs, mi_costs, ncc_costs
+from localization.measurement.features import FeatureMap, feature_costs, match_frame
+from localization.measurement.intensity import GrayMap, hist_costs, mi_costs, ncc_costs
 from localization.observation import observation_from_gray
 from localization.run import localize_route
 from localization.state import Particles

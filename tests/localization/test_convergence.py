@@ -8,7 +8,7 @@ import math
 from localization.config import FilterConfig, ModeConfig, RecheckConfig, SearchConfig
 from localization.convergence import Convergence
 from localization.estimate import Estimate, Mode
-from localization.models.motion import Odometry
+from localization.motion import Odometry
 
 
 def _at(col: float, row: float = 500.0, tight: bool = True) -> Estimate:

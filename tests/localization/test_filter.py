@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
+import logging
+from collections.abc import Iterator
 from functools import partial
 
 import numpy as np
+import pytest
 import torch
 
 from localization.config import AdaptiveConfig, FilterConfig
 from localization.filter import ParticleFilter, StepResult
 from localization.maps import SemanticMap
-from localization.models.measurement.swa import swa_costs
-from localization.models.motion import Odometry
+from localization.measurement.swa import swa_costs
+from localization.motion import Odometry
 from localization.observation import Observation
 from localization.state import Measurement, Particles
 from mafs_tools.geo import Bounds, MapGeoref
@@ -95,3 +98,33 @@ def test_a_step_leaves_the_callers_thread_setting() -> None:
         torch.set_num_threads(before)
     assert after == 2
     assert seen and set(seen) == {2}  # the measurement runs on the caller's threads
+
+
+@pytest.fixture
+def library_logging() -> Iterator[None]:
+    """The ``localization`` logger as a library user finds it (``mafs -v`` in an earlier
+    test configures it with a handler of its own), restored after the test."""
+    logger = logging.getLogger("localization")
+    saved = (logger.handlers, logger.level, logger.propagate)
+    logger.handlers, logger.level, logger.propagate = [], logging.NOTSET, True
+    yield
+    logger.handlers, logger.level, logger.propagate = saved
+
+
+@pytest.mark.usefixtures("library_logging")
+def test_the_filter_logs_each_frame_at_debug_and_prints_nothing(
+    caplog: pytest.LogCaptureFixture, capsys: pytest.CaptureFixture[str]
+) -> None:
+    smap = _blocky_map(2)
+    config = FilterConfig(particles=300, adaptive=AdaptiveConfig(min_particles=100))
+    pf = ParticleFilter(config, smap, seed=0)
+    pf.initialise()
+    cost = partial(swa_costs, obs=_observation(0), semantic_map=smap)
+    with caplog.at_level(logging.DEBUG, logger="localization"):
+        pf.step(None, Measurement(cost))
+        pf.step(Odometry(forward_m=4.0), Measurement(cost))
+    mine = [r for r in caplog.records if r.name == "localization.filter"]
+    assert [r.levelname for r in mine] == ["DEBUG", "DEBUG"]
+    assert mine[1].getMessage().startswith("frame 1: ")
+    printed = capsys.readouterr()
+    assert printed.out == "" and printed.err == ""

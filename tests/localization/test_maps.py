@@ -12,7 +12,7 @@ import torch
 
 from localization import maps
 from localization.maps import MODEL_CLASSES, SemanticMap, distance_fields, downsample_labels
-from localization.models.measurement.swa import swa_costs
+from localization.measurement.swa import swa_costs
 from localization.observation import Observation
 from localization.state import Particles
 from mafs_tools.geo import Bounds, MapGeoref

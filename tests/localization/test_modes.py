@@ -30,11 +30,11 @@ from localization.consistency import (
 )
 from localization.estimate import Mode, cluster_modes, estimate, mode_ratio, single_mode
 from localization.filter import ParticleFilter, StepResult
-from localization.init import PriorPose
+from localization.initial import PriorPose
 from localization.maps import SemanticMap
-from localization.models.measurement.swa import swa_costs
-from localization.models.motion import Odometry
+from localization.measurement.swa import swa_costs
 from localization.modes import assign_modes
+from localization.motion import Odometry
 from localization.observation import frame_offsets, observation_from_mask
 from localization.state import Measurement, Particles
 from mafs_tools.camera import Camera

@@ -9,7 +9,7 @@ from collections.abc import Callable
 import pytest
 import torch
 
-from localization import init
+from localization import initial
 from localization.config import ExploreConfig, FilterConfig, RecoveryConfig, SearchConfig
 from localization.maps import SemanticMap
 from localization.moves import SearchMoves
@@ -46,7 +46,7 @@ def test_exploring_replaces_the_lightest_particles(
     tiny_map: SemanticMap, seeded: Callable[..., torch.Generator], search: bool
 ) -> None:
     config = FilterConfig(particles=1000, search=SearchConfig(explore=ExploreConfig(share=0.1)))
-    cloud = init.uniform(1000, tiny_map, (100.0, 300.0), seeded(0))
+    cloud = initial.uniform(1000, tiny_map, (100.0, 300.0), seeded(0))
     cloud = cloud.replace(log_w=-torch.arange(1000, dtype=torch.float32))
     explored = _moves(tiny_map, config).explore(cloud, _distance if search else None, (100, 300))
     assert len(explored) == 1000
@@ -61,7 +61,7 @@ def test_a_reseed_adds_fresh_particles_with_the_clouds_prior_mass(
     tiny_map: SemanticMap, seeded: Callable[..., torch.Generator]
 ) -> None:
     config = FilterConfig(particles=1000, recovery=RecoveryConfig(reseed_share=0.2))
-    cloud = init.uniform(1000, tiny_map, (100.0, 300.0), seeded(0))
+    cloud = initial.uniform(1000, tiny_map, (100.0, 300.0), seeded(0))
     # the cloud after a flat view: its normalised prior (the filter passes the weights
     # before they are shifted to a maximum of 0), and a flat likelihood for the fresh ones
     log_w = torch.full((1000,), -math.log(1000))

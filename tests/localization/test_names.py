@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from localization.likelihood import LIKELIHOODS
-from localization.models.measurement.baselines import FEATURE_DETECTORS, INTENSITY_MODELS
+from localization.measurement.baselines import FEATURE_DETECTORS, INTENSITY_MODELS
 from localization.names import (
     ADAPTIVE_SCHEMES,
     INIT_METHODS,

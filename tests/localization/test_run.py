@@ -11,7 +11,7 @@ import torch
 
 from localization.config import AdaptiveConfig, AltitudeConfig, FilterConfig
 from localization.maps import SemanticMap
-from localization.models.measurement.swa import swa_costs
+from localization.measurement.swa import swa_costs
 from localization.observation import observation_from_mask
 from localization.run import localize_route
 from localization.state import Particles
@@ -205,8 +205,8 @@ def test_swa_needs_masks_or_a_model(
 def test_fast_measurement_agrees_with_the_dense_formulation(paper_route: Path) -> None:
     from scipy.stats import spearmanr
 
-    from localization import init
-    from localization.models.measurement.dense import dense_swa_costs
+    from localization import initial
+    from localization.measurement.dense import dense_swa_costs
 
     route = RouteDir.open(paper_route)
     smap = SemanticMap.build(route.map.read_labels(), route.map.georef, 0.6)
@@ -215,17 +215,17 @@ def test_fast_measurement_agrees_with_the_dense_formulation(paper_route: Path) -
     g.manual_seed(0)
     pose = route.frames.pose(3)
     col, row = smap.georef.lonlat_to_pixel(lon=pose.lon, lat=pose.lat)
-    near = init.prior(
+    near = initial.prior(
         40,
         smap,
         (10.0, 1000.0),
         g,
-        pose=init.PriorPose(col=float(col), row=float(row), alt=pose.alt_m, yaw=pose.yaw_deg),
+        pose=initial.PriorPose(col=float(col), row=float(row), alt=pose.alt_m, yaw=pose.yaw_deg),
         sigma_m=40,
         sigma_alt_m=30,
         sigma_yaw_deg=20,
     )
-    particles = Particles.concat([init.uniform(40, smap, (150.0, 250.0), g), near])
+    particles = Particles.concat([initial.uniform(40, smap, (150.0, 250.0), g), near])
     fast = swa_costs(particles, observation_from_mask(mask, route.camera, 1024), smap).numpy()
     dense = dense_swa_costs(particles, mask, route.camera, smap, view_width=200)
     assert spearmanr(fast, dense).statistic > 0.97

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from localization.config import MotionNoise
 from localization.maps import SemanticMap
-from localization.models.motion import Odometry, predict
+from localization.motion import Odometry, predict
 from localization.search import Ranked, best_of_uniform, refine, retrace, scatter, sequence_cost
 from localization.state import CostFunction, Particles
 

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from localization.models.measurement.projection import project
+from localization.measurement.projection import project
 from localization.observation import Observation, frame_offsets
 from localization.state import Particles
 

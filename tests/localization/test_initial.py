@@ -6,7 +6,7 @@ from collections.abc import Callable
 
 import torch
 
-from localization import init
+from localization import initial
 from localization.maps import SemanticMap
 
 
@@ -15,22 +15,22 @@ def test_initialisers_cover_what_they_promise(
 ) -> None:
     smap = tiny_map
     g = seeded()
-    u = init.uniform(5000, smap, (100, 300), g)
+    u = initial.uniform(5000, smap, (100, 300), g)
     assert float(u.col.min()) >= 0 and float(u.col.max()) <= 300
     assert float(u.alt.min()) >= 100 and float(u.alt.max()) <= 300
     assert float(u.yaw.max()) > 350
-    layered = init.layered(4000, smap, (100, 400), g, layers=4)
+    layered = initial.layered(4000, smap, (100, 400), g, layers=4)
     assert sorted(set(layered.alt.tolist())) == [100.0, 200.0, 300.0, 400.0]
-    sem = init.semantic(3000, smap, (100, 300), g, centre_class=1)
+    sem = initial.semantic(3000, smap, (100, 300), g, centre_class=1)
     assert len(sem) == 3000
     cls = smap.labels[sem.row.long(), sem.col.long()]
     assert (cls == 1).all()
-    p = init.prior(
+    p = initial.prior(
         5000,
         smap,
         (100, 300),
         g,
-        pose=init.PriorPose(col=150, row=100, alt=200, yaw=30),
+        pose=initial.PriorPose(col=150, row=100, alt=200, yaw=30),
         sigma_m=10,
     )
     assert abs(float(p.col.mean()) - 150) < 1 and abs(float(p.alt.mean()) - 200) < 1

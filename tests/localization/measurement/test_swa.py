@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from localization.maps import SemanticMap
-from localization.models.measurement.swa import (
+from localization.measurement.swa import (
     locality_order,
     swa_costs,
     swa_costs_fused,

@@ -9,8 +9,8 @@ import numpy as np
 import torch
 
 from localization.maps import SemanticMap
-from localization.models.measurement.features import FeatureMap, feature_costs, match_frame
-from localization.models.measurement.intensity import GrayMap, hist_costs, mi_costs, ncc_costs
+from localization.measurement.features import FeatureMap, feature_costs, match_frame
+from localization.measurement.intensity import GrayMap, hist_costs, mi_costs, ncc_costs
 from localization.observation import observation_from_gray
 from localization.state import Measurement, MeasurementFactory
 from localization.types import LocalizeOptions

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from localization.config import MotionNoise
-from localization.models.motion import Odometry, predict
+from localization.motion import Odometry, predict
 from localization.state import Particles
 
 

@@ -14,15 +14,15 @@ import pytest
 import torch
 from PIL import Image
 
-from localization.models.measurement.features import PATCH_PX, FeatureMap
-from localization.models.measurement.intensity import GrayMap, hist_costs, mi_costs, ncc_costs
+from localization.measurement.features import PATCH_PX, FeatureMap
+from localization.measurement.intensity import GrayMap, hist_costs, mi_costs, ncc_costs
 from localization.observation import observation_from_gray
 from localization.state import Particles
 from mafs_tools.camera import Camera
 from mafs_tools.cli.main import main
 from mafs_tools.dataset import MapDir
 
-DATA = Path(__file__).resolve().parents[3] / "data" / "seneca"
+DATA = Path(__file__).resolve().parents[2] / "data" / "seneca"
 CAMERA = Camera("Canon PowerShot ELPH 300 HS", 400, 300, 71.557)
 
 

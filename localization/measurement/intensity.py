@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from localization.models.measurement.projection import flat_index, project
+from localization.measurement.projection import flat_index, project
 from localization.observation import Observation
 from localization.state import Particles
 

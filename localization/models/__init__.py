@@ -1,1 +1,0 @@
-"""The filter's models, kept apart from its loop: motion (prediction) and measurement."""
