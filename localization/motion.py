@@ -7,13 +7,11 @@ The noise is zero-mean (the reference code adds N(2, 15), a bias of 2 px per ste
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Annotated
 
 import torch
 
 from localization.config import MotionNoise
 from localization.state import Particles
-from mafs_tools.config import Range, check_ranges
 from mafs_tools.geo import Planar, body_to_east_north
 
 
