@@ -115,7 +115,7 @@ def _estimate(i: int, **changes: object) -> FrameEstimate:
         "yaw_deg": 10.0,
         "converged": False,
         "spread_m": 5.0,
-        "particles": 100,
+        "particle_count": 100,
         "processing_s": 0.1,
     }
     return FrameEstimate(**{**values, **changes})  # type: ignore[arg-type]
