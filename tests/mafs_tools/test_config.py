@@ -216,10 +216,10 @@ NON_FINITE_OR_OUT_OF_RANGE = [
     ("filter.motion.yaw_deg=400", "--set: filter.motion.yaw_deg must be in [0, 180] deg"),
     ("filter.motion.altitude_m=-1", "--set: filter.motion.altitude_m must be in [0, 1000]"),
     ("filter.motion.relative=nan", "--set: filter.motion.relative: expected a finite"),
-    ("filter.roughening=.nan", "--set: filter.roughening: expected a finite number"),
-    ("filter.ess_share=.inf", "--set: filter.ess_share: expected a finite number"),
-    ("filter.altitude_range_m=[100, .inf]", "--set: filter.altitude_range_m: expected a finite"),
-    ("filter.exp_scale=.nan", "--set: filter.exp_scale: expected"),
+    ("filter.roughening.constant=.nan", "--set: filter.roughening.constant: expected a finite number"),
+    ("filter.likelihood.ess_share=.inf", "--set: filter.likelihood.ess_share: expected a finite number"),
+    ("filter.altitude.range_m=[100, .inf]", "--set: filter.altitude.range_m: expected a finite"),
+    ("filter.likelihood.scale=.nan", "--set: filter.likelihood.scale: expected"),
     ("localize.clip_m=0", "--set: localize.clip_m must be in (0, 10000] m, got 0.0"),
     ("localize.map_resolution_m=0.001", "--set: localize.map_resolution_m must be in [0.05"),
     ("localize.centre_weight=-1", "--set: localize.centre_weight must be >= 0, got -1.0"),
@@ -254,7 +254,7 @@ def test_a_file_setting_is_refused_naming_the_file(
 
 
 def test_motion_noise_built_in_code_is_checked_too() -> None:
-    from localization.models.motion import MotionNoise
+    from localization.config import MotionNoise
 
     with pytest.raises(ConfigError, match=r"^MotionNoise.position_m must be in \[0, 1000\] m"):
         MotionNoise(position_m=-5.0)
@@ -270,7 +270,7 @@ def _laughs(levels: int, fan: int = 10) -> str:
     lines = ["    - &x0 [" + ",".join(["1"] * fan) + "]"]
     for i in range(1, levels):
         lines.append(f"    - &x{i} [" + ",".join([f"*x{i - 1}"] * fan) + "]")
-    return "filter:\n  layers:\n" + "\n".join(lines) + "\n"
+    return "filter:\n  init:\n    layers:\n" + "\n".join(lines) + "\n"
 
 
 ALIAS_BOMBS = {
@@ -308,7 +308,7 @@ def test_a_yaml_alias_bomb_is_refused_in_bounded_time(
 
 def test_aliases_within_the_bound_still_work(tmp_path: Path) -> None:
     path = tmp_path / "ok.yaml"
-    path.write_text("base: &b {particles: 300, layers: 2}\nfilter:\n  <<: *b\n")
+    path.write_text("base: &b {particles: 300, init: {layers: 2}}\nfilter:\n  <<: *b\n")
     settings = [s for s in read_yaml(path) if s.key.startswith("filter.")]
     assert build(RunConfig, settings).value.filter.particles == 300
 
