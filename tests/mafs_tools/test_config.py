@@ -216,8 +216,14 @@ NON_FINITE_OR_OUT_OF_RANGE = [
     ("filter.motion.yaw_deg=400", "--set: filter.motion.yaw_deg must be in [0, 180] deg"),
     ("filter.motion.altitude_m=-1", "--set: filter.motion.altitude_m must be in [0, 1000]"),
     ("filter.motion.relative=nan", "--set: filter.motion.relative: expected a finite"),
-    ("filter.roughening.constant=.nan", "--set: filter.roughening.constant: expected a finite number"),
-    ("filter.likelihood.ess_share=.inf", "--set: filter.likelihood.ess_share: expected a finite number"),
+    (
+        "filter.roughening.constant=.nan",
+        "--set: filter.roughening.constant: expected a finite number",
+    ),
+    (
+        "filter.likelihood.ess_share=.inf",
+        "--set: filter.likelihood.ess_share: expected a finite number",
+    ),
     ("filter.altitude.range_m=[100, .inf]", "--set: filter.altitude.range_m: expected a finite"),
     ("filter.likelihood.scale=.nan", "--set: filter.likelihood.scale: expected"),
     ("localize.clip_m=0", "--set: localize.clip_m must be in (0, 10000] m, got 0.0"),
