@@ -12,9 +12,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from localization.config import FilterConfig
+from localization.measurement.swa import ChannelConfusion
 from localization.plots import metrics_line
-from localization.run import localize_route, run_label, write_outputs
+from localization.run import localize_route, run_label, semantic_weights, write_outputs
 from localization.snapshots import (
     SNAPSHOT_FILE,
     ParticleRecorder,
@@ -24,6 +27,7 @@ from localization.snapshots import (
 from localization.types import LocalizeOptions
 from mafs_tools.dataset import RouteDir
 from mafs_tools.dataset.atomic import atomic_write_text
+from mafs_tools.modelcard import read_validation
 
 DONE_FILE = "localize.yaml"
 
@@ -53,11 +57,20 @@ def run_job(job: RouteJob) -> dict[str, Any]:
     """Localise ``job.route`` into ``job.out``; returns its headline metrics."""
     route = RouteDir.open(job.route)
     masks = None
+    validation = None
     if job.model is not None and job.options.method == "swa":
         from mafs_tools.inference import Segmenter
 
         segmenter = Segmenter(job.model, device=job.options.device)
         masks = keeping_masks(segmenter.route_masks(route), route.frames.frame, job.out / "masks")
+        validation = segmenter.card.validation
+    elif job.options.method == "swa" and route.layout.labels_confusion_json.is_file():
+        validation = read_validation(route.layout.labels_confusion_json)
+    confusion = (
+        ChannelConfusion.from_uav_matrix(np.asarray(validation.confusion_matrix))
+        if validation is not None
+        else None
+    )
     recorder = ParticleRecorder(seed=job.options.seed) if job.save_particles else None
     result = localize_route(
         route,
@@ -66,9 +79,13 @@ def run_job(job: RouteJob) -> dict[str, Any]:
         masks=masks,
         progress=job.progress,
         on_step=recorder.record if recorder is not None else None,
+        confusion=confusion,
     )
     label = run_label(job.options.method, job.model)
-    details = {"model": str(job.model)} if job.model is not None else {}
+    details: dict[str, Any] = {"model": str(job.model)} if job.model is not None else {}
+    weights = semantic_weights(job.options, confusion)
+    if weights is not None:
+        details["semantic_weights"] = {c.name.lower(): round(w, 4) for c, w in weights.items()}
     write_outputs(job.out, route, result, plots=job.plots, label=label, details=details)
     if recorder is not None:
         write_snapshots(

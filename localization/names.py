@@ -22,6 +22,9 @@ LikelihoodName = Literal["exponential", "inverse_square"]
 LIKELIHOOD_NAMES: tuple[LikelihoodName, ...] = get_args(LikelihoodName)
 ResamplerName = Literal["systematic", "stratified", "multinomial", "residual"]
 RESAMPLER_NAMES: tuple[ResamplerName, ...] = get_args(ResamplerName)
+SemanticWeights = Literal["measured", "fixed"]
+"""SWA's per-class weights: measured from the segmenter's confusion matrix, or hand-set."""
+SEMANTIC_WEIGHTS: tuple[SemanticWeights, ...] = get_args(SemanticWeights)
 LIKELIHOOD_SCALE: dict[Method, float] = {
     "swa": 0.25,
     "ncc": 0.02,

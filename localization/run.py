@@ -22,7 +22,7 @@ from localization.filter import ParticleFilter, StepResult
 from localization.gis import write_gis
 from localization.initial import PriorPose
 from localization.maps import SemanticMap
-from localization.measurement.swa import swa_costs
+from localization.measurement.swa import ChannelConfusion, swa_costs
 from localization.metrics import METRIC_FIELDS, compute_metrics
 from localization.motion import Odometry
 from localization.observation import observation_from_mask
@@ -33,7 +33,7 @@ from localization.state import CostFunction, Measurement, MeasurementFactory, Pa
 from localization.trajectory import FrameEstimate, trajectory_csv
 from localization.types import LocalizeOptions, LocalizeResult, MaskSource
 from mafs_tools.camera import Camera
-from mafs_tools.classes import uav_to_sat_lut
+from mafs_tools.classes import SemanticClass, uav_to_sat_lut
 from mafs_tools.dataset import RouteDir
 from mafs_tools.dataset.atomic import atomic_write_json, atomic_write_text
 from mafs_tools.errors import DatasetError, GeoreferenceError, InputError, MissingFileError
@@ -143,19 +143,38 @@ def iterate_filter(
         yield index, result, seconds
 
 
+def semantic_weights(
+    options: LocalizeOptions, confusion: ChannelConfusion | None
+) -> dict[SemanticClass, float] | None:
+    """SWA's per-class weights for a run: measured from the segmenter's confusion matrix
+    when one is known and ``options.semantic_weights`` is ``measured``; None (the fixed
+    defaults) otherwise."""
+    if confusion is None or options.semantic_weights == "fixed":
+        return None
+    return confusion.class_weights()
+
+
 def _swa_measurements(
     route: RouteDir,
     semantic_map: SemanticMap,
     camera: Camera,
     options: LocalizeOptions,
     masks: MaskSource,
+    confusion: ChannelConfusion | None = None,
 ) -> MeasurementFactory:
     """``frame index -> Measurement`` of SWA on the frame's semantic mask: the cost at
-    ``options.samples`` mask points, the search cost at ``options.search_samples``."""
+    ``options.samples`` mask points, the search cost at ``options.search_samples``; the
+    class weights measured from ``confusion`` (see :func:`semantic_weights`)."""
+    weights = semantic_weights(options, confusion)
 
     def bind(mask: NDArray[np.uint8], samples: int) -> CostFunction:
         obs = observation_from_mask(
-            mask, camera, samples, centre_weight=options.centre_weight, device=options.device
+            mask,
+            camera,
+            samples,
+            class_weights=weights,
+            centre_weight=options.centre_weight,
+            device=options.device,
         )
         return lambda particles: swa_costs(particles, obs, semantic_map)
 
@@ -178,6 +197,7 @@ def _measurements(
     config: FilterConfig,
     options: LocalizeOptions,
     masks: MaskSource | None,
+    confusion: ChannelConfusion | None = None,
 ) -> tuple[MeasurementFactory, int | None]:
     """The measurement model of ``options.method`` (frame index -> that frame's
     measurement) and, for semantic initialisation, the satellite class under the first
@@ -198,7 +218,8 @@ def _measurements(
     if config.init.method == "semantic":
         first = masks(0)
         centre_class = int(uav_to_sat_lut()[first[first.shape[0] // 2, first.shape[1] // 2]])
-    return _swa_measurements(route, semantic_map, camera, options, masks), centre_class
+    measurements = _swa_measurements(route, semantic_map, camera, options, masks, confusion)
+    return measurements, centre_class
 
 
 def _semantic_map(route: RouteDir, options: LocalizeOptions) -> SemanticMap:
@@ -237,11 +258,14 @@ def localize_route(
     masks: MaskSource | None = None,
     progress: bool = True,
     on_step: Callable[[int, Particles], None] | None = None,
+    confusion: ChannelConfusion | None = None,
 ) -> LocalizeResult:
     """Localise every frame of ``route``, then score the run against its telemetry once
     (:func:`localization.scored.score`). ``masks``: UAV masks per frame index (SWA);
     ``on_step(index, particles)``: called after each frame (e.g. a
-    :class:`~localization.snapshots.ParticleRecorder`).
+    :class:`~localization.snapshots.ParticleRecorder`); ``confusion``: the segmenter's
+    validation confusion (a model card's, a route's ``labels/confusion.json``), which
+    SWA's class weights are measured from.
 
     An unset ``config.likelihood.scale`` takes the method's scale (``LIKELIHOOD_SCALE``).
     """
@@ -258,7 +282,9 @@ def localize_route(
         options.method,
         odometry_source,
     )
-    measure_frame, centre_class = _measurements(route, semantic_map, camera, config, options, masks)
+    measure_frame, centre_class = _measurements(
+        route, semantic_map, camera, config, options, masks, confusion
+    )
     steps = iterate_filter(
         route, semantic_map, config, options, measure_frame, centre_class, odometry, on_step
     )

@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from localization.config import FilterConfig
 from localization.maps import SemanticMap
 from localization.metrics import Metrics
-from localization.names import LIKELIHOOD_SCALE, METHODS, Method
+from localization.names import LIKELIHOOD_SCALE, METHODS, Method, SemanticWeights
 from localization.scored import Scored
 from localization.trajectory import FrameEstimate
 from mafs_tools.config import NonNegative, Range
@@ -52,6 +52,11 @@ class LocalizeOptions:
     clip_m: Annotated[float, Range(0.0, 10_000.0, low_open=True, unit="m")] = 25.0
     """Distance fields saturate at this many metres."""
     centre_weight: NonNegative = 1.0
+    semantic_weights: SemanticWeights = "measured"
+    """SWA's per-class weights: ``measured`` from the segmenter's validation confusion
+    matrix when the run has one (``--model`` with a model card that carries it, or a
+    route's ``labels/confusion.json``): a class the segmenter confuses weighs less; else,
+    and with ``fixed``, the hand-set defaults."""
     seed: int = 0
     device: str = "cpu"
     prior: Pose | None = None

@@ -25,6 +25,7 @@ from mafs_tools.dataset.manifest import MANIFEST_NAME, read_manifest, sha256_of
 from mafs_tools.dataset.mapmeta import paper_height_to_pix, read_detail_txt
 from mafs_tools.dataset.route import FRAME_SUFFIXES, MapDir, find_route_dirs
 from mafs_tools.errors import MafsError
+from mafs_tools.modelcard import read_validation
 
 Severity = Literal["error", "warning"]
 
@@ -394,6 +395,11 @@ def check_frame_labels(ctx: _Context) -> None:
         return
     by_stem = {Path(name).stem: name for name in ctx.frame_sizes}
     listed_stems = {Path(n).stem for n in ctx.frames.frame} if ctx.frames is not None else set()
+    if ctx.layout.labels_confusion_json.is_file():
+        try:
+            read_validation(ctx.layout.labels_confusion_json)
+        except MafsError as exc:
+            ctx.report.error_from(ctx.layout.labels_confusion_json, exc)
     for path in sorted(labels_dir.glob("*.png")):
         if path.stem not in listed_stems:
             ctx.report.warning(path, "label of a frame that is not listed")

@@ -14,7 +14,7 @@ import json
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 from mafs_tools.classes import SCHEMA_CLASSES, UAV_SCHEMA
 from mafs_tools.dataset.atomic import atomic_write_json
@@ -26,6 +26,29 @@ FORMATS = ("onnx", "torchscript")
 MAX_INPUT_SIDE = 4096
 """Largest ``input_size`` side a card may ask for, px: a batch of four 4096 x 4096 frames
 is 0.8 GB of float32 input before the model's own activations."""
+
+
+@dataclass(frozen=True)
+class Validation:
+    """How the exported model scored on its validation set (the best epoch of training).
+
+    ``confusion_matrix``: (C, C) pixel counts, rows = truth, columns = the model's argmax,
+    over the card's class ids; ``class_iou``: IoU per class id, None for a class absent
+    from both; ``miou``: their mean over the present classes.
+    """
+
+    miou: float
+    class_iou: tuple[float | None, ...]
+    confusion_matrix: tuple[tuple[int, ...], ...]
+    epoch: int | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "miou": self.miou,
+            "class_iou": list(self.class_iou),
+            "confusion_matrix": [list(row) for row in self.confusion_matrix],
+            "epoch": self.epoch,
+        }
 
 
 @dataclass(frozen=True)
@@ -46,11 +69,14 @@ class ModelCard:
     num_classes: int | None = None
     schema: str = UAV_SCHEMA
     max_abs_difference: float | None = None
+    validation: Validation | None = None
+    """The validation scores and confusion matrix, when the checkpoint carried them."""
 
     def to_json(self) -> dict[str, Any]:
         obj = asdict(self)
         obj["input_size"] = list(self.input_size) if self.input_size is not None else None
         obj["mean"], obj["std"] = list(self.mean), list(self.std)
+        obj["validation"] = self.validation.to_json() if self.validation is not None else None
         return obj
 
 
@@ -121,7 +147,57 @@ def parse_model_card(path: Path, obj: Any) -> ModelCard:
         if not isinstance(d, (int, float)) or isinstance(d, bool):
             raise FormatError(f"{path}: max_abs_difference must be a number, got {d!r}")
         fields["max_abs_difference"] = float(d)
+    if obj.get("validation") is not None:
+        fields["validation"] = parse_validation(path, obj["validation"], fields.get("num_classes"))
     return ModelCard(**fields)
+
+
+def _number(value: Any) -> TypeGuard[float]:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def parse_validation(path: Path, obj: Any, num_classes: int | None = None) -> Validation:
+    """The card's ``validation``: ``miou`` in [0, 1], ``class_iou`` (C values in [0, 1] or
+    null) and a (C, C) ``confusion_matrix`` of non-negative integers, C the card's
+    ``num_classes`` when it gives one."""
+    where = f"{path}: validation"
+    if not isinstance(obj, dict):
+        raise FormatError(f"{where} must be a JSON object")
+    unknown = sorted(set(obj) - {"miou", "class_iou", "confusion_matrix", "epoch"})
+    if unknown:
+        raise FormatError(f"{where} has unknown fields {', '.join(unknown)}")
+    matrix: list[Any] = (
+        obj["confusion_matrix"] if isinstance(obj.get("confusion_matrix"), list) else []
+    )
+    size = len(matrix)
+    if not (
+        1 <= size <= 255
+        and all(isinstance(row, list) and len(row) == size for row in matrix)
+        and all(
+            isinstance(v, int) and not isinstance(v, bool) and v >= 0 for r in matrix for v in r
+        )
+    ):
+        raise FormatError(f"{where}.confusion_matrix must be a square list of pixel counts")
+    if num_classes is not None and size != num_classes:
+        raise FormatError(
+            f"{where}.confusion_matrix is {size}x{size}, the model has {num_classes} classes"
+        )
+    iou: list[Any] = obj["class_iou"] if isinstance(obj.get("class_iou"), list) else []
+    if not (len(iou) == size and all(v is None or (_number(v) and 0 <= v <= 1) for v in iou)):
+        raise FormatError(f"{where}.class_iou must be {size} IoU values in [0, 1] or null")
+    miou, epoch = obj.get("miou"), obj.get("epoch")
+    if not (_number(miou) and 0 <= miou <= 1):
+        raise FormatError(f"{where}.miou must be a number in [0, 1], got {miou!r}")
+    if epoch is not None and not (
+        isinstance(epoch, int) and not isinstance(epoch, bool) and epoch >= 0
+    ):
+        raise FormatError(f"{where}.epoch must be a non-negative integer, got {epoch!r}")
+    return Validation(
+        float(miou),
+        tuple(None if v is None else float(v) for v in iou),
+        tuple(tuple(row) for row in matrix),
+        epoch,
+    )
 
 
 def read_model_card(model: str | Path) -> ModelCard:
@@ -150,3 +226,19 @@ def read_model_card(model: str | Path) -> ModelCard:
 def write_model_card(model: str | Path, card: ModelCard) -> Path:
     """Write ``card`` atomically beside ``model``; returns the card's path."""
     return atomic_write_json(card_path(model), card.to_json())
+
+
+def read_validation(path: str | Path) -> Validation:
+    """A validation file on its own (a route's ``labels/confusion.json``): the JSON of a
+    model card's ``validation``."""
+    path = Path(path)
+    try:
+        obj = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise FormatError(f"{path}: not a readable JSON validation file ({exc})") from None
+    return parse_validation(path, obj)
+
+
+def write_validation(path: str | Path, validation: Validation) -> Path:
+    """Write ``validation`` atomically at ``path`` (read back by :func:`read_validation`)."""
+    return atomic_write_json(Path(path), validation.to_json())

@@ -6,7 +6,9 @@ A map directory gets ``label.png`` and ``label.tif``; a route directory gets
 (:func:`check_plan`): no two images share one mask (``a.jpg`` and ``a.png``), no mask is
 one of the inputs, and nothing that exists is replaced without ``force``. When a finished
 route's files are replaced, its ``manifest.json`` is brought up to date, so ``mafs check``
-still passes.
+still passes. Beside the frames' masks goes ``confusion.json``, the model card's
+validation (confusion matrix, per-class IoU), which ``mafs localize --masks`` weighs SWA's
+classes by; a model without one removes a stale one (it described other masks).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ from pathlib import Path
 
 from mafs_tools.dataset import MapDir, RouteDir
 from mafs_tools.dataset.guard import check_distinct_outputs, check_not_inputs, refuse_existing
-from mafs_tools.dataset.layout import LABELS_DIR, label_path_for
+from mafs_tools.dataset.layout import LABELS_CONFUSION_FILE, LABELS_DIR, label_path_for
 from mafs_tools.dataset.manifest import MANIFEST_NAME, update_manifest
 from mafs_tools.dataset.route import is_route_dir
 from mafs_tools.errors import InputError
@@ -114,9 +116,23 @@ def segment_frames(segmenter: Segmenter, plan: SegmentPlan, batch: int) -> int:
             frames.append(image[..., :3] if image.ndim == 3 else image[..., None].repeat(3, 2))
         for job, mask in zip(chunk, segmenter.segment(frames), strict=True):
             written.append(write_label_png(job.destination, mask))
+    written.append(_write_confusion(segmenter, plan.folder))
     if plan.manifest_root is not None:
         update_manifest(plan.manifest_root, written)
     return len(written)
+
+
+def _write_confusion(segmenter: Segmenter, folder: Path) -> Path:
+    """``folder/confusion.json`` from the model card's validation, or no such file when the
+    card has none; returns its path (for the manifest, which drops a removed file)."""
+    from mafs_tools.modelcard import write_validation
+
+    path = folder / LABELS_CONFUSION_FILE
+    if segmenter.card.validation is not None:
+        write_validation(path, segmenter.card.validation)
+    else:
+        path.unlink(missing_ok=True)
+    return path
 
 
 def segment_map(

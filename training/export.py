@@ -23,7 +23,13 @@ import torch
 from mafs_tools.dataset.atomic import atomic_path
 from mafs_tools.dataset.guard import check_output_apart
 from mafs_tools.errors import CheckpointError, InputError, MafsError
-from mafs_tools.modelcard import ModelCard, card_path, write_model_card
+from mafs_tools.modelcard import (
+    ModelCard,
+    Validation,
+    card_path,
+    parse_validation,
+    write_model_card,
+)
 from training.config import TrainConfig, load_config
 from training.data import MEAN, STD
 from training.models.checkpoints import WeightsFile, load_weights, open_weights
@@ -82,6 +88,14 @@ def load_checkpoint(path: str | Path) -> tuple[torch.nn.Module, TrainConfig, Wei
     return model.eval(), config, weights
 
 
+def checkpoint_validation(weights: WeightsFile, num_classes: int) -> Validation | None:
+    """The checkpoint's best validation (scores and confusion matrix) for the model card;
+    None for a file without one (weights from elsewhere, a run never validated)."""
+    if weights.validation is None:
+        return None
+    return parse_validation(weights.path, weights.validation, num_classes)
+
+
 def export_target(checkpoint: str | Path, fmt: str, out: str | Path | None = None) -> Path:
     """Where ``export`` writes: ``out``, or the checkpoint's stem + the format's ending."""
     if fmt not in SUFFIXES:
@@ -119,6 +133,7 @@ def export(
     card = ModelCard(
         model=config.model, format=fmt, file=target.name, input_size=(size, size), mean=MEAN,
         std=STD, num_classes=config.num_classes, schema=config.schema, max_abs_difference=difference,
+        validation=checkpoint_validation(weights, config.num_classes),
     )  # fmt: skip
     write_model_card(target, card)
     return ExportResult(target, difference, tolerance, weights.describe())

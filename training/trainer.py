@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
+from numpy.typing import NDArray
 from torch import nn
 
 from mafs_tools.confusion import SegmentationScores
@@ -237,6 +238,9 @@ class Trainer:
         self.scaler = torch.amp.GradScaler("cuda", enabled=self.amp)
         self.epoch = 0
         self.best = -1.0
+        self.best_validation: dict[str, Any] | None = None
+        """The best epoch's validation: ``epoch``, ``miou``, ``class_iou`` and its
+        ``confusion_matrix`` (rows = truth, columns = prediction), for the model card."""
         self.history: list[dict[str, Any]] = []
         self.wrapped: nn.Module = self.model
         self._trainable: tuple[bool, ...] | None = None
@@ -268,6 +272,7 @@ class Trainer:
             "scaler": self.scaler.state_dict(),
             "epoch": self.epoch,
             "best": self.best,
+            "validation": self.best_validation,
             "history": self.history,
             "config": self.config.to_dict(),
             "torch_rng": torch.get_rng_state(),
@@ -295,6 +300,7 @@ class Trainer:
             self.scaler.load_state_dict(state["scaler"])
             self.epoch = int(state["epoch"])
             self.best = float(state["best"])
+            self.best_validation = state.get("validation")
             self.history = list(state["history"])
             torch.set_rng_state(state["torch_rng"].cpu())
         except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
@@ -365,7 +371,9 @@ class Trainer:
         return total / max(count, 1)
 
     @torch.no_grad()
-    def validate(self) -> SegmentationScores:
+    def confusion(self) -> NDArray[np.int64]:
+        """(C, C) int64 pixel counts of the validation set, rows = truth, columns = the
+        model's argmax."""
         self.model.eval()
         matrix = np.zeros((self.config.num_classes, self.config.num_classes), dtype=np.int64)
         for images, masks in self._loader(
@@ -373,7 +381,11 @@ class Trainer:
         ):
             logits = self.model(images.to(self.device))
             matrix = update_confusion(matrix, logits.cpu(), masks)
-        return scores(matrix)
+        return matrix
+
+    def validate(self) -> SegmentationScores:
+        """mIoU, pixel accuracy and per-class IoU on the validation set."""
+        return scores(self.confusion())
 
     def fit(self, stop_after: int | None = None) -> dict[str, Any]:
         """Train until the schedule ends (or ``stop_after`` epochs in this call)."""
@@ -399,14 +411,22 @@ class Trainer:
             )
             if self.dist.main:
                 if validate:
-                    result = self.validate()
+                    matrix = self.confusion()
+                    result = scores(matrix)
                     row.update(
                         val_miou=round(result.miou, 5),
                         val_pixel_accuracy=round(result.pixel_accuracy, 5),
                     )
                     row["val_iou"] = [None if v is None else round(v, 4) for v in result.iou]
+                    row["val_confusion"] = matrix.tolist()
                     if result.miou > self.best:
                         self.best = result.miou
+                        self.best_validation = {
+                            "epoch": self.epoch,
+                            "miou": result.miou,
+                            "class_iou": list(result.iou),
+                            "confusion_matrix": row["val_confusion"],
+                        }
                         _save(self.run_dir / "best.pt", self.state())
                 row["seconds"] = round(time.perf_counter() - start, 2)
                 self.history.append(row)

@@ -27,14 +27,19 @@ there).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import dataclass
+
 import numba
 import numpy as np
 import torch
 from numpy.typing import NDArray
 
-from localization.maps import SemanticMap
-from localization.observation import Observation
+from localization.maps import MODEL_CLASSES, SemanticMap, class_channel_lut
+from localization.observation import DEFAULT_CLASS_WEIGHTS, Observation
 from localization.state import Particles
+from mafs_tools.classes import SemanticClass, uav_to_sat_lut
+from mafs_tools.errors import InputError
 
 CHUNK = 512
 """Particles per batch of the torch path on CPU: keeps the (chunk, K) temporaries in cache."""
@@ -196,3 +201,55 @@ def swa_costs_fused(
         out,
     )
     return torch.from_numpy(out)
+
+
+# ----------------------------------------------------------------- the segmenter's quality
+
+
+@dataclass(frozen=True)
+class ChannelConfusion:
+    """A segmenter's validation confusion in the fields' channels (:data:`MODEL_CLASSES`):
+    (S, S) float64 pixel counts, rows = true channel, columns = predicted channel.
+
+    Built from the (C, C) matrix of UAV class ids that the model card (or a route's
+    ``labels/confusion.json``) carries, with roof folded into building and vehicle into
+    road as the measurement folds the masks.
+    """
+
+    counts: NDArray[np.float64]
+
+    @classmethod
+    def from_uav_matrix(cls, matrix: NDArray[np.integer]) -> ChannelConfusion:
+        """Fold a (C, C) UAV-id confusion matrix (rows = truth, columns = prediction) into
+        the channels; classes without a channel (none today) are dropped."""
+        m = np.asarray(matrix, dtype=np.float64)
+        if m.ndim != 2 or m.shape[0] != m.shape[1] or (m < 0).any():
+            raise InputError(f"a confusion matrix is (C, C) pixel counts, got shape {m.shape}")
+        channel = class_channel_lut()[uav_to_sat_lut()[: m.shape[0]]]
+        keep = channel >= 0
+        s = len(MODEL_CLASSES)
+        counts = np.zeros((s, s))
+        np.add.at(counts, (channel[keep][:, None], channel[keep][None, :]), m[keep][:, keep])
+        return cls(counts)
+
+    def precision(self) -> NDArray[np.float64]:
+        """(S,) share of the pixels predicted as each channel that truly are it (0 for a
+        channel never predicted)."""
+        predicted = self.counts.sum(0)
+        return np.divide(
+            np.diag(self.counts), predicted, out=np.zeros(len(predicted)), where=predicted > 0
+        )
+
+    def class_weights(
+        self, base: Mapping[SemanticClass, float] = DEFAULT_CLASS_WEIGHTS
+    ) -> dict[SemanticClass, float]:
+        """SWA's per-class weights alpha, measured: ``base`` (how distinctive a class is on
+        the map) times the class's precision (how often a point the segmenter gives that
+        class really is it). A class the model confuses weighs less; a class it never
+        predicts keeps its base weight (no point will carry it)."""
+        precision = self.precision()
+        predicted = self.counts.sum(0) > 0
+        return {
+            cls: base.get(cls, 1.0) * (float(precision[c]) if predicted[c] else 1.0)
+            for c, cls in enumerate(MODEL_CLASSES)
+        }

@@ -50,7 +50,9 @@ def segment(
 
     A map gets label.png and label.tif (a GeoTIFF with the map's georeference); a route
     gets route/labels/<stem>.png per frame (its manifest.json is updated); images get
-    labels/<stem>.png beside them. Existing masks are replaced only with --force.
+    labels/<stem>.png beside them. Existing masks are replaced only with --force. Beside
+    the frames' masks goes confusion.json, the model card's validation (confusion matrix,
+    per-class IoU), which mafs localize --masks weighs SWA's classes by.
 
     Frames are segmented whole (resized to the model's input); a map is segmented in
     overlapping tiles at its own resolution and blended. The model is checked against

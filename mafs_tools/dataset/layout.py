@@ -33,6 +33,10 @@ GPS_TXT = "gps.txt"
 CAMERA_JSON = "camera.json"
 LABELS_DIR = "labels"
 """Segmenter (or hand-made) masks of the frames, ``labels/<frame stem>.png``."""
+LABELS_CONFUSION_FILE = "confusion.json"
+"""``labels/confusion.json``: how well the segmenter that made ``labels/`` scores on
+validation data (the model card's ``validation``: a confusion matrix and IoU scores), so
+that ``mafs localize --masks`` can weigh its classes as ``--model`` does."""
 TRUE_LABELS_DIR = "labels_true"
 """True views of simulated frames, ``labels_true/<frame stem>.png``."""
 LABEL_SUFFIX = ".png"
@@ -81,6 +85,10 @@ class RouteLayout:
     @property
     def labels_dir(self) -> Path:
         return self.route_dir / LABELS_DIR
+
+    @property
+    def labels_confusion_json(self) -> Path:
+        return self.labels_dir / LABELS_CONFUSION_FILE
 
     @property
     def true_labels_dir(self) -> Path:

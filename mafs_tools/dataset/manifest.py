@@ -43,7 +43,8 @@ def write_manifest(root: str | os.PathLike[str]) -> Path:
 
 def update_manifest(root: str | os.PathLike[str], written: list[Path]) -> Path | None:
     """Re-hash the ``written`` files under ``root`` into its ``manifest.json`` (entries
-    updated or added, every other entry kept as it was), so a command that replaces files
+    updated or added, one of a file no longer there dropped, every other entry kept as it
+    was), so a command that replaces files
     of a finished route (``mafs segment --force``) leaves it consistent with its manifest.
     Returns the manifest's path, or None when ``root`` has none (an unfinished route)."""
     root = Path(root)
@@ -56,6 +57,9 @@ def update_manifest(root: str | os.PathLike[str], written: list[Path]) -> Path |
     base = Path(os.path.abspath(root))
     for item in written:
         rel = Path(os.path.abspath(item)).relative_to(base).as_posix()
+        if not Path(item).is_file():
+            files.pop(rel, None)
+            continue
         files[rel] = {"sha256": sha256_of(item), "size": Path(item).stat().st_size}
     return atomic_write_json(path, {**obj, "files": dict(sorted(files.items()))})
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -355,3 +356,73 @@ def test_ddp_training_with_torchrun_covers_both_stages(
     assert done.stdout.count("best validation mIoU") == 1 and "-1.0000" not in done.stdout
     state = torch.load(out / "last.pt", weights_only=True)
     assert state["epoch"] == 2 and state["best"] >= 0
+
+
+def test_model_card_carries_the_validation_that_localize_reads(
+    paper_route: Path, tmp_path: Path
+) -> None:
+    """Training keeps the best epoch's confusion matrix; export puts it on the model card;
+    ``localize --model`` weighs SWA's classes by it (metrics.json records the weights)."""
+    from localization.measurement.swa import ChannelConfusion
+    from mafs_tools.confusion import segmentation_scores
+    from mafs_tools.modelcard import read_model_card
+
+    Trainer(_tiny([StageConfig("unfrozen", 2, 8, False)]), paper_route, tmp_path / "run").fit()
+    state = torch.load(tmp_path / "run" / "best.pt", weights_only=True)
+    assert main(["export", str(tmp_path / "run" / "best.pt"), "--format", "onnx"]) == 0
+    card = read_model_card(tmp_path / "run" / "best.onnx")
+    assert card.validation is not None and card.validation.epoch == state["validation"]["epoch"]
+    matrix = np.asarray(card.validation.confusion_matrix)
+    assert matrix.shape == (7, 7) and matrix.sum() > 0
+    scores = segmentation_scores(matrix)
+    assert card.validation.miou == pytest.approx(scores.miou) == pytest.approx(state["best"])
+    out = tmp_path / "localize"
+    args = ["localize", str(paper_route), "--model", str(tmp_path / "run" / "best.onnx")]
+    args += ["--out", str(out), "--particles", "500", "--max-frames", "2", "--quiet"]
+    assert main([*args, "--no-plots", "--altitude-range", "150-250"]) == 0
+    weights = json.loads((out / "metrics.json").read_text())["semantic_weights"]
+    expected = ChannelConfusion.from_uav_matrix(matrix).class_weights()
+    assert weights == {c.name.lower(): pytest.approx(w, abs=1e-4) for c, w in expected.items()}
+    assert min(weights.values()) < max(weights.values())
+    assert main([*args, "--out", str(tmp_path / "fixed"), "--no-plots", "--altitude-range",
+                 "150-250", "--set", "localize.semantic_weights=fixed"]) == 0  # fmt: skip
+    assert "semantic_weights" not in json.loads((tmp_path / "fixed" / "metrics.json").read_text())
+    _segmented_route_carries_the_confusion(paper_route, tmp_path, expected)
+
+
+def _masks_weights(route: Path, out: Path) -> dict[str, float] | None:
+    """``localize --masks`` on two frames of ``route``: the semantic weights it records."""
+    args = ["localize", str(route), "--masks", "--out", str(out), "--particles", "500"]
+    args += ["--max-frames", "2", "--quiet", "--no-plots", "--altitude-range", "150-250"]
+    assert main(args) == 0
+    weights: dict[str, float] | None = json.loads((out / "metrics.json").read_text()).get(
+        "semantic_weights"
+    )
+    return weights
+
+
+def _segmented_route_carries_the_confusion(
+    route: Path, tmp_path: Path, expected: dict[Any, float]
+) -> None:
+    """``mafs segment`` puts the card's validation beside the masks (labels/confusion.json,
+    in the manifest); ``localize --masks`` weighs by it; a model without one removes it,
+    and the run is today's again."""
+    import shutil
+    from dataclasses import replace
+
+    from mafs_tools.modelcard import read_model_card, write_model_card
+
+    copy = tmp_path / "route"
+    shutil.copytree(route, copy)
+    assert _masks_weights(copy, tmp_path / "before") is None
+    model = tmp_path / "run" / "best.onnx"
+    assert main(["segment", str(model), str(copy), "--force"]) == 0
+    confusion = copy / "route" / "labels" / "confusion.json"
+    assert json.loads(confusion.read_text()) == read_model_card(model).validation.to_json()  # type: ignore[union-attr]
+    assert main(["check", str(copy)]) == 0
+    weights = _masks_weights(copy, tmp_path / "masks")
+    assert weights == {c.name.lower(): pytest.approx(w, abs=1e-4) for c, w in expected.items()}
+    write_model_card(model, replace(read_model_card(model), validation=None))
+    assert main(["segment", str(model), str(copy), "--force"]) == 0
+    assert not confusion.exists() and main(["check", str(copy)]) == 0
+    assert _masks_weights(copy, tmp_path / "after") is None

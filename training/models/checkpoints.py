@@ -152,6 +152,9 @@ class WeightsFile:
     """The tensors under the file's own names."""
     config: dict[str, Any] | None = None
     """The training config of a mafs checkpoint."""
+    validation: dict[str, Any] | None = None
+    """A mafs checkpoint's best validation (``epoch``, ``miou``, ``class_iou``,
+    ``confusion_matrix``), unchecked: the model card validates what it keeps."""
 
     @property
     def variant(self) -> str:
@@ -183,8 +186,11 @@ MAX_WEIGHTS_BYTES = 2 << 30
 checkpoint with its optimiser state ~3x that): checked on the zip records before loading."""
 
 
-def read_state_dict(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, Any] | None]:
-    """The tensors of a weights file and, for a mafs training checkpoint, its config.
+def read_state_dict(
+    path: str | Path,
+) -> tuple[dict[str, torch.Tensor], dict[str, Any] | None, dict[str, Any] | None]:
+    """The tensors of a weights file and, for a mafs training checkpoint, its config and
+    its best validation.
 
     ``.safetensors`` is read with safetensors, anything else with
     ``torch.load(weights_only=True)``; a ``{"state_dict": ...}`` wrapper is unwrapped.
@@ -197,7 +203,7 @@ def read_state_dict(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str
         from safetensors.torch import load_file
 
         try:
-            return load_file(str(path)), None
+            return load_file(str(path)), None, None
         except (SafetensorError, OSError) as exc:
             raise CheckpointError(f"{path}: not a readable safetensors file ({exc})") from None
     check_zip_sizes(path, MAX_WEIGHTS_BYTES, CheckpointError)  # before anything inflates
@@ -208,9 +214,10 @@ def read_state_dict(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str
         raise CheckpointError(
             f"{path}: not a weights file torch can read safely (weights_only): {first}"
         ) from None
-    config = None
+    config = validation = None
     if isinstance(obj, dict) and isinstance(obj.get("model"), dict) and "config" in obj:
         config = obj["config"] if isinstance(obj["config"], dict) else None
+        validation = obj.get("validation") if isinstance(obj.get("validation"), dict) else None
         obj = obj["model"]
     elif isinstance(obj, dict) and isinstance(obj.get("state_dict"), dict):
         obj = obj["state_dict"]
@@ -220,7 +227,7 @@ def read_state_dict(path: str | Path) -> tuple[dict[str, torch.Tensor], dict[str
     if bad:
         raise CheckpointError(f"{path}: entries that are not named tensors: {', '.join(bad[:3])}")
     check_finite(obj, path)
-    return obj, config
+    return obj, config, validation
 
 
 def check_finite(state: dict[str, torch.Tensor], path: str | Path) -> None:
@@ -267,12 +274,12 @@ def detect_layout(state: dict[str, torch.Tensor], source: str = "weights") -> tu
 def open_weights(path: str | Path) -> WeightsFile:
     """Read ``path`` and recognise its model and layout."""
     path = Path(path)
-    state, config = read_state_dict(path)
+    state, config, validation = read_state_dict(path)
     if config is not None:
         kind = str(config.get("model", ""))
         if kind not in ("segformer", "unet"):
             raise CheckpointError(f"{path}: mafs checkpoint of unknown model {kind!r}")
-        return WeightsFile(path, kind, "mafs", state, config)
+        return WeightsFile(path, kind, "mafs", state, config, validation)
     kind, layout = detect_layout(state, str(path))
     if (
         kind == "segformer"
