@@ -18,18 +18,12 @@ from localization.config import FilterConfig
 from localization.measurement.swa import ChannelConfusion
 from localization.plots import metrics_line
 from localization.run import localize_route, run_label, semantic_weights, write_outputs
-from localization.snapshots import (
-    SNAPSHOT_FILE,
-    ParticleRecorder,
-    keeping_masks,
-    write_snapshots,
-)
+from localization.snapshots import ParticleRecorder, keeping_masks, write_snapshots
 from localization.types import LocalizeOptions
 from mafs_tools.dataset import RouteDir
 from mafs_tools.dataset.atomic import atomic_write_text
+from mafs_tools.dataset.layout import RunLayout
 from mafs_tools.modelcard import read_validation
-
-DONE_FILE = "localize.yaml"
 
 
 @dataclass(frozen=True)
@@ -49,20 +43,21 @@ class RouteJob:
 
 
 def is_finished(job: RouteJob) -> bool:
-    done = job.out / DONE_FILE
+    done = RunLayout(job.out).done_file
     return done.is_file() and done.read_text(encoding="utf-8") == job.settings
 
 
 def run_job(job: RouteJob) -> dict[str, Any]:
     """Localise ``job.route`` into ``job.out``; returns its headline metrics."""
     route = RouteDir.open(job.route)
+    layout = RunLayout(job.out)
     masks = None
     validation = None
     if job.model is not None and job.options.method == "swa":
         from mafs_tools.inference import Segmenter
 
         segmenter = Segmenter(job.model, device=job.options.device)
-        masks = keeping_masks(segmenter.route_masks(route), route.frames.frame, job.out / "masks")
+        masks = keeping_masks(segmenter.route_masks(route), route.frames.frame, layout.masks_dir)
         validation = segmenter.card.validation
     elif job.options.method == "swa" and route.layout.labels_confusion_json.is_file():
         validation = read_validation(route.layout.labels_confusion_json)
@@ -89,9 +84,9 @@ def run_job(job: RouteJob) -> dict[str, Any]:
     write_outputs(job.out, route, result, plots=job.plots, label=label, details=details)
     if recorder is not None:
         write_snapshots(
-            job.out / SNAPSHOT_FILE, recorder.snapshots(route.frames.frame, result.semantic_map)
+            layout.snapshots, recorder.snapshots(route.frames.frame, result.semantic_map)
         )
-    atomic_write_text(job.out / DONE_FILE, job.settings)
+    atomic_write_text(layout.done_file, job.settings)
     summary: dict[str, Any] = {"route": str(job.route), "out": str(job.out)}
     if result.metrics is not None:
         m = result.metrics

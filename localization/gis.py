@@ -22,6 +22,7 @@ from typing import Any
 
 from localization.trajectory import FrameEstimate
 from mafs_tools.dataset.atomic import atomic_write_text, finite_or_none, strict_json
+from mafs_tools.dataset.layout import RunLayout
 
 KML_NAMESPACE = "http://www.opengis.net/kml/2.2"
 
@@ -162,8 +163,9 @@ def write_kml(path: Path, points: Sequence[FrameEstimate], name: str) -> Path:
 
 def write_gis(out: Path, points: Sequence[FrameEstimate], name: str) -> list[Path]:
     """All three: ``trajectory.geojson``, ``trajectory.gpx``, ``trajectory.kml`` in ``out``."""
+    geojson, gpx, kml = RunLayout(out).gis_files
     return [
-        write_geojson(out / "trajectory.geojson", points, name),
-        write_gpx(out / "trajectory.gpx", points, name),
-        write_kml(out / "trajectory.kml", points, name),
+        write_geojson(geojson, points, name),
+        write_gpx(gpx, points, name),
+        write_kml(kml, points, name),
     ]

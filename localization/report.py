@@ -28,8 +28,6 @@ from numpy.typing import NDArray
 
 from localization.plots import ErrorSeries, draw_errors
 from localization.report_inputs import (
-    MASKS_DIR,
-    TRAINING_LOG,
     Run,
     TrainingLog,
     read_run,
@@ -40,6 +38,7 @@ from mafs_tools.classes import colourise
 from mafs_tools.dataset import RouteDir
 from mafs_tools.dataset.atomic import atomic_write_text
 from mafs_tools.dataset.guard import check_not_inputs, check_output_apart
+from mafs_tools.dataset.layout import TRAINING_LOG, RunLayout
 from mafs_tools.errors import DatasetError
 
 PAPER_TABLE_II: dict[str, dict[str, float | None]] = {
@@ -185,8 +184,9 @@ def frames_figure(route: RouteDir, run_dirs: Sequence[Path], count: int = MASK_S
     if route.label_path(0).is_file():
         columns.append(("route mask", "route"))
     for run_dir in run_dirs:
-        if (run_dir / MASKS_DIR).is_dir():
-            columns.append((f"model mask ({plain(run_dir.name)})", run_dir / MASKS_DIR))
+        masks = RunLayout(run_dir).masks_dir
+        if masks.is_dir():
+            columns.append((f"model mask ({plain(run_dir.name)})", masks))
     fig, axes = plt.subplots(
         len(picks), len(columns), figsize=(3.2 * len(columns), 2.0 * len(picks)), squeeze=False
     )

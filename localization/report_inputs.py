@@ -25,17 +25,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from localization.metrics import METRIC_FIELDS
-from localization.snapshots import SNAPSHOT_FILE, ParticleSnapshots, read_snapshots
+from localization.snapshots import ParticleSnapshots, read_snapshots
 from mafs_tools.dataset import RouteDir
+from mafs_tools.dataset.layout import SNAPSHOT_FILE, TRAJECTORY_CSV, RunLayout
+from mafs_tools.dataset.manifest import MANIFEST_NAME
 from mafs_tools.errors import DatasetError, MissingFileError
 
 INTEGER_METRICS = ("frames", "fitting_frame")
 """Metrics that count frames; every other ``metrics.json`` metric is a real number."""
-TRAJECTORY_CSV = "trajectory.csv"
-SCORED_CSV = "scored.csv"
-METRICS_JSON = "metrics.json"
-TRAINING_LOG = "log.csv"
-MASKS_DIR = "masks"
 
 
 def _reject_constant(name: str) -> float:
@@ -183,7 +180,8 @@ def _coordinates(
 
 def read_run_frames(run_dir: Path) -> RunFrames:
     """``trajectory.csv`` of a run, with ``scored.csv`` when there (same frames)."""
-    path = run_dir / TRAJECTORY_CSV
+    layout = RunLayout(run_dir)
+    path = layout.trajectory_csv
     columns = ("frame", "time_s", "lat", "lon", "spread_m", "converged")
     rows = read_csv_rows(path, columns, "mafs localize trajectory.csv")
     lat, lon = _coordinates(rows, path, "lat", "lon", finite=False)
@@ -193,7 +191,7 @@ def read_run_frames(run_dir: Path) -> RunFrames:
     frames = tuple(r["frame"] for r in rows)
     spread = _numbers(rows, "spread_m", path, finite=False)
     estimate = RunFrames(frames, _numbers(rows, "time_s", path), lat, lon, spread, converged > 0)
-    scored_path = run_dir / SCORED_CSV
+    scored_path = layout.scored_csv
     if not scored_path.is_file():
         return estimate
     scored = read_csv_rows(
@@ -253,21 +251,22 @@ class Run:
     def inputs(self) -> tuple[list[Path], list[Path]]:
         """(files, folders) the report reads for this run: its own files and ``masks/``,
         and the route's ``map/`` and ``route/`` folders."""
-        names = (METRICS_JSON, TRAJECTORY_CSV, SCORED_CSV, SNAPSHOT_FILE)
-        files = [self.path / name for name in names]
-        folders = [self.path / MASKS_DIR]
+        layout = RunLayout(self.path)
+        files = [layout.metrics_json, layout.trajectory_csv, layout.scored_csv, layout.snapshots]
+        folders = [layout.masks_dir]
         if self.route is not None:
             folders += [self.route.map.path, self.route.route_path]
-            files += [self.route.root / "manifest.json"]
+            files += [self.route.root / MANIFEST_NAME]
         return files, folders
 
 
 def read_run(run_dir: Path) -> Run:
     """Read a run folder; missing optional parts become notes in the report."""
-    metrics = read_metrics(run_dir / METRICS_JSON)
+    layout = RunLayout(run_dir)
+    metrics = read_metrics(layout.metrics_json)
     run = Run(run_dir, metrics, read_run_frames(run_dir))
-    if (run_dir / SNAPSHOT_FILE).is_file():
-        run.snapshots = read_snapshots(run_dir / SNAPSHOT_FILE)
+    if layout.snapshots.is_file():
+        run.snapshots = read_snapshots(layout.snapshots)
     else:
         run.notes.append(f"no {SNAPSHOT_FILE} (run mafs localize with --save-particles)")
     if run.frames.positions == 0:

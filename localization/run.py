@@ -36,6 +36,7 @@ from mafs_tools.camera import Camera
 from mafs_tools.classes import SemanticClass, uav_to_sat_lut
 from mafs_tools.dataset import RouteDir
 from mafs_tools.dataset.atomic import atomic_write_json, atomic_write_text
+from mafs_tools.dataset.layout import RunLayout
 from mafs_tools.errors import DatasetError, GeoreferenceError, InputError, MissingFileError
 from mafs_tools.geo import Pose
 
@@ -232,7 +233,7 @@ def _semantic_map(route: RouteDir, options: LocalizeOptions) -> SemanticMap:
                 route.map.georef, options.map_resolution_m, options.device
             )
         raise MissingFileError(
-            route.map.path / "label.png",
+            route.map.layout.label_png,
             "semantic map label.png, which SWA-PF compares the frames' classes with (make it "
             "with 'mafs segment MODEL MAP_DIR' or 'mafs osm'; --method ncc|mi|orb|hist need "
             "only img.png)",
@@ -357,13 +358,14 @@ def write_outputs(
     (default: the method's name); ``details`` go into ``metrics.json`` as they are."""
     label = label or METHOD_NAMES.get(result.method, result.method)
     title = f"{route.root.name}: {label}"
-    atomic_write_text(out / "trajectory.csv", trajectory_csv(result.estimates))
+    layout = RunLayout(out)
+    atomic_write_text(layout.trajectory_csv, trajectory_csv(result.estimates))
     write_gis(out, result.estimates, title)
     if result.scored is None or result.metrics is None:
         return
-    write_scored_csv(out / "scored.csv", result.scored)
+    write_scored_csv(layout.scored_csv, result.scored)
     atomic_write_json(
-        out / "metrics.json",
+        layout.metrics_json,
         {
             **result.metrics.to_json(),
             "odometry_source": result.odometry_source,
@@ -376,11 +378,11 @@ def write_outputs(
     )
     if plots:
         plot_trajectory(
-            out / "trajectory.png",
+            layout.trajectory_png,
             result.scored,
             result.semantic_map,
             route.map,
             title,
             result.metrics,
         )
-        plot_errors(out / "error.png", result.scored, title, result.metrics)
+        plot_errors(layout.error_png, result.scored, title, result.metrics)

@@ -20,7 +20,6 @@ from localization.state import Particles
 from mafs_tools.dataset.atomic import atomic_write_bytes
 from mafs_tools.errors import DatasetError
 
-SNAPSHOT_FILE = "particles.npz"
 MASK_SAMPLES = 4
 """How many frames' masks a run keeps for the report (``OUT/masks/``)."""
 

@@ -20,7 +20,13 @@ from mafs_tools.classes import UAV_SCHEMA
 from mafs_tools.dataset.camera_json import read_camera_json
 from mafs_tools.dataset.frames import FrameTable, is_bare_name, parse_telemetry_csv, read_gps_txt
 from mafs_tools.dataset.labels import decode_image, image_size, label_values_outside
-from mafs_tools.dataset.layout import SIMULATION_FILE, RouteLayout
+from mafs_tools.dataset.layout import (
+    LABEL_TIF,
+    MAP_GEOTIFF,
+    SIMULATION_FILE,
+    MapLayout,
+    RouteLayout,
+)
 from mafs_tools.dataset.manifest import MANIFEST_NAME, read_manifest, sha256_of
 from mafs_tools.dataset.mapmeta import paper_height_to_pix, read_detail_txt
 from mafs_tools.dataset.route import FRAME_SUFFIXES, MapDir, find_route_dirs
@@ -154,13 +160,13 @@ def check_map(ctx: _Context) -> None:
     g = map_dir.georef
     if map_dir.legacy:
         report.warning(map_path, "no map.json: georeference read from legacy detail.txt")
-    elif not (map_path / "detail.txt").is_file():
+    elif not map_dir.layout.detail_txt.is_file():
         report.warning(
-            map_path / "detail.txt", "legacy detail.txt missing (written for compatibility)"
+            map_dir.layout.detail_txt, "legacy detail.txt missing (written for compatibility)"
         )
     if map_dir.image_path is None:
         report.warning(
-            map_path / "img.png",
+            map_dir.layout.image_png,
             "no satellite image (img.png or img.tif): a semantic-only map; SWA-PF runs on "
             "label.png, the RGB baselines (--method ncc|hist|mi|orb) need an image",
         )
@@ -197,7 +203,7 @@ def check_map_geotiffs(ctx: _Context, map_dir: MapDir) -> None:
     ``label.tif`` must hold the class ids of ``label.png``."""
     from mafs_tools.tiles.geotiff import georefs_agree, read_geotiff_georef, read_geotiff_pixels
 
-    for name in ("img.tif", "label.tif"):
+    for name in (MAP_GEOTIFF, LABEL_TIF):
         path = map_dir.path / name
         if not path.is_file():
             continue
@@ -210,7 +216,7 @@ def check_map_geotiffs(ctx: _Context, map_dir: MapDir) -> None:
         if problem is not None:
             ctx.report.error(path, f"disagrees with map.json: {problem}")
             continue
-        if name == "label.tif" and ctx.decode and map_dir.label_path is not None:
+        if name == LABEL_TIF and ctx.decode and map_dir.label_path is not None:
             try:
                 labels = read_geotiff_pixels(path)
             except MafsError as exc:  # truncated, or over the image limit
@@ -309,7 +315,7 @@ def check_paper_detail(ctx: _Context) -> None:
     ``height_to_pix`` should be the paper code's window scale for them (within 2 %)."""
     if ctx.map_dir is None or ctx.map_dir.legacy:
         return  # a legacy map was read from detail.txt already
-    path = ctx.map_dir.path / "detail.txt"
+    path = ctx.map_dir.layout.detail_txt
     if not path.is_file():
         return
     try:
@@ -495,8 +501,9 @@ def check_route(root: str | os.PathLike[str], decode: bool = True) -> RouteRepor
 
 def is_map_dir(path: Path) -> bool:
     """A ``map/`` folder on its own: georeference or GeoTIFF, no ``route/``."""
-    return not RouteLayout(path).route_dir.is_dir() and any(
-        (path / name).is_file() for name in ("map.json", "detail.txt", "img.tif")
+    layout = MapLayout(path)
+    return not RouteLayout(path).route_dir.is_dir() and (
+        layout.is_map or layout.image_tif.is_file()
     )
 
 

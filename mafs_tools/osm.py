@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 from mafs_tools.classes import SemanticClass
 from mafs_tools.dataset import MapInfo, read_map_json, write_map_dir
 from mafs_tools.dataset.atomic import atomic_write_bytes
+from mafs_tools.dataset.layout import MapLayout
 from mafs_tools.errors import FormatError, InputError, MissingFileError
 from mafs_tools.geo import Bounds, MapGeoref
 from mafs_tools.preview import label_preview_png
@@ -466,10 +467,11 @@ def map_info_for(
 ) -> MapInfo:
     """The grid of the map to write: the existing ``map.json`` of ``map_dir`` (with the OSM
     attribution added), or a new ``zoom`` grid over ``bbox`` (default: the extract's box)."""
-    if (map_dir / "map.json").is_file():
+    existing = MapLayout(map_dir).map_json
+    if existing.is_file():
         if bbox is not None:
-            raise InputError(f"{map_dir / 'map.json'}: the map already has a grid; drop --bbox")
-        info = read_map_json(map_dir / "map.json")
+            raise InputError(f"{existing}: the map already has a grid; drop --bbox")
+        info = read_map_json(existing)
         if OSM_ATTRIBUTION not in info.attribution:
             info = replace(info, attribution=(*info.attribution, OSM_ATTRIBUTION))
         return info
@@ -530,7 +532,8 @@ def build_map_dir(
     available RAM).
     """
     osm_file, map_dir = Path(osm_file), Path(map_dir)
-    label_path = map_dir / "label.png"
+    layout = MapLayout(map_dir)
+    label_path = layout.label_png
     if label_path.exists() and not force:
         raise InputError(f"{label_path}: already exists; pass --force to replace it")
     features = read_osm(osm_file)
@@ -553,7 +556,5 @@ def build_map_dir(
             info, extra={**info.extra, "image_source": "rendered from OpenStreetMap by mafs"}
         )
     write_map_dir(map_dir, info, image=rgb, labels=labels)
-    atomic_write_bytes(
-        map_dir / "label_preview.png", label_preview_png(labels, title=osm_file.name)
-    )
+    atomic_write_bytes(layout.label_preview, label_preview_png(labels, title=osm_file.name))
     return info, labels

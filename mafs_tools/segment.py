@@ -19,7 +19,7 @@ from pathlib import Path
 
 from mafs_tools.dataset import MapDir, RouteDir
 from mafs_tools.dataset.guard import check_distinct_outputs, check_not_inputs, refuse_existing
-from mafs_tools.dataset.layout import LABELS_CONFUSION_FILE, LABELS_DIR, label_path_for
+from mafs_tools.dataset.layout import LABELS_CONFUSION_FILE, LABELS_DIR, MapLayout, label_path_for
 from mafs_tools.dataset.manifest import MANIFEST_NAME, update_manifest
 from mafs_tools.dataset.route import is_route_dir
 from mafs_tools.errors import InputError
@@ -49,7 +49,7 @@ class SegmentPlan:
 
 def is_map_dir(path: Path) -> bool:
     """A map folder: ``map.json`` (or the legacy ``detail.txt``) in it."""
-    return (path / "map.json").is_file() or (path / "detail.txt").is_file()
+    return MapLayout(path).is_map
 
 
 def _manifest_root(root: Path) -> Path | None:
@@ -81,9 +81,10 @@ def plan_frames(target: Path, out: Path | None) -> SegmentPlan:
 
 def plan_map(map_dir: MapDir, out: Path | None) -> SegmentPlan:
     """``label.png`` (and ``label.tif`` beside it) of a map, in the map folder or ``out``."""
-    folder = out or map_dir.path
-    source = map_dir.image_path or map_dir.path / "img.png"
-    jobs = (LabelJob(source, folder / "label.png"), LabelJob(source, folder / "label.tif"))
+    target = MapLayout(out or map_dir.path)
+    source = map_dir.image_path or map_dir.layout.image_png
+    jobs = (LabelJob(source, target.label_png), LabelJob(source, target.label_tif))
+    folder = target.path
     parent = map_dir.path.parent
     root = _manifest_root(parent) if out is None and is_route_dir(parent) else None
     return SegmentPlan(jobs, folder, root)

@@ -30,6 +30,7 @@ from torch import nn
 from mafs_tools.confusion import SegmentationScores
 from mafs_tools.dataset.archive import check_zip_sizes
 from mafs_tools.dataset.atomic import atomic_write_bytes, atomic_write_text
+from mafs_tools.dataset.layout import TRAINING_LOG
 from mafs_tools.errors import ConfigError, InputError
 from training.config import TrainConfig, dump
 from training.data import SegmentationDataset, class_weights, discover
@@ -459,4 +460,4 @@ class Trainer:
         writer = csv.DictWriter(buffer, keys, extrasaction="ignore", lineterminator="\n")
         writer.writeheader()
         writer.writerows(self.history)
-        atomic_write_text(self.run_dir / "log.csv", buffer.getvalue())
+        atomic_write_text(self.run_dir / TRAINING_LOG, buffer.getvalue())

@@ -39,7 +39,7 @@ def baseline_measurements(
 
     if route.map.image_path is None:
         raise MissingFileError(
-            route.map.path / "img.png", f"RGB map image (the {method} baseline needs it)"
+            route.map.layout.image_png, f"RGB map image (the {method} baseline needs it)"
         )
     rgb, covered = route.map.read_image_and_coverage()
     cell_m = float(camera.footprint_m(nominal_alt_m)[0]) / math.sqrt(

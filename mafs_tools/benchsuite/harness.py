@@ -36,6 +36,7 @@ from mafs_tools.camera import camera_preset
 from mafs_tools.data import HELSINKI_OSM, bundled_file
 from mafs_tools.dataset import RouteDir
 from mafs_tools.dataset.atomic import atomic_write_json, atomic_write_text, json_safe
+from mafs_tools.dataset.layout import MapLayout, RouteLayout, RunLayout
 from mafs_tools.dataset.manifest import MANIFEST_NAME
 from mafs_tools.errors import InputError
 from mafs_tools.osm import build_map_dir
@@ -126,9 +127,9 @@ def prepare_town(work: Path, zoom: int, seed: int = 0) -> Path:
     from mafs_tools.dataset import MapInfo, write_map_dir
     from mafs_tools.simulate.town import TownLayout, generate_town, town_georef
 
-    map_dir = work / f"town-z{zoom}-s{seed}" / "map"
+    map_dir = RouteLayout(work / f"town-z{zoom}-s{seed}").map_dir
     with _locked(map_dir.parent / ".lock"):
-        if not (map_dir / "map.json").is_file():
+        if not MapLayout(map_dir).map_json.is_file():
             layout = TownLayout()
             georef = town_georef(layout.size_m, zoom)
             labels = generate_town(georef, layout, np.random.default_rng(seed))
@@ -150,9 +151,10 @@ def prepare_map(
     if kind != "helsinki":
         raise InputError(f"unknown suite map {kind!r}: use helsinki or town")
     name = "helsinki" if osm_file is None else Path(osm_file).name.split(".")[0]
-    map_dir = work / f"{name}-z{zoom}" / "map"
+    layout = RouteLayout(work / f"{name}-z{zoom}").map
+    map_dir = layout.path
     with _locked(map_dir.parent / ".lock"):
-        if not (map_dir / "map.json").is_file() or not (map_dir / "img.png").is_file():
+        if not layout.map_json.is_file() or not layout.image_png.is_file():
             if osm_file is not None:
                 build_map_dir(osm_file, map_dir, zoom=zoom, image=True, force=True)
             else:
@@ -258,7 +260,7 @@ def execute(task: Task) -> RunOutput:
 
 def store(folder: Path, spec: RunSpec, output: RunOutput) -> None:
     """Keep a finished run: its trajectory, then (last, atomically) its ``run.json``."""
-    atomic_write_text(folder / spec.key / "trajectory.csv", output.trajectory_csv)
+    atomic_write_text(RunLayout(folder / spec.key).trajectory_csv, output.trajectory_csv)
     atomic_write_json(
         folder / spec.key / RUN_FILE, {"spec": asdict(spec), "run": json_safe(asdict(output.run))}
     )

@@ -70,6 +70,7 @@ def osm(
     import logging
 
     from mafs_tools.dataset.guard import check_output_apart, output_lock
+    from mafs_tools.dataset.layout import MapLayout
     from mafs_tools.osm import build_map_dir, class_shares
 
     check_output_apart(map_dir, [osm_file], option="--map")
@@ -86,11 +87,12 @@ def osm(
         )
     shares = class_shares(labels)
     summary = ", ".join(f"{name} {share:.1%}" for name, share in shares.items())
+    label_png = MapLayout.at(map_dir).label_png
     if as_json:
         georef = info.georef
         echo_json(
             {
-                "label": str(map_dir / "label.png"),
+                "label": str(label_png),
                 "width": georef.width,
                 "height": georef.height,
                 "meters_per_pixel": round(georef.meters_per_pixel, 4),
@@ -98,6 +100,4 @@ def osm(
             }
         )
         return
-    click.echo(
-        f"wrote {map_dir / 'label.png'} ({info.georef.meters_per_pixel:.3f} m/px): {summary}"
-    )
+    click.echo(f"wrote {label_png} ({info.georef.meters_per_pixel:.3f} m/px): {summary}")

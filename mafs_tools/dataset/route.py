@@ -15,22 +15,14 @@ from numpy.typing import NDArray
 
 from mafs_tools.camera import Camera
 from mafs_tools.classes import UAV_SCHEMA
-from mafs_tools.dataset.atomic import atomic_write_image
 from mafs_tools.dataset.camera_json import read_camera_json
 from mafs_tools.dataset.frames import FrameTable, is_bare_name, read_gps_txt, read_telemetry_csv
-from mafs_tools.dataset.labels import decode_image, image_size, read_label_png, write_label_png
-from mafs_tools.dataset.layout import RouteLayout
-from mafs_tools.dataset.mapmeta import (
-    MapInfo,
-    read_detail_txt,
-    read_map_json,
-    write_detail_txt,
-    write_map_json,
-)
+from mafs_tools.dataset.labels import decode_image, image_size, read_label_png
+from mafs_tools.dataset.layout import MapLayout, RouteLayout
+from mafs_tools.dataset.mapmeta import MapInfo, read_detail_txt, read_map_json, write_detail_txt
 from mafs_tools.errors import DatasetError, MissingFileError
 from mafs_tools.geo import MapGeoref
 
-MAP_IMAGE_NAMES = ("img.png", "img.tif", "img.tiff", "img.jpg")
 FRAME_SUFFIXES = (".jpg", ".jpeg", ".png")
 
 
@@ -45,16 +37,15 @@ class MapDir:
 
     @classmethod
     def open(cls, path: str | os.PathLike[str]) -> MapDir:
-        path = Path(path)
+        layout = MapLayout.at(path)
+        path = layout.path
         if not path.is_dir():
             raise MissingFileError(path, "map directory")
-        if (path / "map.json").is_file():
-            return cls(path, read_map_json(path / "map.json"))
-        if (path / "detail.txt").is_file():
-            detail = read_detail_txt(path / "detail.txt")
-            raster = next(
-                (path / n for n in (*MAP_IMAGE_NAMES, "label.png") if (path / n).is_file()), None
-            )
+        if layout.map_json.is_file():
+            return cls(path, read_map_json(layout.map_json))
+        if layout.detail_txt.is_file():
+            detail = read_detail_txt(layout.detail_txt)
+            raster = layout.image() or (layout.label_png if layout.label_png.is_file() else None)
             if raster is None:
                 raise DatasetError(
                     f"{path}: detail.txt but no img.png or label.png to size the map"
@@ -62,7 +53,11 @@ class MapDir:
             width, height = image_size(raster)
             georef = MapGeoref(width, height, detail.bounds, crs="EPSG:4326")
             return cls(path, MapInfo(georef), legacy=True)
-        raise MissingFileError(path / "map.json", "map.json (or legacy detail.txt)")
+        raise MissingFileError(layout.map_json, "map.json (or legacy detail.txt)")
+
+    @property
+    def layout(self) -> MapLayout:
+        return MapLayout(self.path)
 
     @property
     def georef(self) -> MapGeoref:
@@ -70,18 +65,20 @@ class MapDir:
 
     @property
     def image_path(self) -> Path | None:
-        return next((self.path / n for n in MAP_IMAGE_NAMES if (self.path / n).is_file()), None)
+        """The RGB mosaic (the first of :data:`~mafs_tools.dataset.layout.MAP_IMAGE_NAMES`
+        there), or None."""
+        return self.layout.image()
 
     @property
     def label_path(self) -> Path | None:
-        path = self.path / "label.png"
+        path = self.layout.label_png
         return path if path.is_file() else None
 
     def read_labels(self) -> NDArray[np.uint8]:
         """(H, W) uint8 class ids of ``label.png``, checked against the map size and schema."""
         if self.label_path is None:
             raise MissingFileError(
-                self.path / "label.png", "semantic map label.png (run 'mafs osm' or 'mafs segment')"
+                self.layout.label_png, "semantic map label.png (run 'mafs osm' or 'mafs segment')"
             )
         labels = read_label_png(self.label_path, self.info.label_schema)
         self._check_size(self.label_path, labels)
@@ -102,7 +99,7 @@ class MapDir:
         import cv2
 
         if self.image_path is None:
-            raise MissingFileError(self.path / "img.png", "satellite image img.png")
+            raise MissingFileError(self.layout.image_png, "satellite image img.png")
         image = decode_image(self.image_path)
         if image.ndim == 2:
             image = image[..., None]
@@ -132,22 +129,11 @@ def write_map_dir(
     image: NDArray[np.uint8] | None = None,
     labels: NDArray[np.uint8] | None = None,
 ) -> MapDir:
-    """Write a ``map/`` folder: rasters first, then ``map.json`` and the legacy ``detail.txt``."""
-    path = Path(path)
-    g = info.georef
-    for name, array in (("img.png", image), ("label.png", labels)):
-        if array is not None and array.shape[:2] != (g.height, g.width):
-            raise DatasetError(
-                f"{path / name}: array of {array.shape[1]}x{array.shape[0]} for a "
-                f"{g.width}x{g.height} map"
-            )
-    if image is not None:
-        atomic_write_image(path / "img.png", image)
-    if labels is not None:
-        write_label_png(path / "label.png", labels)
-    write_map_json(path / "map.json", info)
-    write_detail_txt(path / "detail.txt", g)
-    return MapDir(path, info)
+    """Write a ``map/`` folder from arrays (:meth:`MapLayout.write`: rasters first, then
+    ``map.json`` and the legacy ``detail.txt``) and return it opened."""
+    layout = MapLayout.at(path)
+    layout.write(info, image, labels)
+    return MapDir(layout.path, info)
 
 
 @dataclass(frozen=True)
@@ -220,12 +206,11 @@ def write_route_detail(root: str | os.PathLike[str]) -> Path:
     """
     route = RouteDir.open(root)
     if route.camera is None:
-        raise MissingFileError(route.route_path / "camera.json", "camera.json (for detail.txt)")
+        raise MissingFileError(route.layout.camera_json, "camera.json (for detail.txt)")
     if len(route.frames) == 0:
         raise DatasetError(f"{route.route_path}: no frames to size detail.txt's height_to_pix")
     frame_size = image_size(route.frame_path(0))
-    target = route.map.path / "detail.txt"
-    return write_detail_txt(target, route.map.georef, route.camera, frame_size)
+    return write_detail_txt(route.map.layout.detail_txt, route.map.georef, route.camera, frame_size)
 
 
 def is_route_dir(path: Path) -> bool:

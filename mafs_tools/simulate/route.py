@@ -32,7 +32,14 @@ from mafs_tools.dataset.atomic import atomic_write_image, atomic_write_json, lin
 from mafs_tools.dataset.frames import KIDNAPPED_COLUMN
 from mafs_tools.dataset.guard import remove_stale_temp_files
 from mafs_tools.dataset.labels import read_label_png, write_label_png
-from mafs_tools.dataset.layout import SIMULATION_FILE, RouteLayout
+from mafs_tools.dataset.layout import (
+    DETAIL_TXT,
+    LABEL_PNG,
+    LABEL_PREVIEW,
+    SIMULATION_FILE,
+    MapLayout,
+    RouteLayout,
+)
 from mafs_tools.dataset.mapmeta import write_map_json
 from mafs_tools.dataset.route import write_route_detail
 from mafs_tools.errors import ConfigError, InputError
@@ -126,20 +133,20 @@ def _seed_sequences(seed: int) -> list[np.random.SeedSequence]:
     return np.random.SeedSequence(seed).spawn(5)
 
 
-def _copy_map(source: MapDir, target: Path, world_rgb: NDArray[np.uint8] | None) -> None:
-    target.mkdir(parents=True, exist_ok=True)
-    for name in ("label.png", "detail.txt", "label_preview.png"):
+def _copy_map(source: MapDir, target: MapLayout, world_rgb: NDArray[np.uint8] | None) -> None:
+    target.path.mkdir(parents=True, exist_ok=True)
+    for name in (LABEL_PNG, DETAIL_TXT, LABEL_PREVIEW):
         if (source.path / name).is_file():
-            link_or_copy(source.path / name, target / name)
+            link_or_copy(source.path / name, target.path / name)
     info = source.info
     if source.image_path is not None:
-        link_or_copy(source.image_path, target / source.image_path.name)
+        link_or_copy(source.image_path, target.path / source.image_path.name)
     else:
         if world_rgb is not None:
-            atomic_write_image(target / "img.png", world_rgb)
-        if (target / "img.png").is_file():
+            atomic_write_image(target.image_png, world_rgb)
+        if target.image_png.is_file():
             info = replace(info, extra={**info.extra, "image_source": "rendered by mafs simulate"})
-    write_map_json(target / "map.json", info)
+    write_map_json(target.map_json, info)
 
 
 def _check_output(out: Path, spec: dict[str, Any]) -> None:
@@ -174,9 +181,9 @@ def _prepare_map(
         else georef.width * georef.height <= MAP_IMAGE_AUTO_LIMIT_PX
     )
     rendered = None
-    if source.image_path is None and wants_image and not (layout.map_dir / "img.png").is_file():
+    if source.image_path is None and wants_image and not layout.map.image_png.is_file():
         rendered = render_map_image(map_labels, georef.meters_per_pixel)
-    _copy_map(source, layout.map_dir, rendered)
+    _copy_map(source, layout.map, rendered)
     return MapImage(source.read_image()) if source.image_path is not None else None
 
 

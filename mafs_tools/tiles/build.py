@@ -30,7 +30,13 @@ from mafs_tools.dataset.guard import (
     output_lock,
     remove_abandoned_staging,
 )
-from mafs_tools.dataset.layout import RouteLayout
+from mafs_tools.dataset.layout import (
+    MAP_IMAGERY_FILES,
+    MAP_JSON,
+    MAP_LABEL_FILES,
+    MapLayout,
+    RouteLayout,
+)
 from mafs_tools.dataset.mapmeta import MapInfo, read_map_json
 from mafs_tools.dataset.route import write_map_dir
 from mafs_tools.errors import (
@@ -61,9 +67,9 @@ from mafs_tools.tiles.stitch import (
 )
 from mafs_tools.tiles.tileimage import TILE_SIZES
 
-MAP_FILES = ("img.png", "img.tif", "map.json", "detail.txt")
+MAP_FILES = MAP_IMAGERY_FILES
 """The files ``mafs tiles`` writes into a map directory (``force`` replaces them)."""
-LABEL_FILES = ("label.png", "label.tif", "label_preview.png")
+LABEL_FILES = MAP_LABEL_FILES
 """Files other commands derive from a map's grid (``mafs segment``, ``mafs osm``). ``mafs
 tiles`` never deletes them: a rebuild keeps them where the grid stays the same and is
 refused where it changes."""
@@ -165,7 +171,8 @@ def _present(out: Path, names: Sequence[str]) -> list[str]:
 def _previous_grid(out: Path) -> MapGeoref | None:
     """The grid of the map already in ``out`` (its ``map.json``), None if none is readable."""
     try:
-        return read_map_json(out / "map.json").georef if (out / "map.json").is_file() else None
+        path = MapLayout(out).map_json
+        return read_map_json(path).georef if path.is_file() else None
     except (InputError, OSError):
         return None
 
@@ -215,7 +222,7 @@ def staged_map_dir(out: Path, option: str = "--out") -> Iterator[Path]:
         yield staging
         out.mkdir(exist_ok=True)
         names = sorted(p.name for p in staging.iterdir())
-        for name in sorted(names, key=lambda n: n == "map.json"):  # map.json last
+        for name in sorted(names, key=lambda n: n == MAP_JSON):  # map.json last
             os.replace(staging / name, out / name)
     except Exception as exc:
         reason = disk_full_reason(exc)
@@ -240,7 +247,7 @@ def map_output(
         remove_abandoned_staging(out, MAP_FILES)
         with staged_map_dir(out) as staging:
             yield staging
-            check_labels_fit(out, read_map_json(staging / "map.json").georef)
+            check_labels_fit(out, read_map_json(MapLayout(staging).map_json).georef)
 
 
 @dataclass(frozen=True)
@@ -291,12 +298,13 @@ def build_from_tiles(job: TileJob) -> MapInfo:
     inputs = (*job.inputs, *local)
     grid = known.georef if known else None
     with map_output(job.out, force=job.force, inputs=inputs, grid=grid) as staging:
+        staged = MapLayout(staging)
         sizes = (job.tile_size,) if job.tile_size else TILE_SIZES
         reader = _tile_reader(job, source, tiles, sizes)
         size = job.tile_size or detect_tile_size(reader, tiles, sizes) or TILE_SIZES[0]
         plan = known or MosaicPlan.for_box(job.bounds, job.zoom, size)
         result = stitch_to_geotiff(
-            plan, reader, staging / "img.tif", fill=job.fill, cog=job.cog,
+            plan, reader, staged.image_tif, fill=job.fill, cog=job.cog,
             workers=job.workers, progress=job.progress,
         )  # fmt: skip
         _check_stitched(job, result, len(plan.tiles))
@@ -306,7 +314,7 @@ def build_from_tiles(job: TileJob) -> MapInfo:
             extra["missing_tiles"] = sorted(tile_name(t) for t in result.missing)
             extra["missing_tile_fill"] = list(job.fill)
         info = MapInfo(plan.georef, attribution=job.attribution, extra=extra)
-        geotiff_to_png(staging / "img.tif", staging / "img.png")
+        geotiff_to_png(staged.image_tif, staged.image_png)
         write_map_dir(staging, info)
     return info
 
@@ -398,8 +406,9 @@ def import_map(
         raster = make()
         rgb = to_rgb8(raster)
         info = MapInfo(raster.georef, attribution=attribution, extra={"image_source": source_name})
-        write_geotiff(staging / "img.tif", rgb, raster.georef, cog=cog)
-        geotiff_to_png(staging / "img.tif", staging / "img.png")
+        staged = MapLayout(staging)
+        write_geotiff(staged.image_tif, rgb, raster.georef, cog=cog)
+        geotiff_to_png(staged.image_tif, staged.image_png)
         write_map_dir(staging, info)
     return info
 
@@ -409,13 +418,14 @@ def complete_map_dir(map_dir: Path, force: bool = False) -> MapInfo:
     georeferenced ``img.tif`` (EPSG:3857), from the GeoTIFF's own georeference. The
     ``img.tif`` (the input) is never written; an ``img.png`` or ``detail.txt`` already
     there is kept unless ``force``."""
-    tif = map_dir / "img.tif"
+    layout = MapLayout(map_dir)
+    tif = layout.image_tif
     if not tif.is_file():
         raise MissingFileError(tif, "georeferenced img.tif")
     with output_lock(map_dir):
-        if (map_dir / "map.json").exists() and not force:
+        if layout.map_json.exists() and not force:
             raise InputError(
-                f"{map_dir / 'map.json'}: exists; the map is complete (pass --force to rewrite)"
+                f"{layout.map_json}: exists; the map is complete (pass --force to rewrite)"
             )
         georef = read_geotiff_georef(tif)
         check_map_geotiff(tif)
@@ -424,9 +434,10 @@ def complete_map_dir(map_dir: Path, force: bool = False) -> MapInfo:
         )
         remove_abandoned_staging(map_dir, MAP_FILES)
         with staged_map_dir(map_dir, "--complete") as staging:
-            if force or not os.path.lexists(map_dir / "img.png"):
-                geotiff_to_png(tif, staging / "img.png")
+            staged = MapLayout(staging)
+            if force or not os.path.lexists(layout.image_png):
+                geotiff_to_png(tif, staged.image_png)
             write_map_dir(staging, info)
-            if not force and os.path.lexists(map_dir / "detail.txt"):
-                (staging / "detail.txt").unlink()  # keep the one there
+            if not force and os.path.lexists(layout.detail_txt):
+                staged.detail_txt.unlink()  # keep the one there
     return info
