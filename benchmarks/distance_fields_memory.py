@@ -213,7 +213,7 @@ def big_square(km: float, steps: int, particles: int) -> dict[str, object]:
             adaptive=AdaptiveConfig(scheme="fixed"),
             search=SearchConfig(explore=ExploreConfig(share=0.0)),
         )
-        pf = ParticleFilter(config, smap, seed=0)
+        pf = ParticleFilter(config.with_likelihood_scale("swa"), smap, seed=0)
         if phase == "global":
             pf.particles = initial.uniform(particles, smap, (150.0, 250.0), g)
         else:

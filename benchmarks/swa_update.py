@@ -132,7 +132,7 @@ def main() -> None:
     step_ms = {}
     for name, cost in (("default", swa_costs), ("torch", swa_costs_torch)):
         config = FilterConfig(particles=args.particles, adaptive=AdaptiveConfig(scheme="fixed"))
-        pf = ParticleFilter(config, smap, seed=0)
+        pf = ParticleFilter(config.with_likelihood_scale("swa"), smap, seed=0)
         pf.initialise()
 
         def full_step(cost: Callable[..., torch.Tensor] = cost, pf: ParticleFilter = pf) -> None:

@@ -101,7 +101,7 @@ class LikelihoodConfig:
     ess_share: float = 0.3
     """Tempering keeps the effective sample size above this share of the particles."""
 
-    def scale_for(self, method: Method = "swa") -> float:
+    def scale_for(self, method: Method) -> float:
         """``scale``, or ``method``'s scale when it is unset."""
         return LIKELIHOOD_SCALE[method] if self.scale is None else self.scale
 

@@ -31,6 +31,7 @@ from localization.moves import AltitudeWindow, SearchMoves
 from localization.resampling import RESAMPLERS
 from localization.roughening import roughen
 from localization.state import CostFunction, Measurement, Particles
+from mafs_tools.errors import ConfigError
 
 _log = logging.getLogger(__name__)
 
@@ -116,12 +117,17 @@ class ParticleFilter:
     ``moves`` (which remember the recent views)."""
 
     def __init__(self, config: FilterConfig, semantic_map: SemanticMap, seed: int = 0) -> None:
+        if config.likelihood.scale is None:
+            raise ConfigError(
+                "filter.likelihood.scale is unset: resolve it for the measurement model "
+                "(config.with_likelihood_scale(method), as localize_route does)"
+            )
         self.config = config
         self.map = semantic_map
         self.generator = torch.Generator(device=semantic_map.fields.device)
         self.generator.manual_seed(seed)
         self.likelihood_params = LikelihoodParams(
-            gamma=config.likelihood.gamma, scale=config.likelihood.scale_for()
+            gamma=config.likelihood.gamma, scale=config.likelihood.scale
         )
         self.particles: Particles | None = None
         self.count = config.particles

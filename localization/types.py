@@ -72,7 +72,9 @@ class RunConfig:
     """Every setting of ``mafs localize``: the keys ``filter.*`` and ``localize.*``."""
 
     filter: FilterConfig = field(default_factory=FilterConfig)
-    localize: LocalizeOptions = field(default_factory=LocalizeOptions)
+    localize: LocalizeOptions = field(default_factory=lambda: LocalizeOptions(device="auto"))
+    """A command's run picks its device (``auto``: CUDA when there, else the CPU; resolved
+    before it is shown or run); the library's :class:`LocalizeOptions` default to the CPU."""
 
 
 @dataclass(frozen=True)

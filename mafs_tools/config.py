@@ -2,8 +2,13 @@
 
 A configuration is a (frozen or plain) dataclass whose fields may be other dataclasses,
 lists of dataclasses, tuples, ``Literal`` choices and optional values. Settings come in
-layers, each with its source: the dataclass defaults (``default``), YAML files (their
-name), command-line options (``--particles``) and ``--set KEY=VALUE`` (``--set``). A key
+layers, each with its source, applied by :func:`build` in one order for every command:
+the dataclass defaults (``default``) < a YAML file or preset (its name) < command-line
+options (``--particles``) < ``--set KEY=VALUE`` (``--set``). Click options carry no
+defaults of their own: an option typed on the command line is a setting, one left out
+keeps the value below it. What a command resolves after building (``auto`` -> the
+device found, a method's likelihood scale) goes into the shown configuration with
+:meth:`Configured.resolved`, so what ``--show-config`` prints is what runs. A key
 is dotted (``filter.motion.sigma_m``, ``stages.0.epochs``); a value is YAML
 (``yaml.safe_load``: ``0.2``, ``[100, 300]``, ``true``, ``null``, ``1e-3``) and is
 checked against the field's type. An unknown key or a mistyped value raises
@@ -169,6 +174,18 @@ class Configured(typing.Generic[T]):
 
     value: T
     sources: dict[str, str]
+
+    def resolved(self, key: str, value: Any, how: str) -> Configured[T]:
+        """This configuration with leaf ``key`` set to ``value``, its source noting ``how``
+        the command resolved it (``default, resolved: auto -> cpu``)."""
+        tree = _as_tree(self.value)
+        parts = key.split(".")
+        node = tree
+        for part in parts[:-1]:
+            node = node[int(part)] if isinstance(node, list) else node[part]
+        node[parts[-1]] = _as_tree(value)
+        built = _from_tree(type(self.value), tree)
+        return Configured(built, {**self.sources, key: f"{self.sources[key]}, resolved: {how}"})
 
     def show(self) -> str:
         """Every key with its value and source, one per line (``key: value  # source``);
@@ -517,12 +534,23 @@ def _coerced(setting: Setting, tp: Any) -> Any:
         raise ConfigError(f"{setting.source}: {setting.key}: {exc}") from None
 
 
-def build(cls: type[T], settings: Sequence[Setting], base: T | None = None) -> Configured[T]:
-    """``base`` (default: ``cls()``) with ``settings`` applied in order, later ones winning.
+def build(
+    cls: type[T],
+    file: Sequence[Setting] = (),
+    options: Sequence[Setting] = (),
+    overrides: Sequence[str] = (),
+    base: T | None = None,
+) -> Configured[T]:
+    """The configuration of a command, its layers in the one order every command uses:
+    ``base`` (default: ``cls()``, the dataclass defaults) < ``file`` (a YAML file's, a
+    preset's or a suite's settings) < ``options`` (the command-line options given, see
+    ``mafs_tools.cli.settings.given_options``) < ``overrides`` (``--set KEY=VALUE``
+    strings). Within a layer later settings win.
 
     Raises :class:`ConfigError` naming the source of a bad key or value (and listing the
     valid keys), or the sources involved when the result fails its own validation.
     """
+    settings = [*file, *options, *parse_set(overrides)]
     tree = _as_tree(base if base is not None else cls())
     keys = valid_keys(cls, tree)
     sources = dict.fromkeys(keys, DEFAULT)

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any, Literal, get_args
 
 import yaml
 
-from mafs_tools.config import Configured, Setting, build, dataclass_fields, parse_set, read_yaml
+from mafs_tools.config import Configured, Setting, build, dataclass_fields, read_yaml
 from mafs_tools.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -164,14 +164,13 @@ def configure(
     model: str | None = None,
     options: Sequence[Setting] = (),
 ) -> Configured[TrainConfig]:
-    """A config from YAML (default: the model's paper settings), then ``model``, then the
-    ``KEY=VALUE`` overrides (``--set``), then dedicated CLI ``options`` (e.g.
-    ``--pretrained``), with the source of every value."""
+    """A config in the order of :func:`~mafs_tools.config.build`: YAML (default: the
+    model's paper settings) < ``model`` (the MODEL argument) and the CLI ``options`` (e.g.
+    ``--pretrained``) < the ``KEY=VALUE`` overrides (``--set``), with the source of every
+    value."""
     source: Path | Traversable = Path(path) if path is not None else default_config_file(model)
-    settings = read_yaml(source)
-    if model is not None:
-        settings.append(Setting("model", model, "MODEL argument"))
-    return build(TrainConfig, [*settings, *parse_set(overrides), *options])
+    given = [Setting("model", model, "MODEL argument")] if model is not None else []
+    return build(TrainConfig, read_yaml(source), [*given, *options], overrides)
 
 
 def load_config(

@@ -74,8 +74,12 @@ class Suite:
             )
 
 
-def load_suite(name_or_path: str | Path, overrides: Sequence[Setting] = ()) -> Configured[Suite]:
-    """Suite ``name`` (a bundled one) or the suite file at a path, with ``overrides``."""
+def load_suite(
+    name_or_path: str | Path, options: Sequence[Setting] = (), overrides: Sequence[str] = ()
+) -> Configured[Suite]:
+    """Suite ``name`` (a bundled one) or the suite file at a path, in the order of
+    :func:`~mafs_tools.config.build`: the suite's file < ``options`` < ``overrides``
+    (``--set`` strings)."""
     path = Path(name_or_path)
     if path.suffix in (".yaml", ".yml"):
         settings = read_yaml(path)
@@ -83,7 +87,7 @@ def load_suite(name_or_path: str | Path, overrides: Sequence[Setting] = ()) -> C
     else:
         name = str(name_or_path)
         settings = read_yaml(config_file("suites", name), source=f"suites/{name}.yaml")
-    return build(Suite, [*settings, *overrides], base=Suite(name=name))
+    return build(Suite, settings, options, overrides, base=Suite(name=name))
 
 
 def suite_from_tree(tree: dict[str, object], source: str) -> Suite:

@@ -21,7 +21,7 @@ from mafs_tools.cli.options import (
     resolve_device,
     verbosity_options,
 )
-from mafs_tools.cli.settings import given_options, settings_options, show
+from mafs_tools.cli.settings import given_options, setting_option, settings_options, show
 from mafs_tools.configs import config_names
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -91,13 +91,26 @@ def _suite_options(command: F) -> F:
             type=click.Path(file_okay=False, path_type=Path),
             help="Results folder (default: WORK/SUITE/results, or results-shard-I-of-N).",
         ),
-        click.option("--seeds", type=click.IntRange(1), help="Route seeds (default: the suite's)."),
-        click.option(
+        setting_option(
+            "--seeds",
+            key="seeds",
+            root=None,
+            type=click.IntRange(1),
+            help="Route seeds (default: the suite's).",
+        ),
+        setting_option(
             "--filter-seeds",
+            key="filter_seeds",
+            root=None,
             type=click.IntRange(1),
             help="Filter seeds per route seed (default: the suite's, 3 unless it says otherwise).",
         ),
-        click.option("--methods", help="Comma-separated methods (default: the suite's)."),
+        setting_option(
+            "--methods",
+            key="methods",
+            root=None,
+            help="Comma-separated methods (default: the suite's).",
+        ),
         _doc_option,
         device_option,
         click.option(
@@ -140,19 +153,17 @@ def run_bench(suite: str, args: BenchArgs, ctx: click.Context) -> None:
     from mafs_tools.benchsuite.harness import run_suite
     from mafs_tools.benchsuite.suites import load_suite
     from mafs_tools.benchsuite.tables import check_document, update_document, write_results
-    from mafs_tools.config import Setting, parse_set
+    from mafs_tools.config import Setting
 
     ctx.params["device"] = resolve_device(ctx.params["device"])
     methods = ctx.params["methods"]
     if methods is not None:
         ctx.params["methods"] = [m.strip() for m in methods.split(",") if m.strip()]
     options = [
-        *given_options(
-            ctx, {"seeds": "seeds", "filter_seeds": "filter_seeds", "methods": "methods"}
-        ),
+        *given_options(ctx),
         Setting("localize.device", ctx.params["device"], "--device"),
     ]
-    configured = load_suite(suite, [*options, *parse_set(args.overrides)])
+    configured = load_suite(suite, options, args.overrides)
     if args.show_config:
         show(configured)
         return

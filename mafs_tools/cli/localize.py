@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
 
@@ -17,8 +18,9 @@ from localization.names import (
 )
 from mafs_tools.cli.limits import max_memory_option
 from mafs_tools.cli.options import (
+    DEVICE_HELP,
     comma_floats,
-    device_option,
+    device_callback,
     echo_json,
     existing_dirs_argument,
     json_option,
@@ -27,35 +29,25 @@ from mafs_tools.cli.options import (
     resolve_device,
     verbosity_options,
 )
-from mafs_tools.cli.settings import given_options, settings_options, show
+from mafs_tools.cli.settings import given_options, setting_option, settings_options, show
 
 if TYPE_CHECKING:
     from localization.batch import RouteJob
     from localization.config import FilterConfig
     from localization.types import LocalizeOptions, RunConfig
-    from mafs_tools.config import Setting
+    from mafs_tools.config import Configured
     from mafs_tools.geo import Pose
 
-OPTION_KEYS = {
-    "method": "localize.method",
-    "particles": "filter.particles",
-    "min_particles": "filter.adaptive.min_particles",
-    "adaptive": "filter.adaptive.scheme",
-    "init_method": "filter.init.method",
-    "prior": "localize.prior",
-    "altitude_range": "filter.altitude.range_m",
-    "altitude_prior": "filter.altitude.range_m",
-    "likelihood": "filter.likelihood.function",
-    "likelihood_scale": "filter.likelihood.scale",
-    "resampler": "filter.resampling.scheme",
-    "samples": "localize.samples",
-    "map_resolution": "localize.map_resolution_m",
-    "seed": "localize.seed",
-    "device": "localize.device",
-    "max_frames": "localize.max_frames",
-    "fields_cache": "localize.fields_cache",
-}
-"""Each option's key in :class:`localization.types.RunConfig` (``--set`` reaches them all)."""
+F = TypeVar("F", bound=Callable[..., Any])
+
+RUN_CONFIG = "localization.types:RunConfig"
+"""The configuration every run setting option is a key of (``--set`` reaches them all)."""
+
+
+def run_setting(*decls: str, key: str, **kwargs: Any) -> Callable[[F], F]:
+    """An option for one key of :data:`RUN_CONFIG` (no default of its own)."""
+    return setting_option(*decls, key=key, root=RUN_CONFIG, **kwargs)
+
 
 PARTICLE_BYTES = 256
 """Memory per particle, bytes, over a whole run: the state (five (N,) float32 tensors,
@@ -70,7 +62,11 @@ def _pose(lat: float, lon: float, alt_m: float, yaw_deg: float) -> Pose:
     return Pose(lat=lat, lon=lon, alt_m=alt_m, yaw_deg=yaw_deg)
 
 
-def _parse_range(ctx: click.Context, param: click.Parameter, value: str) -> tuple[float, float]:
+def _parse_range(
+    ctx: click.Context, param: click.Parameter, value: str | None
+) -> tuple[float, float] | None:
+    if value is None:
+        return None
     try:
         low, high = (float(v) for v in value.split("-"))
     except ValueError:
@@ -108,107 +104,105 @@ def _parse_altitude_prior(
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
     help="Segment frames with an exported model (.onnx from mafs export).",
 )
-@click.option(
+@run_setting(
     "--method",
+    key="localize.method",
     type=click.Choice(METHODS),
-    default="swa",
-    show_default=True,
     help="swa: SWA-PF on semantic masks; ncc, hist, mi, orb: baselines on the RGB frames.",
 )
-@click.option(
+@run_setting(
     "--particles",
+    key="filter.particles",
     type=click.IntRange(10),
-    default=5000,
-    show_default=True,
     help="Particles at the start (the paper uses 5,000 to 20,000).",
 )
-@click.option(
+@run_setting(
     "--min-particles",
+    key="filter.adaptive.min_particles",
     type=click.IntRange(10),
-    default=1000,
-    show_default=True,
     help="Fewest particles the adaptive schedule shrinks to once converged.",
 )
-@click.option(
+@run_setting(
     "--adaptive",
+    key="filter.adaptive.scheme",
     type=click.Choice(ADAPTIVE_SCHEMES),
-    default="shrink",
-    show_default=True,
     help="Particle-count schedule: shrink after convergence, KLD-sampling, or fixed.",
 )
-@click.option(
+@run_setting(
     "--init",
     "init_method",
+    key="filter.init.method",
     type=click.Choice(INIT_METHODS),
-    default="uniform",
-    show_default=True,
     help="Initial particles: uniform over the map, altitude-layered, on the class seen at "
     "the image centre, or around --prior.",
 )
-@click.option(
+@run_setting(
     "--prior",
+    key="localize.prior",
     callback=comma_floats(("LAT", "LON", "ALT_M", "YAW_DEG"), _pose),
     help="LAT,LON,ALT_M,YAW_DEG for --init prior.",
 )
-@click.option(
+@run_setting(
     "--altitude-range",
-    default="100-500",
+    key="filter.altitude.range_m",
     callback=_parse_range,
-    show_default=True,
     help="Altitude range at the first frame, metres; moved by the odometry's height "
     "changes, it bounds the altitude over the whole flight.",
 )
-@click.option(
+@run_setting(
     "--altitude-prior",
+    key="filter.altitude.range_m",
     callback=_parse_altitude_prior,
     help="ALT_M[,SIGMA_M]: known height above the mapped ground at the first frame (the "
     "take-off point's height above the area plus the barometric relative height); "
     "replaces --altitude-range by ALT +- 2 SIGMA (SIGMA default 5 m).",
 )
-@click.option(
+@run_setting(
     "--likelihood",
+    key="filter.likelihood.function",
     type=click.Choice(LIKELIHOOD_NAMES),
-    default="exponential",
-    show_default=True,
     help="Cost -> likelihood: exp(-cost/scale), or the paper's inverse square.",
 )
-@click.option(
+@run_setting(
     "--likelihood-scale",
+    key="filter.likelihood.scale",
     type=click.FloatRange(min=1e-6),
     help="Cost per e-fold of the exponential likelihood (default: per method).",
 )
-@click.option(
+@run_setting(
     "--resampler",
+    key="filter.resampling.scheme",
     type=click.Choice(RESAMPLER_NAMES),
-    default="systematic",
-    show_default=True,
     help="Resampling scheme.",
 )
-@click.option(
+@run_setting(
     "--samples",
+    key="localize.samples",
     type=click.IntRange(16, 65536),
-    default=1024,
-    show_default=True,
     help="Mask points per view.",
 )
-@click.option(
+@run_setting(
     "--map-resolution",
+    key="localize.map_resolution_m",
     type=click.FloatRange(min=0.05),
-    default=0.5,
-    show_default=True,
     help="Working grid, metres per pixel.",
 )
-@click.option(
+@run_setting(
     "--seed",
+    key="localize.seed",
     type=int,
-    default=0,
-    show_default=True,
     help="Seed of the filter's random generator (same seed, same trajectory).",
 )
-@device_option
-@click.option("--max-frames", type=click.IntRange(1), help="Stop after this many frames.")
-@click.option(
+@run_setting("--device", key="localize.device", callback=device_callback, help=DEVICE_HELP)
+@run_setting(
+    "--max-frames",
+    key="localize.max_frames",
+    type=click.IntRange(1),
+    help="Stop after this many frames.",
+)
+@run_setting(
     "--fields-cache",
+    key="localize.fields_cache",
     metavar="DIR",
     type=click.Path(file_okay=False),
     help="Keep the map's distance fields memory-mapped in DIR instead of RAM (big maps: "
@@ -261,7 +255,8 @@ def localize(**params: Any) -> None:
 @dataclass(frozen=True)
 class LocalizeArgs:
     """The options of ``mafs localize`` that are not run settings (those are read through
-    :data:`OPTION_KEYS` into a :class:`localization.types.RunConfig`)."""
+    their :class:`~mafs_tools.cli.settings.SettingOption` into a
+    :class:`localization.types.RunConfig`)."""
 
     route_dirs: tuple[Path, ...]
     out: Path
@@ -283,18 +278,14 @@ def run_localize(args: LocalizeArgs, ctx: click.Context) -> None:
     """Configure, check every input, then localise each route (see :func:`localize`)."""
     from localization.batch import RouteJob
     from localization.types import RunConfig
-    from mafs_tools.config import build, parse_set, read_yaml
+    from mafs_tools.config import build, read_yaml
 
-    settings = [
-        *(read_yaml(args.config_path) if args.config_path is not None else []),
-        *given_options(ctx, OPTION_KEYS),
-        *parse_set(args.overrides),
-    ]
-    configured = build(RunConfig, settings)
+    file = read_yaml(args.config_path) if args.config_path is not None else []
+    configured = resolved_run(build(RunConfig, file, given_options(ctx), args.overrides))
     if args.show_config:
         show(configured)
         return
-    config, options = _checked_settings(args, configured.value, settings)
+    config, options = _checked_settings(args, configured.value)
     several = len(args.route_dirs) > 1
     shown = configured.show()
     jobs = [
@@ -313,10 +304,26 @@ def run_localize(args: LocalizeArgs, ctx: click.Context) -> None:
     _run_jobs(args, jobs)
 
 
-def _checked_settings(
-    args: LocalizeArgs, run: RunConfig, settings: list[Setting]
-) -> tuple[FilterConfig, LocalizeOptions]:
-    """The run's settings with the device resolved, after checking every input."""
+def resolved_run(configured: Configured[RunConfig]) -> Configured[RunConfig]:
+    """What runs: ``localize.device`` ``auto`` as the device found here, and an unset
+    ``filter.likelihood.scale`` as the method's own scale."""
+    from localization.names import LIKELIHOOD_SCALE
+
+    run = configured.value
+    device = run.localize.device
+    if device == "auto":
+        found = resolve_device(device)
+        configured = configured.resolved("localize.device", found, f"auto -> {found}")
+    if run.filter.likelihood.scale is None:
+        scale = LIKELIHOOD_SCALE[run.localize.method]
+        configured = configured.resolved(
+            "filter.likelihood.scale", scale, f"the {run.localize.method} method's scale"
+        )
+    return configured
+
+
+def _checked_settings(args: LocalizeArgs, run: RunConfig) -> tuple[FilterConfig, LocalizeOptions]:
+    """The run's settings, after checking every input."""
     from dataclasses import replace
 
     from localization.run import check_prior_on_map
@@ -329,10 +336,7 @@ def _checked_settings(
         run.filter,
         adaptive=replace(adaptive, min_particles=min(adaptive.min_particles, run.filter.particles)),
     )
-    chosen = any(s.key == "localize.device" for s in settings)
-    options = replace(
-        run.localize, device=resolve_device(run.localize.device if chosen else "auto")
-    )
+    options = run.localize
     check_output_apart(args.out, [*args.route_dirs, args.model])
     if options.fields_cache is not None:
         if options.device != "cpu":

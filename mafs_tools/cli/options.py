@@ -59,8 +59,12 @@ def resolve_device(value: str) -> str:
     return value
 
 
-def _device_callback(ctx: click.Context, param: click.Parameter, value: str) -> str:
-    resolve_device(value)  # refuse a bad name or an absent GPU before any work
+def device_callback(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:
+    """Check ``--device`` before the command runs (a bad name, an absent GPU); None stays
+    None (an option left out)."""
+    if value is None:
+        return None
+    resolve_device(value)
     return value.strip().lower()
 
 
@@ -69,7 +73,7 @@ def device_option(func: F) -> F:
     passes it through :func:`resolve_device` (``train`` keeps ``auto`` so that each
     torchrun process picks its own GPU)."""
     return click.option(
-        "--device", default="auto", show_default=True, callback=_device_callback, help=DEVICE_HELP
+        "--device", default="auto", show_default=True, callback=device_callback, help=DEVICE_HELP
     )(func)
 
 

@@ -1,17 +1,57 @@
-"""The ``--set KEY=VALUE`` and ``--show-config`` options every configurable command shares.
+"""The ``--set KEY=VALUE`` and ``--show-config`` options every configurable command shares,
+and :class:`SettingOption`, an option that stands for one setting.
 
-The grammar and its checks live in :mod:`mafs_tools.config`; this module only adds the
-two click options and prints a configuration.
+The grammar, its checks and the one order of the layers live in :mod:`mafs_tools.config`;
+this module adds the click options and prints a configuration. A :class:`SettingOption`
+has no default of its own (None): typed, it is a setting of the ``options`` layer
+(:func:`given_options`); left out, the value below it stands (the dataclass default, the
+file). Its help shows the dataclass default, read from the configuration's root class.
 """
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
 from typing import Any, TypeVar
 
 import click
 
 F = TypeVar("F", bound=Callable[..., Any])
+
+
+class SettingOption(click.Option):
+    """A click option for the dotted ``key`` of the configuration class named by ``root``
+    (``"localization.types:RunConfig"``, imported only when help is shown; None: the value
+    below the option comes from a file, e.g. a bench suite's, and its help says so)."""
+
+    def __init__(self, *args: Any, key: str, root: str | None, **kwargs: Any) -> None:
+        if kwargs.pop("default", None) is not None:
+            raise TypeError(f"{key}: a setting option takes its default from {root}")
+        super().__init__(*args, default=None, **kwargs)
+        self.key = key
+        self.root = root
+
+    def dataclass_default(self) -> Any:
+        """The value of :attr:`key` in the root class's defaults."""
+        from mafs_tools.config import lookup
+
+        if self.root is None:
+            raise ValueError(f"{self.key}: no root class; the default comes from a file")
+        module, _, name = self.root.partition(":")
+        return lookup(getattr(importlib.import_module(module), name)(), self.key)
+
+    def get_help_record(self, ctx: click.Context) -> tuple[str, str] | None:
+        record = super().get_help_record(ctx)
+        if record is None or self.is_flag or self.root is None:
+            return record
+        from mafs_tools.config import format_value
+
+        return record[0], f"{record[1]}  [default: {format_value(self.dataclass_default())}]"
+
+
+def setting_option(*decls: str, key: str, root: str | None, **kwargs: Any) -> Callable[[F], F]:
+    """``click.option`` for one setting (:class:`SettingOption`)."""
+    return click.option(*decls, cls=SettingOption, key=key, root=root, **kwargs)
 
 
 def settings_options(what: str) -> Callable[[F], F]:
@@ -40,17 +80,17 @@ def show(configured: Any) -> None:
     click.echo(configured.show(), nl=False)
 
 
-def given_options(ctx: click.Context, keys: dict[str, str]) -> list[Any]:
-    """Settings for the options the user typed: ``keys`` maps a parameter name to its
-    dotted key; each setting's source is the option's flag (``--particles``)."""
+def given_options(ctx: click.Context) -> list[Any]:
+    """Settings for the :class:`SettingOption` options the user typed, in the command's
+    order; each setting's source is the option's flag (``--particles``)."""
     from mafs_tools.config import Setting
 
     settings = []
-    by_name = {p.name: p for p in ctx.command.params}
-    for name, key in keys.items():
-        if ctx.get_parameter_source(name) is not click.core.ParameterSource.COMMANDLINE:
+    for param in ctx.command.params:
+        if not isinstance(param, SettingOption) or param.name is None:
             continue
-        param = by_name[name]
-        flag = max(param.opts, key=len) if isinstance(param, click.Option) else name
-        settings.append(Setting(key, ctx.params[name], flag))
+        if ctx.get_parameter_source(param.name) is not click.core.ParameterSource.COMMANDLINE:
+            continue
+        flag = max(param.opts, key=len)
+        settings.append(Setting(param.key, ctx.params[param.name], flag))
     return settings

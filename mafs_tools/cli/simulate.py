@@ -227,12 +227,11 @@ class SimulateArgs:
 
 def run_simulate(args: SimulateArgs) -> None:
     """Check the inputs, simulate the flight and print its summary (see :func:`simulate`)."""
-    from mafs_tools.config import parse_set
     from mafs_tools.dataset.guard import check_output_apart, output_lock
     from mafs_tools.simulate.disagreement import preset as load_preset
     from mafs_tools.simulate.route import simulate_route
 
-    disagreement = load_preset(args.preset, parse_set(args.overrides))
+    disagreement = load_preset(args.preset, args.overrides)
     if args.show_config:
         show(disagreement)
         return

@@ -108,9 +108,10 @@ def preset_settings(name: str) -> list[Setting]:
     return read_yaml(config_file("presets", name), source=f"presets/{name}.yaml")
 
 
-def preset(name: str, overrides: Sequence[Setting] = ()) -> Configured[Disagreement]:
-    """Preset ``name`` with ``overrides`` on top, and where each value came from."""
-    return build(Disagreement, [*preset_settings(name), *overrides])
+def preset(name: str, overrides: Sequence[str] = ()) -> Configured[Disagreement]:
+    """Preset ``name`` with ``overrides`` (``--set KEY=VALUE`` strings) on top, and where
+    each value came from (:func:`~mafs_tools.config.build`: the preset is the file layer)."""
+    return build(Disagreement, preset_settings(name), overrides=overrides)
 
 
 # ----------------------------------------------------------------------------- segmenter

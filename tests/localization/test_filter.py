@@ -46,13 +46,17 @@ def _run(threads: int, particles: int) -> tuple[list[StepResult], torch.Tensor]:
     before = torch.get_num_threads()
     # numba's first parallel kernel resets the OpenMP thread count torch reads: launch
     # it before choosing the count, so the run really has ``threads`` threads.
-    swa_costs(ParticleFilter(FilterConfig(), smap).initialise(), _observation(0), smap)
+    swa_costs(
+        ParticleFilter(FilterConfig().with_likelihood_scale("swa"), smap).initialise(),
+        _observation(0),
+        smap,
+    )
     torch.set_num_threads(threads)
     try:
         config = FilterConfig(
             particles=particles, adaptive=AdaptiveConfig(min_particles=particles // 2)
         )
-        pf = ParticleFilter(config, smap, seed=3)
+        pf = ParticleFilter(config.with_likelihood_scale("swa"), smap, seed=3)
         pf.initialise()
         results = []
         for frame in range(4):
@@ -81,7 +85,7 @@ def test_one_and_two_torch_threads_give_the_same_run_bit_for_bit() -> None:
 def test_a_step_leaves_the_callers_thread_setting() -> None:
     smap = _blocky_map(1)
     config = FilterConfig(particles=500, adaptive=AdaptiveConfig(min_particles=100))
-    pf = ParticleFilter(config, smap, seed=0)
+    pf = ParticleFilter(config.with_likelihood_scale("swa"), smap, seed=0)
     pf.initialise()
     seen: list[int] = []
 
@@ -117,7 +121,7 @@ def test_the_filter_logs_each_frame_at_debug_and_prints_nothing(
 ) -> None:
     smap = _blocky_map(2)
     config = FilterConfig(particles=300, adaptive=AdaptiveConfig(min_particles=100))
-    pf = ParticleFilter(config, smap, seed=0)
+    pf = ParticleFilter(config.with_likelihood_scale("swa"), smap, seed=0)
     pf.initialise()
     cost = partial(swa_costs, obs=_observation(0), semantic_map=smap)
     with caplog.at_level(logging.DEBUG, logger="localization"):

@@ -211,7 +211,7 @@ def _fly(
         altitude=AltitudeConfig(range_m=(55.0, 65.0)),
         motion=MotionNoise(position_m=1.5, altitude_m=0.5, yaw_deg=1.0),
     )
-    pf = ParticleFilter(config, smap, seed=seed)
+    pf = ParticleFilter(config.with_likelihood_scale("swa"), smap, seed=seed)
     pf.initialise()
     step_m = 6.0
     col, row = 80.0, smap.labels.shape[0] - 45 / mpp
@@ -316,7 +316,7 @@ def test_a_recheck_finds_the_true_place_when_the_filter_holds_its_twin(
             recheck=RecheckConfig(frames=recheck_frames),  # so the recheck alone here
         ),
     )
-    pf = ParticleFilter(config, smap, seed=0)
+    pf = ParticleFilter(config.with_likelihood_scale("swa"), smap, seed=0)
     pf.initialise(prior=PriorPose(col=col + period, row=row, alt=ALT, yaw=0.0))
     step_m = 3.0
     errors, rivals, converged = [], [], []

@@ -204,6 +204,126 @@ def test_show_config_on_simulate_and_bench(
     assert out["methods"] == ["swa", "ncc"]
 
 
+def test_one_order_defaults_file_options_set(tmp_path: Path) -> None:
+    """Every command's layers: defaults < file < options < --set, whatever order they are
+    handed in (``build`` takes them by name)."""
+    path = tmp_path / "run.yaml"
+    path.write_text("filter:\n  particles: 300\n  init:\n    layers: 2\n")
+    options = [
+        Setting("filter.particles", 400, "--particles"),
+        Setting("localize.seed", 4, "--seed"),
+    ]
+    configured = build(RunConfig, read_yaml(path), options, ["localize.seed=9"])
+    run = configured.value
+    assert (run.filter.particles, run.filter.init.layers, run.localize.seed) == (400, 2, 9)
+    assert configured.sources["filter.particles"] == "--particles"
+    assert configured.sources["filter.init.layers"] == "run.yaml"
+    assert configured.sources["localize.seed"] == "--set"
+    # mafs train used to apply --pretrained after --set: now --set wins there too.
+    train = configure(
+        None, ["pretrained=b.pt"], model="unet", options=[Setting("pretrained", "a.pt", "--p")]
+    )
+    assert train.value.pretrained == "b.pt" and train.value.model == "unet"
+    assert train.sources["pretrained"] == "--set" and train.sources["model"] == "MODEL argument"
+
+
+def _setting_options() -> list[tuple[str, object]]:
+    import click
+
+    from mafs_tools.cli.main import cli
+    from mafs_tools.cli.settings import SettingOption
+
+    found = []
+    stack: list[tuple[str, click.Command]] = [("mafs", cli)]
+    while stack:
+        name, command = stack.pop()
+        if isinstance(command, click.Group):
+            ctx = click.Context(command)
+            stack += [
+                (f"{name} {sub}", command.get_command(ctx, sub))
+                for sub in command.list_commands(ctx)
+            ]  # type: ignore[misc]
+        found += [(name, p) for p in command.params if isinstance(p, SettingOption)]
+    return found
+
+
+def test_setting_options_have_no_default_of_their_own() -> None:
+    """A click option that stands for a setting defaults to None (left out, the layer below
+    stands), its key is a key of its configuration, and its help shows that class's default."""
+    import click
+
+    from mafs_tools.config import format_value, valid_keys
+
+    options = _setting_options()
+    names = {f"{command} {max(p.opts, key=len)}" for command, p in options}  # type: ignore[attr-defined]
+    assert {
+        "mafs localize --particles",
+        "mafs localize --device",
+        "mafs bench smoke --seeds",
+    } <= names
+    for command, option in options:
+        assert option.default is None, f"{command} {option.opts}"  # type: ignore[attr-defined]
+        if option.root is None:  # type: ignore[attr-defined]
+            continue
+        assert option.key in valid_keys(RunConfig), option.key  # type: ignore[attr-defined]
+        help_text = option.get_help_record(click.Context(click.Command("x")))[1]  # type: ignore[attr-defined]
+        if not option.is_flag:  # type: ignore[attr-defined]
+            shown = format_value(option.dataclass_default())  # type: ignore[attr-defined]
+            assert help_text.endswith(f"[default: {shown}]"), (option.opts, help_text)  # type: ignore[attr-defined]
+    by_flag = {max(p.opts, key=len): p for c, p in options if c == "mafs localize"}  # type: ignore[attr-defined]
+    assert by_flag["--particles"].dataclass_default() == FilterConfig().particles  # type: ignore[attr-defined]
+    assert by_flag["--device"].dataclass_default() == "auto"  # type: ignore[attr-defined]
+
+
+def test_show_config_prints_the_resolved_device_and_scale(
+    make_route, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """What --show-config prints is what runs: ``auto`` as the device found here, an unset
+    likelihood scale as the method's."""
+    import torch
+
+    from localization.names import LIKELIHOOD_SCALE
+
+    root = make_route()
+    args = ["localize", str(root), "--out", str(tmp_path / "o"), "--show-config"]
+    assert main([*args, "--method", "ncc"]) == 0
+    shown = yaml.safe_load(capsys.readouterr().out)
+    here = "cuda" if torch.cuda.is_available() else "cpu"
+    assert shown["localize.device"] == here
+    assert shown["filter.likelihood.scale"] == LIKELIHOOD_SCALE["ncc"] != LIKELIHOOD_SCALE["swa"]
+    assert main([*args, "--masks", "--device", "cpu", "--likelihood-scale", "0.5"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert any(
+        line.startswith("localize.device:") and line.endswith("# --device") for line in lines
+    )
+    assert yaml.safe_load("\n".join(lines))["filter.likelihood.scale"] == 0.5
+    assert main([*args, "--masks"]) == 0
+    device = next(
+        line for line in capsys.readouterr().out.splitlines() if "localize.device" in line
+    )
+    assert device.endswith(f"# default, resolved: auto -> {here}")
+
+
+def test_a_bare_particle_filter_needs_its_likelihood_scale() -> None:
+    import torch
+
+    from localization.filter import ParticleFilter
+    from localization.maps import SemanticMap
+
+    smap = SemanticMap.imagery_only(_tiny_georef(), 1.0, "cpu")
+    with pytest.raises(ConfigError, match=r"filter\.likelihood\.scale is unset"):
+        ParticleFilter(FilterConfig(), smap)
+    scaled = ParticleFilter(FilterConfig().with_likelihood_scale("ncc"), smap)
+    assert scaled.likelihood_params.scale == FilterConfig().likelihood.scale_for("ncc")
+    assert isinstance(scaled.generator, torch.Generator)
+
+
+def _tiny_georef():  # type: ignore[no-untyped-def]
+    from mafs_tools.geo import MapGeoref, Tile
+
+    return MapGeoref.from_tiles(Tile(296_440, 148_150, 19), Tile(296_440, 148_150, 19))
+
+
 # ----------------------------------------------------------------------------- numbers
 
 NON_FINITE_OR_OUT_OF_RANGE = [

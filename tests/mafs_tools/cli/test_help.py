@@ -10,6 +10,7 @@ import pytest
 
 from mafs_tools.cli.main import SUBCOMMANDS, cli, main
 from mafs_tools.cli.options import resolve_device
+from mafs_tools.cli.settings import SettingOption
 
 
 def _commands() -> Iterator[tuple[str, click.Command]]:
@@ -52,7 +53,9 @@ def test_device_means_the_same_everywhere() -> None:
 
     for name, command in COMMANDS.items():
         for param in command.params:
-            if param.name == "device":
+            if isinstance(param, SettingOption) and param.name == "device":
+                assert param.default is None and param.dataclass_default() == "auto", name
+            elif param.name == "device":
                 assert param.default == "auto", name
     assert resolve_device("auto") == ("cuda" if torch.cuda.is_available() else "cpu")
     assert resolve_device("cpu") == "cpu"
