@@ -6,7 +6,6 @@ at the first problem, so one run reports everything wrong with a dataset.
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field
@@ -23,13 +22,13 @@ from mafs_tools.dataset.labels import decode_image, image_size, label_values_out
 from mafs_tools.dataset.layout import (
     LABEL_TIF,
     MAP_GEOTIFF,
-    SIMULATION_FILE,
     MapLayout,
     RouteLayout,
 )
 from mafs_tools.dataset.manifest import MANIFEST_NAME, read_manifest, sha256_of
 from mafs_tools.dataset.mapmeta import paper_height_to_pix, read_detail_txt
 from mafs_tools.dataset.route import FRAME_SUFFIXES, MapDir, find_route_dirs
+from mafs_tools.dataset.simulation import read_simulation_record
 from mafs_tools.errors import MafsError
 from mafs_tools.modelcard import read_validation
 
@@ -472,14 +471,14 @@ CHECKS: tuple[Callable[[_Context], None], ...] = (
 
 def _incomplete_simulation(root: Path) -> Path | None:
     """``simulation.json`` when it says the simulation did not finish, else None."""
-    path = root / SIMULATION_FILE
+    path = RouteLayout(root).simulation_json
     if not path.is_file():
         return None
     try:
-        status = json.loads(path.read_text(encoding="utf-8")).get("status")
-    except (OSError, ValueError, AttributeError):
+        record = read_simulation_record(path)
+    except (OSError, MafsError):
         return None
-    return path if status == "incomplete" else None
+    return None if record.finished else path
 
 
 def check_route(root: str | os.PathLike[str], decode: bool = True) -> RouteReport:

@@ -20,7 +20,7 @@ import math
 import shutil
 import warnings
 from collections import Counter
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from datetime import datetime
@@ -473,36 +473,128 @@ def prepare_output(out: Path, force: bool) -> RouteLayout:
     return staging
 
 
-def extract(
-    video: Path,
-    telemetry: Telemetry,
-    telemetry_name: str,
+@dataclass(frozen=True)
+class VideoInputs:
+    """What :func:`extract_video` reads: a video and its telemetry, and the camera.
+
+    ``telemetry``: a DJI ``.SRT`` or a flight-log ``.csv`` (None: the SRT beside the
+    video); ``yaw_from``: a flight log whose yaw fills an SRT without one; ``columns``: the
+    column mapping of a generic flight-log CSV; ``time_offset_s``: the telemetry clock at
+    the video's first frame (seconds); ``camera``: a preset name whose field of view
+    (``hfov_deg``, degrees, overrides it) goes with the video's own frame size."""
+
+    video: Path
+    telemetry: Path | None = None
+    yaw_from: Path | None = None
+    columns: Mapping[str, str] | None = None
+    time_offset_s: float | None = None
+    allow_truncated: bool = False
+    camera: str = "mavic3e-wide"
+    hfov_deg: float | None = None
+
+    @property
+    def telemetry_path(self) -> Path:
+        """``telemetry``, else the SRT beside the video (an :class:`InputError` if none)."""
+        from mafs_tools.telemetry.srt import find_srt
+
+        source = self.telemetry or find_srt(self.video)
+        if source is None:
+            raise InputError(
+                f"{self.video}: no telemetry: no .SRT with the same name beside it; "
+                "pass --telemetry FILE"
+            )
+        return source
+
+
+def read_video_telemetry(inputs: VideoInputs) -> Telemetry:
+    """The telemetry of ``inputs`` (a truncated SRT refused unless ``allow_truncated``),
+    with the yaw of ``yaw_from`` merged in."""
+    from mafs_tools.telemetry.read import read_telemetry
+    from mafs_tools.telemetry.series import merge_yaw
+
+    source = inputs.telemetry_path
+    series = read_telemetry(source, inputs.columns, inputs.time_offset_s)
+    if series.truncated and not inputs.allow_truncated:
+        raise InputError(
+            f"{source}: truncated (the last record is incomplete); pass --allow-truncated "
+            "to use the complete records"
+        )
+    if inputs.yaw_from is not None:
+        yaw = read_telemetry(inputs.yaw_from, inputs.columns, inputs.time_offset_s)
+        series = merge_yaw(series, yaw)
+    return series
+
+
+def extract_video(
+    inputs: VideoInputs,
     out: Path,
-    camera: Camera,
     config: ExtractConfig,
     map_dir: Path | None = None,
     force: bool = False,
     progress: bool = True,
 ) -> tuple[Path, ExtractReport]:
-    """Extract a route into ``out``; returns the route directory and what happened."""
-    from tqdm import tqdm
+    """Extract the video of ``inputs`` into the route directory ``out`` (``map_dir``:
+    a map linked beside it; ``force``: replace an earlier extraction): the telemetry is
+    read and checked against the video (probed once), the camera gets the video's frame
+    size, then the frames are selected, written and published. Returns the route
+    directory and what happened."""
+    from mafs_tools.camera import camera_preset
 
-    info = probe(video)
-    check_overlap(telemetry, info.duration_s, telemetry_name)
-    check_heights(telemetry, telemetry_name)
-    check_plausible(telemetry, telemetry_name)
+    telemetry = read_video_telemetry(inputs)
+    name = str(inputs.telemetry_path)
+    info = probe(inputs.video)
+    check_overlap(telemetry, info.duration_s, name)
+    check_heights(telemetry, name)
+    check_plausible(telemetry, name)
+    preset = camera_preset(inputs.camera)
+    camera = replace(
+        preset, width=info.width, height=info.height, hfov_deg=inputs.hfov_deg or preset.hfov_deg
+    )
     source_map = MapDir.open(map_dir) if map_dir is not None else None
     layout = prepare_output(out, force)
     settings = {
-        "video": str(video.resolve()),
-        "telemetry": telemetry_name,
+        "video": str(inputs.video.resolve()),
+        "telemetry": name,
         "config": asdict(config),
         "camera": asdict(camera),
     }
     report = ExtractReport()
+    writer, selected = _write_selected(
+        inputs.video, info.frames, layout, settings, config, telemetry, report, progress
+    )
+    if report.outside_telemetry:
+        warnings.warn(
+            f"{name}: {report.outside_telemetry} of {report.decoded} video frames lie outside "
+            "the telemetry's time span and were dropped (never extrapolated)",
+            stacklevel=2,
+        )
+    if not selected:
+        raise InputError(
+            f"{inputs.video}: no frame selected (all outside the telemetry, or blurred)"
+        )
+    table = selected_frame_table(selected, config.image_format)
+    record = {**settings, "report": asdict(report), "telemetry_source": telemetry.source}
+    publish_route(layout, writer, table, camera, record, source_map, name)
+    return out, report
+
+
+def _write_selected(
+    video: Path,
+    frames: int | None,
+    layout: RouteLayout,
+    settings: dict[str, Any],
+    config: ExtractConfig,
+    telemetry: Telemetry,
+    report: ExtractReport,
+    progress: bool,
+) -> tuple[ResumableFrameWriter, list[SelectedFrame]]:
+    """Decode ``video`` (``frames`` of them, for the bar), keep what the selector picks
+    and write each kept frame once (a resumed run reuses what is there)."""
+    from tqdm import tqdm
+
     selector = FrameSelector(telemetry, config, report)
     selected: list[SelectedFrame] = []
-    bar = tqdm(total=info.frames or None, desc="extract", unit="frame", disable=not progress)
+    bar = tqdm(total=frames or None, desc="extract", unit="frame", disable=not progress)
     with ResumableFrameWriter(layout.route_dir, settings, config.encoding) as writer:
         for frame in decode(video):
             bar.update()
@@ -519,18 +611,7 @@ def extract(
             if config.max_frames is not None and report.kept >= config.max_frames:
                 break
         bar.close()
-    if report.outside_telemetry:
-        warnings.warn(
-            f"{telemetry_name}: {report.outside_telemetry} of {report.decoded} video frames lie outside "
-            "the telemetry's time span and were dropped (never extrapolated)",
-            stacklevel=2,
-        )
-    if not selected:
-        raise InputError(f"{video}: no frame selected (all outside the telemetry, or blurred)")
-    table = selected_frame_table(selected, config.image_format)
-    record = {**settings, "report": asdict(report), "telemetry_source": telemetry.source}
-    publish_route(layout, writer, table, camera, record, source_map, telemetry_name)
-    return out, report
+    return writer, selected
 
 
 def publish_route(

@@ -33,8 +33,8 @@ from mafs_tools.modelcard import (
 from training.config import TrainConfig, load_config
 from training.data import MEAN, STD
 from training.models.checkpoints import WeightsFile, load_weights, open_weights
+from training.models.factory import build_model
 from training.models.folded import WithLabels, inference_graph
-from training.trainer import build_model
 
 SUFFIXES = {"onnx": ".onnx", "torchscript": ".torchscript.pt"}
 """File name ending of each export format, appended to the checkpoint's stem."""

@@ -18,7 +18,7 @@ import os
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -28,73 +28,22 @@ from numpy.typing import NDArray
 from torch import nn
 
 from mafs_tools.confusion import SegmentationScores
-from mafs_tools.dataset.archive import check_zip_sizes
-from mafs_tools.dataset.atomic import atomic_write_bytes, atomic_write_text
+from mafs_tools.dataset.atomic import atomic_write_text
 from mafs_tools.dataset.layout import TRAINING_LOG
-from mafs_tools.errors import ConfigError, InputError
+from mafs_tools.errors import CheckpointError, ConfigError, InputError
 from training.config import TrainConfig, dump
 from training.data import SegmentationDataset, class_weights, discover
 from training.losses import segmentation_loss
 from training.metrics import scores, update_confusion
-from training.models import PaperUNetVGG16, SegFormer, UNetVGG16
-from training.models.checkpoints import (
-    MAX_WEIGHTS_BYTES,
-    LoadReport,
-    WeightsFile,
-    load_weights,
-    open_weights,
+from training.models.checkpoints import read_checkpoint, save_checkpoint
+from training.models.factory import (
+    build_model_with_report,
+    open_pretrained,
+    with_pretrained_variant,
 )
-from training.models.segformer import PAPER_MIT_B0
 
 if TYPE_CHECKING:
     from torch.utils.tensorboard import SummaryWriter
-
-
-def build_model(config: TrainConfig) -> nn.Module:
-    """The model of ``config``, with initial weights when ``config.pretrained`` names a file."""
-    return build_model_with_report(config)[0]
-
-
-def build_model_with_report(config: TrainConfig) -> tuple[nn.Module, LoadReport | None]:
-    """The model of ``config`` and, when ``config.pretrained`` names a file, what loading it
-    did (which layout it found, how many tensors it loaded)."""
-    model: nn.Module
-    paper = config.variant == "paper"
-    if config.model == "segformer":
-        model = SegFormer(config.num_classes, PAPER_MIT_B0 if paper else None)
-    elif paper:
-        model = PaperUNetVGG16(config.num_classes)
-    else:
-        model = UNetVGG16(config.num_classes, batch_norm=config.batch_norm)
-    if not config.pretrained:
-        warnings.warn(
-            "no --pretrained weights: the encoder starts from random initialisation", stacklevel=2
-        )
-        return model, None
-    weights = open_pretrained(config)
-    if weights.variant != config.variant:
-        raise ConfigError(
-            f"{weights.path}: {weights.describe()} needs variant {weights.variant}, "
-            f"the config says {config.variant}"
-        )
-    return model, load_weights(model, weights, config.model)
-
-
-def open_pretrained(config: TrainConfig) -> WeightsFile:
-    """The ``config.pretrained`` file, read and recognised (nothing is downloaded)."""
-    path = Path(str(config.pretrained))
-    if not path.is_file():
-        raise InputError(f"{path}: pretrained weights not found (nothing is downloaded)")
-    return open_weights(path)
-
-
-def with_pretrained_variant(config: TrainConfig) -> TrainConfig:
-    """``config`` with the model variant its ``pretrained`` weights need: the paper's
-    released models (bubbliiiing layout) select ``variant: paper``."""
-    if not config.pretrained:
-        return config
-    variant = open_pretrained(config).variant
-    return config if variant == config.variant else replace(config, variant=variant)
 
 
 def set_encoder_frozen(model: nn.Module, frozen: bool) -> None:
@@ -142,34 +91,44 @@ def _distributed() -> Distributed:
     return Distributed(dist.get_rank(), world, int(os.environ.get("LOCAL_RANK", "0")))
 
 
-def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """The state dict of a mafs checkpoint, loaded with ``weights_only=True``: tensors and
-    plain Python values only, so a crafted file cannot run code. Anything else (another
-    pickle, random bytes, an empty or truncated file) is a one-line :class:`InputError`."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(f"{path}: checkpoint not found")
-    if path.stat().st_size == 0:
-        raise InputError(f"{path}: empty file, not a mafs training checkpoint")
-    check_zip_sizes(path, MAX_WEIGHTS_BYTES)  # before torch inflates anything
-    try:
-        state = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as exc:  # torch raises many types for a bad file
-        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise InputError(
-            f"{path}: not a mafs training checkpoint (refused to load: {reason[:200]})"
-        ) from None
-    if not isinstance(state, dict) or not isinstance(state.get("config"), dict):
-        raise InputError(f"{path}: not a mafs training checkpoint (no config)")
-    if not isinstance(state.get("model"), dict):
-        raise InputError(f"{path}: not a mafs training checkpoint (no model weights)")
-    return state
+def datasets(
+    config: TrainConfig, data: str | Path
+) -> tuple[SegmentationDataset, SegmentationDataset]:
+    """The training and validation sets of the folder ``data``, their masks checked."""
+    splits = discover(data)
+    train_set = SegmentationDataset(
+        splits["train"],
+        config.input_size,
+        True,
+        config.seed,
+        config.num_classes,
+        config.sampling,
+    )
+    val_set = SegmentationDataset(
+        splits["val"],
+        config.input_size,
+        False,
+        config.seed,
+        config.num_classes,
+        config.sampling,
+    )
+    train_set.check_masks()
+    val_set.check_masks()
+    return train_set, val_set
 
 
-def _save(path: Path, state: dict[str, Any]) -> None:
-    buffer = io.BytesIO()
-    torch.save(state, buffer)
-    atomic_write_bytes(path, buffer.getvalue())
+def _sync_batch_norm(
+    config: TrainConfig, model: nn.Module, dist: Distributed, device: torch.device
+) -> nn.Module:
+    """``model`` with SyncBatchNorm when ``config.sync_bn`` asks for it across CUDA ranks
+    (on CPU it warns and keeps per-process BatchNorm)."""
+    if config.sync_bn and dist.world > 1:
+        if device.type == "cuda":
+            return nn.SyncBatchNorm.convert_sync_batchnorm(model)
+        warnings.warn(
+            "sync_bn needs CUDA devices; BatchNorm stays per-process on CPU", stacklevel=2
+        )
+    return model
 
 
 class Trainer:
@@ -183,7 +142,8 @@ class Trainer:
         device: str | None = None,
         progress: bool = True,
     ) -> None:
-        self.config = config = with_pretrained_variant(config)
+        weights = open_pretrained(config) if config.pretrained else None
+        self.config = config = with_pretrained_variant(config, weights)
         self.run_dir = Path(run_dir)
         self.progress = progress
         """Show the per-epoch progress bar (``mafs train --quiet``: no bar)."""
@@ -194,34 +154,9 @@ class Trainer:
             device = f"cuda:{self.dist.local_rank}" if torch.cuda.is_available() else "cpu"
         self.device = torch.device(device)
         torch.manual_seed(config.seed)
-        splits = discover(data)
-        self.train_set = SegmentationDataset(
-            splits["train"],
-            config.input_size,
-            True,
-            config.seed,
-            config.num_classes,
-            config.sampling,
-        )
-        self.val_set = SegmentationDataset(
-            splits["val"],
-            config.input_size,
-            False,
-            config.seed,
-            config.num_classes,
-            config.sampling,
-        )
-        self.train_set.check_masks()
-        self.val_set.check_masks()
-        model, self.pretrained_report = build_model_with_report(config)
-        self.model = model.to(self.device)
-        if config.sync_bn and self.dist.world > 1:
-            if self.device.type == "cuda":
-                self.model = nn.SyncBatchNorm.convert_sync_batchnorm(self.model)
-            else:
-                warnings.warn(
-                    "sync_bn needs CUDA devices; BatchNorm stays per-process on CPU", stacklevel=2
-                )
+        self.train_set, self.val_set = datasets(config, data)
+        model, self.pretrained_report = build_model_with_report(config, weights)
+        self.model = _sync_batch_norm(config, model.to(self.device), self.dist, self.device)
         self.weights = (
             class_weights(self.train_set, config.num_classes).to(self.device)
             if config.class_weights
@@ -290,7 +225,7 @@ class Trainer:
             )
         epoch, total = state.get("epoch"), self.config.total_epochs
         if not isinstance(epoch, int) or isinstance(epoch, bool) or not 0 <= epoch <= total:
-            raise InputError(
+            raise CheckpointError(
                 f"{path}: epoch {epoch!r} is not within this schedule's 0..{total} epochs; "
                 "not a checkpoint of this run (delete it, or train without --resume)"
             )
@@ -306,7 +241,9 @@ class Trainer:
             torch.set_rng_state(state["torch_rng"].cpu())
         except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
             reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-            raise InputError(f"{path}: incomplete training checkpoint ({reason[:200]})") from None
+            raise CheckpointError(
+                f"{path}: incomplete training checkpoint ({reason[:200]})"
+            ) from None
 
     # -- loop
 
@@ -428,10 +365,10 @@ class Trainer:
                             "class_iou": list(result.iou),
                             "confusion_matrix": row["val_confusion"],
                         }
-                        _save(self.run_dir / "best.pt", self.state())
+                        save_checkpoint(self.run_dir / "best.pt", self.state())
                 row["seconds"] = round(time.perf_counter() - start, 2)
                 self.history.append(row)
-                _save(self.run_dir / "last.pt", self.state())
+                save_checkpoint(self.run_dir / "last.pt", self.state())
                 self._write_log()
                 self._tensorboard(row)
             if self.dist.world > 1:

@@ -19,7 +19,6 @@ from mafs_tools.cli.options import (
 
 if TYPE_CHECKING:
     from mafs_tools.extract import ExtractConfig, ExtractReport, PhotoReport
-    from mafs_tools.telemetry.series import Telemetry
 
 VIDEO_ONLY = (
     "telemetry", "yaw_from", "columns", "time_offset", "every_s", "every_m", "every_n",
@@ -204,69 +203,31 @@ class ExtractArgs:
 
 
 def run_extract(args: ExtractArgs) -> None:
-    """Read the telemetry, extract the frames and print the summary (see :func:`extract`)."""
+    """Extract the video (:func:`mafs_tools.extract.extract_video`) and print the summary."""
     import logging
     import warnings
-    from dataclasses import replace
 
-    from mafs_tools.camera import camera_preset
     from mafs_tools.dataset.guard import check_output_apart, output_lock
-    from mafs_tools.extract import extract as extract_route
-    from mafs_tools.video import probe
+    from mafs_tools.extract import VideoInputs, extract_video
+    from mafs_tools.telemetry.flightlog import parse_column_mapping
 
     args.refuse(PHOTOS_ONLY, "a video")
     config = _extract_config(args)
-    source = _telemetry_source(args)
-    check_output_apart(args.out, [args.video, source, args.yaw_from, args.map_dir])
-    series = _telemetry(args, source)
-    info = probe(args.video)
-    camera = camera_preset(args.camera_name or "mavic3e-wide")
-    camera = replace(
-        camera, width=info.width, height=info.height, hfov_deg=args.hfov or camera.hfov_deg
-    )
+    inputs = VideoInputs(
+        args.video, args.telemetry, args.yaw_from,
+        parse_column_mapping(args.columns) if args.columns else None,
+        args.time_offset, args.allow_truncated, args.camera_name or "mavic3e-wide", args.hfov,
+    )  # fmt: skip
+    check_output_apart(args.out, [args.video, inputs.telemetry_path, args.yaw_from, args.map_dir])
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         with output_lock(args.out):
-            route, report = extract_route(
-                args.video, series, str(source), args.out, camera, config,
-                args.map_dir, args.force, progress=not args.quiet,
-            )  # fmt: skip
+            route, report = extract_video(
+                inputs, args.out, config, args.map_dir, args.force, progress=not args.quiet
+            )
     for warning in caught:
         logging.getLogger("mafs_tools.cli").warning("%s", warning.message)
     _report(args, route, report)
-
-
-def _telemetry_source(args: ExtractArgs) -> Path:
-    """``--telemetry``, else the SRT beside the video."""
-    from mafs_tools.errors import InputError
-    from mafs_tools.telemetry.srt import find_srt
-
-    source = args.telemetry or find_srt(args.video)
-    if source is None:
-        raise InputError(
-            f"{args.video}: no telemetry: no .SRT with the same name beside it; "
-            "pass --telemetry FILE"
-        )
-    return source
-
-
-def _telemetry(args: ExtractArgs, source: Path) -> Telemetry:
-    """The telemetry of ``source``, with the yaw of ``--yaw-from`` merged in."""
-    from mafs_tools.errors import InputError
-    from mafs_tools.telemetry.flightlog import parse_column_mapping
-    from mafs_tools.telemetry.read import read_telemetry
-    from mafs_tools.telemetry.series import merge_yaw
-
-    mapping = parse_column_mapping(args.columns) if args.columns else None
-    series = read_telemetry(source, mapping, args.time_offset)
-    if series.truncated and not args.allow_truncated:
-        raise InputError(
-            f"{source}: truncated (the last record is incomplete); pass --allow-truncated "
-            "to use the complete records"
-        )
-    if args.yaw_from is not None:
-        series = merge_yaw(series, read_telemetry(args.yaw_from, mapping, args.time_offset))
-    return series
 
 
 def _extract_config(args: ExtractArgs) -> ExtractConfig:

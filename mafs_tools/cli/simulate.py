@@ -332,18 +332,17 @@ def _force(out: Path, config: Any) -> None:
 
     An unfinished earlier run with the same settings is resumed, not deleted; one with
     other settings has no manifest yet, so nothing is deleted and the run is refused."""
-    import json
-
     from mafs_tools.dataset.guard import remove_previous_run
-    from mafs_tools.dataset.layout import SIMULATION_FILE
+    from mafs_tools.dataset.layout import RouteLayout
     from mafs_tools.dataset.manifest import MANIFEST_NAME
-    from mafs_tools.errors import InputError
+    from mafs_tools.dataset.simulation import read_simulation_record
+    from mafs_tools.errors import InputError, MafsError
 
-    spec = out / SIMULATION_FILE
+    spec = RouteLayout(out).simulation_json
     if spec.is_file() and not (out / MANIFEST_NAME).is_file():
         try:
-            previous = json.loads(spec.read_text(encoding="utf-8")).get("config")
-        except (UnicodeDecodeError, json.JSONDecodeError, AttributeError):
+            previous: dict[str, Any] | None = read_simulation_record(spec).config
+        except (OSError, MafsError):
             previous = None
         if previous == config.to_json():
             return

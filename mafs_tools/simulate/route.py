@@ -15,7 +15,6 @@ own child sequence, so a resumed run writes exactly what an uninterrupted one wo
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -28,7 +27,7 @@ from mafs_tools.camera import Camera, camera_preset, frame_to_map_affine
 from mafs_tools.classes import IGNORE_INDEX, NUM_CLASSES, UAV_SCHEMA, uav_to_sat_lut
 from mafs_tools.confusion import confusion_matrix, mean_iou
 from mafs_tools.dataset import FrameTable, MapDir, RouteDir
-from mafs_tools.dataset.atomic import atomic_write_image, atomic_write_json, link_or_copy
+from mafs_tools.dataset.atomic import atomic_write_image, link_or_copy
 from mafs_tools.dataset.frames import KIDNAPPED_COLUMN
 from mafs_tools.dataset.guard import remove_stale_temp_files
 from mafs_tools.dataset.labels import read_label_png, write_label_png
@@ -36,13 +35,18 @@ from mafs_tools.dataset.layout import (
     DETAIL_TXT,
     LABEL_PNG,
     LABEL_PREVIEW,
-    SIMULATION_FILE,
     MapLayout,
     RouteLayout,
 )
 from mafs_tools.dataset.mapmeta import write_map_json
 from mafs_tools.dataset.route import write_route_detail
-from mafs_tools.errors import ConfigError, InputError
+from mafs_tools.dataset.simulation import (
+    COMPLETE,
+    SimulationRecord,
+    read_simulation_record,
+    write_simulation_record,
+)
+from mafs_tools.errors import ConfigError, DatasetError, InputError
 from mafs_tools.geo import MapGeoref, local_offsets_m
 from mafs_tools.simulate.disagreement import (
     Disagreement,
@@ -151,15 +155,13 @@ def _copy_map(source: MapDir, target: MapLayout, world_rgb: NDArray[np.uint8] | 
 
 def _check_output(out: Path, spec: dict[str, Any]) -> None:
     """``out`` must be empty, or hold an unfinished run of the same simulation (resume)."""
-    spec_path = out / SIMULATION_FILE
+    spec_path = RouteLayout(out).simulation_json
     if spec_path.is_file():
         try:
-            previous = json.loads(spec_path.read_text(encoding="utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise InputError(
-                f"{spec_path}: not valid JSON ({exc}); delete {out} or choose another --out"
-            ) from None
-        if not isinstance(previous, dict) or previous.get("config") != spec:
+            previous = read_simulation_record(spec_path)
+        except DatasetError as exc:
+            raise InputError(f"{exc}; delete {out} or choose another --out") from None
+        if previous.config != spec:
             raise InputError(
                 f"{out}: holds a different simulation; choose another --out or pass --force"
             )
@@ -284,15 +286,13 @@ def simulate_route(
     settings = config.disagreement
     spec = config.to_json()
     _check_output(layout.root, spec)
-
     remove_stale_temp_files(layout.root)
     traj_seq, world_seq, sensor_seq, frames_seq, look_seq = _seed_sequences(config.seed)
     look = np.random.default_rng(look_seq)
     traj = plan_trajectory(config.plan, georef, np.random.default_rng(traj_seq), track)
     mpp = georef.meters_per_pixel
     world = build_world(map_labels, mpp, settings, np.random.default_rng(world_seq))
-    spec_path = layout.root / SIMULATION_FILE
-    atomic_write_json(spec_path, {"config": spec, "status": "incomplete"})
+    write_simulation_record(layout.simulation_json, SimulationRecord(spec))
     scene = _Scene(
         world=world,
         map_labels=map_labels,
@@ -316,17 +316,13 @@ def simulate_route(
             layout.root, world, traj, georef, config.camera, config.frame_size, settings,
             scene.map_rgb, video_fps, progress,
         )  # fmt: skip
-    atomic_write_json(
-        spec_path,
-        {
-            "config": spec,
-            "status": "complete",
-            "frames": len(names),
-            "length_m": round(traj.length_m(georef), 1),
-            "mask_miou": mask_miou,
-            "map_view_miou": map_view_miou,
-        },
-    )
+    summary = {
+        "frames": len(names),
+        "length_m": round(traj.length_m(georef), 1),
+        "mask_miou": mask_miou,
+        "map_view_miou": map_view_miou,
+    }
+    write_simulation_record(layout.simulation_json, SimulationRecord(spec, COMPLETE, summary))
     layout.publish(write_route_detail)
     return SimulationResult(RouteDir.open(layout.root), mask_miou, map_view_miou, written)
 

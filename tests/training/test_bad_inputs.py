@@ -18,7 +18,7 @@ import torch
 from PIL import Image
 
 from training.config import TrainConfig
-from training.trainer import build_model
+from training.models.factory import build_model
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")
 

@@ -29,6 +29,7 @@ the model needs and the file lacks, is an error naming them.
 
 from __future__ import annotations
 
+import io
 import re
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -39,6 +40,7 @@ import torch
 from torch import nn
 
 from mafs_tools.dataset.archive import check_zip_sizes
+from mafs_tools.dataset.atomic import atomic_write_bytes
 from mafs_tools.errors import CheckpointError, MissingFileError
 
 LAYOUT_DESCRIPTIONS = {
@@ -206,14 +208,7 @@ def read_state_dict(
             return load_file(str(path)), None, None
         except (SafetensorError, OSError) as exc:
             raise CheckpointError(f"{path}: not a readable safetensors file ({exc})") from None
-    check_zip_sizes(path, MAX_WEIGHTS_BYTES, CheckpointError)  # before anything inflates
-    try:
-        obj = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises many kinds of error for a bad file
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise CheckpointError(
-            f"{path}: not a weights file torch can read safely (weights_only): {first}"
-        ) from None
+    obj = _torch_load(path, "cpu", "not a weights file torch can read safely (weights_only)")
     config = validation = None
     if isinstance(obj, dict) and isinstance(obj.get("model"), dict) and "config" in obj:
         config = obj["config"] if isinstance(obj["config"], dict) else None
@@ -228,6 +223,43 @@ def read_state_dict(
         raise CheckpointError(f"{path}: entries that are not named tensors: {', '.join(bad[:3])}")
     check_finite(obj, path)
     return obj, config, validation
+
+
+def _torch_load(path: Path, map_location: str | torch.device, refusal: str) -> Any:
+    """``torch.load(weights_only=True)`` of ``path`` (tensors and plain values only: a
+    crafted file cannot run code), its zip records sized first; any failure is one
+    :class:`CheckpointError` line: ``path: refusal: the reason``."""
+    check_zip_sizes(path, MAX_WEIGHTS_BYTES, CheckpointError)  # before anything inflates
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as exc:  # torch raises many kinds of error for a bad file
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(f"{path}: {refusal}: {first[:200]}") from None
+
+
+def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """The state dict of a mafs checkpoint, loaded with ``weights_only=True``: tensors and
+    plain Python values only, so a crafted file cannot run code. Anything else (another
+    pickle, random bytes, an empty or truncated file) is a one-line
+    :class:`CheckpointError`."""
+    path = Path(path)
+    if not path.is_file():
+        raise MissingFileError(path, "training checkpoint")
+    if path.stat().st_size == 0:
+        raise CheckpointError(f"{path}: empty file, not a mafs training checkpoint")
+    state = _torch_load(path, map_location, "not a mafs training checkpoint (refused to load)")
+    if not isinstance(state, dict) or not isinstance(state.get("config"), dict):
+        raise CheckpointError(f"{path}: not a mafs training checkpoint (no config)")
+    if not isinstance(state.get("model"), dict):
+        raise CheckpointError(f"{path}: not a mafs training checkpoint (no model weights)")
+    return state
+
+
+def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
+    """Write a training checkpoint (``best.pt``, ``last.pt``) atomically."""
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    atomic_write_bytes(path, buffer.getvalue())
 
 
 def check_finite(state: dict[str, torch.Tensor], path: str | Path) -> None:

@@ -18,8 +18,8 @@ from mafs_tools.modelcard import card_path
 from training.config import TrainConfig
 from training.models import PaperUNetVGG16, SegFormer
 from training.models.checkpoints import load_weights, open_weights
+from training.models.factory import build_model_with_report, with_pretrained_variant
 from training.models.segformer import PAPER_MIT_B0
-from training.trainer import build_model_with_report, with_pretrained_variant
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning", "ignore::DeprecationWarning")
 
