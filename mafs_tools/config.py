@@ -382,14 +382,7 @@ def coerce(value: Any, tp: Any) -> Any:
             return value
         raise ValueError(f"expected {_type_name(tp)}, got {value!r}")
     if origin is tuple:
-        args = get_args(tp)
-        if not isinstance(value, list | tuple):
-            raise ValueError(f"expected a list, got {value!r}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(coerce(v, args[0]) for v in value)
-        if len(value) != len(args):
-            raise ValueError(f"expected a list of {len(args)} values, got {value!r}")
-        return tuple(coerce(v, a) for v, a in zip(value, args, strict=True))
+        return _coerce_tuple(value, get_args(tp))
     if origin is list:
         if not isinstance(value, list | tuple):
             raise ValueError(f"expected a list, got {value!r}")
@@ -401,6 +394,22 @@ def coerce(value: Any, tp: Any) -> Any:
         if not isinstance(value, Mapping):
             raise ValueError(f"expected a mapping of {tp.__name__} settings, got {value!r}")
         return construct(tp, value)
+    return _coerce_scalar(value, tp)
+
+
+def _coerce_tuple(value: Any, args: tuple[Any, ...]) -> tuple[Any, ...]:
+    """``value`` as ``tuple[args]`` (``tuple[X, ...]``: any length)."""
+    if not isinstance(value, list | tuple):
+        raise ValueError(f"expected a list, got {value!r}")
+    if len(args) == 2 and args[1] is Ellipsis:
+        return tuple(coerce(v, args[0]) for v in value)
+    if len(value) != len(args):
+        raise ValueError(f"expected a list of {len(args)} values, got {value!r}")
+    return tuple(coerce(v, a) for v, a in zip(value, args, strict=True))
+
+
+def _coerce_scalar(value: Any, tp: Any) -> Any:
+    """``value`` as ``bool``, ``int``, ``float`` (finite), ``str`` or another plain type."""
     if tp is bool:
         if isinstance(value, bool):
             return value

@@ -27,6 +27,7 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -244,10 +245,6 @@ def read_osm(path: str | os.PathLike[str]) -> OsmFeatures:
     lon_range = [math.inf, -math.inf]
     lat_range = [math.inf, -math.inf]
 
-    def ring_array(nodes: osmium.osm.NodeRefList) -> Ring | None:
-        coords = [(n.lon, n.lat) for n in nodes if n.location.valid()]
-        return np.asarray(coords, dtype=np.float64) if len(coords) >= 2 else None
-
     class Handler(osmium.SimpleHandler):
         def node(self, n: osmium.osm.Node) -> None:
             if not n.location.valid():
@@ -261,37 +258,10 @@ def read_osm(path: str | os.PathLike[str]) -> OsmFeatures:
                 )
 
         def way(self, w: osmium.osm.Way) -> None:
-            tags = dict(w.tags)
-            if tags.get("natural") == "coastline":
-                coords = ring_array(w.nodes)
-                if coords is not None:
-                    features.coastlines.append(coords)
-                return
-            found = line_feature(tags)
-            if found is None:
-                return
-            closed_area = w.is_closed() and area_class(tags) is not None
-            if closed_area:
-                return
-            coords = ring_array(w.nodes)
-            if coords is not None:
-                features.add_line(found[0], Line(coords, found[1]))
+            _add_way(features, w)
 
         def area(self, a: osmium.osm.Area) -> None:
-            tags = dict(a.tags)
-            cls = area_class(tags)
-            if cls is None:
-                return
-            for outer in a.outer_rings():
-                outer_coords = ring_array(outer)
-                if outer_coords is None or len(outer_coords) < 3:
-                    continue
-                inners = tuple(
-                    c
-                    for c in (ring_array(inner) for inner in a.inner_rings(outer))
-                    if c is not None and len(c) >= 3
-                )
-                features.add_polygon(cls, Polygon(outer_coords, inners))
+            _add_area(features, a)
 
     try:
         Handler().apply_file(str(path), locations=True)
@@ -302,6 +272,50 @@ def read_osm(path: str | os.PathLike[str]) -> OsmFeatures:
     else:
         raise FormatError(f"{path}: no nodes with locations: empty or not OpenStreetMap data")
     return features
+
+
+def _ring_array(nodes: Any) -> Ring | None:
+    """(K, 2) float64 lon, lat degrees of the located nodes of an osmium node list; None
+    with fewer than 2."""
+    coords = [(n.lon, n.lat) for n in nodes if n.location.valid()]
+    return np.asarray(coords, dtype=np.float64) if len(coords) >= 2 else None
+
+
+def _add_way(features: OsmFeatures, w: Any) -> None:
+    """A coastline, or a line feature (road, river, hedge...) that is not a closed area."""
+    tags = dict(w.tags)
+    if tags.get("natural") == "coastline":
+        coords = _ring_array(w.nodes)
+        if coords is not None:
+            features.coastlines.append(coords)
+        return
+    found = line_feature(tags)
+    if found is None:
+        return
+    closed_area = w.is_closed() and area_class(tags) is not None
+    if closed_area:
+        return
+    coords = _ring_array(w.nodes)
+    if coords is not None:
+        features.add_line(found[0], Line(coords, found[1]))
+
+
+def _add_area(features: OsmFeatures, a: Any) -> None:
+    """The polygons (outer rings with their holes) of an area of a mapped class."""
+    tags = dict(a.tags)
+    cls = area_class(tags)
+    if cls is None:
+        return
+    for outer in a.outer_rings():
+        outer_coords = _ring_array(outer)
+        if outer_coords is None or len(outer_coords) < 3:
+            continue
+        inners = tuple(
+            c
+            for c in (_ring_array(inner) for inner in a.inner_rings(outer))
+            if c is not None and len(c) >= 3
+        )
+        features.add_polygon(cls, Polygon(outer_coords, inners))
 
 
 def header_bounds(path: str | os.PathLike[str]) -> Bounds | None:

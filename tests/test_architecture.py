@@ -1,4 +1,5 @@
-"""The shape of the code: the CLI is the top floor, and imports go one way (no cycle)."""
+"""The shape of the code: the CLI is the top floor, imports go one way (no cycle), and each
+part of the house imports only the parts ALLOWED below it."""
 
 from __future__ import annotations
 
@@ -11,6 +12,41 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("mafs_tools", "annotations", "training", "localization")
 CLI = "mafs_tools.cli"
+
+
+ALLOWED: dict[str, set[str]] = {
+    "core": set(),
+    "annotations": {"core"},
+    "training": {"core", "annotations"},
+    "localization": {"core"},
+    "benchsuite": {"core", "localization"},
+    "cli": {"core", "annotations", "training", "localization", "benchsuite"},
+}
+"""Part -> the parts its modules may import (the house, floor by floor). ``core`` is
+``mafs_tools`` without its ``cli`` and ``benchsuite``; ``localization`` reads exported
+model files, so it never imports ``training`` (nor ``annotations``); the suite harness
+(``mafs_tools.benchsuite``) drives ``localization``; the CLI (``mafs_tools.cli``) is the
+top floor, which no other part imports."""
+
+
+def part_of(module: str) -> str:
+    """The part of the house (a key of :data:`ALLOWED`) module ``module`` belongs to."""
+    if module == CLI or module.startswith(CLI + "."):
+        return "cli"
+    if module.startswith("mafs_tools.benchsuite"):
+        return "benchsuite"
+    top = module.split(".")[0]
+    return "core" if top == "mafs_tools" else top
+
+
+def disallowed_imports(graph: dict[str, set[str]]) -> list[str]:
+    """``a -> b`` for every import from one part into a part it may not import."""
+    return sorted(
+        f"{name} -> {target}"
+        for name, targets in graph.items()
+        for target in targets
+        if part_of(target) != part_of(name) and part_of(target) not in ALLOWED[part_of(name)]
+    )
 
 
 def _module_name(path: Path) -> str:
@@ -117,6 +153,24 @@ def test_no_cycle_through_lazy_imports_either() -> None:
     graph = import_graph(lazy=True)
     assert "mafs_tools.cli.bench" in graph["mafs_tools.cli.main"]
     assert cycles(graph) == []
+
+
+def test_every_part_imports_only_the_parts_allowed_below_it() -> None:
+    graph = import_graph(lazy=True)
+    assert {part_of(name) for name in graph} == set(ALLOWED)
+    assert disallowed_imports(graph) == []
+
+
+def test_the_part_check_finds_an_upward_import() -> None:
+    graph = {
+        "localization.run": {"training.trainer", "mafs_tools.geo"},
+        "mafs_tools.geo": {"mafs_tools.benchsuite.harness"},
+        "training.trainer": {"annotations.coco"},
+    }
+    assert disallowed_imports(graph) == [
+        "localization.run -> training.trainer",
+        "mafs_tools.geo -> mafs_tools.benchsuite.harness",
+    ]
 
 
 def test_the_cycle_finder_finds_a_cycle() -> None:

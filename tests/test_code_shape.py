@@ -1,5 +1,5 @@
-"""Shape of the code base: no library function longer than MAX_FUNCTION_LINES, and the
-packages already at issue 25's bar (AT_THE_BAR) within its function and class lengths."""
+"""Shape of the code base (issue 25): no library function longer than MAX_FUNCTION_LINES
+and no class longer than MAX_CLASS_LINES, in every package."""
 
 from __future__ import annotations
 
@@ -9,12 +9,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("mafs_tools", "training", "localization", "annotations")
-MAX_FUNCTION_LINES = 80
+MAX_FUNCTION_LINES = 60
 """Lines from ``def`` to the last statement, docstring included (click decorators not)."""
-AT_THE_BAR = ("localization",)
-"""Packages held to the bar every package will meet: BAR_FUNCTION_LINES, BAR_CLASS_LINES."""
-BAR_FUNCTION_LINES = 60
-BAR_CLASS_LINES = 250
+MAX_CLASS_LINES = 250
 """Lines from ``class`` to its last statement."""
 
 
@@ -44,28 +41,25 @@ def long_classes(root: Path, limit: int, packages: Sequence[str] = PACKAGES) -> 
     return _long(root, limit, (ast.ClassDef,), packages)
 
 
-def test_no_library_function_is_over_80_lines() -> None:
+def test_no_library_function_is_over_60_lines() -> None:
     assert long_functions(ROOT, MAX_FUNCTION_LINES) == []
 
 
-def test_packages_at_the_bar_have_no_function_over_60_lines_nor_class_over_250() -> None:
-    assert long_functions(ROOT, BAR_FUNCTION_LINES, AT_THE_BAR) == []
-    assert long_classes(ROOT, BAR_CLASS_LINES, AT_THE_BAR) == []
+def test_no_library_class_is_over_250_lines() -> None:
+    assert long_classes(ROOT, MAX_CLASS_LINES) == []
 
 
 def test_the_length_check_finds_a_long_function(tmp_path: Path) -> None:
     package = tmp_path / "mafs_tools"
     package.mkdir()
-    body = "\n".join(f"    x{i} = {i}" for i in range(85))
+    body = "\n".join(f"    x{i} = {i}" for i in range(60))
     (package / "long.py").write_text(f"def short():\n    pass\n\n\ndef long():\n{body}\n")
-    assert long_functions(tmp_path, MAX_FUNCTION_LINES) == ["mafs_tools/long.py:5 long (86 lines)"]
+    assert long_functions(tmp_path, MAX_FUNCTION_LINES) == ["mafs_tools/long.py:5 long (61 lines)"]
 
 
 def test_the_length_check_finds_a_long_class(tmp_path: Path) -> None:
-    package = tmp_path / "localization"
+    package = tmp_path / "annotations"
     package.mkdir()
     methods = "\n".join(f"    def m{i}(self):\n        pass\n" for i in range(90))
     (package / "big.py").write_text(f"class Small:\n    pass\n\n\nclass Big:\n{methods}")
-    assert long_classes(tmp_path, BAR_CLASS_LINES, AT_THE_BAR) == [
-        "localization/big.py:5 Big (270 lines)"
-    ]
+    assert long_classes(tmp_path, MAX_CLASS_LINES) == ["annotations/big.py:5 Big (270 lines)"]

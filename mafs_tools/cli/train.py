@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -10,6 +12,7 @@ from mafs_tools.cli.options import (
     device_option,
     echo_json,
     json_option,
+    options_object,
     out_option,
     verbosity_options,
 )
@@ -45,20 +48,7 @@ from training.config import MODEL_NAMES
 @device_option
 @json_option
 @verbosity_options
-def train(
-    model: str,
-    data: Path,
-    config_path: Path | None,
-    overrides: tuple[str, ...],
-    show_config: bool,
-    out: Path,
-    pretrained: Path | None,
-    resume: bool,
-    device: str,
-    as_json: bool,
-    verbose: int,
-    quiet: bool,
-) -> None:
+def train(**params: Any) -> None:
     """Train a segmentation model with the two-stage freeze/unfreeze schedule.
 
     One command for one CPU, one GPU or many (torchrun --nproc-per-node N -m mafs_tools.cli.main train ...).
@@ -70,6 +60,28 @@ def train(
       mafs train segformer --data dataset --out runs/segformer --set stages.0.epochs=5
       mafs train segformer --data dataset --out runs/segformer --resume
     """
+    run_train(options_object(TrainArgs, params))
+
+
+@dataclass(frozen=True)
+class TrainArgs:
+    """Every option of ``mafs train``, as click parsed them."""
+
+    model: str
+    data: Path
+    config_path: Path | None
+    overrides: tuple[str, ...]
+    show_config: bool
+    out: Path
+    pretrained: Path | None
+    resume: bool
+    device: str
+    as_json: bool
+    quiet: bool
+
+
+def run_train(args: TrainArgs) -> None:
+    """Configure (:func:`training.config.configure`), train and print the summary."""
     import contextlib
     import logging
     import warnings
@@ -79,38 +91,46 @@ def train(
     from training.config import configure
     from training.trainer import Trainer
 
-    options = [Setting("pretrained", str(pretrained), "--pretrained")] if pretrained else []
-    configured = configure(config_path, overrides, model=model, options=options)
-    if show_config:
+    options = (
+        [Setting("pretrained", str(args.pretrained), "--pretrained")] if args.pretrained else []
+    )
+    configured = configure(args.config_path, args.overrides, model=args.model, options=options)
+    if args.show_config:
         show(configured)
         return
-    check_output_apart(out, [data, config_path])
+    check_output_apart(args.out, [args.data, args.config_path])
     config = configured.value
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        trainer = Trainer(config, data, out, None if device == "auto" else device, not quiet)
+        trainer = Trainer(
+            config,
+            args.data,
+            args.out,
+            None if args.device == "auto" else args.device,
+            not args.quiet,
+        )
     for warning in caught:
         logging.getLogger("mafs_tools.cli").warning("%s", warning.message)
     if trainer.pretrained_report is not None and trainer.dist.main:
         click.echo(f"mafs: {trainer.pretrained_report.summary()}", err=True)
     # Rank 0 writes the run (and holds its lock); the other ranks only train.
-    with output_lock(out) if trainer.dist.main else contextlib.nullcontext():
-        if resume:
-            trainer.resume(out / "last.pt")
+    with output_lock(args.out) if trainer.dist.main else contextlib.nullcontext():
+        if args.resume:
+            trainer.resume(args.out / "last.pt")
         result = trainer.fit()
     if not trainer.dist.main:
         return  # rank 0 validated, wrote and reports the run
-    if as_json:
+    if args.as_json:
         echo_json(
             {
                 "model": config.model,
                 "epochs": result["epochs"],
                 "best_miou": round(result["best_miou"], 5),
-                "checkpoint": str(out / "best.pt"),
+                "checkpoint": str(args.out / "best.pt"),
             }
         )
         return
     click.echo(
         f"trained {config.model} for {result['epochs']} epochs: "
-        f"best validation mIoU {result['best_miou']:.4f} ({out / 'best.pt'})"
+        f"best validation mIoU {result['best_miou']:.4f} ({args.out / 'best.pt'})"
     )

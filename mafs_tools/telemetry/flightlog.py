@@ -67,6 +67,25 @@ def _number(cell: str) -> float:
         return 1.0 if cell.lower() == "true" else 0.0 if cell.lower() == "false" else np.nan
 
 
+def _column_index(path: Path, header: list[str], mapping: dict[str, str]) -> dict[str, int]:
+    """Quantity -> column index of the ``mapping``'s columns found in ``header``; a log
+    without lat, lon and a time column is a :class:`FormatError`."""
+    index: dict[str, int] = {}
+    for quantity, column in mapping.items():
+        if column.strip() in header:
+            index[quantity] = header.index(column.strip())
+    missing = [q for q in ("lat", "lon") if q not in index]
+    if missing or not ({"time_s", "time_ms"} & set(index)):
+        wanted = [
+            mapping.get(q, q) for q in (*missing, "time_s" if "time_s" in mapping else "time_ms")
+        ]
+        raise FormatError(
+            f"{path}: not a known flight log: missing columns {', '.join(wanted)} "
+            "(an Airdata CSV, or pass --columns time_s=..,lat=..,lon=..)"
+        )
+    return index
+
+
 def parse_flight_log(
     path: str | os.PathLike[str],
     columns: Mapping[str, str] | None = None,
@@ -85,20 +104,7 @@ def parse_flight_log(
     if len(rows) < 2:
         raise FormatError(f"{path}: empty flight log (no data rows)")
     header = [h.strip() for h in rows[0]]
-    mapping = dict(columns) if columns else dict(AIRDATA_COLUMNS)
-    index: dict[str, int] = {}
-    for quantity, column in mapping.items():
-        if column.strip() in header:
-            index[quantity] = header.index(column.strip())
-    missing = [q for q in ("lat", "lon") if q not in index]
-    if missing or not ({"time_s", "time_ms"} & set(index)):
-        wanted = [
-            mapping.get(q, q) for q in (*missing, "time_s" if "time_s" in mapping else "time_ms")
-        ]
-        raise FormatError(
-            f"{path}: not a known flight log: missing columns {', '.join(wanted)} "
-            "(an Airdata CSV, or pass --columns time_s=..,lat=..,lon=..)"
-        )
+    index = _column_index(path, header, dict(columns) if columns else dict(AIRDATA_COLUMNS))
     data = np.array(
         [
             [_number(row[i]) if i < len(row) else np.nan for i in range(len(header))]
