@@ -1,7 +1,9 @@
 """``mafs check``: validate route directories against the dataset layout contract.
 
-Each check is an independent function that appends :class:`Finding` objects; nothing stops
-at the first problem, so one run reports everything wrong with a dataset.
+Each check is a function that appends :class:`Finding` objects; they run in a fixed order
+(:data:`CHECKS`) and later ones use what earlier ones parsed (the map, the frame table,
+the camera), skipping what those could not read. Nothing stops at the first problem, so
+one run reports everything wrong with a dataset.
 """
 
 from __future__ import annotations

@@ -125,7 +125,6 @@ def test_route_coverage_holds_every_footprint(make_route) -> None:
         for de, dn in ((radius, 0), (-radius, 0), (0, radius), (0, -radius)):
             east, north = local_offsets_m(lon=bounds.east, lat=bounds.north, lon0=lon, lat0=lat)
             west, south = local_offsets_m(lon=bounds.west, lat=bounds.south, lon0=lon, lat0=lat)
-            assert west <= de - 1e-6 or de <= 0
             assert float(west) <= min(de, 0) + 1e-3 and float(east) >= max(de, 0) - 1e-3
             assert float(south) <= min(dn, 0) + 1e-3 and float(north) >= max(dn, 0) - 1e-3
     tight = route_coverage(root, margin_m=10.0)
@@ -178,5 +177,5 @@ def test_tiles_segment_localize_chain_on_a_tile_built_map(
         rows = list(csv.DictReader(handle))
     assert len(rows) == 5 and all(np.isfinite(float(r["lat"])) for r in rows)
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics  # scored against the telemetry after the run
+    assert metrics["frames"] == 5 and metrics["method"] == "swa"  # scored after the run
     assert decode_image(root / "map" / "img.png").shape[:2] == labels.shape
