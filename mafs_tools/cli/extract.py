@@ -3,9 +3,10 @@ photos -> georeferenced frames."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
 
@@ -16,17 +17,27 @@ from mafs_tools.cli.options import (
     out_option,
     verbosity_options,
 )
+from mafs_tools.cli.settings import given_options, setting_option, settings_options, show
+
+F = TypeVar("F", bound=Callable[..., Any])
 
 if TYPE_CHECKING:
-    from mafs_tools.extract import ExtractConfig, ExtractReport, PhotoReport
+    from mafs_tools.config import Configured
+    from mafs_tools.extract import ExtractConfig, ExtractReport, PhotoConfig, PhotoReport
 
 VIDEO_ONLY = (
     "telemetry", "yaw_from", "columns", "time_offset", "every_s", "every_m", "every_n",
-    "blur_threshold", "max_frames", "allow_truncated",
+    "blur_threshold", "max_frames", "allow_truncated", "overrides", "show_config",
 )  # fmt: skip
 """Options that select and time video frames: refused with a photo folder."""
 PHOTOS_ONLY = ("ground_alt", "altitude", "max_tilt")
 """Options of the photo path: refused with a video."""
+EXTRACT_CONFIG = "mafs_tools.extract:ExtractConfig"
+
+
+def extract_setting(*decls: str, key: str, **kwargs: Any) -> Callable[[F], F]:
+    """An option for one key of :data:`EXTRACT_CONFIG` (no default of its own)."""
+    return setting_option(*decls, key=key, root=EXTRACT_CONFIG, **kwargs)
 
 
 @click.command()
@@ -61,37 +72,48 @@ PHOTOS_ONLY = ("ground_alt", "altitude", "max_tilt")
     type=click.FloatRange(1, 179),
     help="Horizontal field of view in degrees (overrides the preset's).",
 )
-@click.option(
+@extract_setting(
     "--every-s",
+    key="every_s",
     type=click.FloatRange(min=0, min_open=True),
-    help="Keep a frame every N seconds (default 1).",
+    help="Keep a frame every N seconds.",
 )
-@click.option(
+@extract_setting(
     "--every-m",
+    key="every_m",
     type=click.FloatRange(min=0, min_open=True),
-    help="Keep a frame every N metres travelled.",
+    help="Keep a frame every N metres travelled (instead of every N seconds).",
 )
-@click.option("--every-n", type=click.IntRange(1), help="Keep every Nth frame.")
-@click.option(
+@extract_setting(
+    "--every-n",
+    key="every_n",
+    type=click.IntRange(1),
+    help="Keep every Nth frame (instead of every N seconds).",
+)
+@extract_setting(
     "--blur-threshold",
+    key="blur_threshold",
     type=click.FloatRange(min=0),
-    default=10.0,
-    show_default=True,
     help="Reject frames whose Laplacian variance is below this (0: keep all).",
 )
-@click.option("--max-frames", type=click.IntRange(1), help="Stop after keeping this many frames.")
-@click.option(
+@extract_setting(
+    "--max-frames",
+    key="max_frames",
+    type=click.IntRange(1),
+    help="Stop after keeping this many frames.",
+)
+@extract_setting(
     "--resize",
     "long_side",
+    key="long_side",
     type=click.IntRange(16),
     help="Scale frames so the long side is this many pixels.",
 )
-@click.option(
+@extract_setting(
     "--format",
     "image_format",
+    key="image_format",
     type=click.Choice(["jpg", "png"]),
-    default="jpg",
-    show_default=True,
     help="Image format of the frames.",
 )
 @click.option("--no-exif", is_flag=True, help="Do not write GPS EXIF tags into JPEGs.")
@@ -109,9 +131,7 @@ PHOTOS_ONLY = ("ground_alt", "altitude", "max_tilt")
 @click.option(
     "--max-tilt",
     type=click.FloatRange(min=0),
-    default=10.0,
-    show_default=True,
-    help="Photos: skip those whose gimbal points more than this off nadir (deg, XMP).",
+    help="Photos: skip those whose gimbal points more than this off nadir (deg, XMP; default 10).",
 )
 @click.option(
     "--map",
@@ -129,6 +149,7 @@ PHOTOS_ONLY = ("ground_alt", "altitude", "max_tilt")
     is_flag=True,
     help="Replace an earlier extraction in OUT (only the files its manifest lists are deleted).",
 )
+@settings_options("video extraction setting, e.g. --set hover_move_m=1 --set quality=95")
 @json_option
 @verbosity_options
 def extract(**params: Any) -> None:
@@ -178,10 +199,10 @@ class ExtractArgs:
     every_s: float | None
     every_m: float | None
     every_n: int | None
-    blur_threshold: float
+    blur_threshold: float | None
     max_frames: int | None
     long_side: int | None
-    image_format: str
+    image_format: str | None
     no_exif: bool
     map_dir: Path | None
     allow_truncated: bool
@@ -190,7 +211,9 @@ class ExtractArgs:
     quiet: bool
     ground_alt: float | None = None
     altitude: float | None = None
-    max_tilt: float = 10.0
+    max_tilt: float | None = None
+    overrides: tuple[str, ...] = ()
+    show_config: bool = False
     given: frozenset[str] = frozenset()
     """The options given on the command line (not left at their defaults)."""
 
@@ -212,7 +235,11 @@ def run_extract(args: ExtractArgs) -> None:
     from mafs_tools.telemetry.flightlog import parse_column_mapping
 
     args.refuse(PHOTOS_ONLY, "a video")
-    config = _extract_config(args)
+    configured = _extract_config(args, click.get_current_context())
+    if args.show_config:
+        show(configured)
+        return
+    config = configured.value
     inputs = VideoInputs(
         args.video, args.telemetry, args.yaw_from,
         parse_column_mapping(args.columns) if args.columns else None,
@@ -230,19 +257,23 @@ def run_extract(args: ExtractArgs) -> None:
     _report(args, route, report)
 
 
-def _extract_config(args: ExtractArgs) -> ExtractConfig:
-    """The frame selection and writing settings (one frame a second by default)."""
+def _extract_config(args: ExtractArgs, ctx: click.Context) -> Configured[ExtractConfig]:
+    """The frame selection and writing settings (:func:`mafs_tools.config.build`: the
+    dataclass defaults, one frame a second, < the options < ``--set``). ``--every-m`` or
+    ``--every-n`` replaces the default every second."""
+    from mafs_tools.config import Setting, build
     from mafs_tools.extract import ExtractConfig
 
     every = (args.every_s, args.every_m, args.every_n)
     if sum(v is not None for v in every) > 1:
         raise click.UsageError("use one of --every-s, --every-m, --every-n")
-    every_s = 1.0 if all(v is None for v in every) else args.every_s
-    return ExtractConfig(
-        every_s=every_s, every_m=args.every_m, every_n=args.every_n,
-        blur_threshold=args.blur_threshold, max_frames=args.max_frames,
-        long_side=args.long_side, image_format=args.image_format, exif=not args.no_exif,
-    )  # fmt: skip
+    options = given_options(ctx)
+    if args.every_m is not None or args.every_n is not None:
+        flag = "--every-m" if args.every_m is not None else "--every-n"
+        options.insert(0, Setting("every_s", None, flag))
+    if args.no_exif:
+        options.append(Setting("exif", False, "--no-exif"))
+    return build(ExtractConfig, (), options, args.overrides)
 
 
 def _report(args: ExtractArgs, route: Path, report: ExtractReport) -> None:
@@ -279,11 +310,12 @@ def run_extract_photos(args: ExtractArgs) -> None:
     args.refuse(VIDEO_ONLY, "a photo folder")
     preset = camera_preset(args.camera_name) if args.camera_name else None
     hfov = args.hfov or (preset.hfov_deg if preset is not None else None)
+    encoding = FrameEncoding(image_format=args.image_format or "jpg", exif=not args.no_exif)
+    tilt = {"max_tilt_deg": args.max_tilt} if args.max_tilt is not None else {}
     config = PhotoConfig(
-        ground_alt_m=args.ground_alt, altitude_m=args.altitude, max_tilt_deg=args.max_tilt,
-        hfov_deg=hfov, camera_model=preset.model if preset is not None else None,
-        long_side=args.long_side,
-        encoding=FrameEncoding(image_format=args.image_format, exif=not args.no_exif),
+        ground_alt_m=args.ground_alt, altitude_m=args.altitude, hfov_deg=hfov,
+        camera_model=preset.model if preset is not None else None,
+        long_side=args.long_side, encoding=encoding, **tilt,
     )  # fmt: skip
     check_output_apart(args.out, [args.video, args.map_dir])
     with warnings.catch_warnings(record=True) as caught:
@@ -294,10 +326,12 @@ def run_extract_photos(args: ExtractArgs) -> None:
             )
     for warning in caught:
         logging.getLogger("mafs_tools.cli").warning("%s", warning.message)
-    _report_photos(args, route, report)
+    _report_photos(args, config, route, report)
 
 
-def _report_photos(args: ExtractArgs, route: Path, report: PhotoReport) -> None:
+def _report_photos(
+    args: ExtractArgs, config: PhotoConfig, route: Path, report: PhotoReport
+) -> None:
     """One summary line (and the photos left out), or one JSON object with ``--json``."""
     if args.as_json:
         import json
@@ -314,4 +348,4 @@ def _report_photos(args: ExtractArgs, route: Path, report: PhotoReport) -> None:
         click.echo(f"skipped, no GPS: {', '.join(report.no_gps)}")
     if report.tilted:
         listed = ", ".join(f"{t['photo']} ({t['tilt_deg']} deg)" for t in report.tilted)
-        click.echo(f"skipped, more than {args.max_tilt} deg off nadir: {listed}")
+        click.echo(f"skipped, more than {config.max_tilt_deg} deg off nadir: {listed}")

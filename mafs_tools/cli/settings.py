@@ -31,14 +31,19 @@ class SettingOption(click.Option):
         self.key = key
         self.root = root
 
+    def root_class(self) -> type:
+        """The configuration class :attr:`key` is a key of."""
+        if self.root is None:
+            raise ValueError(f"{self.key}: no root class; the default comes from a file")
+        module, _, name = self.root.partition(":")
+        cls: type = getattr(importlib.import_module(module), name)
+        return cls
+
     def dataclass_default(self) -> Any:
         """The value of :attr:`key` in the root class's defaults."""
         from mafs_tools.config import lookup
 
-        if self.root is None:
-            raise ValueError(f"{self.key}: no root class; the default comes from a file")
-        module, _, name = self.root.partition(":")
-        return lookup(getattr(importlib.import_module(module), name)(), self.key)
+        return lookup(self.root_class()(), self.key)
 
     def get_help_record(self, ctx: click.Context) -> tuple[str, str] | None:
         record = super().get_help_record(ctx)

@@ -260,12 +260,14 @@ def test_setting_options_have_no_default_of_their_own() -> None:
         "mafs localize --particles",
         "mafs localize --device",
         "mafs bench smoke --seeds",
+        "mafs extract --every-s",
+        "mafs extract --format",
     } <= names
     for command, option in options:
         assert option.default is None, f"{command} {option.opts}"  # type: ignore[attr-defined]
         if option.root is None:  # type: ignore[attr-defined]
             continue
-        assert option.key in valid_keys(RunConfig), option.key  # type: ignore[attr-defined]
+        assert option.key in valid_keys(option.root_class()), option.key  # type: ignore[attr-defined]
         help_text = option.get_help_record(click.Context(click.Command("x")))[1]  # type: ignore[attr-defined]
         if not option.is_flag:  # type: ignore[attr-defined]
             shown = format_value(option.dataclass_default())  # type: ignore[attr-defined]
@@ -302,6 +304,29 @@ def test_show_config_prints_the_resolved_device_and_scale(
         line for line in capsys.readouterr().out.splitlines() if "localize.device" in line
     )
     assert device.endswith(f"# default, resolved: auto -> {here}")
+
+
+def test_extract_settings_take_set_and_show_what_runs(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    video = tmp_path / "clip.MP4"
+    video.write_bytes(b"never decoded: --show-config stops first")
+    base = ["extract", str(video), "--out", str(tmp_path / "o"), "--show-config"]
+    assert main([*base, "--every-m", "5", "--set", "quality=80", "--no-exif"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    shown = yaml.safe_load("\n".join(lines))
+    assert (shown["every_s"], shown["every_m"], shown["quality"], shown["exif"]) == (
+        None,
+        5.0,
+        80,
+        False,
+    )
+    assert any(line.startswith("blur_threshold:") and line.endswith("# default") for line in lines)
+    assert main([*base]) == 0
+    assert yaml.safe_load(capsys.readouterr().out)["every_s"] == 1.0
+    assert main([*base, "--set", "bogus=1"]) == 2
+    assert capsys.readouterr().err.startswith("mafs: error: --set: unknown setting 'bogus'")
+    assert not (tmp_path / "o").exists()
 
 
 def test_a_bare_particle_filter_needs_its_likelihood_scale() -> None:
