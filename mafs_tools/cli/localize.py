@@ -305,15 +305,20 @@ def run_localize(args: LocalizeArgs, ctx: click.Context) -> None:
 
 
 def resolved_run(configured: Configured[RunConfig]) -> Configured[RunConfig]:
-    """What runs: ``localize.device`` ``auto`` as the device found here, and an unset
-    ``filter.likelihood.scale`` as the method's own scale."""
+    """What runs: ``localize.device`` as the device found here (``auto``: CUDA when there;
+    a device this machine lacks is refused), an unset ``filter.likelihood.scale`` as the
+    method's own scale, and ``filter.adaptive.min_particles`` at most ``filter.particles``."""
     from localization.names import LIKELIHOOD_SCALE
 
     run = configured.value
     device = run.localize.device
-    if device == "auto":
-        found = resolve_device(device)
-        configured = configured.resolved("localize.device", found, f"auto -> {found}")
+    found = resolve_device(device)
+    if found != device:
+        configured = configured.resolved("localize.device", found, f"{device} -> {found}")
+    if run.filter.adaptive.min_particles > run.filter.particles:
+        configured = configured.resolved(
+            "filter.adaptive.min_particles", run.filter.particles, "capped at filter.particles"
+        )
     if run.filter.likelihood.scale is None:
         scale = LIKELIHOOD_SCALE[run.localize.method]
         configured = configured.resolved(
@@ -324,19 +329,13 @@ def resolved_run(configured: Configured[RunConfig]) -> Configured[RunConfig]:
 
 def _checked_settings(args: LocalizeArgs, run: RunConfig) -> tuple[FilterConfig, LocalizeOptions]:
     """The run's settings, after checking every input."""
-    from dataclasses import replace
 
     from localization.run import check_prior_on_map
     from mafs_tools.dataset import RouteDir
     from mafs_tools.dataset.guard import check_output_apart
     from mafs_tools.resources import check_memory
 
-    adaptive = run.filter.adaptive
-    config = replace(
-        run.filter,
-        adaptive=replace(adaptive, min_particles=min(adaptive.min_particles, run.filter.particles)),
-    )
-    options = run.localize
+    config, options = run.filter, run.localize
     check_output_apart(args.out, [*args.route_dirs, args.model])
     if options.fields_cache is not None:
         if options.device != "cpu":

@@ -299,11 +299,13 @@ def test_show_config_prints_the_resolved_device_and_scale(
         line.startswith("localize.device:") and line.endswith("# --device") for line in lines
     )
     assert yaml.safe_load("\n".join(lines))["filter.likelihood.scale"] == 0.5
-    assert main([*args, "--masks"]) == 0
-    device = next(
-        line for line in capsys.readouterr().out.splitlines() if "localize.device" in line
-    )
+    assert main([*args, "--masks", "--particles", "500"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    device = next(line for line in lines if line.startswith("localize.device:"))
     assert device.endswith(f"# default, resolved: auto -> {here}")
+    floor = next(line for line in lines if line.startswith("filter.adaptive.min_particles:"))
+    assert yaml.safe_load(floor)["filter.adaptive.min_particles"] == 500
+    assert floor.endswith("# default, resolved: capped at filter.particles")
 
 
 def test_extract_settings_take_set_and_show_what_runs(
