@@ -152,6 +152,7 @@ def _parse_altitude_prior(
 @run_setting(
     "--altitude-prior",
     key="filter.altitude.range_m",
+    shows_default=False,
     callback=_parse_altitude_prior,
     help="ALT_M[,SIGMA_M]: known height above the mapped ground at the first frame (the "
     "take-off point's height above the area plus the barometric relative height); "

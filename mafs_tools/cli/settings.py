@@ -24,12 +24,16 @@ class SettingOption(click.Option):
     (``"localization.types:RunConfig"``, imported only when help is shown; None: the value
     below the option comes from a file, e.g. a bench suite's, and its help says so)."""
 
-    def __init__(self, *args: Any, key: str, root: str | None, **kwargs: Any) -> None:
+    def __init__(
+        self, *args: Any, key: str, root: str | None, shows_default: bool = True, **kwargs: Any
+    ) -> None:
         if kwargs.pop("default", None) is not None:
             raise TypeError(f"{key}: a setting option takes its default from {root}")
         super().__init__(*args, default=None, **kwargs)
         self.key = key
         self.root = root
+        self.shows_default = shows_default
+        """False where the key's default is another option's (``--altitude-prior``)."""
 
     def root_class(self) -> type:
         """The configuration class :attr:`key` is a key of."""
@@ -47,11 +51,14 @@ class SettingOption(click.Option):
 
     def get_help_record(self, ctx: click.Context) -> tuple[str, str] | None:
         record = super().get_help_record(ctx)
-        if record is None or self.is_flag or self.root is None:
+        if record is None or self.is_flag or self.root is None or not self.shows_default:
             return record
         from mafs_tools.config import format_value
 
-        return record[0], f"{record[1]}  [default: {format_value(self.dataclass_default())}]"
+        default = self.dataclass_default()
+        if default is None:
+            return record
+        return record[0], f"{record[1]}  [default: {format_value(default)}]"
 
 
 def setting_option(*decls: str, key: str, root: str | None, **kwargs: Any) -> Callable[[F], F]:

@@ -269,8 +269,9 @@ def test_setting_options_have_no_default_of_their_own() -> None:
             continue
         assert option.key in valid_keys(option.root_class()), option.key  # type: ignore[attr-defined]
         help_text = option.get_help_record(click.Context(click.Command("x")))[1]  # type: ignore[attr-defined]
-        if not option.is_flag:  # type: ignore[attr-defined]
-            shown = format_value(option.dataclass_default())  # type: ignore[attr-defined]
+        default = option.dataclass_default()  # type: ignore[attr-defined]
+        if not option.is_flag and default is not None and option.shows_default:  # type: ignore[attr-defined]
+            shown = format_value(default)
             assert help_text.endswith(f"[default: {shown}]"), (option.opts, help_text)  # type: ignore[attr-defined]
     by_flag = {max(p.opts, key=len): p for c, p in options if c == "mafs localize"}  # type: ignore[attr-defined]
     assert by_flag["--particles"].dataclass_default() == FilterConfig().particles  # type: ignore[attr-defined]
