@@ -30,12 +30,12 @@ from torch import nn
 from mafs_tools.confusion import SegmentationScores
 from mafs_tools.dataset.atomic import atomic_write_text
 from mafs_tools.dataset.layout import TRAINING_LOG
-from mafs_tools.errors import CheckpointError, ConfigError, InputError
+from mafs_tools.errors import CheckpointError
 from training.config import TrainConfig, dump
 from training.data import SegmentationDataset, class_weights, discover
 from training.losses import segmentation_loss
 from training.metrics import scores, update_confusion
-from training.models.checkpoints import read_checkpoint, save_checkpoint
+from training.models.checkpoints import read_resume_checkpoint, save_checkpoint
 from training.models.factory import (
     build_model_with_report,
     open_pretrained,
@@ -131,6 +131,17 @@ def _sync_batch_norm(
     return model
 
 
+def write_training_log(run_dir: Path, history: list[dict[str, Any]]) -> None:
+    """``run_dir/log.csv``: one row per epoch of ``history`` (epoch, stage, lr, train_loss,
+    val_miou, val_pixel_accuracy, seconds), written atomically."""
+    keys = ["epoch", "stage", "lr", "train_loss", "val_miou", "val_pixel_accuracy", "seconds"]
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, keys, extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(history)
+    atomic_write_text(run_dir / TRAINING_LOG, buffer.getvalue())
+
+
 class Trainer:
     """Runs a :class:`TrainConfig` on a data folder, writing into ``run_dir``."""
 
@@ -216,19 +227,8 @@ class Trainer:
 
     def resume(self, path: str | Path) -> None:
         path = Path(path)
-        if not path.is_file():
-            raise InputError(f"{path}: no checkpoint to resume from")
-        state = read_checkpoint(path, self.device)
-        if state["config"] != self.config.to_dict():
-            raise ConfigError(
-                f"{path}: was written with another config; resume with the same settings"
-            )
-        epoch, total = state.get("epoch"), self.config.total_epochs
-        if not isinstance(epoch, int) or isinstance(epoch, bool) or not 0 <= epoch <= total:
-            raise CheckpointError(
-                f"{path}: epoch {epoch!r} is not within this schedule's 0..{total} epochs; "
-                "not a checkpoint of this run (delete it, or train without --resume)"
-            )
+        config = self.config
+        state = read_resume_checkpoint(path, self.device, config.to_dict(), config.total_epochs)
         try:
             self.model.load_state_dict(state["model"])
             self.optimizer.load_state_dict(state["optimizer"])
@@ -369,7 +369,7 @@ class Trainer:
                 row["seconds"] = round(time.perf_counter() - start, 2)
                 self.history.append(row)
                 save_checkpoint(self.run_dir / "last.pt", self.state())
-                self._write_log()
+                write_training_log(self.run_dir, self.history)
                 self._tensorboard(row)
             if self.dist.world > 1:
                 import torch.distributed as dist
@@ -390,11 +390,3 @@ class Trainer:
             for key in ("train_loss", "val_miou", "val_pixel_accuracy", "lr"):
                 if key in row:
                     self._board.add_scalar(key, row[key], row["epoch"])
-
-    def _write_log(self) -> None:
-        keys = ["epoch", "stage", "lr", "train_loss", "val_miou", "val_pixel_accuracy", "seconds"]
-        buffer = io.StringIO()
-        writer = csv.DictWriter(buffer, keys, extrasaction="ignore", lineterminator="\n")
-        writer.writeheader()
-        writer.writerows(self.history)
-        atomic_write_text(self.run_dir / TRAINING_LOG, buffer.getvalue())

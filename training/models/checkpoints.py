@@ -41,7 +41,7 @@ from torch import nn
 
 from mafs_tools.dataset.archive import check_zip_sizes
 from mafs_tools.dataset.atomic import atomic_write_bytes
-from mafs_tools.errors import CheckpointError, MissingFileError
+from mafs_tools.errors import CheckpointError, ConfigError, InputError, MissingFileError
 
 LAYOUT_DESCRIPTIONS = {
     "mafs": "mafs",
@@ -252,6 +252,26 @@ def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
         raise CheckpointError(f"{path}: not a mafs training checkpoint (no config)")
     if not isinstance(state.get("model"), dict):
         raise CheckpointError(f"{path}: not a mafs training checkpoint (no model weights)")
+    return state
+
+
+def read_resume_checkpoint(
+    path: Path, map_location: str | torch.device, config: dict[str, Any], total_epochs: int
+) -> dict[str, Any]:
+    """The checkpoint ``path`` (:func:`read_checkpoint`) that a run of ``config`` (its
+    ``to_dict()``) resumes from: it must exist, hold that config and an epoch within the
+    schedule's ``0..total_epochs``."""
+    if not path.is_file():
+        raise InputError(f"{path}: no checkpoint to resume from")
+    state = read_checkpoint(path, map_location)
+    if state["config"] != config:
+        raise ConfigError(f"{path}: was written with another config; resume with the same settings")
+    epoch = state.get("epoch")
+    if not isinstance(epoch, int) or isinstance(epoch, bool) or not 0 <= epoch <= total_epochs:
+        raise CheckpointError(
+            f"{path}: epoch {epoch!r} is not within this schedule's 0..{total_epochs} epochs; "
+            "not a checkpoint of this run (delete it, or train without --resume)"
+        )
     return state
 
 
