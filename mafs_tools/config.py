@@ -178,13 +178,7 @@ class Configured(typing.Generic[T]):
     def resolved(self, key: str, value: Any, how: str) -> Configured[T]:
         """This configuration with leaf ``key`` set to ``value``, its source noting ``how``
         the command resolved it (``default, resolved: auto -> cpu``)."""
-        tree = _as_tree(self.value)
-        parts = key.split(".")
-        node = tree
-        for part in parts[:-1]:
-            node = node[int(part)] if isinstance(node, list) else node[part]
-        node[parts[-1]] = _as_tree(value)
-        built = _from_tree(type(self.value), tree)
+        built = _replaced(self.value, key.split("."), value)
         return Configured(built, {**self.sources, key: f"{self.sources[key]}, resolved: {how}"})
 
     def show(self) -> str:
@@ -196,6 +190,18 @@ class Configured(typing.Generic[T]):
             text = format_value(lookup(self.value, key))
             lines.append(f"{key + ':':<{width + 1}} {text:<12}  # {source}")
         return "\n".join(lines) + "\n"
+
+
+def _replaced(value: Any, parts: Sequence[str], new: Any) -> Any:
+    """``value`` (a dataclass instance or a list) with the leaf at ``parts`` set to ``new``;
+    every value off the path is kept as it is (an optional nested dataclass stays one)."""
+    if not parts:
+        return new
+    head, rest = parts[0], parts[1:]
+    if isinstance(value, list):
+        index = int(head)
+        return [_replaced(v, rest, new) if i == index else v for i, v in enumerate(value)]
+    return dataclasses.replace(value, **{head: _replaced(getattr(value, head), rest, new)})
 
 
 MAX_YAML_NODES = 100_000

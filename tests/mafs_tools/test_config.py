@@ -499,3 +499,17 @@ def test_a_set_value_alias_bomb_is_refused(refused, make_route, tmp_path: Path) 
     )
     args = ["localize", root, "--out", tmp_path / "o", "--masks", "--set", f"filter.layers={value}"]
     refused(args, [root], "--set", "aliases")
+
+
+def test_a_resolved_setting_keeps_the_optional_nested_values() -> None:
+    """Resolving one key (the device) keeps a nested ``X | None`` value (the prior pose)
+    as its dataclass, and the other keys' values and sources."""
+    from mafs_tools.geo import Pose
+
+    prior = Pose(lat=60.1, lon=24.9, alt_m=200.0, yaw_deg=30.0)
+    configured = build(RunConfig, options=[Setting("localize.prior", prior, "--prior")])
+    resolved = configured.resolved("localize.device", "cpu", "auto -> cpu")
+    assert resolved.value.localize.prior == prior
+    assert resolved.value.localize.device == "cpu"
+    assert resolved.sources["localize.prior"] == "--prior"
+    assert resolved.sources["localize.device"] == "default, resolved: auto -> cpu"
