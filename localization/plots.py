@@ -16,7 +16,6 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from localization.maps import SemanticMap
 from localization.metrics import Metrics
 from localization.scored import Scored
 from mafs_tools.classes import colourise
@@ -26,8 +25,10 @@ from mafs_tools.dataset.atomic import atomic_write_bytes
 SCALE_BAR_STEPS_M: tuple[float, ...] = (10, 20, 50, 100, 200, 500, 1000, 2000, 5000)
 
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # mafs report draws the error figure without importing torch
     from matplotlib.figure import Figure
+
+    from localization.maps import SemanticMap
 
 
 def _save(fig: Figure, path: Path) -> None:

@@ -11,14 +11,17 @@ import io
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from localization.maps import SemanticMap
-from localization.state import Particles
 from mafs_tools.dataset.atomic import atomic_write_bytes
 from mafs_tools.errors import DatasetError
+
+if TYPE_CHECKING:  # torch-backed types: mafs report reads snapshots without importing torch
+    from localization.maps import SemanticMap
+    from localization.state import Particles
 
 MASK_SAMPLES = 4
 """How many frames' masks a run keeps for the report (``OUT/masks/``)."""

@@ -133,3 +133,21 @@ def test_report_errors_name_the_file(tmp_path: Path, capsys: pytest.CaptureFixtu
     err = capsys.readouterr().err
     assert "metrics.json" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "r.html").exists()
+
+
+def test_report_reads_files_without_importing_torch(runs: list[Path], tmp_path: Path) -> None:
+    """mafs report only reads files: a fresh interpreter writes the page without torch (or
+    ONNX Runtime) ever being imported, so it starts fast and runs where torch is absent."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "r.html"
+    code = (
+        "import sys\n"
+        "from mafs_tools.cli.main import main\n"
+        f"rc = main(['report', *{[str(r) for r in runs]!r}, '--out', {str(out)!r}, '--quiet'])\n"
+        "print(rc, sorted({m.split('.')[0] for m in sys.modules} & {'torch', 'onnxruntime'}))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.split("\n")[-2] == "0 []", done.stdout + done.stderr
+    assert out.stat().st_size > 0
