@@ -37,7 +37,13 @@ from mafs_tools.classes import SemanticClass, uav_to_sat_lut
 from mafs_tools.dataset import RouteDir
 from mafs_tools.dataset.atomic import atomic_write_json, atomic_write_text
 from mafs_tools.dataset.layout import RunLayout
-from mafs_tools.errors import DatasetError, GeoreferenceError, InputError, MissingFileError
+from mafs_tools.errors import (
+    DatasetError,
+    GeoreferenceError,
+    InputError,
+    MissingFileError,
+    ModelError,
+)
 from mafs_tools.geo import Pose
 
 __all__ = [
@@ -184,6 +190,8 @@ def _swa_measurements(
             mask = masks(index)
             cost = bind(mask, options.samples)
             search = bind(mask, options.search_samples) if options.search_samples > 0 else None
+        except ModelError:
+            raise  # names the model already; the frame has no label file to name
         except InputError as exc:
             raise InputError(f"{route.label_path(index)}: {exc}") from None
         return Measurement(cost, search)

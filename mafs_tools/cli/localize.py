@@ -363,7 +363,17 @@ def _checked_settings(args: LocalizeArgs, run: RunConfig) -> tuple[FilterConfig,
         route = RouteDir.open(path)  # every route is valid before any work starts
         if options.prior is not None:
             check_prior_on_map(options.prior, route)
+    if args.model is not None and options.method == "swa":
+        _probe_model(args.model, options.device)
     return config, options
+
+
+def _probe_model(model: Path, device: str) -> None:
+    """Open ``model`` and run it once on a grey image before any work starts: a model
+    that does not fit (its card, its input, its outputs) is refused here in one line."""
+    from mafs_tools.inference import Segmenter
+
+    Segmenter(model, device=device).probe()
 
 
 def _run_jobs(args: LocalizeArgs, jobs: list[RouteJob]) -> None:
