@@ -38,6 +38,7 @@ from mafs_tools.dataset import RouteDir
 from mafs_tools.dataset.atomic import atomic_write_json, atomic_write_text
 from mafs_tools.dataset.layout import RunLayout
 from mafs_tools.errors import (
+    ConfigError,
     DatasetError,
     GeoreferenceError,
     InputError,
@@ -47,7 +48,7 @@ from mafs_tools.errors import (
 from mafs_tools.geo import Pose
 
 __all__ = [
-    "check_prior_on_map",
+    "check_prior",
     "frame_estimate",
     "localize_route",
     "route_masks",
@@ -105,9 +106,11 @@ def _frame_count(route: RouteDir, options: LocalizeOptions) -> int:
     return frames if options.max_frames is None else min(options.max_frames, frames)
 
 
-def check_prior_on_map(prior: Pose, route: RouteDir) -> None:
-    """Refuse a prior pose that lies off the route's map: the filter would start (and
-    report its first estimates) wherever it says, thousands of kilometres away."""
+def check_prior(prior: Pose, route: RouteDir, altitude_range_m: tuple[float, float]) -> None:
+    """Refuse a prior pose that lies off the route's map (the filter would start, and
+    report its first estimates, wherever it says: thousands of kilometres away) or whose
+    altitude lies outside ``altitude_range_m`` (metres; the start would clamp every
+    particle to the range's edge)."""
     georef = route.map.georef
     col, row = georef.lonlat_to_pixel(lon=prior.lon, lat=prior.lat)
     if not bool(georef.contains_pixel(col, row)):
@@ -116,6 +119,12 @@ def check_prior_on_map(prior: Pose, route: RouteDir) -> None:
             f"prior lat={prior.lat:.6f} lon={prior.lon:.6f} lies outside the map "
             f"{route.map.path} (lon {b.west:.5f}..{b.east:.5f}, lat {b.south:.5f}..{b.north:.5f}); "
             "give a position on the map"
+        )
+    low, high = altitude_range_m
+    if not low <= prior.alt_m <= high:
+        raise ConfigError(
+            f"prior altitude {prior.alt_m:g} m lies outside the altitude range {low:g}..{high:g} m "
+            "(filter.altitude.range_m, --altitude-prior); give an altitude inside it or widen it"
         )
 
 
@@ -134,7 +143,7 @@ def iterate_filter(
     pf = ParticleFilter(config, semantic_map, seed=options.seed)
     prior = None
     if options.prior is not None:
-        check_prior_on_map(options.prior, route)
+        check_prior(options.prior, route, config.altitude.range_m)
         col, row = semantic_map.georef.lonlat_to_pixel(lon=options.prior.lon, lat=options.prior.lat)
         prior = PriorPose(
             col=float(col), row=float(row), alt=options.prior.alt_m, yaw=options.prior.yaw_deg

@@ -331,7 +331,7 @@ def resolved_run(configured: Configured[RunConfig]) -> Configured[RunConfig]:
 def _checked_settings(args: LocalizeArgs, run: RunConfig) -> tuple[FilterConfig, LocalizeOptions]:
     """The run's settings, after checking every input."""
 
-    from localization.run import check_prior_on_map
+    from localization.run import check_prior
     from mafs_tools.dataset import RouteDir
     from mafs_tools.dataset.guard import check_output_apart
     from mafs_tools.resources import check_memory
@@ -362,7 +362,7 @@ def _checked_settings(args: LocalizeArgs, run: RunConfig) -> tuple[FilterConfig,
     for path in args.route_dirs:
         route = RouteDir.open(path)  # every route is valid before any work starts
         if options.prior is not None:
-            check_prior_on_map(options.prior, route)
+            check_prior(options.prior, route, config.altitude.range_m)
     if args.model is not None and options.method == "swa":
         _probe_model(args.model, options.device)
     return config, options

@@ -318,6 +318,22 @@ def test_a_prior_off_the_map_is_refused_before_any_work(
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.parametrize(
+    ("altitude", "settings"),
+    [("1e300", []), ("-100", []), ("50", []), ("400", ["--altitude-range", "100-300"])],
+    ids=["1e300 m", "below ground", "under the default range", "over the range given"],
+)
+def test_a_prior_altitude_outside_the_range_is_refused_before_any_work(
+    make_route, tmp_path: Path, refused, altitude: str, settings: list[str]
+) -> None:
+    root = make_route()
+    pose = read_telemetry_csv(root / "route" / "telemetry.csv").pose(0)
+    prior = f"{pose.lat},{pose.lon},{altitude},0"
+    args = ["localize", root, "--masks", "--init", "prior", "--prior", prior, *settings]
+    refused([*args, "--out", tmp_path / "o", "--quiet"], [root], "prior altitude", "range_m")
+    assert not (tmp_path / "o").exists()
+
+
 def test_a_run_that_never_converges_writes_strict_json(make_route, tmp_path: Path) -> None:
     root = make_route()
     out = tmp_path / "o"
