@@ -94,8 +94,8 @@ def swa_costs_torch(
         # col = x + a r + b f ; row = y + b r - a f  (see projection.project)
         cols = torch.addmm(col0[part, None], torch.stack([a[part], b[part]], 1), points)
         rows = torch.addmm(row0[part, None], torch.stack([b[part], -a[part]], 1), points)
-        cols.clamp_(0, width - 1)
-        rows.clamp_(0, height - 1)
+        cols.nan_to_num_(0.0).clamp_(0, width - 1)  # a NaN pose costs the off-map border
+        rows.nan_to_num_(0.0).clamp_(0, height - 1)
         if exact_float:
             index = torch.addcmul(cols.floor_(), rows.floor_(), torch.tensor(float(width)))
             index = index.to(torch.int64).add_(offset)
@@ -124,7 +124,9 @@ def _fused_kernel(
     """``out[i] = WEIGHT_UNIT sum_j weight_units[j] flat[offset[j] + row_ij * width +
     col_ij]`` for every particle i, visited in ``order`` (flat: the padded (C, H + 2,
     W + 2) fields; ``height``, ``width``: padded sizes; coordinates clamped into the
-    border). No fastmath: the coordinates are computed as written, the sum is in int64."""
+    border, a NaN coordinate (a particle of NaN or infinite pose) onto the border's
+    off-map cost, so no pose can read outside ``flat``). No fastmath: the coordinates are
+    computed as written, the sum is in int64."""
     max_col = np.float32(width - 1)
     max_row = np.float32(height - 1)
     zero = np.float32(0.0)
@@ -139,8 +141,10 @@ def _fused_kernel(
         for j in range(right.shape[0]):
             r = right[j]
             f = forward[j]
-            col = min(max(ci + (ai * r + bi * f), zero), max_col)
-            row = min(max(ri + (bi * r - ai * f), zero), max_row)
+            x = ci + (ai * r + bi * f)
+            y = ri + (bi * r - ai * f)
+            col = min(x if x > zero else zero, max_col)  # NaN fails x > 0: the border
+            row = min(y if y > zero else zero, max_row)
             pixel = offset[j] + np.int64(row) * width + np.int64(col)
             total += weight_units[j] * np.int64(flat[pixel])
         out[i] = np.float32(np.float64(total) * unit)
@@ -160,6 +164,7 @@ neighbouring particles, whose views overlap, read the fields while they are in c
 def locality_order(col: NDArray[np.float32], row: NDArray[np.float32]) -> NDArray[np.int64]:
     """(N,) int64 permutation visiting particles in row-major order of
     :data:`LOCALITY_CELL_PX` cells (a cost order only: every cost is the same)."""
+    col, row = (np.clip(np.nan_to_num(v), -_FLOAT_EXACT, _FLOAT_EXACT) for v in (col, row))
     cell_col = np.floor_divide(col, LOCALITY_CELL_PX).astype(np.int64)
     cell_row = np.floor_divide(row, LOCALITY_CELL_PX).astype(np.int64)
     span = int(cell_col.max() - cell_col.min()) + 1 if len(col) else 1

@@ -157,3 +157,40 @@ def test_locality_order_is_a_permutation_grouped_by_cell() -> None:
     assert np.array_equal(np.sort(order), np.arange(500))
     cells = np.floor_divide(row[order], 64) * 10_000 + np.floor_divide(col[order], 64)
     assert np.all(np.diff(cells) >= 0)
+
+
+NAN, INF = float("nan"), float("inf")
+BAD_POSES = {
+    # name: (col, row, alt_m, yaw_deg) of a particle whose projection is not a number
+    "NaN column": (NAN, 10.0, 50.0, 0.0),
+    "NaN row": (10.0, NAN, 50.0, 0.0),
+    "NaN altitude": (10.0, 10.0, NAN, 0.0),
+    "infinite column": (INF, 10.0, 50.0, 0.0),
+    "infinite altitude": (10.0, 10.0, INF, 0.0),
+    "infinite yaw": (10.0, 10.0, 50.0, INF),
+    "1e30 m altitude": (10.0, 10.0, 1e30, 0.0),
+}
+
+
+@pytest.mark.parametrize("cost", [swa_costs_fused, swa_costs_torch], ids=["fused", "torch"])
+@pytest.mark.filterwarnings("error")
+def test_a_pose_that_is_not_a_number_costs_the_off_map_border(cost) -> None:
+    """A NaN or infinite pose (from a setting or a sensor gone wrong) never indexes
+    outside the fields (the kernel read out of bounds: a segfault; the torch path raised
+    IndexError): its points land on the border, so it costs the off-map cost, and the
+    other particles' costs do not change."""
+    smap = _random_map(5)
+    rng = np.random.default_rng(5)
+    obs = _random_observation(rng, 200, "cpu")
+    good = _random_particles(rng, 50, smap, "cpu")
+    bad = torch.tensor(list(BAD_POSES.values()), dtype=torch.float32).T
+    mixed = Particles(
+        *(
+            torch.cat([g, b])
+            for g, b in zip((good.col, good.row, good.alt, good.yaw), bad, strict=True)
+        ),
+        torch.zeros(50 + len(BAD_POSES)),
+    )
+    costs = cost(mixed, obs, smap)
+    assert torch.allclose(costs[:50], cost(good, obs, smap), atol=1e-4)
+    assert costs[50:].tolist() == pytest.approx([smap.outside_px] * len(BAD_POSES), abs=1e-4)
