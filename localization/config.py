@@ -23,6 +23,7 @@ from localization.names import (
     ResamplerName,
 )
 from mafs_tools.config import Range, check_ranges
+from mafs_tools.dataset.plausible import MAX_ALTITUDE_M
 from mafs_tools.errors import ConfigError
 
 
@@ -48,8 +49,11 @@ class InitConfig:
 class AltitudeConfig:
     """What the filter knows of the height above ground (``filter.altitude.*``), metres."""
 
-    range_m: tuple[float, float] = (100.0, 500.0)
-    """Altitudes the UAV may fly at on the first frame (low, high)."""
+    range_m: Annotated[tuple[float, float], Range(0.0, MAX_ALTITUDE_M, low_open=True, unit="m")] = (
+        100.0,
+        500.0,
+    )
+    """Altitudes the UAV may fly at on the first frame (low, high), above ground."""
     noise_m: float | None = 1.0
     """Altitude follows the odometry's height deltas (a barometer): this is their assumed
     1-sigma error per frame, used as the altitude noise of the prediction and as the cap

@@ -42,9 +42,9 @@ class LocalizeOptions:
     """Everything of a run that is not the filter: the model, its sampling, the seed."""
 
     method: Method = "swa"
-    samples: int = 1024
+    samples: Annotated[int, Range(16, 65_536)] = 1024
     """Mask (or image) points per view."""
-    search_samples: int = 128
+    search_samples: Annotated[int, Range(0, 65_536)] = 128
     """Mask points per view of the cheap cost that scores a global search's candidates
     (SWA only; 0: no search cost, the filter's searches draw uniformly)."""
     map_resolution_m: Annotated[float, Range(0.05, 100.0, unit="m")] = 0.5
@@ -57,10 +57,11 @@ class LocalizeOptions:
     matrix when the run has one (``--model`` with a model card that carries it, or a
     route's ``labels/confusion.json``): a class the segmenter confuses weighs less; else,
     and with ``fixed``, the hand-set defaults."""
-    seed: int = 0
+    seed: Annotated[int, Range(0, 2**63 - 1)] = 0
+    """Seed of every random generator of the run (numpy's and torch's: 0 .. 2**63 - 1)."""
     device: str = "cpu"
     prior: Pose | None = None
-    max_frames: int | None = None
+    max_frames: Annotated[int | None, Range(1)] = None
     fields_cache: str | None = None
     """Folder for memory-mapped distance fields (big maps: RAM only for the pages the
     particles read), reused by later runs on the same map and settings; None: in RAM.

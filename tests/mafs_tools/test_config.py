@@ -378,6 +378,15 @@ NON_FINITE_OR_OUT_OF_RANGE = [
     ("localize.map_resolution_m=0.001", "--set: localize.map_resolution_m must be in [0.05"),
     ("localize.centre_weight=-1", "--set: localize.centre_weight must be >= 0, got -1.0"),
     ("localize.prior={lat: 60, lon: .nan, alt_m: 100, yaw_deg: 0}", "--set: localize.prior"),
+    # --set reaches the settings the options bound (a 1e300 m altitude crashed the kernel)
+    ("filter.altitude.range_m=[1e300, 1e301]", "--set: filter.altitude.range_m must be in (0,"),
+    ("filter.altitude.range_m=[0, 100]", "--set: filter.altitude.range_m must be in (0, 10000]"),
+    ("localize.samples=0", "--set: localize.samples must be in [16, 65536], got 0"),
+    ("localize.search_samples=-1", "--set: localize.search_samples must be in [0, 65536]"),
+    ("localize.seed=-1", "--set: localize.seed must be in [0, "),
+    ("localize.seed=99999999999999999999999", "--set: localize.seed must be in [0, "),
+    ("localize.max_frames=0", "--set: localize.max_frames must be >= 1, got 0"),
+    ("localize.max_frames=-1", "--set: localize.max_frames must be >= 1, got -1"),
 ]
 
 
