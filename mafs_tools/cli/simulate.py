@@ -64,7 +64,7 @@ def _parse_altitude(ctx: click.Context, param: click.Parameter, value: str) -> A
 @settings_options("disagreement setting, e.g. --set confusion_share=0.2")
 @click.option(
     "--seed",
-    type=int,
+    type=click.IntRange(0),
     default=0,
     show_default=True,
     help="Seed of every random choice (same seed, same route).",

@@ -18,13 +18,14 @@ from __future__ import annotations
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from mafs_tools.camera import Camera, camera_preset, frame_to_map_affine
 from mafs_tools.classes import IGNORE_INDEX, NUM_CLASSES, UAV_SCHEMA, uav_to_sat_lut
+from mafs_tools.config import Range, check_ranges
 from mafs_tools.confusion import confusion_matrix, mean_iou
 from mafs_tools.dataset import FrameTable, MapDir, RouteDir
 from mafs_tools.dataset.atomic import atomic_write_image, link_or_copy
@@ -80,9 +81,11 @@ class SimulationConfig:
     camera: Camera = field(default_factory=lambda: camera_preset("mavic3e-wide"))
     frame_width: int = 480
     frame_format: str = "jpg"
-    seed: int = 0
+    seed: Annotated[int, Range(0)] = 0
+    """Seed of every random choice (numpy's generators take any integer >= 0)."""
 
     def __post_init__(self) -> None:
+        check_ranges(self)
         if self.frame_format not in ("jpg", "png"):
             raise ConfigError(f"frame format must be jpg or png, got {self.frame_format!r}")
         if not 16 <= self.frame_width <= 8192:

@@ -10,7 +10,9 @@ from mafs_tools.check import check_path
 from mafs_tools.classes import SemanticClass, uav_to_sat_lut
 from mafs_tools.cli.main import main
 from mafs_tools.dataset import MapDir, RouteDir
+from mafs_tools.errors import ConfigError
 from mafs_tools.geo import angle_difference_deg, local_offsets_m, offsets_to_lonlat
+from mafs_tools.simulate.route import SimulationConfig
 
 SHORT = ["--length", "300", "--speed", "10", "--rate", "0.5", "--frame-width", "160", "--quiet"]
 
@@ -222,6 +224,19 @@ def test_bad_simulate_input(helsinki_map: Path, tmp_path: Path, capsys) -> None:
         == 2
     )
     assert "confusion_share" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("seed", ["-1", "-99999999999999999999"])
+def test_a_negative_seed_is_refused_by_name(
+    helsinki_map: Path, tmp_path: Path, refused, seed: str
+) -> None:
+    """numpy's generators take no negative seed: refused in one line (was an unexpected
+    ValueError, exit 1)."""
+    args = ["simulate", helsinki_map, "--out", tmp_path / "o", *SHORT, "--seed", seed]
+    refused(args, [helsinki_map], "--seed", "x>=0")
+    assert not (tmp_path / "o").exists()
+    with pytest.raises(ConfigError, match=r"^SimulationConfig.seed must be >= 0, got -1$"):
+        SimulationConfig(seed=-1)
 
 
 def test_video_and_srt_of_the_flight_extract_back(helsinki_map: Path, tmp_path: Path) -> None:
