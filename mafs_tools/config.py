@@ -294,14 +294,30 @@ def flatten(data: Mapping[str, Any], source: str, prefix: str = "") -> list[Sett
     return settings
 
 
+MAX_YAML_BYTES = 1 << 20
+"""Largest settings file read (a config has a few kilobytes; pure-Python YAML parsing of
+50 MB takes minutes)."""
+
+
+def read_yaml_text(path: Any) -> str:
+    """The UTF-8 text of the settings file ``path`` (a Path or a package resource), at
+    most :data:`MAX_YAML_BYTES`; a :class:`ConfigError` naming the file otherwise."""
+    try:
+        with path.open("rb") as handle:
+            data = handle.read(MAX_YAML_BYTES + 1)
+        if len(data) > MAX_YAML_BYTES:
+            raise ConfigError(
+                f"{path}: larger than {MAX_YAML_BYTES >> 20} MiB; not a settings file"
+            )
+        return data.decode("utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read config ({exc})") from None
+
+
 def read_yaml(path: Any, source: str | None = None) -> list[Setting]:
     """The settings of a YAML file (a mapping at the top), its source its file name."""
     name: str = source or str(getattr(path, "name", path))
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read config ({exc})") from None
-    data = load_yaml(text, str(path))
+    data = load_yaml(read_yaml_text(path), str(path))
     if data is None:
         return []
     if not isinstance(data, Mapping):

@@ -29,14 +29,14 @@ F = TypeVar("F", bound=Callable[..., Any])
 
 def _description(suite: str) -> str:
     """The ``description`` of a suite file (its help line), read without the harness."""
-    from mafs_tools.config import load_yaml
+    from mafs_tools.config import load_yaml, read_yaml_text
     from mafs_tools.configs import config_file
     from mafs_tools.errors import ConfigError
 
     path = Path(suite) if suite.endswith((".yaml", ".yml")) else config_file("suites", suite)
     try:
-        data = load_yaml(path.read_text(encoding="utf-8"), str(path))
-    except (OSError, UnicodeDecodeError, ConfigError):
+        data = load_yaml(read_yaml_text(path), str(path))
+    except ConfigError:
         return f"Run the suite {suite}."
     text = data.get("description") if isinstance(data, dict) else None
     return f"{text[0].upper()}{text[1:]}." if isinstance(text, str) and text else suite

@@ -496,6 +496,28 @@ def test_every_command_refuses_an_alias_bomb_in_one_line(
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["localize", "ROUTE", "--out", "OUT", "--masks", "--config", "BIG"],
+        ["train", "segformer", "--data", "ROUTE", "--out", "OUT", "--config", "BIG"],
+        ["bench", "BIG", "--work", "OUT"],
+    ],
+    ids=["localize --config", "train --config", "bench suite file"],
+)
+def test_every_command_refuses_a_settings_file_over_a_mebibyte(
+    command: list[str], make_route, tmp_path: Path, refused
+) -> None:
+    """A settings file is read up to 1 MiB (a 50 MB one kept the YAML parser busy for
+    minutes before any check)."""
+    root = make_route()
+    big = tmp_path / "big.yaml"
+    big.write_text("description: " + "x" * (1 << 20) + "\n")
+    names = {"ROUTE": str(root), "OUT": str(tmp_path / "o"), "BIG": str(big)}
+    refused([names.get(a, a) for a in command], [root, big], "big.yaml", "larger than 1 MiB")
+    assert not (tmp_path / "o").exists()
+
+
 def test_a_set_value_alias_bomb_is_refused(refused, make_route, tmp_path: Path) -> None:
     root = make_route()
     value = (
