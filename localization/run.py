@@ -34,7 +34,7 @@ from localization.trajectory import FrameEstimate, trajectory_csv
 from localization.types import LocalizeOptions, LocalizeResult, MaskSource
 from mafs_tools.camera import Camera
 from mafs_tools.classes import SemanticClass, uav_to_sat_lut
-from mafs_tools.dataset import RouteDir
+from mafs_tools.dataset import MapDir, RouteDir
 from mafs_tools.dataset.atomic import atomic_write_json, atomic_write_text
 from mafs_tools.dataset.layout import RunLayout
 from mafs_tools.errors import (
@@ -53,6 +53,8 @@ __all__ = [
     "localize_route",
     "route_masks",
     "run_label",
+    "semantic_map_for",
+    "swa_measure",
     "write_outputs",
 ]
 
@@ -170,17 +172,15 @@ def semantic_weights(
     return confusion.class_weights()
 
 
-def _swa_measurements(
-    route: RouteDir,
+def swa_measure(
     semantic_map: SemanticMap,
     camera: Camera,
     options: LocalizeOptions,
-    masks: MaskSource,
     confusion: ChannelConfusion | None = None,
-) -> MeasurementFactory:
-    """``frame index -> Measurement`` of SWA on the frame's semantic mask: the cost at
-    ``options.samples`` mask points, the search cost at ``options.search_samples``; the
-    class weights measured from ``confusion`` (see :func:`semantic_weights`)."""
+) -> Callable[[NDArray[np.uint8]], Measurement]:
+    """``UAV mask -> Measurement`` of SWA: the cost at ``options.samples`` mask points, the
+    search cost at ``options.search_samples``; the class weights measured from
+    ``confusion`` (see :func:`semantic_weights`)."""
     weights = semantic_weights(options, confusion)
 
     def bind(mask: NDArray[np.uint8], samples: int) -> CostFunction:
@@ -194,16 +194,33 @@ def _swa_measurements(
         )
         return lambda particles: swa_costs(particles, obs, semantic_map)
 
+    def measure(mask: NDArray[np.uint8]) -> Measurement:
+        cost = bind(mask, options.samples)
+        search = bind(mask, options.search_samples) if options.search_samples > 0 else None
+        return Measurement(cost, search)
+
+    return measure
+
+
+def _swa_measurements(
+    route: RouteDir,
+    semantic_map: SemanticMap,
+    camera: Camera,
+    options: LocalizeOptions,
+    masks: MaskSource,
+    confusion: ChannelConfusion | None = None,
+) -> MeasurementFactory:
+    """``frame index -> Measurement`` of SWA on the frame's semantic mask (see
+    :func:`swa_measure`)."""
+    measure = swa_measure(semantic_map, camera, options, confusion)
+
     def swa_measurement(index: int) -> Measurement:
         try:
-            mask = masks(index)
-            cost = bind(mask, options.samples)
-            search = bind(mask, options.search_samples) if options.search_samples > 0 else None
+            return measure(masks(index))
         except ModelError:
             raise  # names the model already; the frame has no label file to name
         except InputError as exc:
             raise InputError(f"{route.label_path(index)}: {exc}") from None
-        return Measurement(cost, search)
 
     return swa_measurement
 
@@ -240,30 +257,30 @@ def _measurements(
     return measurements, centre_class
 
 
-def _semantic_map(route: RouteDir, options: LocalizeOptions) -> SemanticMap:
-    """The route's map prepared for the filter: in RAM, or memory-mapped from
+def semantic_map_for(map_dir: MapDir, options: LocalizeOptions) -> SemanticMap:
+    """A map folder prepared for the filter: in RAM, or memory-mapped from
     ``options.fields_cache`` (the decoded labels are dropped once the fields exist). An
     RGB method on a map without ``label.png`` gets the bare working grid."""
-    if route.map.label_path is None:
+    if map_dir.label_path is None:
         if options.method != "swa":
             return SemanticMap.imagery_only(
-                route.map.georef, options.map_resolution_m, options.device
+                map_dir.georef, options.map_resolution_m, options.device
             )
         raise MissingFileError(
-            route.map.layout.label_png,
+            map_dir.layout.label_png,
             "semantic map label.png, which SWA-PF compares the frames' classes with (make it "
             "with 'mafs segment MODEL MAP_DIR' or 'mafs osm'; --method ncc|mi|orb|hist need "
             "only img.png)",
         )
-    labels = route.map.read_labels()
+    labels = map_dir.read_labels()
     if options.fields_cache is None:
         return SemanticMap.build(
-            labels, route.map.georef, options.map_resolution_m, options.clip_m, options.device
+            labels, map_dir.georef, options.map_resolution_m, options.clip_m, options.device
         )
     return SemanticMap.cached(
         Path(options.fields_cache),
         labels,
-        route.map.georef,
+        map_dir.georef,
         options.map_resolution_m,
         options.clip_m,
     )
@@ -291,7 +308,7 @@ def localize_route(
 
     config = config.with_likelihood_scale(options.method)
     camera = _check_route(route)
-    semantic_map = _semantic_map(route, options)
+    semantic_map = semantic_map_for(route.map, options)
     odometry, odometry_source = odometry_sequence(route.frames)
     _log.info(
         "%s: %d frames, method %s, odometry from %s",

@@ -19,6 +19,7 @@ IMPORT_NAMES = {
     "scikit-learn": "sklearn",
     "pyyaml": "yaml",
     "pillow": "PIL",
+    "pyserial": "serial",
 }
 """Distribution name -> module name, where they differ."""
 SHIPPED_WITH = {"mpl_toolkits": "matplotlib"}

@@ -27,6 +27,7 @@ SUBCOMMANDS: dict[str, str] = {
     "localize": "mafs_tools.cli.localize:localize",
     "osm": "mafs_tools.cli.osm:osm",
     "report": "mafs_tools.cli.report:report",
+    "run": "mafs_tools.cli.run:run",
     "segment": "mafs_tools.cli.segment:segment",
     "simulate": "mafs_tools.cli.simulate:simulate",
     "tiles": "mafs_tools.cli.tiles:tiles",

@@ -1,0 +1,151 @@
+"""``mafs run`` in real time: frame -> fix latency, frames dropped, and how honest the
+claimed accuracy is.
+
+    python benchmarks/run_latency.py [--particles 20000] [--frames 60] [--rate 5]
+
+A ``--frames``-frame paper-preset flight at 200 m over the Helsinki zoom-19 map (320 px
+frames, ``--rate`` frames a second), replayed by ``mafs run``'s library loop
+(:func:`mafs_tools.online.session.run_session`) at 1x and 2x its real rate with a
+SegFormer-B0 ONNX model (512 x 512 input, weights trained one epoch: the time does not
+depend on them) segmenting every frame in the worker thread, ``--particles`` particles,
+a fixed count. Latency is from the frame's arrival to its fix being sent (p50/p95 over
+every frame after the first ``--settle`` fixes, whose global search is not real-time,
+and over all). Then the claimed horizontal accuracy is checked against the truth on
+``--seeds`` more replays of other flights (route masks, every frame): the share of
+valid fixes whose true error is within the accuracy they claim.
+
+Targets (issue 23): p50 <= 150 ms, p95 <= 250 ms at 20,000 particles with a model on
+2 cores; claimed accuracy covers the true error >= 90 % of the time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import threading
+import warnings
+from pathlib import Path
+
+import numpy as np
+from _common import HELSINKI, report, run_mafs, work_dir
+
+
+def _flight(work: Path, seed: int, frames: int, rate: float, preset: str = "paper") -> Path:
+    map_dir = work / "z19" / "map"
+    if not (map_dir / "label.png").is_file():
+        run_mafs(["osm", str(HELSINKI), "--map", str(map_dir), "--zoom", "19", "--force"])
+    out = work / "z19" / f"run_{preset}_{seed}_{frames}_{rate:g}"
+    if not (out / "manifest.json").is_file():
+        length = 10.0 * frames / rate  # 10 m/s
+        run_mafs(["simulate", str(map_dir), "--out", str(out), "--length", str(length),
+                  "--rate", str(rate), "--frame-width", "320", "--quiet", "--force",
+                  "--seed", str(seed), "--preset", preset, "--altitude", "200"])  # fmt: skip
+    return out
+
+
+def _model(work: Path, route: Path) -> Path:
+    from training.config import StageConfig, TrainConfig
+    from training.export import export
+    from training.trainer import Trainer
+
+    run_dir = work / "run_latency_model"
+    onnx = run_dir / "best.onnx"
+    if not onnx.is_file():
+        config = TrainConfig(model="segformer", input_size=512,
+                             stages=[StageConfig("unfrozen", 1, 4, False)], lr=1e-3, seed=0)  # fmt: skip
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            Trainer(config, route, run_dir, device="cpu").fit()
+            export(run_dir / "best.pt", "onnx")
+    return onnx
+
+
+def _job(route: Path, particles: int, speed: float | None, model: Path | None) -> object:
+    from localization.config import AdaptiveConfig, AltitudeConfig, FilterConfig
+    from localization.types import LocalizeOptions
+    from mafs_tools.online.session import OnlineJob
+
+    config = FilterConfig(
+        particles=particles,
+        adaptive=AdaptiveConfig(scheme="fixed", min_particles=particles),
+        altitude=AltitudeConfig(range_m=(150.0, 250.0)),
+    )
+    return OnlineJob(source=str(route), config=config, options=LocalizeOptions(),
+                     masks=model is None, model=model, speed=speed)  # fmt: skip
+
+
+def _latency(route: Path, particles: int, speed: float, model: Path, settle: int) -> dict:
+    from mafs_tools.online.session import run_session, summary
+
+    run, _ = run_session(_job(route, particles, speed, model), threading.Event(), progress=False)  # type: ignore[arg-type]
+    steady = np.array(run.counters.latencies_s[settle:]) * 1000
+    figures = summary(run)
+    return {
+        "speed": speed,
+        "processed": figures["frames_processed"],
+        "dropped": figures["frames_dropped"],
+        "drop_rate": round(figures["drop_rate"], 3),
+        "p50_ms_all": round(figures["latency_ms_p50"], 1),
+        "p95_ms_all": round(figures["latency_ms_p95"], 1),
+        "p50_ms_steady": round(float(np.median(steady)), 1) if len(steady) else None,
+        "p95_ms_steady": round(float(np.quantile(steady, 0.95)), 1) if len(steady) else None,
+        "valid_fixes": figures["valid_fixes"],
+    }
+
+
+def _calibration(work: Path, seeds: int, frames: int, particles: int) -> dict:
+    from localization.scored import horizontal_errors_m
+    from mafs_tools.dataset import RouteDir
+    from mafs_tools.online.session import run_session
+
+    covered = claimed = 0
+    ratios: list[float] = []
+    for seed in range(1, seeds + 1):
+        route = _flight(work, 100 + seed, frames, 1.0)
+        job = _job(route, particles, None, None)
+        run, _ = run_session(job, threading.Event(), progress=False)  # type: ignore[arg-type]
+        truth = RouteDir.open(route).frames
+        for fix in run.fixes:
+            if not fix.valid:
+                continue
+            error = float(horizontal_errors_m(
+                lat=np.array([fix.lat]), lon=np.array([fix.lon]),
+                true_lat=truth.lat[fix.sequence : fix.sequence + 1],
+                true_lon=truth.lon[fix.sequence : fix.sequence + 1],
+            )[0])  # fmt: skip
+            claimed += 1
+            covered += error <= fix.accuracy_m
+            ratios.append(error / fix.accuracy_m)
+    return {
+        "routes": seeds,
+        "valid_fixes": claimed,
+        "covered_share": round(covered / claimed, 4) if claimed else None,
+        "error_over_accuracy_p50": round(float(np.median(ratios)), 3) if ratios else None,
+        "error_over_accuracy_p90": round(float(np.quantile(ratios, 0.9)), 3) if ratios else None,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--particles", type=int, default=20000)
+    parser.add_argument("--frames", type=int, default=60)
+    parser.add_argument("--rate", type=float, default=5.0)
+    parser.add_argument("--settle", type=int, default=5)
+    parser.add_argument("--seeds", type=int, default=5)
+    args = parser.parse_args()
+    work = work_dir()
+    route = _flight(work, 7, args.frames, args.rate)
+    model = _model(work, _flight(work, 8, 40, 1.0))
+    runs = [_latency(route, args.particles, speed, model, args.settle) for speed in (1.0, 2.0)]
+    results = {
+        "particles": args.particles,
+        "frames": args.frames,
+        "rate_hz": args.rate,
+        "model": "SegFormer-B0 ONNX, 512 x 512",
+        "runs": runs,
+        "calibration": _calibration(work, args.seeds, 40, 5000),
+    }
+    report("run_latency", results)
+
+
+if __name__ == "__main__":
+    main()

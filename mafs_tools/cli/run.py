@@ -1,0 +1,237 @@
+"""``mafs run``: localise live, on the aircraft: frames in, a position fix out per frame."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import click
+
+from localization.names import INIT_METHODS, METHODS
+from mafs_tools.cli.options import (
+    FiniteFloat,
+    comma_floats,
+    device_option,
+    echo_json,
+    json_option,
+    verbosity_options,
+)
+from mafs_tools.cli.settings import given_options, settings_options, show
+
+OPTION_KEYS = {
+    "method": "localize.method",
+    "particles": "filter.particles",
+    "init_method": "filter.init.method",
+    "prior": "localize.prior",
+    "altitude_range": "filter.altitude.range_m",
+    "samples": "localize.samples",
+    "map_resolution": "localize.map_resolution_m",
+    "seed": "localize.seed",
+    "device": "localize.device",
+    "max_frames": "localize.max_frames",
+}
+"""Each option's key in :class:`localization.types.RunConfig` (``--set`` reaches them all)."""
+
+
+def _pose(lat: float, lon: float, alt_m: float, yaw_deg: float) -> Any:
+    from mafs_tools.geo import Pose
+
+    return Pose(lat=lat, lon=lon, alt_m=alt_m, yaw_deg=yaw_deg)
+
+
+def _range(ctx: click.Context, param: click.Parameter, value: str | None) -> Any:
+    if value is None:
+        return None
+    try:
+        low, high = (float(v) for v in value.split("-"))
+    except ValueError:
+        raise click.BadParameter(f"expected MIN-MAX metres, got {value!r}") from None
+    if not 0 < low < high:
+        raise click.BadParameter(f"expected 0 < MIN < MAX, got {value!r}")
+    return (low, high)
+
+
+def _speed(ctx: click.Context, param: click.Parameter, value: str) -> float | None:
+    if value == "max":
+        return None
+    try:
+        speed = float(value)
+    except ValueError:
+        raise click.BadParameter(f"expected a factor > 0 or 'max', got {value!r}") from None
+    if not 0 < speed < 1e6:
+        raise click.BadParameter(f"expected a factor > 0 or 'max', got {value!r}")
+    return speed
+
+
+@click.command("run")
+@click.option(
+    "--source",
+    required=True,
+    help="A route folder (replayed at its telemetry times), a video file, a folder of "
+    "images (--watch: as they are added), or a stream (rtsp://, udp://, a camera number).",
+)
+@click.option(
+    "--map",
+    "map_dir",
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    help="The map folder (default: a route source's own map/).",
+)
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), help="Run folder.")
+@click.option("--masks", is_flag=True, help="Replay a route's labels/ as the UAV masks.")
+@click.option(
+    "--model",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="Segment each frame with an exported model (.onnx), in a worker thread.",
+)
+@click.option("--method", type=click.Choice(METHODS), help="swa (default) or an RGB method.")
+@click.option(
+    "--telemetry",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="A video's DJI SRT or flight log: odometry from its track.",
+)
+@click.option("--mavlink", metavar="URL", help="MAVLink telemetry in, e.g. udpin:0.0.0.0:14550.")
+@click.option(
+    "--mavlink-clock",
+    type=click.Choice(["host", "boot"]),
+    default="host",
+    show_default=True,
+    help="host: live frames; boot: frames stamped on the autopilot's boot clock (replays).",
+)
+@click.option(
+    "--camera",
+    "camera_json",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="camera.json of the frames (default: a route's own).",
+)
+@click.option("--hfov", "hfov_deg", type=FiniteFloat(0, 180, low_open=True), help="Or its HFOV.")
+@click.option(
+    "--speed",
+    default="1",
+    callback=_speed,
+    show_default=True,
+    help="Replay speed of a route or video; 'max': every frame as fast as it is "
+    "processed, none dropped.",
+)
+@click.option("--watch", is_flag=True, help="Keep taking images added to a --source folder.")
+@click.option("--time-offset", type=FiniteFloat(), default=0.0, help="Video time -> log time, s.")
+@click.option("--mavlink-out", metavar="URL", help="GPS_INPUT out, e.g. udpout:127.0.0.1:14551.")
+@click.option(
+    "--system-id",
+    type=click.IntRange(1, 255),
+    default=1,
+    show_default=True,
+    help="MAVLink system id of the fixes (the autopilot's own, usually 1).",
+)
+@click.option(
+    "--component-id",
+    type=click.IntRange(0, 255),
+    default=220,
+    show_default=True,
+    help="MAVLink component id of the fixes (220: a GPS).",
+)
+@click.option(
+    "--nmea-out", metavar="URL", help="GGA + RMC out: udp:HOST:PORT or serial:DEV[:BAUD]."
+)
+@click.option("--jsonl", metavar="PATH|-", help="One JSON object per fix, to a file or stdout.")
+@click.option(
+    "--ground-alt",
+    "ground_amsl_m",
+    type=FiniteFloat(-500, 9000),
+    help="Height of the mapped ground above sea level, m (MAVLink/NMEA altitude).",
+)
+@click.option("--particles", type=click.IntRange(10), help="Particles at the start.")
+@click.option("--init", "init_method", type=click.Choice(INIT_METHODS), help="Initial particles.")
+@click.option(
+    "--prior",
+    callback=comma_floats(("LAT", "LON", "ALT_M", "YAW_DEG"), _pose),
+    help="LAT,LON,ALT_M,YAW_DEG for --init prior.",
+)
+@click.option("--altitude-range", callback=_range, help="MIN-MAX metres at the first frame.")
+@click.option("--samples", type=click.IntRange(16, 65536), help="Mask points per view.")
+@click.option("--map-resolution", type=FiniteFloat(0.05, 100), help="Working grid, m/px.")
+@click.option("--seed", type=int, help="Seed of the filter's random generator.")
+@device_option
+@click.option("--max-frames", type=click.IntRange(1), help="Stop after this many fixes.")
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(exists=True, dir_okay=False, path_type=Path),
+    help="YAML file of filter.* and localize.* settings (under the options and --set).",
+)
+@settings_options("filter.* or localize.* setting, e.g. --set filter.motion.position_m=3")
+@json_option
+@verbosity_options
+def run(**params: Any) -> None:
+    """Localise live: take frames as they come, send a fix per processed frame.
+
+    Frames that arrive while one is being processed are dropped (latest frame wins),
+    and counted. A fix is valid once the filter declares one place; before that, and
+    whenever its wrong-mode detector fires, it is sent as "no fix". Ctrl-C (or SIGTERM)
+    stops cleanly and writes the run folder: trajectory.csv (+ .geojson/.gpx/.kml),
+    online.json (frames processed and dropped, latency p50/p95), and for a replayed
+    route scored.csv and metrics.json.
+
+    \b
+    Example:
+      mafs run --source flight.mp4 --telemetry flight.SRT --map map --hfov 82 \\
+          --model best.onnx --mavlink-out udpout:127.0.0.1:14551 --out run1
+      mafs run --source rtsp://10.0.0.2/cam --mavlink udpin:0.0.0.0:14550 --map map \\
+          --hfov 82 --model best.onnx --mavlink-out /dev/ttyAMA0 --nmea-out udp:127.0.0.1:10110
+      mafs run --source helsinki/200m --masks --speed 2 --jsonl - --out replay
+    """
+    _run(click.get_current_context(), params)
+
+
+def _run(ctx: click.Context, params: dict[str, Any]) -> None:
+    import signal
+    import threading
+    from dataclasses import replace
+
+    from localization.types import RunConfig
+    from mafs_tools.cli.options import resolve_device
+    from mafs_tools.config import build, parse_set, read_yaml
+    from mafs_tools.online.session import OnlineJob, SinkOptions, run_session, summary
+
+    settings = [
+        *(read_yaml(params["config_path"]) if params["config_path"] is not None else []),
+        *given_options(ctx, OPTION_KEYS),
+        *parse_set(params["overrides"]),
+    ]
+    configured = build(RunConfig, settings)
+    if params["show_config"]:
+        show(configured)
+        return
+    chosen = any(s.key == "localize.device" for s in settings)
+    options = configured.value.localize
+    options = replace(options, device=resolve_device(options.device if chosen else "auto"))
+    if params["masks"] and params["model"] is not None:
+        raise click.UsageError("give one of --masks or --model")
+    job = OnlineJob(
+        source=params["source"], config=configured.value.filter, options=options,
+        map_dir=params["map_dir"], out=params["out"], masks=params["masks"],
+        model=params["model"], telemetry=params["telemetry"], mavlink=params["mavlink"],
+        mavlink_clock=params["mavlink_clock"], camera_json=params["camera_json"],
+        hfov_deg=params["hfov_deg"], speed=params["speed"], watch=params["watch"],
+        time_offset_s=params["time_offset"],
+        sinks=SinkOptions(params["mavlink_out"], params["system_id"], params["component_id"],
+                          params["nmea_out"], params["jsonl"], params["ground_amsl_m"]),
+    )  # fmt: skip
+    stop = threading.Event()
+    previous = {
+        sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)
+    }
+    try:
+        result, _ = run_session(job, stop, progress=not params["quiet"] and params["jsonl"] != "-")
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    figures = summary(result)
+    if params["as_json"]:
+        echo_json(figures)
+    elif params["jsonl"] != "-":
+        click.echo(
+            f"{figures['frames_processed']} frames localised, {figures['frames_dropped']} "
+            f"dropped, {figures['valid_fixes']} valid fixes; latency p50 "
+            f"{figures['latency_ms_p50']:.0f} ms, p95 {figures['latency_ms_p95']:.0f} ms",
+            err=True,
+        )

@@ -1,0 +1,245 @@
+"""Where ``mafs run`` sends its fixes: MAVLink ``GPS_INPUT`` to an autopilot, NMEA 0183
+``GGA`` + ``RMC`` to any GPS-input device, JSON lines to a file or stdout.
+
+Each sink turns a :class:`localization.online.Fix` into its wire format (pure functions,
+tested alone) and writes it to a transport opened from a connection string:
+``udpout:HOST:PORT`` / ``udpin:...`` / a serial device (pymavlink's strings) for MAVLink,
+``udp:HOST:PORT`` or ``serial:DEVICE[:BAUD]`` for NMEA, a path or ``-`` for JSON lines.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import socket
+import sys
+import time
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import IO, Any
+
+from localization.online import Fix
+from mafs_tools.errors import InputError
+
+GPS_EPOCH_UNIX_S = 315_964_800
+"""1980-01-06T00:00:00Z, the start of GPS time, in Unix seconds."""
+GPS_LEAP_SECONDS = 18
+"""GPS time - UTC since 2017-01-01 (no leap second has been added since)."""
+SECONDS_PER_WEEK = 604_800
+
+# MAVLink GPS_INPUT_IGNORE_FLAGS
+IGNORE_ALT = 1
+IGNORE_HDOP = 2
+IGNORE_VDOP = 4
+IGNORE_VEL_HORIZ = 8
+IGNORE_VEL_VERT = 16
+IGNORE_SPEED_ACCURACY = 32
+IGNORE_HORIZONTAL_ACCURACY = 64
+IGNORE_VERTICAL_ACCURACY = 128
+
+FIX_NONE = 0
+FIX_3D = 3
+NMEA_FIX_INVALID = 0
+NMEA_FIX_ESTIMATED = 6
+"""GGA fix quality 6: estimated (dead reckoning), the closest NMEA has to a map match."""
+
+
+def gps_week_time(unix_s: float) -> tuple[int, int]:
+    """(GPS week, milliseconds into the week) of a Unix time in seconds."""
+    gps_s = unix_s - GPS_EPOCH_UNIX_S + GPS_LEAP_SECONDS
+    week = int(gps_s // SECONDS_PER_WEEK)
+    return week, round((gps_s - week * SECONDS_PER_WEEK) * 1000)
+
+
+@dataclass(frozen=True)
+class GpsInput:
+    """The fields of one MAVLink ``GPS_INPUT`` message (units as MAVLink defines them)."""
+
+    time_usec: int
+    gps_id: int
+    ignore_flags: int
+    time_week_ms: int
+    time_week: int
+    fix_type: int
+    lat: int
+    """degE7"""
+    lon: int
+    """degE7"""
+    alt: float
+    """m above mean sea level"""
+    horiz_accuracy: float
+    """m"""
+    satellites_visible: int
+    yaw: int
+    """cdeg, 1..36000 (36000: north); 0: not available"""
+
+    def send_args(self) -> tuple[Any, ...]:
+        """The positional arguments of pymavlink's ``gps_input_send``."""
+        return (
+            self.time_usec, self.gps_id, self.ignore_flags, self.time_week_ms, self.time_week,
+            self.fix_type, self.lat, self.lon, self.alt, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+            self.horiz_accuracy, 0.0, self.satellites_visible, self.yaw,
+        )  # fmt: skip
+
+
+def gps_input(fix: Fix, unix_s: float, ground_amsl_m: float | None, gps_id: int = 0) -> GpsInput:
+    """The ``GPS_INPUT`` of ``fix`` sent at ``unix_s``: fix type 3 for a valid fix, 0
+    otherwise; no velocity, DOP or vertical accuracy (ignored); the altitude only when
+    the mapped ground's height above sea level ``ground_amsl_m`` is known."""
+    week, week_ms = gps_week_time(unix_s)
+    ignore = (
+        IGNORE_HDOP | IGNORE_VDOP | IGNORE_VEL_HORIZ | IGNORE_VEL_VERT | IGNORE_SPEED_ACCURACY
+    ) | IGNORE_VERTICAL_ACCURACY
+    if ground_amsl_m is None:
+        ignore |= IGNORE_ALT
+    yaw_cdeg = round(fix.yaw_deg % 360.0 * 100) or 36000
+    return GpsInput(
+        time_usec=int(unix_s * 1e6),
+        gps_id=gps_id,
+        ignore_flags=ignore,
+        time_week_ms=week_ms,
+        time_week=week,
+        fix_type=FIX_3D if fix.valid else FIX_NONE,
+        lat=round(fix.lat * 1e7),
+        lon=round(fix.lon * 1e7),
+        alt=float(fix.alt_m + ground_amsl_m) if ground_amsl_m is not None else 0.0,
+        horiz_accuracy=float(fix.accuracy_m),
+        satellites_visible=0,
+        yaw=yaw_cdeg if fix.valid else 0,
+    )
+
+
+class MavlinkSink:
+    """Sends each fix as ``GPS_INPUT`` on a pymavlink connection (``udpout:HOST:PORT``,
+    a serial device...), with the given system and component ids."""
+
+    def __init__(
+        self,
+        url: str,
+        system_id: int = 1,
+        component_id: int = 220,
+        ground_amsl_m: float | None = None,
+        baud: int = 57600,
+    ) -> None:
+        from pymavlink import mavutil
+
+        try:
+            self._link = mavutil.mavlink_connection(
+                url, source_system=system_id, source_component=component_id, baud=baud
+            )
+        except (OSError, ValueError) as exc:
+            raise InputError(f"--mavlink-out {url}: cannot open ({exc})") from None
+        self._ground = ground_amsl_m
+
+    def send(self, fix: Fix) -> None:
+        message = gps_input(fix, time.time(), self._ground)
+        with contextlib.suppress(OSError):  # a link down now: the next fix tries again
+            self._link.mav.gps_input_send(*message.send_args())
+
+    def close(self) -> None:
+        self._link.close()
+
+
+def nmea_checksum(body: str) -> str:
+    """The two hex digits of the XOR of the sentence's characters between ``$`` and ``*``."""
+    value = 0
+    for char in body:
+        value ^= ord(char)
+    return f"{value:02X}"
+
+
+def _sentence(body: str) -> str:
+    return f"${body}*{nmea_checksum(body)}\r\n"
+
+
+def _nmea_angle(value: float, degree_digits: int, hemispheres: str) -> tuple[str, str]:
+    """(``ddmm.mmmmmm`` or ``dddmm.mmmmmm``, hemisphere letter) of signed degrees."""
+    hemisphere = hemispheres[0] if value >= 0 else hemispheres[1]
+    magnitude = abs(value)
+    degrees = int(magnitude)
+    minutes = (magnitude - degrees) * 60
+    if round(minutes, 6) >= 60:  # 59.9999999 rounds up
+        degrees, minutes = degrees + 1, 0.0
+    return f"{degrees:0{degree_digits}d}{minutes:09.6f}", hemisphere
+
+
+def nmea_sentences(fix: Fix, unix_s: float, ground_amsl_m: float | None) -> tuple[str, str]:
+    """``GGA`` and ``RMC`` sentences of ``fix`` at ``unix_s`` (GGA quality 6 when valid,
+    0 when not; RMC status A or V, mode E or N)."""
+    utc = datetime.fromtimestamp(unix_s, tz=timezone.utc)
+    hms = utc.strftime("%H%M%S") + f".{utc.microsecond // 10_000:02d}"
+    lat, ns = _nmea_angle(fix.lat, 2, "NS")
+    lon, ew = _nmea_angle(fix.lon, 3, "EW")
+    quality = NMEA_FIX_ESTIMATED if fix.valid else NMEA_FIX_INVALID
+    alt = f"{fix.alt_m + ground_amsl_m:.1f}" if ground_amsl_m is not None else ""
+    hdop = f"{min(fix.accuracy_m / 5.0, 99.9):.1f}" if fix.valid else "99.9"
+    gga = f"GPGGA,{hms},{lat},{ns},{lon},{ew},{quality},00,{hdop},{alt},M,,M,,"
+    status, mode = ("A", "E") if fix.valid else ("V", "N")
+    course = f"{fix.yaw_deg % 360.0:.1f}"
+    rmc = f"GPRMC,{hms},{status},{lat},{ns},{lon},{ew},,{course},{utc:%d%m%y},,,{mode}"
+    return _sentence(gga), _sentence(rmc)
+
+
+def _open_nmea(url: str) -> Any:
+    """A writer of bytes for ``udp:HOST:PORT`` or ``serial:DEVICE[:BAUD]``."""
+    kind, _, rest = url.partition(":")
+    if kind == "udp":
+        host, _, port = rest.rpartition(":")
+        if not host or not port.isdigit() or not 0 < int(port) < 65536:
+            raise InputError(f"--nmea-out {url}: expected udp:HOST:PORT")
+        udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        target = (host, int(port))
+        return lambda data: udp.sendto(data, target), udp.close
+    if kind == "serial":
+        import serial
+
+        device, _, baud = rest.partition(":")
+        try:
+            port_ = serial.Serial(device, int(baud) if baud else 9600, timeout=0, write_timeout=0)
+        except (OSError, ValueError, serial.SerialException) as exc:
+            raise InputError(f"--nmea-out {url}: cannot open ({exc})") from None
+        return port_.write, port_.close
+    raise InputError(f"--nmea-out {url}: expected udp:HOST:PORT or serial:DEVICE[:BAUD]")
+
+
+class NmeaSink:
+    """Sends ``GGA`` + ``RMC`` of each fix over UDP or a serial port."""
+
+    def __init__(self, url: str, ground_amsl_m: float | None = None) -> None:
+        self._write, self._close = _open_nmea(url)
+        self._ground = ground_amsl_m
+
+    def send(self, fix: Fix) -> None:
+        for sentence in nmea_sentences(fix, time.time(), self._ground):
+            with contextlib.suppress(OSError):  # a port or peer down now: the next fix tries
+                self._write(sentence.encode("ascii"))
+
+    def close(self) -> None:
+        self._close()
+
+
+class JsonLinesSink:
+    """One JSON object per fix (:meth:`Fix.to_json`), flushed line by line, to a file
+    (appended) or ``-`` (stdout)."""
+
+    def __init__(self, target: str) -> None:
+        self._own = target != "-"
+        if self._own:
+            path = Path(target)
+            if path.is_dir():
+                raise InputError(f"--jsonl {target}: is a folder; give a file or -")
+            self._handle: IO[str] = open(path, "a", encoding="utf-8")  # noqa: SIM115
+        else:
+            self._handle = sys.stdout
+
+    def send(self, fix: Fix) -> None:
+        record = {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                  for k, v in fix.to_json().items()}  # fmt: skip
+        self._handle.write(json.dumps(record, allow_nan=False) + "\n")
+        self._handle.flush()
+
+    def close(self) -> None:
+        if self._own:
+            self._handle.close()

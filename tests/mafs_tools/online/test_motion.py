@@ -1,0 +1,83 @@
+"""Odometry between two processed frames: composed over dropped frames, interpolated on a
+track; one step is the offline step itself."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from localization.motion import Odometry
+from localization.online import CapturedFrame
+from mafs_tools.geo import body_to_east_north
+from mafs_tools.online.motion import RecordedOdometry, TrackMotion, compose_odometry
+
+IMAGE = np.zeros((2, 2, 3), np.uint8)
+
+
+def frame(sequence: int, time_s: float = 0.0) -> CapturedFrame:
+    return CapturedFrame(sequence, f"{sequence}", time_s, 0.0, IMAGE)
+
+
+step = st.builds(
+    Odometry,
+    forward_m=st.floats(-30, 30),
+    right_m=st.floats(-30, 30),
+    dyaw_deg=st.floats(-40, 40),
+    dalt_m=st.floats(-5, 5),
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(steps=st.lists(step, min_size=2, max_size=6), yaw0=st.floats(0, 360))
+def test_composed_body_steps_move_a_pose_as_the_steps_in_turn(
+    steps: list[Odometry], yaw0: float
+) -> None:
+    east = north = alt = 0.0
+    yaw = yaw0
+    for s in steps:
+        de, dn = body_to_east_north(s.forward_m, s.right_m, yaw)
+        east, north, yaw, alt = (
+            east + float(de),
+            north + float(dn),
+            yaw + s.dyaw_deg,
+            alt + s.dalt_m,
+        )
+    one = compose_odometry(steps)
+    de, dn = one.east_north(yaw0)
+    assert float(de) == pytest.approx(east, abs=1e-6) and float(dn) == pytest.approx(
+        north, abs=1e-6
+    )
+    assert one.dyaw_deg == pytest.approx(yaw - yaw0) and one.dalt_m == pytest.approx(alt)
+
+
+def test_one_step_is_the_recorded_step_itself() -> None:
+    steps = [None, Odometry(3.0, 1.0, 2.0, 0.5), Odometry(4.0, 0.0, -1.0, 0.0)]
+    recorded = RecordedOdometry(steps)
+    assert recorded.odometry(None, frame(0)) is None
+    assert recorded.odometry(frame(0), frame(1)) is steps[1]
+    both = recorded.odometry(frame(0), frame(2))
+    assert both is not None and both.dyaw_deg == pytest.approx(1.0)
+
+
+def test_world_steps_add_up() -> None:
+    steps = [Odometry(east_m=1.0, north_m=2.0, dyaw_deg=3.0), Odometry(east_m=-4.0, north_m=1.0)]
+    one = compose_odometry(steps)
+    assert (one.east_m, one.north_m, one.dyaw_deg) == (-3.0, 3.0, 3.0)
+    assert one.step_m == pytest.approx(math.hypot(3.0, 3.0))
+
+
+def test_a_track_is_interpolated_at_the_frames_times() -> None:
+    track = TrackMotion()
+    for t in range(5):
+        track.add_position(float(t), east_m=2.0 * t, north_m=-1.0 * t, alt_m=100.0 + t)
+        track.add_heading(float(t), yaw_deg=(350.0 + 5.0 * t) % 360.0)
+    track.add_position(2.0, 99.0, 99.0, 99.0)  # out of order: ignored
+    got = track.odometry(frame(0, 0.5), frame(1, 3.5))
+    assert got is not None
+    assert (got.east_m, got.north_m, got.dalt_m) == pytest.approx((6.0, -3.0, 3.0))
+    assert got.dyaw_deg == pytest.approx(15.0)  # across north: 352.5 -> 7.5
+    assert track.odometry(None, frame(1, 1.0)) is None
