@@ -3,8 +3,10 @@
 VENV   ?= .venv
 PYTHON ?= python3
 PY     := $(VENV)/bin/python
-STAMP  := $(VENV)/.mafs-installed
 OUT    ?= demo-output
+EXTRAS ?= dev
+comma  := ,
+STAMP  := $(VENV)/.mafs-installed-$(subst $(comma),-,$(EXTRAS))
 
 .PHONY: setup test test-slow lint format demo bench clean
 
@@ -13,7 +15,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
 	# The CPU wheel of torch first, so pip never pulls a multi-GB CUDA build.
 	$(PY) -m pip install --quiet torch==2.13.0 || $(PY) -m pip install --quiet torch
-	$(PY) -m pip install --quiet -e '.[dev]'
+	$(PY) -m pip install --quiet -e '.[$(EXTRAS)]'
 	touch $(STAMP)
 
 setup: $(STAMP)

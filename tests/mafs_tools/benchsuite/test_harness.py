@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import importlib.util
+import os
+
 import csv
 import shutil
 from dataclasses import asdict
@@ -204,9 +207,14 @@ def test_shards_merge_into_the_unsharded_table(
     assert "1 of 2 runs missing from the shards (first: swa-r0001-f00001)" in err
 
 
-@pytest.mark.slow
 def test_a_suite_runs_on_a_local_ray_instance(work: Path, tmp_path: Path, serial) -> None:
-    pytest.importorskip("ray", reason="Ray is an optional extra: pip install 'mafs[ray]'")
+    """The same table from a local Ray instance as from one process (``serial``). Ray is
+    an optional extra: without it this is skipped, except where ``MAFS_REQUIRE_RAY=1``
+    (CI installs the extra and sets it, so the test runs on every submission)."""
+    if importlib.util.find_spec("ray") is None:
+        if os.environ.get("MAFS_REQUIRE_RAY") == "1":
+            pytest.fail("MAFS_REQUIRE_RAY=1 but Ray is not installed: pip install 'mafs[ray]'")
+        pytest.skip("Ray is an optional extra: pip install 'mafs[ray]'")
     other = _copy_map(work, tmp_path)
     runs = run_suite(load_suite("smoke", GRID).value, other, progress=False, ray="local", jobs=2)
     assert _results(other, runs) == serial
