@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
+import csv
 import importlib.util
 import os
-
-import csv
 import shutil
 from dataclasses import asdict
 from pathlib import Path
