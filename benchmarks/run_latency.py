@@ -134,7 +134,7 @@ def main() -> None:
     args = parser.parse_args()
     work = work_dir()
     route = _flight(work, 7, args.frames, args.rate)
-    model = _model(work, _flight(work, 8, 40, 1.0))
+    model = _model(work, _flight(work, 8, 4, 1.0))  # one batch: the weights do not matter
     runs = [_latency(route, args.particles, speed, model, args.settle) for speed in (1.0, 2.0)]
     results = {
         "particles": args.particles,
