@@ -321,9 +321,3 @@ class FilterConfig:
         """This config with ``likelihood.scale`` resolved for ``method``."""
         scale = self.likelihood.scale_for(method)
         return replace(self, likelihood=replace(self.likelihood, scale=scale))
-
-    def with_particle_floor(self) -> FilterConfig:
-        """This config with ``adaptive.min_particles`` at most ``particles`` (a run that
-        starts with fewer particles than the floor never grows to it)."""
-        floor = min(self.adaptive.min_particles, self.particles)
-        return replace(self, adaptive=replace(self.adaptive, min_particles=floor))

@@ -8,47 +8,17 @@ from typing import Any
 import click
 
 from localization.names import INIT_METHODS, METHODS
+from mafs_tools.cli.localize import _parse_range, _pose, run_setting
 from mafs_tools.cli.options import (
+    DEVICE_HELP,
     FiniteFloat,
     comma_floats,
-    device_option,
+    device_callback,
     echo_json,
     json_option,
     verbosity_options,
 )
 from mafs_tools.cli.settings import given_options, settings_options, show
-
-OPTION_KEYS = {
-    "method": "localize.method",
-    "particles": "filter.particles",
-    "init_method": "filter.init.method",
-    "prior": "localize.prior",
-    "altitude_range": "filter.altitude.range_m",
-    "samples": "localize.samples",
-    "map_resolution": "localize.map_resolution_m",
-    "seed": "localize.seed",
-    "device": "localize.device",
-    "max_frames": "localize.max_frames",
-}
-"""Each option's key in :class:`localization.types.RunConfig` (``--set`` reaches them all)."""
-
-
-def _pose(lat: float, lon: float, alt_m: float, yaw_deg: float) -> Any:
-    from mafs_tools.geo import Pose
-
-    return Pose(lat=lat, lon=lon, alt_m=alt_m, yaw_deg=yaw_deg)
-
-
-def _range(ctx: click.Context, param: click.Parameter, value: str | None) -> Any:
-    if value is None:
-        return None
-    try:
-        low, high = (float(v) for v in value.split("-"))
-    except ValueError:
-        raise click.BadParameter(f"expected MIN-MAX metres, got {value!r}") from None
-    if not 0 < low < high:
-        raise click.BadParameter(f"expected 0 < MIN < MAX, got {value!r}")
-    return (low, high)
 
 
 def _speed(ctx: click.Context, param: click.Parameter, value: str) -> float | None:
@@ -83,7 +53,9 @@ def _speed(ctx: click.Context, param: click.Parameter, value: str) -> float | No
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
     help="Segment each frame with an exported model (.onnx), in a worker thread.",
 )
-@click.option("--method", type=click.Choice(METHODS), help="swa (default) or an RGB method.")
+@run_setting(
+    "--method", key="localize.method", type=click.Choice(METHODS), help="swa or an RGB method."
+)
 @click.option(
     "--telemetry",
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
@@ -139,19 +111,48 @@ def _speed(ctx: click.Context, param: click.Parameter, value: str) -> float | No
     type=FiniteFloat(-500, 9000),
     help="Height of the mapped ground above sea level, m (MAVLink/NMEA altitude).",
 )
-@click.option("--particles", type=click.IntRange(10), help="Particles at the start.")
-@click.option("--init", "init_method", type=click.Choice(INIT_METHODS), help="Initial particles.")
-@click.option(
+@run_setting(
+    "--particles", key="filter.particles", type=click.IntRange(10), help="Particles at the start."
+)
+@run_setting(
+    "--init",
+    "init_method",
+    key="filter.init.method",
+    type=click.Choice(INIT_METHODS),
+    help="Initial particles.",
+)
+@run_setting(
     "--prior",
+    key="localize.prior",
     callback=comma_floats(("LAT", "LON", "ALT_M", "YAW_DEG"), _pose),
     help="LAT,LON,ALT_M,YAW_DEG for --init prior.",
 )
-@click.option("--altitude-range", callback=_range, help="MIN-MAX metres at the first frame.")
-@click.option("--samples", type=click.IntRange(16, 65536), help="Mask points per view.")
-@click.option("--map-resolution", type=FiniteFloat(0.05, 100), help="Working grid, m/px.")
-@click.option("--seed", type=int, help="Seed of the filter's random generator.")
-@device_option
-@click.option("--max-frames", type=click.IntRange(1), help="Stop after this many fixes.")
+@run_setting(
+    "--altitude-range",
+    key="filter.altitude.range_m",
+    callback=_parse_range,
+    help="LOW-HIGH metres at the first frame.",
+)
+@run_setting(
+    "--samples",
+    key="localize.samples",
+    type=click.IntRange(16, 65536),
+    help="Mask points per view.",
+)
+@run_setting(
+    "--map-resolution",
+    key="localize.map_resolution_m",
+    type=FiniteFloat(0.05, 100),
+    help="Working grid, m/px.",
+)
+@run_setting("--seed", key="localize.seed", type=int, help="Seed of the filter's random generator.")
+@run_setting("--device", key="localize.device", callback=device_callback, help=DEVICE_HELP)
+@run_setting(
+    "--max-frames",
+    key="localize.max_frames",
+    type=click.IntRange(1),
+    help="Stop after this many fixes.",
+)
 @click.option(
     "--config",
     "config_path",
@@ -185,25 +186,18 @@ def run(**params: Any) -> None:
 def _run(ctx: click.Context, params: dict[str, Any]) -> None:
     import signal
     import threading
-    from dataclasses import replace
 
     from localization.types import RunConfig
-    from mafs_tools.cli.options import resolve_device
-    from mafs_tools.config import build, parse_set, read_yaml
+    from mafs_tools.cli.localize import resolved_run
+    from mafs_tools.config import build, read_yaml
     from mafs_tools.online.session import OnlineJob, SinkOptions, run_session, summary
 
-    settings = [
-        *(read_yaml(params["config_path"]) if params["config_path"] is not None else []),
-        *given_options(ctx, OPTION_KEYS),
-        *parse_set(params["overrides"]),
-    ]
-    configured = build(RunConfig, settings)
+    file = read_yaml(params["config_path"]) if params["config_path"] is not None else []
+    configured = resolved_run(build(RunConfig, file, given_options(ctx), params["overrides"]))
     if params["show_config"]:
         show(configured)
         return
-    chosen = any(s.key == "localize.device" for s in settings)
     options = configured.value.localize
-    options = replace(options, device=resolve_device(options.device if chosen else "auto"))
     if params["masks"] and params["model"] is not None:
         raise click.UsageError("give one of --masks or --model")
     job = OnlineJob(

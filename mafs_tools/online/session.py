@@ -208,7 +208,7 @@ def build_localizer(job: OnlineJob, inputs: Inputs) -> Any:
     from localization.run import semantic_map_for, swa_measure
 
     options = job.options
-    config = job.config.with_likelihood_scale(options.method).with_particle_floor()
+    config = job.config.with_likelihood_scale(options.method)
     semantic_map = semantic_map_for(inputs.map_dir, options)
     if options.method == "swa":
         measure = swa_measure(semantic_map, inputs.camera, options)
