@@ -30,6 +30,16 @@ resized to ``input_size`` x ``input_size`` (``mafs segment`` and ``localize --mo
 UAV frames so); ``tile``, ``input_size`` crops at the image's own resolution (``mafs
 segment`` tiles a map so)."""
 SAMPLINGS: tuple[Sampling, ...] = get_args(Sampling)
+RecipeName = Literal["paper", "cpu"]
+"""The installed schedules (``training/configs/``): ``paper``, the paper's settings (512 px,
+ImageNet weights, 250 epochs on a GPU); ``cpu``, SegFormer-B0 from random weights in a few
+minutes on 2 CPU cores (``segformer_b0_cpu.yaml``, measured in ``docs/benchmarks.md``)."""
+RECIPE_NAMES: tuple[RecipeName, ...] = get_args(RecipeName)
+RECIPE_FILES: dict[tuple[ModelName, RecipeName], str] = {
+    ("segformer", "paper"): "segformer_b0_uav.yaml",
+    ("unet", "paper"): "unet_vgg16_sat.yaml",
+    ("segformer", "cpu"): "segformer_b0_cpu.yaml",
+}
 
 
 @dataclass
@@ -51,6 +61,13 @@ class TrainConfig:
     sampling: Sampling = "frame"
     """``frame`` (UAV frames: the whole image resized to the input) or ``tile`` (maps:
     crops at the image's own resolution); augmentation scales around that view."""
+    scale_min: float = 0.5
+    """Smallest random scale of the training augmentation, relative to the model's view
+    (the paper: 0.5)."""
+    scale_max: float = 2.0
+    """Largest random scale of the training augmentation (the paper: 2.0)."""
+    rotate_deg: float = 180.0
+    """Random rotation of the training augmentation, +- degrees (nadir frames: any)."""
     batch_norm: bool = False
     """U-Net only: the vgg16_bn encoder."""
     stages: list[StageConfig] = field(default_factory=lambda: [StageConfig()])
@@ -107,6 +124,13 @@ class TrainConfig:
             )
         if not 1 <= self.num_classes <= 255:
             raise ConfigError(f"num_classes must be in 1..255, got {self.num_classes}")
+        if not 0 < self.scale_min <= self.scale_max <= 8:
+            raise ConfigError(
+                f"scale_min and scale_max must satisfy 0 < scale_min <= scale_max <= 8, got "
+                f"{self.scale_min} and {self.scale_max}"
+            )
+        if not 0 <= self.rotate_deg <= 180:
+            raise ConfigError(f"rotate_deg must be in 0..180, got {self.rotate_deg}")
         for name in ("lr", "val_every"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
@@ -152,9 +176,13 @@ def _check_types(config: object, prefix: str = "") -> None:
             setattr(config, f.name, float(value))
 
 
-def default_config_file(model: str | None) -> Traversable:
-    """The paper's settings for ``model`` (``training/configs/*.yaml``, installed with it)."""
-    name = "unet_vgg16_sat.yaml" if model == "unet" else "segformer_b0_uav.yaml"
+def default_config_file(model: str | None, recipe: str = "paper") -> Traversable:
+    """The settings of ``recipe`` for ``model`` (``training/configs/*.yaml``, installed with
+    it; default: the paper's)."""
+    name = RECIPE_FILES.get((model if model == "unet" else "segformer", recipe))  # type: ignore[arg-type]
+    if name is None:
+        have = ", ".join(r for m, r in RECIPE_FILES if m == (model or "segformer"))
+        raise ConfigError(f"no {recipe!r} recipe for {model}: the recipes of {model} are {have}")
     return files("training").joinpath("configs").joinpath(name)  # one name a call: 3.10
 
 
@@ -163,21 +191,27 @@ def configure(
     overrides: Sequence[str] = (),
     model: str | None = None,
     options: Sequence[Setting] = (),
+    recipe: str = "paper",
 ) -> Configured[TrainConfig]:
     """A config in the order of :func:`~mafs_tools.config.build`: YAML (default: the
-    model's paper settings) < ``model`` (the MODEL argument) and the CLI ``options`` (e.g.
+    model's ``recipe``, the paper's settings unless named) < ``model`` (the MODEL argument) and the CLI ``options`` (e.g.
     ``--pretrained``) < the ``KEY=VALUE`` overrides (``--set``), with the source of every
     value."""
-    source: Path | Traversable = Path(path) if path is not None else default_config_file(model)
+    source: Path | Traversable = (
+        Path(path) if path is not None else default_config_file(model, recipe)
+    )
     given = [Setting("model", model, "MODEL argument")] if model is not None else []
     return build(TrainConfig, read_yaml(source), [*given, *options], overrides)
 
 
 def load_config(
-    path: str | Path | None, overrides: Sequence[str] = (), model: str | None = None
+    path: str | Path | None,
+    overrides: Sequence[str] = (),
+    model: str | None = None,
+    recipe: str = "paper",
 ) -> TrainConfig:
     """:func:`configure`'s config alone."""
-    return configure(path, overrides, model).value
+    return configure(path, overrides, model, recipe=recipe).value
 
 
 def dump(config: TrainConfig) -> str:

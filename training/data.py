@@ -179,6 +179,8 @@ class SegmentationDataset(torch.utils.data.Dataset):
         seed: int = 0,
         num_classes: int = 7,
         sampling: Sampling = "frame",
+        scale: tuple[float, float] = (0.5, 2.0),
+        rotate: float = 180.0,
     ) -> None:
         self.samples = samples
         self.size = size
@@ -186,7 +188,7 @@ class SegmentationDataset(torch.utils.data.Dataset):
         self.seed = seed
         self.epoch = 0
         self.num_classes = num_classes
-        self.transform = build_augmentation(size, train, sampling)
+        self.transform = build_augmentation(size, train, sampling, scale, rotate)
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = epoch

@@ -103,6 +103,8 @@ def datasets(
         config.seed,
         config.num_classes,
         config.sampling,
+        (config.scale_min, config.scale_max),
+        config.rotate_deg,
     )
     val_set = SegmentationDataset(
         splits["val"],

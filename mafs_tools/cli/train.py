@@ -17,7 +17,7 @@ from mafs_tools.cli.options import (
     verbosity_options,
 )
 from mafs_tools.cli.settings import settings_options, show
-from training.config import MODEL_NAMES
+from training.config import MODEL_NAMES, RECIPE_NAMES
 
 
 @click.command()
@@ -32,8 +32,17 @@ from training.config import MODEL_NAMES
     "--config",
     "config_path",
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
-    help="YAML config (default: training/configs/segformer_b0_uav.yaml or unet_vgg16_sat.yaml, "
-    "the paper's settings).",
+    help="YAML config (default: the --recipe's file in training/configs/).",
+)
+@click.option(
+    "--recipe",
+    type=click.Choice(RECIPE_NAMES),
+    default="paper",
+    show_default=True,
+    help="Installed schedule when no --config: paper (segformer_b0_uav.yaml / "
+    "unet_vgg16_sat.yaml: 512 px, ImageNet weights, 250 epochs, for a GPU) or cpu "
+    "(segformer_b0_cpu.yaml: SegFormer-B0 from random weights, sized for 2 CPU cores: "
+    "192 px, 16 epochs at batch 4, ~7 minutes on 250 frames; docs/benchmarks.md).",
 )
 @settings_options("training setting, e.g. --set stages.0.epochs=2 --set input_size=256")
 @out_option("Run directory: best.pt, last.pt, log.csv, config.yaml.")
@@ -58,6 +67,7 @@ def train(**params: Any) -> None:
     \b
     Example:
       mafs train segformer --data dataset --out runs/segformer --set stages.0.epochs=5
+      mafs train segformer --recipe cpu --data dataset --out runs/cpu   # 2 CPU cores
       mafs train segformer --data dataset --out runs/segformer --resume
     """
     run_train(options_object(TrainArgs, params))
@@ -70,6 +80,7 @@ class TrainArgs:
     model: str
     data: Path
     config_path: Path | None
+    recipe: str
     overrides: tuple[str, ...]
     show_config: bool
     out: Path
@@ -94,7 +105,11 @@ def run_train(args: TrainArgs) -> None:
     options = (
         [Setting("pretrained", str(args.pretrained), "--pretrained")] if args.pretrained else []
     )
-    configured = configure(args.config_path, args.overrides, model=args.model, options=options)
+    if args.config_path is not None and args.recipe != "paper":
+        raise click.UsageError("--config and --recipe name two configs: give one")
+    configured = configure(
+        args.config_path, args.overrides, model=args.model, options=options, recipe=args.recipe
+    )
     if args.show_config:
         show(configured)
         return

@@ -236,6 +236,9 @@ CASES: dict[str, Callable[[Path], tuple[list[str], list[Path], str]]] = {
     "seed=abc": _set_case("seed=abc", "seed"),
     "num_classes=0": _set_case("num_classes=0", "num_classes"),
     "lr=-1": _set_case("lr=-1", "lr"),
+    "scale_min above scale_max": _set_case("scale_min=3", "scale_min"),
+    "scale_min=0": _set_case("scale_min=0", "scale_min"),
+    "rotate_deg=200": _set_case("rotate_deg=200", "rotate_deg"),
     "pretrained not a checkpoint": _pretrained_case,
 }
 

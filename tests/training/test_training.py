@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -221,6 +222,24 @@ def test_cli_trains_both_stages_and_gets_better(paper_route: Path, tmp_path: Pat
     assert "random initialisation" in capsys.readouterr().err
 
 
+def test_the_cpu_recipe_is_installed_and_named(tmp_path: Path, capsys) -> None:
+    """``--recipe cpu`` reads the installed segformer_b0_cpu.yaml (a from-scratch schedule:
+    no pretrained file, one unfrozen stage); a model without one, or with --config too, is
+    refused in one line."""
+    cpu = load_config(None, model="segformer", recipe="cpu")
+    assert cpu.pretrained is None and cpu.workers == 0 and cpu.input_size < 512
+    assert [s.freeze_encoder for s in cpu.stages] == [False] and cpu.scale_max < 2.0
+    data = ["--data", str(tmp_path), "--out", str(tmp_path / "run")]
+    assert main(["train", "segformer", "--recipe", "cpu", *data, "--show-config"]) == 0
+    shown = capsys.readouterr().out
+    assert re.search(rf"input_size: +{cpu.input_size} +# segformer_b0_cpu.yaml", shown)
+    assert main(["train", "unet", "--recipe", "cpu", *data]) == 2
+    assert "no 'cpu' recipe for unet" in capsys.readouterr().err
+    config = tmp_path / "c.yaml"
+    config.write_text("model: segformer\n")
+    assert main(["train", "segformer", "--recipe", "cpu", "--config", str(config), *data]) == 2
+
+
 def test_paper_configs_reproduce_the_paper() -> None:
     seg = load_config(None, model="segformer")
     assert seg.input_size == 512 and seg.lr == 1e-4 and seg.weight_decay == 1e-2
@@ -361,13 +380,16 @@ def test_ddp_training_with_torchrun_covers_both_stages(
 def test_model_card_carries_the_validation_that_localize_reads(
     paper_route: Path, tmp_path: Path
 ) -> None:
-    """Training keeps the best epoch's confusion matrix; export puts it on the model card;
-    ``localize --model`` weighs SWA's classes by it (metrics.json records the weights)."""
+    """The CPU recipe at toy size: training keeps the best epoch's confusion matrix; export
+    puts it on the model card; ``localize --model`` weighs SWA's classes by it
+    (metrics.json records the weights)."""
     from localization.measurement.swa import ChannelConfusion
     from mafs_tools.confusion import segmentation_scores
     from mafs_tools.modelcard import read_model_card
 
-    Trainer(_tiny([StageConfig("unfrozen", 2, 8, False)]), paper_route, tmp_path / "run").fit()
+    toy = ["input_size=64", "stages.0.epochs=2", "stages.0.batch_size=8", "val_every=1"]
+    config = load_config(None, toy, model="segformer", recipe="cpu")
+    Trainer(config, paper_route, tmp_path / "run").fit()
     state = torch.load(tmp_path / "run" / "best.pt", weights_only=True)
     assert main(["export", str(tmp_path / "run" / "best.pt"), "--format", "onnx"]) == 0
     card = read_model_card(tmp_path / "run" / "best.onnx")

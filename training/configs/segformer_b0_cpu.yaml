@@ -1,0 +1,28 @@
+# SegFormer-B0 for UAV frames on 2 CPU cores, from random weights (no ImageNet file
+# needed): `mafs train segformer --recipe cpu`. Measured on ~250 simulated paper-preset
+# frames with a held-out flight for validation (docs/benchmarks.md, "CPU recipe"): small
+# input, one unfrozen stage (a random encoder has nothing to keep frozen), a 10x higher
+# learning rate than the paper's fine-tuning with a one-epoch warm-up, small batches (more
+# steps per minute), milder scale augmentation than the paper's 0.5-2.0 (frames of one
+# flight height), CE + Dice with median-frequency class weights.
+model: segformer
+num_classes: 7
+input_size: 192
+sampling: frame   # UAV frames are fed whole, resized to input_size (as localize --model)
+scale_min: 0.75
+scale_max: 1.5
+rotate_deg: 180.0
+schema: mafs-uav
+stages:
+  - {name: unfrozen, epochs: 16, batch_size: 4, freeze_encoder: false}
+lr: 1.0e-3
+weight_decay: 1.0e-2
+warmup_epochs: 1
+loss: ce+dice
+class_weights: true
+val_every: 2
+seed: 0
+workers: 0        # 2 cores: a loader process would take the model's core
+amp: false
+max_device_batch: 0
+pretrained: null
