@@ -194,9 +194,9 @@ def configure(
     recipe: str = "paper",
 ) -> Configured[TrainConfig]:
     """A config in the order of :func:`~mafs_tools.config.build`: YAML (default: the
-    model's ``recipe``, the paper's settings unless named) < ``model`` (the MODEL argument) and the CLI ``options`` (e.g.
-    ``--pretrained``) < the ``KEY=VALUE`` overrides (``--set``), with the source of every
-    value."""
+    model's ``recipe``, the paper's settings unless named) < ``model`` (the MODEL argument)
+    and the CLI ``options`` (e.g. ``--pretrained``) < the ``KEY=VALUE`` overrides
+    (``--set``), with the source of every value."""
     source: Path | Traversable = (
         Path(path) if path is not None else default_config_file(model, recipe)
     )
