@@ -269,6 +269,40 @@ class RecheckConfig:
 
 
 @dataclass(frozen=True)
+class GridConfig:
+    """The structured global search (``filter.search.grid.*``, :mod:`localization.correlation`):
+    the view correlated with the map at every translation of a coarse grid, for a grid of
+    yaws x altitudes; its lowest peaks refined at full resolution. Used whenever the
+    measurement carries its view's sample points (SWA); otherwise the uniform ranking."""
+
+    enabled: bool = True
+    cell_m: Annotated[float, Range(0.1, 1_000.0, unit="m")] = 8.0
+    """Side of a coarse cell (the translation step of the correlation), metres."""
+    yaw_step_deg: Annotated[float, Range(0.1, 180.0, unit="deg")] = 10.0
+    """Yaw step of the coarse grid, degrees."""
+    alt_ratio: Annotated[float, Range(1.001, 2.0)] = 1.08
+    """Altitude step of the coarse grid as a factor (the footprint's relative change)."""
+    peaks: Annotated[int, Range(1, 100_000)] = 1024
+    """Coarse local minima kept and refined."""
+    fine_xy_m: Annotated[float, Range(0.05, 100.0, unit="m")] = 3.0
+    """Translation step of the full-resolution lattice around each peak, metres."""
+    fine_yaw_deg: Annotated[float, Range(0.1, 90.0, unit="deg")] = 3.6
+    """Yaw step of that lattice (the paper's step), degrees."""
+    spread_m: Annotated[float, Range(0.0, 100.0, unit="m")] = 2.0
+    """Particles drawn around a refined peak scatter by this (1 sigma, horizontal
+    metres; altitude 1.5x, yaw this many degrees)."""
+    explore_frames: Annotated[int, Range(0, 10_000)] = 5
+    """While not converged, every this many frames the exploration draws from the
+    structured search (the frames between use the uniform ranking; 0: never)."""
+    recheck_yaw_deg: Annotated[float, Range(0.0, 180.0, unit="deg")] = 30.0
+    """A recheck looks for a far rival at headings within this of the estimate's (it
+    tracks the heading through the odometry) and altitudes within one coarse step."""
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
+
+
+@dataclass(frozen=True)
 class SearchConfig:
     """The global search over the whole map (``filter.search.*``, :mod:`localization.search`
     for the ranking, :mod:`localization.moves` for the moves that use it)."""
@@ -280,6 +314,7 @@ class SearchConfig:
     measurement); 0, or a measurement without a search cost: uniform."""
     explore: ExploreConfig = field(default_factory=ExploreConfig)
     recheck: RecheckConfig = field(default_factory=RecheckConfig)
+    grid: GridConfig = field(default_factory=GridConfig)
 
     def __post_init__(self) -> None:
         _not_negative(self.candidates, "search.candidates")

@@ -26,7 +26,14 @@ from localization.estimate import Estimate, estimate
 from localization.likelihood import LIKELIHOODS, LikelihoodParams, temper
 from localization.maps import SemanticMap
 from localization.modes import keep_rivals, pose_particles, resample
-from localization.motion import Climb, Odometry, altitude_window, clamp_altitude, predict
+from localization.motion import (
+    Climb,
+    Odometry,
+    altitude_window,
+    clamp_altitude,
+    clamp_yaw,
+    predict,
+)
 from localization.moves import AltitudeWindow, SearchMoves
 from localization.resampling import RESAMPLERS
 from localization.roughening import roughen
@@ -161,16 +168,17 @@ class ParticleFilter:
         functions on the caller's, so the result does not depend on the thread count."""
         on_caller_threads = partial(on_threads, count=torch.get_num_threads())
         search = None if measurement.search is None else on_caller_threads(measurement.search)
+        wrapped = replace(measurement, cost=on_caller_threads(measurement.cost), search=search)
         with torch_threads(FILTER_THREADS):
-            return self._step(odometry, Measurement(on_caller_threads(measurement.cost), search))
+            return self._step(odometry, wrapped)
 
     def _step(self, odometry: Odometry | None, measurement: Measurement) -> StepResult:
         if self.particles is None:
             raise RuntimeError("call initialise() before step()")
-        cost, search = measurement.cost, measurement.search
-        particles = self._start(self.particles, search)
+        cost = measurement.cost
+        particles = self._start(self.particles, measurement)
         self.moves.remember(cost, odometry)
-        particles = self._predict(particles, odometry)
+        particles = self._predict(particles, odometry, measurement.yaw_range())
         weighed = self._weigh(particles, cost)
         weighed, current, mode_costs = self._find_modes(weighed, cost)
         cost_at_estimate = partial(
@@ -180,9 +188,9 @@ class ParticleFilter:
         current = replace(current, converged=verdict.converged)
         particles, reseeded = self._recover(weighed, verdict, measurement)
         particles, ess = self._resample(particles, current, reseeded)
-        particles = self._explore(particles, current, search)
-        particles, rival = self._recheck(particles, current, reseeded, search)
-        self.particles = particles
+        particles = self._explore(particles, current, measurement)
+        particles, rival = self._recheck(particles, current, reseeded, measurement)
+        self.particles = self._keep_heading(particles, measurement.yaw_range())
         result = StepResult(
             estimate=current,
             particle_count=len(particles),
@@ -208,19 +216,28 @@ class ParticleFilter:
 
     # -- the named steps of one frame, in order
 
-    def _start(self, particles: Particles, search: CostFunction | None) -> Particles:
+    def _start(self, particles: Particles, measurement: Measurement) -> Particles:
         """On the first frame, a uniform start becomes the best poses of a global search
-        (when the measurement has a search cost); otherwise ``particles`` as they are."""
+        (when the measurement has a search cost) or uniform draws within the compass
+        heading (when it has one); otherwise ``particles`` as they are."""
         c = self.config
-        if self.convergence.frame == 0 and c.init.method == "uniform" and search is not None:
+        first = self.convergence.frame == 0
+        known = measurement.search is not None or measurement.heading is not None
+        if first and c.init.method == "uniform" and known:
             return self.moves.draw(
-                len(particles), search, c.search.candidates, self.altitude_window()
+                len(particles), measurement, c.search.candidates, self.altitude_window()
             )
         return particles
 
-    def _predict(self, particles: Particles, odometry: Odometry | None) -> Particles:
+    def _predict(
+        self,
+        particles: Particles,
+        odometry: Odometry | None,
+        yaw_range: tuple[float, float] | None,
+    ) -> Particles:
         """Move the particles by the odometry (with noise), then keep their altitudes in
-        the flight-long window."""
+        the flight-long window and their yaws in the compass heading's ``yaw_range``
+        ((start, width) degrees; None: no heading)."""
         c = self.config
         if odometry is not None:
             particles = predict(
@@ -229,6 +246,8 @@ class ParticleFilter:
             self.climb = self.climb.after(odometry)
         if c.altitude.bounded:
             particles = clamp_altitude(particles, self.altitude_window())
+        if yaw_range is not None:
+            particles = clamp_yaw(particles, yaw_range)
         return particles
 
     def _weigh(self, particles: Particles, cost: CostFunction) -> Weighed:
@@ -281,8 +300,7 @@ class ParticleFilter:
             weighed.particles,
             weighed.log_w,
             lambda costs: weighed.beta * self._log_likelihood(costs),
-            measurement.cost,
-            measurement.search,
+            measurement,
             self.altitude_window(),
         )
         self.count = self.config.particles
@@ -318,23 +336,31 @@ class ParticleFilter:
         return drawn, ess
 
     def _explore(
-        self, particles: Particles, current: Estimate, search: CostFunction | None
+        self, particles: Particles, current: Estimate, measurement: Measurement
     ) -> Particles:
         """While not converged, fresh particles over the whole map
         (:meth:`localization.moves.SearchMoves.explore`)."""
         if current.converged or self.config.search.explore.share <= 0:
             return particles
-        return self.moves.explore(particles, search, self.altitude_window())
+        return self.moves.explore(particles, measurement, self.altitude_window())
 
     def _recheck(
-        self, particles: Particles, current: Estimate, reseeded: int, search: CostFunction | None
+        self, particles: Particles, current: Estimate, reseeded: int, measurement: Measurement
     ) -> tuple[Particles, int]:
         """When one is due, the recheck for a far rival
         (:meth:`localization.moves.SearchMoves.recheck`); returns the particles and the
         count added."""
-        if search is None or not self.convergence.recheck_due(current.converged, bool(reseeded)):
+        due = self.convergence.recheck_due(current.converged, bool(reseeded))
+        if measurement.search is None or not due:
             return particles, 0
-        return self.moves.recheck(particles, current, search, self.altitude_window())
+        return self.moves.recheck(particles, current, measurement, self.altitude_window())
+
+    def _keep_heading(
+        self, particles: Particles, yaw_range: tuple[float, float] | None
+    ) -> Particles:
+        """The particles that the moves and the roughening of this frame added or moved,
+        kept in the compass heading's ``yaw_range`` too (None: no heading)."""
+        return particles if yaw_range is None else clamp_yaw(particles, yaw_range)
 
     def _roughen(self, particles: Particles) -> Particles:
         c = self.config

@@ -29,16 +29,23 @@ def _uniform(
 
 
 def uniform(
-    n: int, semantic_map: SemanticMap, alt_range: tuple[float, float], generator: torch.Generator
+    n: int,
+    semantic_map: SemanticMap,
+    alt_range: tuple[float, float],
+    generator: torch.Generator,
+    *,
+    yaw_range: tuple[float, float] | None = None,
 ) -> Particles:
-    """Uniform over the map, the altitude range and all yaws."""
+    """Uniform over the map, the altitude range and all yaws, or the yaws of
+    ``yaw_range`` ((start, width) degrees, clockwise)."""
     device = semantic_map.fields.device
     g = semantic_map.georef
+    start, width = (0.0, 360.0) if yaw_range is None else yaw_range
     return _particles(
         _uniform(n, 0, g.width, generator, device),
         _uniform(n, 0, g.height, generator, device),
         _uniform(n, *alt_range, generator, device),
-        _uniform(n, 0, 360, generator, device),
+        torch.remainder(_uniform(n, start, start + width, generator, device), 360.0),
     )
 
 

@@ -101,6 +101,18 @@ def altitude_window(base: tuple[float, float], climb: Climb, noise_m: float) -> 
     return max(1.0, low + climb.metres - slack), max(1.0, high + climb.metres + slack)
 
 
+def clamp_yaw(particles: Particles, yaw_range: tuple[float, float]) -> Particles:
+    """Particles with their yaw clamped into ``yaw_range`` ((start, width) degrees,
+    clockwise; a width of 360 or more leaves every yaw as it is)."""
+    start, width = yaw_range
+    if width >= 360.0:
+        return particles
+    centre = start + width / 2
+    offset = torch.remainder(particles.yaw - centre + 180.0, 360.0) - 180.0
+    yaw = torch.remainder(centre + offset.clamp(-width / 2, width / 2), 360.0)
+    return particles.replace(yaw=yaw)
+
+
 def clamp_altitude(particles: Particles, window: tuple[float, float]) -> Particles:
     """Particles with their altitude clamped into ``window`` (metres)."""
     low, high = window

@@ -1,10 +1,13 @@
 """The filter's moves over the whole map: the global start, exploration, a recovery's
 re-seeding and the recheck for a far rival.
 
-Each move draws its particles from one global search (:meth:`SearchMoves.rank`: the
-best of many uniform poses under the frame's cheap search cost, :mod:`localization.search`),
-or uniformly when the measurement has no search cost (the RGB baselines). The filter
-decides when a move runs; a move only changes the particle set it is given.
+Each move draws its particles from one global search: the structured search
+(:mod:`localization.correlation`: the view correlated with the map at every translation
+for a grid of yaws x altitudes) when the measurement carries its view's sample points
+(SWA), else the best of many uniform poses under the frame's cheap search cost
+(:meth:`SearchMoves.rank`, :mod:`localization.search`), or uniform draws when the
+measurement has no search cost (the RGB baselines). The filter decides when a move
+runs; a move only changes the particle set it is given.
 """
 
 from __future__ import annotations
@@ -18,12 +21,13 @@ import torch
 
 from localization import initial, search
 from localization.config import FilterConfig
+from localization.correlation import MapCorrelator
 from localization.estimate import Estimate
 from localization.maps import SemanticMap
 from localization.modes import mode_reach_m, pose_particles
 from localization.motion import Odometry
 from localization.search import Ranked
-from localization.state import CostFunction, Particles
+from localization.state import CostFunction, Measurement, Particles
 
 AltitudeWindow = tuple[float, float]
 """The altitudes (low, high) metres a particle may hold now."""
@@ -53,47 +57,105 @@ class SearchMoves:
         self.recent: deque[tuple[CostFunction, Odometry | None]] = deque(
             maxlen=max(1, config.search.recheck.history)
         )
+        self.correlator = MapCorrelator(semantic_map, config.search.grid)
+        self.frames = 0
 
     def remember(self, cost: CostFunction, odometry: Odometry | None) -> None:
         """Keep this frame's cost function and the odometry into it (rechecks)."""
         self.recent.append((cost, odometry))
+        self.frames += 1
+
+    def structured(self, measurement: Measurement) -> bool:
+        """Whether the structured search can serve ``measurement`` (it carries its view
+        and a search cost, and ``search.grid.enabled``)."""
+        grid = self.config.search.grid
+        return grid.enabled and measurement.view is not None and measurement.search is not None
+
+    def correlate(
+        self,
+        measurement: Measurement,
+        window: AltitudeWindow,
+        yaw_range: tuple[float, float] | None = None,
+    ) -> Ranked:
+        """The structured search's peaks for ``measurement``, refined under its full
+        cost, best first, over ``yaw_range`` ((start, width) degrees; None: the
+        heading's, or every yaw)."""
+        if measurement.view is None or measurement.search is None:
+            raise ValueError("the structured search needs the view and a search cost")
+        yaws = measurement.yaw_range() if yaw_range is None else yaw_range
+        costs = (measurement.search, measurement.cost)
+        return self.correlator.search(measurement.view, costs, window, self.generator, yaws)
+
+    def around(self, ranked: Ranked, count: int, window: AltitudeWindow) -> Particles:
+        """``count`` equally weighted particles at and around ``ranked``'s poses: every
+        pose once (the best ``count`` when there are more), then scattered copies
+        (``search.grid.spread_m``), best poses first."""
+        if count <= len(ranked):
+            return ranked.particles.take(torch.arange(count)).replace(log_w=torch.zeros(count))
+        spread = self.config.search.grid.spread_m
+        copies = -(-count // len(ranked)) - 1
+        cloud = search.scatter(
+            ranked.particles,
+            copies,
+            (spread, 1.5 * spread, spread),
+            self.map.meters_per_pixel,
+            window,
+            self.generator,
+        )
+        poses = ranked.particles.replace(log_w=torch.zeros(len(ranked)))
+        return Particles.concat([poses, cloud]).take(torch.arange(count))
 
     def rank(
-        self, candidates: int, keep: int, cost: CostFunction, window: AltitudeWindow
+        self,
+        candidates: int,
+        keep: int,
+        cost: CostFunction,
+        window: AltitudeWindow,
+        yaw_range: tuple[float, float] | None = None,
     ) -> Ranked:
-        """The global search every move draws from: the ``keep`` best of ``candidates``
-        uniform poses over the map, ``window`` and all yaws under ``cost``, best first."""
-        return search.best_of_uniform(candidates, keep, cost, self.map, window, self.generator)
+        """The uniform ranking: the ``keep`` best of ``candidates`` uniform poses over the
+        map, ``window`` and all yaws (or ``yaw_range``) under ``cost``, best first."""
+        return search.best_of_uniform(
+            candidates, keep, cost, self.map, window, self.generator, yaw_range
+        )
 
     def draw(
         self,
         count: int,
-        search_cost: CostFunction | None,
+        measurement: Measurement,
         candidates: int,
         window: AltitudeWindow,
+        structured: bool = True,
     ) -> Particles:
         """``count`` equally weighted particles over the whole map (``window``, all
-        yaws): the best of ``candidates`` under ``search_cost``, or uniform ones without
-        it (or when ``candidates`` are no more than ``count``)."""
+        yaws): around the structured search's peaks (:meth:`around`) when it serves the
+        measurement and ``structured``, else the best of ``candidates`` under its search
+        cost, or uniform ones without one (or when ``candidates`` are no more than
+        ``count``)."""
+        search_cost, yaws = measurement.search, measurement.yaw_range()
         if search_cost is None or not is_search(candidates, count):
-            return initial.uniform(count, self.map, window, self.generator)
-        return self.rank(candidates, count, search_cost, window).particles
+            return initial.uniform(count, self.map, window, self.generator, yaw_range=yaws)
+        if structured and self.structured(measurement):
+            return self.around(self.correlate(measurement, window), count, window)
+        return self.rank(candidates, count, search_cost, window, yaws).particles
 
     def explore(
-        self, particles: Particles, search_cost: CostFunction | None, window: AltitudeWindow
+        self, particles: Particles, measurement: Measurement, window: AltitudeWindow
     ) -> Particles:
         """Replace the lightest ``search.explore.share`` of the configured particles by
-        fresh ones drawn over the whole map (:meth:`draw` of ``search.explore.candidates``),
-        weighted like the lightest kept particle (a searched draw ``search.explore.weight``
-        times that)."""
+        fresh ones drawn over the whole map (:meth:`draw` of ``search.explore.candidates``;
+        structured every ``search.grid.explore_frames`` frames), weighted like the
+        lightest kept particle (a searched draw ``search.explore.weight`` times that)."""
         settings = self.config.search.explore
         count = min(len(particles) // 2, round(settings.share * self.config.particles))
         if count == 0:
             return particles
         keep = torch.argsort(particles.log_w, descending=True)[: len(particles) - count]
-        fresh = self.draw(count, search_cost, settings.candidates, window)
+        every = self.config.search.grid.explore_frames
+        structured = every > 0 and (self.frames - 1) % every == 0
+        fresh = self.draw(count, measurement, settings.candidates, window, structured)
         weight = float(particles.log_w[keep].min())
-        if search_cost is not None and is_search(settings.candidates, count):
+        if measurement.search is not None and is_search(settings.candidates, count):
             weight += math.log(settings.weight)
         fresh = fresh.replace(log_w=torch.full((count,), weight, device=particles.device))
         return Particles.concat([particles.take(keep), fresh])
@@ -103,8 +165,7 @@ class SearchMoves:
         particles: Particles,
         log_w: torch.Tensor,
         log_likelihood: Callable[[torch.Tensor], torch.Tensor],
-        cost: CostFunction,
-        search_cost: CostFunction | None,
+        measurement: Measurement,
         window: AltitudeWindow,
     ) -> tuple[Particles, int]:
         """Recovery: add ``recovery.reseed_share x particles`` fresh particles, weighed by
@@ -113,18 +174,23 @@ class SearchMoves:
         cloud (``log_w``: its unnormalised log weights). Returns the particles and the
         count added.
 
-        The fresh particles are the best of a global search (:meth:`draw`), or without
+        The fresh particles come from a global search (:meth:`draw`), or without
         a search cost the best-fitting ``1 / recovery.reseed_candidates`` of uniform
         candidates. The current cloud is kept: if it was right after all, it wins again,
         and the false alarm cost one frame of extra particles."""
         c = self.config
         count = round(c.recovery.reseed_share * c.particles)
-        if search_cost is not None and c.search.candidates > 0:
-            fresh = self.draw(count, search_cost, c.search.candidates, window)
+        cost = measurement.cost
+        if measurement.search is not None and c.search.candidates > 0:
+            fresh = self.draw(count, measurement, c.search.candidates, window)
             fresh_costs = cost(fresh)
         else:
             candidates = initial.uniform(
-                count * c.recovery.reseed_candidates, self.map, window, self.generator
+                count * c.recovery.reseed_candidates,
+                self.map,
+                window,
+                self.generator,
+                yaw_range=measurement.yaw_range(),
             )
             candidate_costs = cost(candidates)
             best = torch.topk(candidate_costs, count, largest=False).indices
@@ -138,7 +204,7 @@ class SearchMoves:
         self,
         particles: Particles,
         current: Estimate,
-        search_cost: CostFunction,
+        measurement: Measurement,
         window: AltitudeWindow,
     ) -> tuple[Particles, int]:
         """Ask a global search for a place more than three DBSCAN radii from every mode
@@ -149,7 +215,10 @@ class SearchMoves:
         to come decide. Returns the particles and the count added (0: no rival)."""
         c = self.config
         mpp = self.map.meters_per_pixel
-        ranked = self._far_candidates(current, search_cost, window)
+        search_cost = measurement.search
+        if search_cost is None:
+            return particles, 0
+        ranked = self._far_candidates(current, measurement, window)
         if len(ranked) == 0:
             return particles, 0
         refine = partial(search.refine, cost=search_cost, meters_per_pixel=mpp, alt_range=window)
@@ -174,15 +243,43 @@ class SearchMoves:
         return Particles.concat([particles, cloud]), count
 
     def _far_candidates(
-        self, current: Estimate, search_cost: CostFunction, window: AltitudeWindow
+        self, current: Estimate, measurement: Measurement, window: AltitudeWindow
     ) -> Ranked:
         """The best ``search.recheck.keep`` poses of a recheck's global search that lie
-        more than :func:`localization.modes.mode_reach_m` from every mode, best first."""
+        more than :func:`localization.modes.mode_reach_m` from every mode, best first:
+        the structured search near the estimate's heading and height
+        (``search.grid.recheck_yaw_deg``, one coarse altitude step), or the uniform
+        ranking."""
         settings = self.config.search.recheck
-        ranked = self.rank(settings.candidates, 4 * settings.keep, search_cost, window)
+        if self.structured(measurement):
+            ranked = self.correlate(*self._recheck_grid(current, measurement, window))
+        elif measurement.search is not None:
+            ranked = self.rank(
+                settings.candidates,
+                4 * settings.keep,
+                measurement.search,
+                window,
+                measurement.yaw_range(),
+            )
+        else:
+            raise ValueError("a recheck needs a search cost")
         far = torch.ones(len(ranked), dtype=torch.bool, device=ranked.costs.device)
         reach_m = mode_reach_m(self.config.modes)
         for mode in current.modes or (current.mode,):
             gap = torch.hypot(ranked.particles.col - mode.col, ranked.particles.row - mode.row)
             far &= gap * self.map.meters_per_pixel > reach_m
         return ranked.take(torch.nonzero(far).reshape(-1)[: settings.keep])
+
+    def _recheck_grid(
+        self, current: Estimate, measurement: Measurement, window: AltitudeWindow
+    ) -> tuple[Measurement, AltitudeWindow, tuple[float, float]]:
+        """The structured recheck's arguments: the altitudes within one coarse step of the
+        estimate's (inside ``window``) and the headings within
+        ``search.grid.recheck_yaw_deg`` of its (the compass's, when the frame has one)."""
+        grid = self.config.search.grid
+        alt, yaw = current.mode.alt, current.mode.yaw
+        low = min(max(window[0], alt / grid.alt_ratio), window[1])
+        high = max(min(window[1], alt * grid.alt_ratio), low)
+        span = grid.recheck_yaw_deg
+        heading = measurement.yaw_range()
+        return measurement, (low, high), (yaw - span, 2 * span) if heading is None else heading

@@ -11,6 +11,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable, Iterator, Mapping
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -25,11 +26,17 @@ from localization.maps import SemanticMap
 from localization.measurement.swa import ChannelConfusion, swa_costs
 from localization.metrics import METRIC_FIELDS, compute_metrics
 from localization.motion import Odometry
-from localization.observation import observation_from_mask
+from localization.observation import Observation, observation_from_mask
 from localization.odometry import odometry_sequence
 from localization.plots import plot_errors, plot_trajectory
 from localization.scored import score, write_scored_csv
-from localization.state import CostFunction, Measurement, MeasurementFactory, Particles
+from localization.state import (
+    CostFunction,
+    Measurement,
+    MeasurementFactory,
+    Particles,
+    YawPrior,
+)
 from localization.trajectory import FrameEstimate, trajectory_csv
 from localization.types import LocalizeOptions, LocalizeResult, MaskSource
 from mafs_tools.camera import Camera
@@ -59,6 +66,9 @@ __all__ = [
 ]
 
 _log = logging.getLogger(__name__)
+
+COMPASS_COLUMN = "compass_yaw_deg"
+"""The telemetry column of the heading the drone reports (docs/dataset-format.md)."""
 
 METHOD_NAMES: dict[str, str] = {
     "swa": "SWA-PF",
@@ -151,9 +161,10 @@ def iterate_filter(
             col=float(col), row=float(row), alt=options.prior.alt_m, yaw=options.prior.yaw_deg
         )
     pf.initialise(centre_class=centre_class, prior=prior)
+    headings = compass_headings(route, options.yaw_prior_deg)
     for index in range(_frame_count(route, options)):
         start = time.perf_counter()
-        measurement = measure_frame(index)
+        measurement = replace(measure_frame(index), heading=headings[index])
         result = pf.step(odometry[index], measurement)
         seconds = time.perf_counter() - start
         if on_step is not None and pf.particles is not None:
@@ -172,6 +183,21 @@ def semantic_weights(
     return confusion.class_weights()
 
 
+def compass_headings(route: RouteDir, sigma_deg: float | None) -> list[YawPrior | None]:
+    """Each frame's yaw prior: the telemetry's ``compass_yaw_deg`` (the heading the drone
+    reports, a sensor reading like the odometry columns, never the ``yaw_deg`` truth)
+    good to ``sigma_deg``; None for every frame without the column, for a frame whose
+    reading is missing, or when ``sigma_deg`` is None."""
+    compass = route.frames.extra.get(COMPASS_COLUMN)
+    if sigma_deg is None or compass is None:
+        return [None] * len(route.frames)
+    readings = np.asarray(compass, dtype=np.float64)
+    return [
+        YawPrior(float(value) % 360.0, sigma_deg) if np.isfinite(value) else None
+        for value in readings
+    ]
+
+
 def swa_measure(
     semantic_map: SemanticMap,
     camera: Camera,
@@ -179,12 +205,12 @@ def swa_measure(
     confusion: ChannelConfusion | None = None,
 ) -> Callable[[NDArray[np.uint8]], Measurement]:
     """``UAV mask -> Measurement`` of SWA: the cost at ``options.samples`` mask points, the
-    search cost at ``options.search_samples``; the class weights measured from
-    ``confusion`` (see :func:`semantic_weights`)."""
+    search cost and the structured search's view at ``options.search_samples``; the class
+    weights measured from ``confusion`` (see :func:`semantic_weights`)."""
     weights = semantic_weights(options, confusion)
 
-    def bind(mask: NDArray[np.uint8], samples: int) -> CostFunction:
-        obs = observation_from_mask(
+    def observe(mask: NDArray[np.uint8], samples: int) -> Observation:
+        return observation_from_mask(
             mask,
             camera,
             samples,
@@ -192,12 +218,16 @@ def swa_measure(
             centre_weight=options.centre_weight,
             device=options.device,
         )
+
+    def bind(obs: Observation) -> CostFunction:
         return lambda particles: swa_costs(particles, obs, semantic_map)
 
     def measure(mask: NDArray[np.uint8]) -> Measurement:
-        cost = bind(mask, options.samples)
-        search = bind(mask, options.search_samples) if options.search_samples > 0 else None
-        return Measurement(cost, search)
+        cost = bind(observe(mask, options.samples))
+        if options.search_samples <= 0:
+            return Measurement(cost)
+        view = observe(mask, options.search_samples)
+        return Measurement(cost, bind(view), view)
 
     return measure
 

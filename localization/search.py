@@ -52,15 +52,16 @@ def best_of_uniform(
     semantic_map: SemanticMap,
     alt_range: tuple[float, float],
     generator: torch.Generator,
+    yaw_range: tuple[float, float] | None = None,
 ) -> Ranked:
     """The ``keep`` lowest-cost of ``candidates`` poses drawn uniformly over the map, the
-    altitude range (m) and all yaws, best first."""
+    altitude range (m) and all yaws (or ``yaw_range``: (start, width) degrees), best
+    first."""
     keep = min(keep, candidates)
     best: Ranked | None = None
     for start in range(0, candidates, SEARCH_CHUNK):
-        batch = initial.uniform(
-            min(SEARCH_CHUNK, candidates - start), semantic_map, alt_range, generator
-        )
+        size = min(SEARCH_CHUNK, candidates - start)
+        batch = initial.uniform(size, semantic_map, alt_range, generator, yaw_range=yaw_range)
         ranked = Ranked(batch, cost(batch))
         if best is not None:
             ranked = Ranked(

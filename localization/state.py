@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import torch
 
+from localization.observation import Observation
+
 
 @dataclass(frozen=True)
 class Particles:
@@ -90,6 +92,25 @@ def effective_sample_size(log_w: torch.Tensor) -> float:
     return float(1.0 / torch.sum(w * w))
 
 
+YAW_PRIOR_SIGMAS = 3.0
+"""A yaw prior keeps the filter's yaws within this many sigma of the heading."""
+
+
+@dataclass(frozen=True)
+class YawPrior:
+    """A frame's compass heading: ``yaw_deg`` degrees clockwise from north, good to
+    ``sigma_deg`` (1 sigma, bias included). The filter's searches and particles keep
+    their yaws within :data:`YAW_PRIOR_SIGMAS` sigma of it."""
+
+    yaw_deg: float
+    sigma_deg: float
+
+    def yaw_range(self) -> tuple[float, float]:
+        """(start, width) degrees of the yaws the prior allows (width at most 360)."""
+        width = min(360.0, 2 * YAW_PRIOR_SIGMAS * self.sigma_deg)
+        return self.yaw_deg - width / 2, width
+
+
 CostFunction = Callable[[Particles], torch.Tensor]
 """A measurement model bound to one frame: particles -> (N,) float32 costs (lower is better)."""
 
@@ -99,11 +120,20 @@ class Measurement:
     """One frame's measurement model, the seam between every model and the filter:
     ``cost`` weighs the filter's particles; ``search``, when the model has one, is a cheap
     version of the same cost for scoring the many poses of a global search
-    (:mod:`localization.moves`). A new kind of measurement (another level of detail, a
+    (:mod:`localization.moves`); ``view``, when the model has one, is the search cost's
+    sample points, which the structured search (:mod:`localization.correlation`)
+    correlates with the map at every translation; ``heading``, when the flight records
+    one, the compass's yaw prior. A new kind of measurement (another level of detail, a
     confidence) is a new field here, read by the steps that use it."""
 
     cost: CostFunction
     search: CostFunction | None = None
+    view: Observation | None = None
+    heading: YawPrior | None = None
+
+    def yaw_range(self) -> tuple[float, float] | None:
+        """(start, width) degrees of the yaws the heading allows; None: every yaw."""
+        return None if self.heading is None else self.heading.yaw_range()
 
 
 MeasurementFactory = Callable[[int], Measurement]

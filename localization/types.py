@@ -62,6 +62,10 @@ class LocalizeOptions:
     device: str = "cpu"
     prior: Pose | None = None
     max_frames: Annotated[int | None, Range(1)] = None
+    yaw_prior_deg: Annotated[float | None, Range(0.0, 180.0, low_open=True, unit="deg")] = 10.0
+    """1-sigma of the compass heading prior (the telemetry's ``compass_yaw_deg``, used
+    when the route has that column): the searches and the particles keep their yaws
+    within 3 sigma of each frame's heading. None: no yaw prior."""
     fields_cache: str | None = None
     """Folder for memory-mapped distance fields (big maps: RAM only for the pages the
     particles read), reused by later runs on the same map and settings; None: in RAM.

@@ -93,6 +93,22 @@ def _parse_altitude_prior(
     return alt - 2 * sigma, alt + 2 * sigma
 
 
+def _parse_yaw_prior(ctx: click.Context, param: click.Parameter, value: str | None) -> float | None:
+    """``telemetry[,SIGMA_DEG]`` -> SIGMA_DEG (default 10); ``none`` -> None."""
+    if value is None or value.strip().lower() == "none":
+        return None
+    source, _, sigma = value.partition(",")
+    if source.strip().lower() != "telemetry":
+        raise click.BadParameter(f"expected telemetry[,SIGMA_DEG] or none, got {value!r}")
+    try:
+        sigma_deg = float(sigma) if sigma.strip() else 10.0
+    except ValueError:
+        raise click.BadParameter(f"expected telemetry[,SIGMA_DEG], got {value!r}") from None
+    if not 0 < sigma_deg <= 180:
+        raise click.BadParameter(f"SIGMA_DEG must be in (0, 180], got {value!r}")
+    return sigma_deg
+
+
 @click.command()
 @existing_dirs_argument("route_dirs")
 @out_option("Output folder; with several routes, OUT/<route folder name>/ for each.")
@@ -157,6 +173,14 @@ def _parse_altitude_prior(
     help="ALT_M[,SIGMA_M]: known height above the mapped ground at the first frame (the "
     "take-off point's height above the area plus the barometric relative height); "
     "replaces --altitude-range by ALT +- 2 SIGMA (SIGMA default 5 m).",
+)
+@run_setting(
+    "--yaw-prior",
+    key="localize.yaw_prior_deg",
+    callback=_parse_yaw_prior,
+    help="telemetry[,SIGMA_DEG] or none: keep the yaws within 3 SIGMA of the heading the "
+    "drone reports (telemetry column compass_yaw_deg; SIGMA default 10 deg). On by default "
+    "when the route has that column; none turns it off.",
 )
 @run_setting(
     "--likelihood",

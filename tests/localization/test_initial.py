@@ -34,3 +34,13 @@ def test_initialisers_cover_what_they_promise(
         sigma_m=10,
     )
     assert abs(float(p.col.mean()) - 150) < 1 and abs(float(p.alt.mean()) - 200) < 1
+
+
+def test_a_uniform_draw_keeps_to_its_yaw_range_across_north(
+    tiny_map: SemanticMap, seeded: Callable[..., torch.Generator]
+) -> None:
+    u = initial.uniform(5000, tiny_map, (100, 300), seeded(), yaw_range=(340.0, 40.0))
+    offset = torch.remainder(u.yaw - 0.0 + 180.0, 360.0) - 180.0  # centred on north
+    assert float(offset.min()) >= -20.0 and float(offset.max()) <= 20.0
+    assert float(offset.min()) < -19.0 and float(offset.max()) > 19.0  # all of it
+    assert float(u.yaw.min()) >= 0.0 and float(u.yaw.max()) < 360.0

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from localization.config import MotionNoise
-from localization.motion import Odometry, predict
+from localization.motion import Odometry, clamp_yaw, predict
 from localization.state import Particles
 
 
@@ -73,3 +73,23 @@ def test_telemetry_odometry_keeps_the_world_displacement() -> None:
         assert step.east_m == pytest.approx(east[i] - east[i - 1])
         assert step.north_m == pytest.approx(north[i] - north[i - 1])
         assert step.east_north(123.0) == pytest.approx((step.east_m, step.north_m))
+
+
+def _yaw_offset(yaw: torch.Tensor, centre: float) -> torch.Tensor:
+    return torch.remainder(yaw - centre + 180.0, 360.0) - 180.0
+
+
+@pytest.mark.parametrize("centre", [0.0, 90.0, 355.0])
+def test_a_yaw_prior_clamps_yaws_into_its_window_across_north(centre: float) -> None:
+    yaws = torch.arange(0.0, 360.0, 0.5)
+    z = torch.zeros_like(yaws)
+    particles = Particles(z, z, z + 100, yaws, z)
+    clamped = clamp_yaw(particles, (centre - 30.0, 60.0))
+    offset = _yaw_offset(clamped.yaw, centre)
+    assert float(offset.abs().max()) <= 30.0 + 1e-4
+    assert float(clamped.yaw.min()) >= 0.0 and float(clamped.yaw.max()) < 360.0
+    inside = _yaw_offset(yaws, centre).abs() <= 30.0
+    assert torch.allclose(
+        _yaw_offset(clamped.yaw[inside], centre), _yaw_offset(yaws[inside], centre), atol=1e-4
+    )
+    assert torch.equal(clamp_yaw(particles, (centre, 360.0)).yaw, yaws)  # no narrowing

@@ -13,7 +13,7 @@ from localization import initial
 from localization.config import ExploreConfig, FilterConfig, RecoveryConfig, SearchConfig
 from localization.maps import SemanticMap
 from localization.moves import SearchMoves
-from localization.state import Particles
+from localization.state import Measurement, Particles
 
 TARGET = (150.0, 80.0)
 
@@ -33,8 +33,8 @@ def test_a_draw_is_the_best_of_its_candidates_or_uniform_without_a_search_cost(
     tiny_map: SemanticMap,
 ) -> None:
     moves = _moves(tiny_map, FilterConfig())
-    searched = moves.draw(50, _distance, 20_000, (100.0, 300.0))
-    uniform = moves.draw(50, None, 20_000, (100.0, 300.0))
+    searched = moves.draw(50, Measurement(_distance, _distance), 20_000, (100.0, 300.0))
+    uniform = moves.draw(50, Measurement(_distance), 20_000, (100.0, 300.0))
     assert len(searched) == len(uniform) == 50
     assert float(_distance(searched).max()) < 10.0
     assert float(_distance(uniform).median()) > 30.0
@@ -48,7 +48,8 @@ def test_exploring_replaces_the_lightest_particles(
     config = FilterConfig(particles=1000, search=SearchConfig(explore=ExploreConfig(share=0.1)))
     cloud = initial.uniform(1000, tiny_map, (100.0, 300.0), seeded(0))
     cloud = cloud.replace(log_w=-torch.arange(1000, dtype=torch.float32))
-    explored = _moves(tiny_map, config).explore(cloud, _distance if search else None, (100, 300))
+    measurement = Measurement(_distance, _distance if search else None)
+    explored = _moves(tiny_map, config).explore(cloud, measurement, (100, 300))
     assert len(explored) == 1000
     assert torch.equal(explored.col[:900], cloud.col[:900])  # the 900 heaviest, in order
     lightest_kept = -899.0
@@ -67,7 +68,7 @@ def test_a_reseed_adds_fresh_particles_with_the_clouds_prior_mass(
     log_w = torch.full((1000,), -math.log(1000))
     moves = _moves(tiny_map, config)
     particles, added = moves.reseed(
-        cloud, log_w, lambda costs: torch.zeros_like(costs), _distance, None, (100.0, 300.0)
+        cloud, log_w, lambda costs: torch.zeros_like(costs), Measurement(_distance), (100.0, 300.0)
     )
     assert added == 200 and len(particles) == 1200
     weights = particles.normalised_weights()

@@ -13,7 +13,7 @@ from localization.config import AdaptiveConfig, AltitudeConfig, FilterConfig
 from localization.maps import SemanticMap
 from localization.measurement.swa import swa_costs
 from localization.observation import observation_from_mask
-from localization.run import localize_route
+from localization.run import compass_headings, localize_route
 from localization.state import Particles
 from localization.types import LocalizeOptions
 from mafs_tools.cli.main import main
@@ -344,3 +344,47 @@ def test_a_run_that_never_converges_writes_strict_json(make_route, tmp_path: Pat
     assert metrics["fitting_frame"] == -1
     assert metrics["fitting_time_s"] is None and metrics["fitting_flight_time_s"] is None
     assert "null" in metrics["fields"]["fitting_time_s"]
+
+
+def test_compass_headings_are_the_telemetrys_compass_readings(
+    paper_route: Path, make_route
+) -> None:
+    route = RouteDir.open(paper_route)
+    compass = route.frames.extra["compass_yaw_deg"]
+    headings = compass_headings(route, 7.0)
+    assert [h.yaw_deg if h else None for h in headings] == pytest.approx(list(compass % 360))
+    assert {h.sigma_deg if h else None for h in headings} == {7.0}
+    assert compass_headings(route, None) == [None] * len(route.frames)
+    plain = RouteDir.open(make_route())
+    assert "compass_yaw_deg" not in plain.frames.extra
+    assert compass_headings(plain, 10.0) == [None] * len(plain.frames)
+
+
+@pytest.mark.parametrize("sigma", [10.0, None])
+def test_the_yaw_prior_keeps_every_particle_near_the_compass(
+    paper_route: Path, sigma: float | None
+) -> None:
+    route = RouteDir.open(paper_route)
+    compass = route.frames.extra["compass_yaw_deg"]
+    worst: list[float] = []
+
+    def check(index: int, particles: Particles) -> None:
+        offset = torch.remainder(particles.yaw - float(compass[index]) + 180.0, 360.0) - 180.0
+        worst.append(float(offset.abs().max()))
+
+    options = LocalizeOptions(seed=0, max_frames=4, yaw_prior_deg=sigma)
+    localize_route(route, FAST, options, progress=False, on_step=check)
+    if sigma is None:
+        assert min(worst) > 90.0  # no prior: the search keeps other headings alive
+    else:
+        assert max(worst) <= 3 * sigma + 1e-3
+
+
+@pytest.mark.parametrize("value", ["compass", "telemetry,abc", "telemetry,0", "telemetry,200"])
+def test_a_bad_yaw_prior_is_refused_in_one_line(
+    make_route, tmp_path: Path, capsys, value: str
+) -> None:
+    args = ["localize", str(make_route()), "--masks", "--out", str(tmp_path / "o")]
+    assert main([*args, "--yaw-prior", value]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--yaw-prior" in err
