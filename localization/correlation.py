@@ -320,8 +320,10 @@ def structured_search(
     meters_per_pixel: float,
     window: tuple[float, float],
     generator: torch.Generator,
+    peaks: int | None = None,
 ) -> Ranked:
-    """The best poses of the view over the whole map, one per coarse peak, best first,
+    """The best poses of the view over the whole map, one per coarse peak (``peaks``,
+    default ``settings.peaks``), best first,
     with their costs under the frame's full cost. ``costs``: (the cheap search cost of
     ``obs``'s points, the full cost; on a map of look-alike places only the dense view
     tells the true block by its trees and gaps). The coarse peaks of
@@ -329,13 +331,13 @@ def structured_search(
     (:func:`best_per_peak`), then moved downhill under the full cost
     (:func:`localization.search.refine`). Altitudes stay in ``window``."""
     search_cost, cost = costs
-    peaks = grid_peaks(coarse, obs, grid, meters_per_pixel, settings.peaks)
-    if len(peaks) == 0:
-        return peaks
-    candidates = fine_lattice(peaks, settings, grid, meters_per_pixel)
+    found = grid_peaks(coarse, obs, grid, meters_per_pixel, peaks or settings.peaks)
+    if len(found) == 0:
+        return found
+    candidates = fine_lattice(found, settings, grid, meters_per_pixel)
     low, high = window
     candidates = candidates.replace(alt=candidates.alt.clamp(low, high))
-    best = best_per_peak(candidates, len(peaks), search_cost, cost)
+    best = best_per_peak(candidates, len(found), search_cost, cost)
     steps = RefineSteps(
         xy_m=settings.fine_xy_m / 2, alt_m=max(1.0, alt_m_step(grid, settings) / 2), yaw_deg=1.8
     )
@@ -371,12 +373,13 @@ class MapCorrelator:
         window: tuple[float, float],
         generator: torch.Generator,
         yaw_range: tuple[float, float] | None = None,
+        peaks: int | None = None,
     ) -> Ranked:
         """:func:`structured_search` of ``view`` (``costs``: its search cost, the full
         cost) over altitudes ``window`` (metres) and all yaws, or ``yaw_range`` (start,
-        width degrees)."""
+        width degrees), keeping ``peaks`` (default ``settings.peaks``)."""
         s = self.settings
         grid = PoseGrid.spanning(window, s.alt_ratio, s.yaw_step_deg, yaw_range)
         coarse = self.coarse(view, window[1])
         mpp = self.map.meters_per_pixel
-        return structured_search(coarse, view, costs, grid, s, mpp, window, generator)
+        return structured_search(coarse, view, costs, grid, s, mpp, window, generator, peaks)

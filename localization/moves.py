@@ -26,6 +26,7 @@ from localization.estimate import Estimate
 from localization.maps import SemanticMap
 from localization.modes import mode_reach_m, pose_particles
 from localization.motion import Odometry
+from localization.resampling import systematic
 from localization.search import Ranked
 from localization.state import CostFunction, Measurement, Particles
 
@@ -76,34 +77,39 @@ class SearchMoves:
         measurement: Measurement,
         window: AltitudeWindow,
         yaw_range: tuple[float, float] | None = None,
+        peaks: int | None = None,
     ) -> Ranked:
-        """The structured search's peaks for ``measurement``, refined under its full
-        cost, best first, over ``yaw_range`` ((start, width) degrees; None: the
-        heading's, or every yaw)."""
+        """The structured search's ``peaks`` (default ``search.grid.peaks``) for
+        ``measurement``, refined under its full cost, best first, over ``yaw_range``
+        ((start, width) degrees; None: the heading's, or every yaw)."""
         if measurement.view is None or measurement.search is None:
             raise ValueError("the structured search needs the view and a search cost")
         yaws = measurement.yaw_range() if yaw_range is None else yaw_range
         costs = (measurement.search, measurement.cost)
-        return self.correlator.search(measurement.view, costs, window, self.generator, yaws)
+        return self.correlator.search(measurement.view, costs, window, self.generator, yaws, peaks)
 
     def around(self, ranked: Ranked, count: int, window: AltitudeWindow) -> Particles:
         """``count`` equally weighted particles at and around ``ranked``'s poses: every
         pose once (the best ``count`` when there are more), then scattered copies
-        (``search.grid.spread_m``), best poses first."""
+        (``search.grid.spread_m``) of poses drawn in proportion to their likelihood
+        under the filter's scale, so the places that fit the view get the particles to
+        resolve their basins (a data-driven proposal, as the best-of-uniform draw is)."""
+        poses = ranked.particles.replace(log_w=torch.zeros(len(ranked)))
         if count <= len(ranked):
-            return ranked.particles.take(torch.arange(count)).replace(log_w=torch.zeros(count))
+            return poses.take(torch.arange(count))
         spread = self.config.search.grid.spread_m
-        copies = -(-count // len(ranked)) - 1
+        scale = self.config.likelihood.scale_for()
+        share = torch.softmax(-(ranked.costs - ranked.costs.min()).double() / scale, dim=0)
+        drawn = systematic(share.float(), count - len(ranked), self.generator)
         cloud = search.scatter(
-            ranked.particles,
-            copies,
+            ranked.particles.take(drawn),
+            1,
             (spread, 1.5 * spread, spread),
             self.map.meters_per_pixel,
             window,
             self.generator,
         )
-        poses = ranked.particles.replace(log_w=torch.zeros(len(ranked)))
-        return Particles.concat([poses, cloud]).take(torch.arange(count))
+        return Particles.concat([poses, cloud])
 
     def rank(
         self,
@@ -136,7 +142,8 @@ class SearchMoves:
         if search_cost is None or not is_search(candidates, count):
             return initial.uniform(count, self.map, window, self.generator, yaw_range=yaws)
         if structured and self.structured(measurement):
-            return self.around(self.correlate(measurement, window), count, window)
+            peaks = min(count, self.config.search.grid.peaks)
+            return self.around(self.correlate(measurement, window, peaks=peaks), count, window)
         return self.rank(candidates, count, search_cost, window, yaws).particles
 
     def explore(
@@ -252,7 +259,8 @@ class SearchMoves:
         ranking."""
         settings = self.config.search.recheck
         if self.structured(measurement):
-            ranked = self.correlate(*self._recheck_grid(current, measurement, window))
+            grid = self._recheck_grid(current, measurement, window)
+            ranked = self.correlate(*grid, peaks=4 * settings.keep)
         elif measurement.search is not None:
             ranked = self.rank(
                 settings.candidates,

@@ -13,6 +13,7 @@ from localization import initial
 from localization.config import ExploreConfig, FilterConfig, RecoveryConfig, SearchConfig
 from localization.maps import SemanticMap
 from localization.moves import SearchMoves
+from localization.search import Ranked
 from localization.state import Measurement, Particles
 
 TARGET = (150.0, 80.0)
@@ -76,3 +77,15 @@ def test_a_reseed_adds_fresh_particles_with_the_clouds_prior_mass(
     assert float(_distance(particles.take(torch.arange(1000, 1200))).max()) < float(
         _distance(cloud).median()
     )  # the best quarter of uniform candidates (reseed_candidates 4)
+
+
+def test_particles_around_peaks_go_to_the_places_that_fit(tiny_map: SemanticMap) -> None:
+    z = torch.zeros(2)
+    peaks = Particles(torch.tensor([50.0, 250.0]), torch.tensor([50.0, 150.0]), z + 200, z, z)
+    ranked = Ranked(peaks, torch.tensor([1.0, 1.5]))  # two scales of the likelihood apart
+    drawn = _moves(tiny_map, FilterConfig()).around(ranked, 200, (100.0, 300.0))
+    assert len(drawn) == 200 and torch.equal(drawn.log_w, torch.zeros(200))
+    near_first = int((torch.hypot(drawn.col - 50, drawn.row - 50) < 20).sum())
+    near_second = int((torch.hypot(drawn.col - 250, drawn.row - 150) < 20).sum())
+    assert near_first + near_second == 200 and near_second >= 1  # every peak kept
+    assert near_first / near_second == pytest.approx(math.exp(2.0), rel=0.1)
