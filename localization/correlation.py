@@ -30,6 +30,9 @@ from localization.observation import Observation
 from localization.search import Ranked, RefineSteps, refine
 from localization.state import CostFunction, Particles
 
+_STRIP_CELLS = 64
+"""Coarse rows averaged per strip (bounds the float32 temporaries on a big map)."""
+
 
 @dataclass(frozen=True)
 class CoarseFields:
@@ -63,10 +66,13 @@ class CoarseFields:
         outside = float(semantic_map.outside_px)
         values = np.full((channels, rows + 2 * pad, cols + 2 * pad), outside, dtype=np.float32)
         for channel in range(channels):
-            block = np.full((rows * factor, cols * factor), outside, dtype=np.float32)
-            block[:height, :width] = interior[channel]
-            means = block.reshape(rows, factor, cols, factor).mean(axis=(1, 3))
-            values[channel, pad : pad + rows, pad : pad + cols] = means
+            for top in range(0, rows, _STRIP_CELLS):  # strips: small temporaries on big maps
+                count = min(_STRIP_CELLS, rows - top)
+                block = np.full((count * factor, cols * factor), outside, dtype=np.float32)
+                strip = interior[channel, top * factor : (top + count) * factor]
+                block[: strip.shape[0], :width] = strip
+                means = block.reshape(count, factor, cols, factor).mean(axis=(1, 3))
+                values[channel, pad + top : pad + top + count, pad : pad + cols] = means
         return cls(values, factor, pad, outside)
 
 
@@ -200,7 +206,7 @@ def grid_peaks(
 ) -> Ranked:
     """The ``keep`` lowest local minima (within ``nms_cells``) over the coarse
     translations of the best cost over ``grid``'s yaws and altitudes at each, best
-    first, as working-grid poses at their cells' centres."""
+    first, as working-grid poses at their cells' centres (on ``obs``'s device)."""
     rows, cols = coarse.shape
     best = np.full((rows, cols), np.inf, dtype=np.float32)
     pose = np.zeros((rows, cols), dtype=np.int64)
@@ -219,14 +225,14 @@ def grid_peaks(
     f = coarse.factor
 
     def tensor(values: NDArray[np.generic]) -> torch.Tensor:
-        return torch.as_tensor(np.asarray(values, dtype=np.float32))
+        return torch.as_tensor(np.asarray(values, dtype=np.float32), device=obs.right.device)
 
     particles = Particles(
         tensor((c + 0.5) * f),
         tensor((r + 0.5) * f),
         tensor(grid.alts_m[chosen // yaws]),
         tensor(grid.yaws_deg[chosen % yaws]),
-        torch.zeros(len(order)),
+        torch.zeros(len(order), device=obs.right.device),
     )
     return Ranked(particles, tensor(best.reshape(-1)[order]))
 
@@ -300,14 +306,15 @@ def best_per_peak(
     """(peaks,) the best of each peak's consecutive run of lattice poses in
     ``candidates`` (peak-major): its :data:`SHORTLIST` best under ``search_cost``, then
     the best of those under ``cost``; in peak order, with their ``cost``."""
+    device = candidates.device
     cheap = search_cost(candidates).reshape(peaks, -1)
     short = min(SHORTLIST, cheap.shape[1])
     picked = torch.topk(cheap, short, dim=1, largest=False).indices
-    offsets = torch.arange(peaks)[:, None] * cheap.shape[1]
+    offsets = torch.arange(peaks, device=device)[:, None] * cheap.shape[1]
     shortlist = candidates.take((offsets + picked).reshape(-1))
     costs = cost(shortlist).reshape(peaks, short)
     choice = torch.argmin(costs, dim=1)
-    index = torch.arange(peaks) * short + choice
+    index = torch.arange(peaks, device=device) * short + choice
     return Ranked(shortlist.take(index), costs.gather(1, choice[:, None])[:, 0])
 
 

@@ -94,9 +94,10 @@ class SearchMoves:
         (``search.grid.spread_m``) of poses drawn in proportion to their likelihood
         under the filter's scale, so the places that fit the view get the particles to
         resolve their basins (a data-driven proposal, as the best-of-uniform draw is)."""
-        poses = ranked.particles.replace(log_w=torch.zeros(len(ranked)))
+        device = ranked.particles.device
+        poses = ranked.particles.replace(log_w=torch.zeros(len(ranked), device=device))
         if count <= len(ranked):
-            return poses.take(torch.arange(count))
+            return poses.take(torch.arange(count, device=device))
         spread = self.config.search.grid.spread_m
         scale = self.config.likelihood.scale_for()
         share = torch.softmax(-(ranked.costs - ranked.costs.min()).double() / scale, dim=0)

@@ -200,3 +200,19 @@ def test_the_correlator_widens_its_border_for_a_higher_view(
     assert correlator.coarse(obs, 15.0) is low
     high = correlator.coarse(obs, 80.0)
     assert high.pad > low.pad and high.shape == low.shape
+
+
+@pytest.mark.parametrize("factor", [1, 3, 7])
+def test_coarse_fields_are_block_means_with_the_off_map_cost_beyond_the_edge(
+    small_case: tuple[SemanticMap, Observation], factor: int
+) -> None:
+    smap, _ = small_case
+    coarse = CoarseFields.build(smap, factor, pad=2)
+    interior = smap.interior.numpy().astype(np.float64)
+    rows, cols = coarse.shape
+    assert (rows, cols) == (-(-90 // factor), -(-120 // factor))
+    padded = np.full((5, rows * factor, cols * factor), float(smap.outside_px))
+    padded[:, :90, :120] = interior
+    means = padded.reshape(5, rows, factor, cols, factor).mean(axis=(2, 4))
+    assert np.allclose(coarse.values[:, 2:-2, 2:-2], means, atol=1e-4)
+    assert np.all(coarse.values[:, :2] == smap.outside_px)
