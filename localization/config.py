@@ -291,9 +291,12 @@ class GridConfig:
     spread_m: Annotated[float, Range(0.0, 100.0, unit="m")] = 2.0
     """Particles drawn around a refined peak scatter by this (1 sigma, horizontal
     metres; altitude 1.5x, yaw this many degrees)."""
-    explore_frames: Annotated[int, Range(0, 10_000)] = 5
+    explore_frames: Annotated[int, Range(0, 10_000)] = 0
     """While not converged, every this many frames the exploration draws from the
-    structured search (the frames between use the uniform ranking; 0: never)."""
+    structured search (the frames between use the uniform ranking; 0: never, the
+    default: on the look-alike suburb, route 2, every 5 frames cost 2.5x the CPU and its
+    look-alike particles let a wrong block be declared at frame 44, while the uniform
+    ranking's exploration found and held the true block from frame 34)."""
     recheck_yaw_deg: Annotated[float, Range(0.0, 180.0, unit="deg")] = 30.0
     """A recheck looks for a far rival at headings within this of the estimate's (it
     tracks the heading through the odometry) and altitudes within one coarse step."""
