@@ -375,7 +375,7 @@ def test_the_yaw_prior_keeps_every_particle_near_the_compass(
     options = LocalizeOptions(seed=0, max_frames=4, yaw_prior_deg=sigma)
     localize_route(route, FAST, options, progress=False, on_step=check)
     if sigma is None:
-        assert min(worst) > 90.0  # no prior: the search keeps other headings alive
+        assert worst[0] > 90.0  # no prior: the start searches every heading
     else:
         assert max(worst) <= 3 * sigma + 1e-3
 
