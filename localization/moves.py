@@ -29,6 +29,7 @@ from localization.motion import Odometry
 from localization.resampling import systematic
 from localization.search import Ranked
 from localization.state import CostFunction, Measurement, Particles
+from mafs_tools.errors import ConfigError
 
 AltitudeWindow = tuple[float, float]
 """The altitudes (low, high) metres a particle may hold now."""
@@ -52,7 +53,11 @@ class SearchMoves:
     def __init__(
         self, config: FilterConfig, semantic_map: SemanticMap, generator: torch.Generator
     ) -> None:
+        if config.likelihood.scale is None:
+            raise ConfigError("filter.likelihood.scale is unset: resolve it before the moves")
         self.config = config
+        self.scale = config.likelihood.scale
+        """The likelihood's cost per e-fold, for sharing particles among the peaks."""
         self.map = semantic_map
         self.generator = generator
         self.recent: deque[tuple[CostFunction, Odometry | None]] = deque(
@@ -99,8 +104,7 @@ class SearchMoves:
         if count <= len(ranked):
             return poses.take(torch.arange(count, device=device))
         spread = self.config.search.grid.spread_m
-        scale = self.config.likelihood.scale_for()
-        share = torch.softmax(-(ranked.costs - ranked.costs.min()).double() / scale, dim=0)
+        share = torch.softmax(-(ranked.costs - ranked.costs.min()).double() / self.scale, dim=0)
         drawn = systematic(share.float(), count - len(ranked), self.generator)
         cloud = search.scatter(
             ranked.particles.take(drawn),
