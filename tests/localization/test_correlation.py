@@ -162,7 +162,7 @@ def test_identical_blocks_with_one_unique_feature_are_solved_from_a_uniform_star
         altitude=AltitudeConfig(range_m=(30.0, 80.0)),
         motion=MotionNoise(position_m=1.0, altitude_m=0.5, yaw_deg=1.0),
         search=SearchConfig(grid=GridConfig(cell_m=3.0, peaks=64)),
-    )
+    ).with_likelihood_scale("swa")
     pf = ParticleFilter(config, smap, seed=seed)
     pf.initialise()
     col, row, yaw = 5 * size + 25.0, 3 * size + 40.0, 20.0

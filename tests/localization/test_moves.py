@@ -27,7 +27,7 @@ def _distance(particles: Particles) -> torch.Tensor:
 def _moves(smap: SemanticMap, config: FilterConfig, seed: int = 0) -> SearchMoves:
     generator = torch.Generator()
     generator.manual_seed(seed)
-    return SearchMoves(config, smap, generator)
+    return SearchMoves(config.with_likelihood_scale("swa"), smap, generator)
 
 
 def test_a_draw_is_the_best_of_its_candidates_or_uniform_without_a_search_cost(
