@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.ndimage import gaussian_filter1d
 
-from mafs_tools.errors import InputError
+from mafs_tools.config import Range, check_ranges
+from mafs_tools.errors import ConfigError, InputError
 from mafs_tools.geo import MapGeoref, local_offsets_m, wrap_degrees
 
 PathKind = Literal["smooth", "lawnmower", "track"]
@@ -24,30 +25,33 @@ YawMode = Literal["track", "independent"]
 
 @dataclass(frozen=True)
 class FlightPlan:
-    """What to fly. Lengths in metres, speed in m/s, rate in frames per second."""
+    """What to fly. Lengths in metres, speed in m/s, rate in frames per second; the ranges
+    are those ``mafs simulate``'s options enforce (``--set plan.KEY`` reaches every field)."""
 
     kind: PathKind = "smooth"
-    length_m: float = 4000.0
-    speed_mps: float = 10.0
-    rate_hz: float = 1.0
-    altitude_m: float | tuple[float, float] = 200.0
+    length_m: Annotated[float, Range(1.0, unit="m")] = 4000.0
+    speed_mps: Annotated[float, Range(0.1, unit="m/s")] = 10.0
+    rate_hz: Annotated[float, Range(0.01, unit="Hz")] = 1.0
+    altitude_m: Annotated[float | tuple[float, float], Range(0.0, low_open=True, unit="m")] = 200.0
     """A fixed height, or a (low, high) range the height wanders smoothly within."""
     yaw_mode: YawMode = "track"
-    margin_m: float = 60.0
+    margin_m: Annotated[float, Range(0.0, unit="m")] = 60.0
     """Distance the path keeps from the map edge."""
-    lane_spacing_m: float = 150.0
+    lane_spacing_m: Annotated[float, Range(0.0, low_open=True, unit="m")] = 150.0
     """Distance between lawn-mower lanes."""
-    kidnap_frame: int | None = None
+    kidnap_frame: Annotated[int | None, Range(1)] = None
     """Kidnapped UAV: from this frame on the true path jumps by ``kidnap_m`` metres, which
     the odometry does not see."""
-    kidnap_m: float = 500.0
+    kidnap_m: Annotated[float, Range(0.0, unit="m")] = 500.0
 
     def __post_init__(self) -> None:
-        if self.length_m <= 0 or self.speed_mps <= 0 or self.rate_hz <= 0:
-            raise InputError("flight length, speed and rate must be positive")
+        check_ranges(self)
         low, high = self.altitude_range
-        if not 0 < low <= high:
-            raise InputError(f"altitude must be positive with low <= high, got {self.altitude_m}")
+        if not low <= high:
+            raise ConfigError(
+                "FlightPlan.altitude_m must be a (low, high) range with low <= high, "
+                f"got {self.altitude_m}"
+            )
 
     @property
     def altitude_range(self) -> tuple[float, float]:
