@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
 
@@ -16,7 +17,7 @@ from mafs_tools.cli.options import (
     out_option,
     verbosity_options,
 )
-from mafs_tools.cli.settings import settings_options, show
+from mafs_tools.cli.settings import given_options, setting_option, settings_options, show
 from mafs_tools.configs import config_names
 
 FRAME_STATE_BYTES = 512
@@ -29,12 +30,23 @@ if TYPE_CHECKING:
     import numpy as np
     from numpy.typing import NDArray
 
-    from mafs_tools.simulate.disagreement import Disagreement
     from mafs_tools.simulate.route import SimulationConfig, SimulationResult
-    from mafs_tools.simulate.trajectory import PathKind, YawMode
+
+F = TypeVar("F", bound=Callable[..., Any])
 
 
-def _parse_altitude(ctx: click.Context, param: click.Parameter, value: str) -> Any:
+SIMULATION_SETTINGS = "mafs_tools.simulate.settings:SimulationSettings"
+"""The configuration every flight option is a key of (``--set`` reaches them all)."""
+
+
+def simulate_setting(*decls: str, key: str, **kwargs: Any) -> Callable[[F], F]:
+    """An option for one key of :data:`SIMULATION_SETTINGS` (no default of its own)."""
+    return setting_option(*decls, key=key, root=SIMULATION_SETTINGS, **kwargs)
+
+
+def _parse_altitude(ctx: click.Context, param: click.Parameter, value: str | None) -> Any:
+    if value is None:
+        return None
     try:
         if "-" in value.strip("-"):
             low, high = (float(v) for v in value.split("-"))
@@ -59,22 +71,24 @@ def _parse_altitude(ctx: click.Context, param: click.Parameter, value: str) -> A
     type=click.Choice(config_names("presets")),
     default="paper",
     show_default=True,
-    help="Map/view disagreement preset (mafs_tools/configs/presets/PRESET.yaml).",
+    help="Map/view disagreement preset (mafs_tools/configs/presets/PRESET.yaml), under the "
+    "options and --set.",
 )
-@settings_options("disagreement setting, e.g. --set confusion_share=0.2")
-@click.option(
+@settings_options(
+    "setting, e.g. --set plan.length_m=500 or --set confusion_share=0.2 (a bare "
+    "disagreement key means disagreement.KEY)"
+)
+@simulate_setting(
     "--seed",
+    key="seed",
     type=click.IntRange(0),
-    default=0,
-    show_default=True,
     help="Seed of every random choice (same seed, same route).",
 )
-@click.option(
+@simulate_setting(
     "--path",
     "kind",
+    key="plan.kind",
     type=click.Choice(["smooth", "lawnmower", "track"]),
-    default="smooth",
-    show_default=True,
     help="Flight path: a smooth random curve, a lawnmower survey, or a recorded --track.",
 )
 @click.option(
@@ -82,69 +96,59 @@ def _parse_altitude(ctx: click.Context, param: click.Parameter, value: str) -> A
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
     help="telemetry.csv or DJI .SRT of a recorded flight, for --path track.",
 )
-@click.option(
+@simulate_setting(
     "--length",
     "length_m",
+    key="plan.length_m",
     type=click.FloatRange(min=1),
-    default=4000.0,
-    show_default=True,
     help="Path length, metres.",
 )
-@click.option(
+@simulate_setting(
     "--speed",
     "speed_mps",
+    key="plan.speed_mps",
     type=click.FloatRange(min=0.1),
-    default=10.0,
-    show_default=True,
     help="Ground speed, m/s.",
 )
-@click.option(
+@simulate_setting(
     "--rate",
     "rate_hz",
+    key="plan.rate_hz",
     type=click.FloatRange(min=0.01),
-    default=1.0,
-    show_default=True,
     help="Frames per second.",
 )
-@click.option(
+@simulate_setting(
     "--altitude",
-    default="200",
+    key="plan.altitude_m",
     callback=_parse_altitude,
-    show_default=True,
     help="Height above ground in metres, or a LOW-HIGH range.",
 )
-@click.option(
+@simulate_setting(
     "--yaw",
     "yaw_mode",
+    key="plan.yaw_mode",
     type=click.Choice(["track", "independent"]),
-    default="track",
-    show_default=True,
     help="Camera yaw: along the flight direction, or turning on its own.",
 )
-@click.option(
+@simulate_setting(
     "--margin",
     "margin_m",
+    key="plan.margin_m",
     type=click.FloatRange(min=0),
-    default=60.0,
-    show_default=True,
     help="Distance kept from the map edge, metres.",
 )
-@click.option(
-    "--camera", "camera_name", default="mavic3e-wide", show_default=True, help="Camera preset."
-)
-@click.option(
+@simulate_setting("--camera", "camera_name", key="camera", help="Camera preset.")
+@simulate_setting(
     "--frame-width",
+    key="frame_width_px",
     type=click.IntRange(16, 8192),
-    default=480,
-    show_default=True,
     help="Width of the written frames, px.",
 )
-@click.option(
+@simulate_setting(
     "--format",
     "frame_format",
+    key="frame_format",
     type=click.Choice(["jpg", "png"]),
-    default="jpg",
-    show_default=True,
     help="Image format of the frames.",
 )
 @click.option(
@@ -152,17 +156,17 @@ def _parse_altitude(ctx: click.Context, param: click.Parameter, value: str) -> A
     default=None,
     help="Render map/img.png when the map has none (default: for maps up to 40 Mpx).",
 )
-@click.option(
+@simulate_setting(
     "--kidnap-frame",
+    key="plan.kidnap_frame",
     type=click.IntRange(1),
     help="Kidnapped UAV: the true path jumps at this frame (odometry does not see it).",
 )
-@click.option(
+@simulate_setting(
     "--kidnap-distance",
     "kidnap_m",
+    key="plan.kidnap_m",
     type=click.FloatRange(min=0),
-    default=500.0,
-    show_default=True,
     help="Length of the kidnapping jump, metres.",
 )
 @click.option(
@@ -191,33 +195,22 @@ def simulate(**params: Any) -> None:
       mafs simulate helsinki/map --out helsinki/200m --preset paper --seed 0
       mafs simulate helsinki/map --out flight --length 2000 --rate 0.2 --video 1
     """
-    run_simulate(options_object(SimulateArgs, params))
+    run_simulate(options_object(SimulateArgs, params), click.get_current_context())
 
 
 @dataclass(frozen=True)
 class SimulateArgs:
-    """Every option of ``mafs simulate``, as click parsed them."""
+    """The options of ``mafs simulate`` that are not simulation settings (those are read
+    through their :class:`~mafs_tools.cli.settings.SettingOption` into a
+    :class:`mafs_tools.simulate.settings.SimulationSettings`)."""
 
     map_dir: Path
     out: Path
     preset: str
     overrides: tuple[str, ...]
     show_config: bool
-    seed: int
-    kind: PathKind
     track: Path | None
-    length_m: float
-    speed_mps: float
-    rate_hz: float
-    altitude: float | tuple[float, float]
-    yaw_mode: YawMode
-    margin_m: float
-    camera_name: str
-    frame_width: int
-    frame_format: str
     map_image: bool | None
-    kidnap_frame: int | None
-    kidnap_m: float
     video_fps: float | None
     force: bool
     as_json: bool
@@ -225,24 +218,27 @@ class SimulateArgs:
     max_memory: int | None
 
 
-def run_simulate(args: SimulateArgs) -> None:
-    """Check the inputs, simulate the flight and print its summary (see :func:`simulate`)."""
+def run_simulate(args: SimulateArgs, ctx: click.Context) -> None:
+    """Configure, check the inputs, simulate the flight and print its summary (see
+    :func:`simulate`)."""
     from mafs_tools.dataset.guard import check_output_apart, output_lock
-    from mafs_tools.simulate.disagreement import preset as load_preset
     from mafs_tools.simulate.route import simulate_route
+    from mafs_tools.simulate.settings import simulation_settings
 
-    disagreement = load_preset(args.preset, args.overrides)
-    if args.show_config:
-        show(disagreement)
-        return
-    check_output_apart(args.out, [args.map_dir, args.track])
-    if args.kind == "track" and args.track is None:
+    configured = simulation_settings(args.preset, given_options(ctx), args.overrides)
+    if configured.value.plan.kind == "track" and args.track is None:
         raise click.BadParameter("--path track needs --track FILE", param_hint="--track")
     recorded = _recorded_track(args.track) if args.track is not None else None
-    config = _simulation_config(args, disagreement.value, recorded)
-    _check_resources(
-        config.plan, args.map_dir, args.out, args.frame_width, args.camera_name, args.max_memory
-    )
+    if recorded is not None:
+        length = _track_length(recorded)
+        configured = configured.resolved("plan.length_m", length, "the --track's length")
+    if args.show_config:
+        show(configured)
+        return
+    settings = configured.value
+    check_output_apart(args.out, [args.map_dir, args.track])
+    config = settings.config(args.preset)
+    _check_resources(config, args.map_dir, args.out, args.max_memory)
     with output_lock(args.out):
         if args.force:
             _force(args.out, config)
@@ -255,39 +251,10 @@ def run_simulate(args: SimulateArgs) -> None:
             progress=not args.quiet,
             video_fps=args.video_fps,
         )
-    _report(args, result)
+    _report(args, config, result)
 
 
-def _simulation_config(
-    args: SimulateArgs, disagreement: Disagreement, recorded: Any
-) -> SimulationConfig:
-    from mafs_tools.camera import camera_preset
-    from mafs_tools.simulate.route import SimulationConfig
-    from mafs_tools.simulate.trajectory import FlightPlan
-
-    plan = FlightPlan(
-        kind=args.kind,
-        length_m=args.length_m if recorded is None else _track_length(recorded),
-        speed_mps=args.speed_mps,
-        rate_hz=args.rate_hz,
-        altitude_m=args.altitude,
-        yaw_mode=args.yaw_mode,
-        margin_m=args.margin_m,
-        kidnap_frame=args.kidnap_frame,
-        kidnap_m=args.kidnap_m,
-    )
-    return SimulationConfig(
-        plan=plan,
-        preset=args.preset,
-        disagreement=disagreement,
-        camera=camera_preset(args.camera_name),
-        frame_width=args.frame_width,
-        frame_format=args.frame_format,
-        seed=args.seed,
-    )
-
-
-def _report(args: SimulateArgs, result: SimulationResult) -> None:
+def _report(args: SimulateArgs, config: SimulationConfig, result: SimulationResult) -> None:
     """One summary line, or one JSON object with ``--json``."""
     frames = len(result.route.frames)
     if args.as_json:
@@ -295,36 +262,35 @@ def _report(args: SimulateArgs, result: SimulationResult) -> None:
             "out": str(args.out),
             "frames": frames,
             "preset": args.preset,
-            "seed": args.seed,
+            "seed": config.seed,
             "mask_miou": round(result.mask_miou, 4),
             "map_view_miou": round(result.map_view_miou, 4),
         }
         echo_json(summary)
         return
     click.echo(
-        f"wrote {args.out}: {frames} frames, preset {args.preset}, seed {args.seed}; "
+        f"wrote {args.out}: {frames} frames, preset {args.preset}, seed {config.seed}; "
         f"mask mIoU vs true view {result.mask_miou:.3f}, "
         f"true view vs map {result.map_view_miou:.3f}"
     )
 
 
 def _check_resources(
-    plan: Any, map_dir: Path, out: Path, frame_width: int, camera: str, max_memory: int | None
+    config: SimulationConfig, map_dir: Path, out: Path, max_memory: int | None
 ) -> None:
     """Refuse a flight whose frames would not fit in memory or on the disk."""
-    from mafs_tools.camera import camera_preset
     from mafs_tools.dataset import MapDir
     from mafs_tools.resources import check_disk, check_memory
 
-    frames = plan.frames
+    frames = config.plan.frames
     georef = MapDir.open(map_dir).georef
-    what = f"a flight of {frames:.3g} frames (--length {plan.length_m:g})"
+    what = f"a flight of {frames:.3g} frames (--length {config.plan.length_m:g})"
     memory = (
         frames * FRAME_STATE_BYTES + float(georef.width) * georef.height * WORLD_BYTES_PER_PIXEL
     )
     check_memory(memory, max_memory, what)
-    height = frame_width * camera_preset(camera).aspect
-    check_disk(frames * frame_width * height * DISK_BYTES_PER_PIXEL, out, what)
+    width, height = config.frame_size
+    check_disk(frames * width * height * DISK_BYTES_PER_PIXEL, out, what)
 
 
 def _force(out: Path, config: Any) -> None:
@@ -360,7 +326,7 @@ def _track_length(recorded: Any) -> float:
 
     lat, lon = recorded
     east, north = local_offsets_m(lon=lon, lat=lat, lon0=float(lon[0]), lat0=float(lat[0]))
-    return float(np.hypot(np.diff(east), np.diff(north)).sum()) or 1.0
+    return max(1.0, float(np.hypot(np.diff(east), np.diff(north)).sum()))
 
 
 def _recorded_track(track: Path) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
