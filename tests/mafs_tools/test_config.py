@@ -12,6 +12,7 @@ from localization.types import RunConfig
 from mafs_tools.cli.main import main
 from mafs_tools.config import Setting, build, flatten, parse_set, read_yaml
 from mafs_tools.errors import ConfigError
+from mafs_tools.simulate.trajectory import FlightPlan
 from training.config import TrainConfig, configure
 
 
@@ -196,8 +197,10 @@ def test_show_config_on_simulate_and_bench(
     args = ["simulate", str(root / "map"), "--out", str(tmp_path / "o"), "--preset", "hard"]
     assert main([*args, "--set", "yaw_bias_deg=9", "--show-config"]) == 0
     out = capsys.readouterr().out
-    assert "yaw_bias_deg:         9.0           # --set" in out
-    assert "confusion_share:      0.2           # presets/hard.yaml" in out
+    lines = out.splitlines()
+    assert "disagreement.yaw_bias_deg:         9.0           # --set" in lines
+    assert "disagreement.confusion_share:      0.2           # presets/hard.yaml" in lines
+    assert "plan.length_m:                     4000.0        # default" in lines
     assert main(["bench", "smoke", "--seeds", "1", "--show-config"]) == 0
     out = yaml.safe_load(capsys.readouterr().out)
     assert out["seeds"] == 1 and out["filter.particles"] == 1500
@@ -262,6 +265,19 @@ def test_setting_options_have_no_default_of_their_own() -> None:
         "mafs bench smoke --seeds",
         "mafs extract --every-s",
         "mafs extract --format",
+        "mafs simulate --seed",
+        "mafs simulate --path",
+        "mafs simulate --length",
+        "mafs simulate --speed",
+        "mafs simulate --rate",
+        "mafs simulate --altitude",
+        "mafs simulate --yaw",
+        "mafs simulate --margin",
+        "mafs simulate --camera",
+        "mafs simulate --frame-width",
+        "mafs simulate --format",
+        "mafs simulate --kidnap-frame",
+        "mafs simulate --kidnap-distance",
     } <= names
     for command, option in options:
         assert option.default is None, f"{command} {option.opts}"  # type: ignore[attr-defined]
@@ -276,6 +292,24 @@ def test_setting_options_have_no_default_of_their_own() -> None:
     by_flag = {max(p.opts, key=len): p for c, p in options if c == "mafs localize"}  # type: ignore[attr-defined]
     assert by_flag["--particles"].dataclass_default() == FilterConfig().particles  # type: ignore[attr-defined]
     assert by_flag["--device"].dataclass_default() == "auto"  # type: ignore[attr-defined]
+    simulate = {max(p.opts, key=len): p for c, p in options if c == "mafs simulate"}  # type: ignore[attr-defined]
+    plan = FlightPlan()
+    expected = {
+        "--seed": 0,
+        "--path": plan.kind,
+        "--length": plan.length_m,
+        "--speed": plan.speed_mps,
+        "--rate": plan.rate_hz,
+        "--altitude": plan.altitude_m,
+        "--yaw": plan.yaw_mode,
+        "--margin": plan.margin_m,
+        "--camera": "mavic3e-wide",
+        "--frame-width": 480,
+        "--format": "jpg",
+        "--kidnap-frame": None,
+        "--kidnap-distance": plan.kidnap_m,
+    }
+    assert {flag: option.dataclass_default() for flag, option in simulate.items()} == expected  # type: ignore[attr-defined]
 
 
 def test_show_config_prints_the_resolved_device_and_scale(
