@@ -190,7 +190,7 @@ class ParticleFilter:
         particles, ess = self._resample(particles, current, reseeded)
         particles = self._explore(particles, current, measurement)
         particles, rival = self._recheck(particles, current, reseeded, measurement)
-        self.particles = self._keep_heading(particles, measurement.yaw_range())
+        self.particles = _keep_heading(particles, measurement.yaw_range())
         result = StepResult(
             estimate=current,
             particle_count=len(particles),
@@ -355,13 +355,6 @@ class ParticleFilter:
             return particles, 0
         return self.moves.recheck(particles, current, measurement, self.altitude_window())
 
-    def _keep_heading(
-        self, particles: Particles, yaw_range: tuple[float, float] | None
-    ) -> Particles:
-        """The particles that the moves and the roughening of this frame added or moved,
-        kept in the compass heading's ``yaw_range`` too (None: no heading)."""
-        return particles if yaw_range is None else clamp_yaw(particles, yaw_range)
-
     def _roughen(self, particles: Particles) -> Particles:
         c = self.config
         return roughen(
@@ -370,6 +363,12 @@ class ParticleFilter:
 
     def _log_likelihood(self, costs: torch.Tensor) -> torch.Tensor:
         return LIKELIHOODS[self.config.likelihood.function](costs, self.likelihood_params)
+
+
+def _keep_heading(particles: Particles, yaw_range: tuple[float, float] | None) -> Particles:
+    """The particles that the moves and the roughening of a frame added or moved, kept in
+    the compass heading's ``yaw_range`` too (None: no heading)."""
+    return particles if yaw_range is None else clamp_yaw(particles, yaw_range)
 
 
 def _log_step(frame: int, result: StepResult) -> None:

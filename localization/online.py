@@ -21,7 +21,7 @@ import math
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Generic, Protocol, TypeVar
 
 import numpy as np
@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from localization.filter import ParticleFilter, StepResult
 from localization.maps import SemanticMap
 from localization.motion import Odometry
-from localization.state import Measurement
+from localization.state import Measurement, YawPrior
 from localization.trajectory import FrameEstimate
 
 _log = logging.getLogger(__name__)
@@ -81,6 +81,11 @@ class MotionSource(Protocol):
 
     def odometry(self, previous: CapturedFrame | None, frame: CapturedFrame) -> Odometry | None:
         """Motion from ``previous`` (None: the first frame, no motion) to ``frame``."""
+        ...
+
+    def heading_deg(self, frame: CapturedFrame) -> float | None:
+        """The compass heading the aircraft reports at ``frame``, degrees clockwise from
+        north (a sensor reading, like the odometry); None where it has none."""
         ...
 
 
@@ -228,18 +233,28 @@ class OnlineLocalizer:
         pf: ParticleFilter,
         semantic_map: SemanticMap,
         measure: Callable[[NDArray[np.uint8]], Measurement],
+        yaw_prior_deg: float | None = None,
     ) -> None:
         self.pf = pf
         self.semantic_map = semantic_map
         self.measure = measure
+        self.yaw_prior_deg = yaw_prior_deg
+        """1-sigma of the compass heading prior, degrees (None: headings are not used), as
+        ``localize.yaw_prior_deg`` offline."""
         self.elapsed_s = 0.0
 
     def step(
-        self, prepared: Prepared, odometry: Odometry | None
+        self, prepared: Prepared, odometry: Odometry | None, heading_deg: float | None = None
     ) -> tuple[StepResult, FrameEstimate]:
-        """One filter step on ``prepared`` after ``odometry``; the frame's estimate."""
+        """One filter step on ``prepared`` after ``odometry``, its yaws kept near the
+        compass ``heading_deg`` when there is one (see :attr:`yaw_prior_deg`); the frame's
+        estimate."""
         start = time.perf_counter()
-        result = self.pf.step(odometry, self.measure(prepared.data))
+        measurement = self.measure(prepared.data)
+        if heading_deg is not None and self.yaw_prior_deg is not None:
+            heading = YawPrior(heading_deg % 360.0, self.yaw_prior_deg)
+            measurement = replace(measurement, heading=heading)
+        result = self.pf.step(odometry, measurement)
         self.elapsed_s += time.perf_counter() - start
         frame = prepared.frame
         pose = result.estimate.mode
@@ -351,7 +366,8 @@ def run_online(
     try:
         while (prepared := ready.take(stop)) is not None:
             odometry = motion.odometry(previous, prepared.frame)
-            result, estimate = localizer.step(prepared, odometry)
+            heading_deg = motion.heading_deg(prepared.frame)
+            result, estimate = localizer.step(prepared, odometry, heading_deg)
             fix = make_fix(prepared.frame, result, estimate)
             for sink in sinks:
                 sink.send(fix)

@@ -20,12 +20,14 @@ ALLOWED: dict[str, set[str]] = {
     "training": {"core", "annotations"},
     "localization": {"core"},
     "benchsuite": {"core", "localization"},
-    "cli": {"core", "annotations", "training", "localization", "benchsuite"},
+    "online": {"core", "localization"},
+    "cli": {"core", "annotations", "training", "localization", "benchsuite", "online"},
 }
 """Part -> the parts its modules may import (the house, floor by floor). ``core`` is
 ``mafs_tools`` without its ``cli`` and ``benchsuite``; ``localization`` reads exported
 model files, so it never imports ``training`` (nor ``annotations``); the suite harness
-(``mafs_tools.benchsuite``) drives ``localization``; the CLI (``mafs_tools.cli``) is the
+(``mafs_tools.benchsuite``) and the online sources and sinks (``mafs_tools.online``)
+drive ``localization``; the CLI (``mafs_tools.cli``) is the
 top floor, which no other part imports."""
 
 
@@ -35,6 +37,8 @@ def part_of(module: str) -> str:
         return "cli"
     if module.startswith("mafs_tools.benchsuite"):
         return "benchsuite"
+    if module.startswith("mafs_tools.online"):
+        return "online"
     top = module.split(".")[0]
     return "core" if top == "mafs_tools" else top
 

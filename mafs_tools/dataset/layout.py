@@ -101,6 +101,8 @@ MASKS_DIR = "masks"
 """The model's masks of sampled frames (``mafs localize --model``)."""
 DONE_FILE = "localize.yaml"
 """Written last in each route's output of a batch: the route is done (skipped on a rerun)."""
+ONLINE_JSON = "online.json"
+"""A ``mafs run`` folder's counters and latency figures (``mafs_tools.online.session``)."""
 TRAINING_LOG = "log.csv"
 """A ``mafs train`` run folder's per-epoch log (``training.trainer``), read by ``mafs report``."""
 
@@ -318,6 +320,10 @@ class RunLayout:
     @property
     def done_file(self) -> Path:
         return self.out / DONE_FILE
+
+    @property
+    def online_json(self) -> Path:
+        return self.out / ONLINE_JSON
 
 
 def label_path_for(folder: Path, frame: str) -> Path:

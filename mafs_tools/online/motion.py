@@ -55,8 +55,17 @@ def compose_odometry(steps: Sequence[Odometry]) -> Odometry:
 class RecordedOdometry:
     """The odometry of a recorded route, frame by frame (``sequence`` = its row)."""
 
-    def __init__(self, odometry: Sequence[Odometry | None]) -> None:
+    def __init__(
+        self, odometry: Sequence[Odometry | None], headings: Sequence[float] | None = None
+    ) -> None:
         self._odometry = list(odometry)
+        self._headings = None if headings is None else [float(h) for h in headings]
+        """The route's compass headings per row (``compass_yaw_deg``), degrees; NaN: none."""
+
+    def heading_deg(self, frame: CapturedFrame) -> float | None:
+        if self._headings is None or not math.isfinite(self._headings[frame.sequence]):
+            return None
+        return self._headings[frame.sequence]
 
     def odometry(self, previous: CapturedFrame | None, frame: CapturedFrame) -> Odometry | None:
         if previous is None:
@@ -111,6 +120,12 @@ class TrackMotion:
             float(np.interp(time_s, times, np.asarray(values)))
             for values in (self._east, self._north, self._alt)
         )
+
+    def heading_deg(self, frame: CapturedFrame) -> float | None:
+        """The track's heading interpolated at the frame's time (None before any)."""
+        with self._lock:
+            heading = self._heading(frame.time_s)
+        return heading if math.isfinite(heading) else None
 
     def odometry(self, previous: CapturedFrame | None, frame: CapturedFrame) -> Odometry | None:
         if previous is None:

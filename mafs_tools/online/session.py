@@ -20,7 +20,7 @@ from localization.online import CapturedFrame, FixSink, FrameSource, MotionSourc
 from localization.types import LocalizeOptions
 from mafs_tools.camera import Camera
 from mafs_tools.dataset import MapDir, RouteDir
-from mafs_tools.dataset.layout import RouteLayout
+from mafs_tools.dataset.layout import RouteLayout, RunLayout
 from mafs_tools.errors import InputError
 
 _log = logging.getLogger(__name__)
@@ -122,8 +122,10 @@ def _motion(job: OnlineJob, route: RouteDir | None) -> MotionSource:
         return _track_motion(job.telemetry, job.time_offset_s)
     if route is not None:
         from localization.odometry import odometry_sequence
+        from localization.run import COMPASS_COLUMN
 
-        return RecordedOdometry(odometry_sequence(route.frames)[0])
+        compass = route.frames.extra.get(COMPASS_COLUMN)
+        return RecordedOdometry(odometry_sequence(route.frames)[0], compass)
     raise InputError(
         f"--source {job.source}: no odometry; give --telemetry (SRT or flight log) or --mavlink"
     )
@@ -227,7 +229,7 @@ def build_localizer(job: OnlineJob, inputs: Inputs) -> Any:
         prior = PriorPose(col=float(col), row=float(row), alt=options.prior.alt_m,
                           yaw=options.prior.yaw_deg)  # fmt: skip
     pf.initialise(prior=prior)
-    return OnlineLocalizer(pf, semantic_map, measure)
+    return OnlineLocalizer(pf, semantic_map, measure, options.yaw_prior_deg)
 
 
 def run_session(
@@ -298,9 +300,9 @@ def write_run_folder(
     from mafs_tools.dataset.atomic import atomic_write_json, atomic_write_text, json_safe
 
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(out / "online.json", json_safe(summary(run)))
+    atomic_write_json(RunLayout(out).online_json, json_safe(summary(run)))
     if inputs.route is None or not run.estimates:
-        atomic_write_text(out / "trajectory.csv", trajectory_csv(run.estimates))
+        atomic_write_text(RunLayout(out).trajectory_csv, trajectory_csv(run.estimates))
         write_gis(out, run.estimates, f"mafs run: {job.source}")
         return
     rows = np.array([f.sequence for f in run.fixes])
