@@ -125,7 +125,8 @@ def _motion(job: OnlineJob, route: RouteDir | None) -> MotionSource:
         from localization.run import COMPASS_COLUMN
 
         compass = route.frames.extra.get(COMPASS_COLUMN)
-        return RecordedOdometry(odometry_sequence(route.frames)[0], compass)
+        headings = None if compass is None else [float(h) for h in compass]
+        return RecordedOdometry(odometry_sequence(route.frames)[0], headings)
     raise InputError(
         f"--source {job.source}: no odometry; give --telemetry (SRT or flight log) or --mavlink"
     )
