@@ -21,12 +21,11 @@ from numpy.typing import NDArray
 from localization.online import CapturedFrame
 from mafs_tools.dataset import RouteDir
 from mafs_tools.errors import InputError, MafsError
+from mafs_tools.online.link import Backoff
 
 _log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp")
-MAX_BACKOFF_S = 30.0
-"""Longest wait between two attempts to reopen a lost stream, seconds."""
 
 
 class _Paced:
@@ -141,7 +140,7 @@ class VideoFrames(_Paced):
 class StreamFrames(_Paced):
     """A live camera or network stream (``rtsp://``, ``udp://``, ``http://``, a device
     number): frames are stamped by ``clock`` when they arrive. A lost stream is
-    reported and reopened with back-off (1, 2, 4 ... 30 s) until the run stops."""
+    reported and reopened with back-off (:class:`~mafs_tools.online.link.Backoff`) until the run stops."""
 
     def __init__(self, url: str, clock: Callable[[], float] = time.monotonic) -> None:
         super().__init__(None)
@@ -160,16 +159,16 @@ class StreamFrames(_Paced):
         return capture if capture.isOpened() else None
 
     def __iter__(self) -> Iterator[CapturedFrame]:
-        sequence, backoff = 0, 1.0
+        sequence, backoff = 0, Backoff()
         while not self.stopped:
             ok, bgr = self._capture.read() if self._capture is not None else (False, None)  # type: ignore[attr-defined]
             if not ok:
-                _log.warning("%s: stream lost; reopening in %.0f s", self.url, backoff)
-                self._stop.wait(backoff)
-                backoff = min(backoff * 2, MAX_BACKOFF_S)
+                wait = backoff.next_s()
+                _log.warning("%s: stream lost; reopening in %.0f s", self.url, wait)
+                self._stop.wait(wait)
                 self._capture = self._open()
                 continue
-            backoff = 1.0
+            backoff.reset()
             stamp = self._clock()
             yield CapturedFrame(
                 sequence, f"stream-{sequence:06d}", stamp, time.monotonic(), _rgb(bgr)

@@ -4,28 +4,22 @@
   telemetry position deltas, as ``mafs localize`` reads them), composed over the frames
   the loop dropped; with nothing dropped it is exactly the offline odometry.
 - :class:`TrackMotion`: a track of local positions, heights and headings sampled in time
-  (a video's SRT or flight log, or MAVLink), interpolated at the two frames' times.
-- :class:`MavlinkMotion`: that track filled live from MAVLink ``LOCAL_POSITION_NED``
-  (position in the autopilot's local frame: its own dead reckoning, never GNSS here)
-  and ``ATTITUDE`` (heading), received in a thread.
+  (a video's SRT or flight log, or MAVLink), interpolated at the two frames' times; each
+  quantity may come from several sources, in an order of preference.
+- :class:`mafs_tools.online.mavlink.MavlinkMotion`: that track filled live from MAVLink.
 """
 
 from __future__ import annotations
 
-import logging
+import bisect
 import math
 import threading
-import time
 from collections.abc import Sequence
-
-import numpy as np
+from dataclasses import dataclass, field
 
 from localization.motion import Odometry
 from localization.online import CapturedFrame
-from mafs_tools.errors import InputError
 from mafs_tools.geo import angle_difference_deg, body_to_east_north, east_north_to_body
-
-_log = logging.getLogger(__name__)
 
 
 def compose_odometry(steps: Sequence[Odometry]) -> Odometry:
@@ -74,151 +68,135 @@ class RecordedOdometry:
         return compose_odometry(steps) if steps else Odometry()
 
 
+TRACK = "track"
+"""The source name of a track with one source per quantity (an SRT or a flight log)."""
+STALE_S = 1.0
+"""A source whose latest sample is older than this before a frame no longer spans it
+(seconds): a preferred source that went silent gives way to the next."""
+
+
+@dataclass
+class Series:
+    """Samples of one quantity from one source in time order: ``times`` (s) and
+    ``values`` (one tuple per sample)."""
+
+    times: list[float] = field(default_factory=list)
+    values: list[tuple[float, ...]] = field(default_factory=list)
+
+    def add(self, time_s: float, *values: float) -> None:
+        if self.times and time_s <= self.times[-1]:
+            return  # out of order or repeated: the series keeps time order
+        self.times.append(time_s)
+        self.values.append(values)
+
+    def spans(self, start_s: float, end_s: float) -> bool:
+        """Whether the samples start by ``start_s`` and go on until at most
+        :data:`STALE_S` before ``end_s``."""
+        return bool(self.times) and self.times[0] <= start_s and self.times[-1] >= end_s - STALE_S
+
+    def at(self, time_s: float, angle: bool = False) -> tuple[float, ...]:
+        """The values linearly interpolated at ``time_s`` (held beyond the ends);
+        ``angle``: degrees, interpolated the short way round and returned in [0, 360)."""
+        i = bisect.bisect_right(self.times, time_s)
+        if i == 0 or i == len(self.times):
+            return self.values[max(i - 1, 0)]
+        t0, t1 = self.times[i - 1], self.times[i]
+        share = (time_s - t0) / (t1 - t0)
+        before, after = self.values[i - 1], self.values[i]
+        if angle:
+            return tuple((a + share * float(angle_difference_deg(b, a))) % 360.0
+                         for a, b in zip(before, after, strict=True))  # fmt: skip
+        return tuple(a + share * (b - a) for a, b in zip(before, after, strict=True))
+
+
+def pick(series: Sequence[Series], start_s: float, end_s: float) -> Series | None:
+    """The first of ``series`` (in order of preference) whose samples span
+    [``start_s``, ``end_s``] (:meth:`Series.spans`); failing that the first with any
+    sample; None if all are empty."""
+    for candidate in series:
+        if candidate.spans(start_s, end_s):
+            return candidate
+    return next((candidate for candidate in series if candidate.times), None)
+
+
 class TrackMotion:
-    """A local track: times (s), east/north (m, from any fixed origin), height (m) and
-    heading (deg, NaN where unknown), appended in time order and interpolated."""
+    """A local track: east/north (m, from any fixed origin), height (m) and heading (deg
+    clockwise from north) sampled in time (s) and interpolated at the frames' times.
 
-    def __init__(self) -> None:
+    Each quantity may come from several sources, named in order of preference
+    (``horizontal``, ``height``, ``heading``); a step uses the first source whose samples
+    span both frames' times (:func:`pick`), so one step never mixes two sources' origins."""
+
+    def __init__(
+        self,
+        horizontal: Sequence[str] = (TRACK,),
+        height: Sequence[str] = (TRACK,),
+        heading: Sequence[str] = (TRACK,),
+    ) -> None:
         self._lock = threading.Lock()
-        self._time: list[float] = []
-        self._east: list[float] = []
-        self._north: list[float] = []
-        self._alt: list[float] = []
-        self._yaw_time: list[float] = []
-        self._yaw: list[float] = []
+        self._horizontal = {name: Series() for name in horizontal}
+        self._height = {name: Series() for name in height}
+        self._heading = {name: Series() for name in heading}
 
-    def add_position(self, time_s: float, east_m: float, north_m: float, alt_m: float) -> None:
-        with self._lock:
-            if self._time and time_s <= self._time[-1]:
-                return  # out of order or repeated: the track keeps time order
-            self._time.append(time_s)
-            self._east.append(east_m)
-            self._north.append(north_m)
-            self._alt.append(alt_m)
+    def add_position(
+        self, time_s: float, east_m: float, north_m: float, alt_m: float, source: str = TRACK
+    ) -> None:
+        """A horizontal position and a height from one source."""
+        self.add_horizontal(time_s, east_m, north_m, source)
+        self.add_height(time_s, alt_m, source)
 
-    def add_heading(self, time_s: float, yaw_deg: float) -> None:
+    def add_horizontal(self, time_s: float, east_m: float, north_m: float, source: str) -> None:
         with self._lock:
-            if self._yaw_time and time_s <= self._yaw_time[-1]:
-                return
-            self._yaw_time.append(time_s)
-            self._yaw.append(yaw_deg % 360.0)
+            self._horizontal[source].add(time_s, east_m, north_m)
+
+    def add_height(self, time_s: float, alt_m: float, source: str) -> None:
+        with self._lock:
+            self._height[source].add(time_s, alt_m)
+
+    def add_heading(self, time_s: float, yaw_deg: float, source: str = TRACK) -> None:
+        with self._lock:
+            self._heading[source].add(time_s, yaw_deg % 360.0)
 
     @property
     def last_time_s(self) -> float | None:
+        """The time of the latest position or height sample (None before any)."""
         with self._lock:
-            return self._time[-1] if self._time else None
-
-    def _heading(self, time_s: float) -> float:
-        if not self._yaw:
-            return math.nan
-        times, yaws = np.asarray(self._yaw_time), np.unwrap(np.radians(self._yaw))
-        return float(np.degrees(np.interp(time_s, times, yaws)) % 360.0)
-
-    def _position(self, time_s: float) -> tuple[float, float, float]:
-        times = np.asarray(self._time)
-        return tuple(  # type: ignore[return-value]
-            float(np.interp(time_s, times, np.asarray(values)))
-            for values in (self._east, self._north, self._alt)
-        )
+            series = [*self._horizontal.values(), *self._height.values()]
+            times = [s.times[-1] for s in series if s.times]
+        return max(times) if times else None
 
     def heading_deg(self, frame: CapturedFrame) -> float | None:
-        """The track's heading interpolated at the frame's time (None before any)."""
+        """The preferred heading source's heading at the frame's time (None before any)."""
         with self._lock:
-            heading = self._heading(frame.time_s)
-        return heading if math.isfinite(heading) else None
+            series = pick(list(self._heading.values()), frame.time_s, frame.time_s)
+            return None if series is None else series.at(frame.time_s, angle=True)[0]
 
     def odometry(self, previous: CapturedFrame | None, frame: CapturedFrame) -> Odometry | None:
+        """The world-frame step, turn and height change between the frames (each zero
+        where no source has a sample; the body-frame step needs a heading)."""
         if previous is None:
             return None
+        t0, t1 = previous.time_s, frame.time_s
         with self._lock:
-            if not self._time:
-                return Odometry()
-            e0, n0, a0 = self._position(previous.time_s)
-            e1, n1, a1 = self._position(frame.time_s)
-            yaw0, yaw1 = self._heading(previous.time_s), self._heading(frame.time_s)
+            horizontal = pick(list(self._horizontal.values()), t0, t1)
+            height = pick(list(self._height.values()), t0, t1)
+            heading = pick(list(self._heading.values()), t0, t1)
+            (e0, n0), (e1, n1) = (
+                (horizontal.at(t0), horizontal.at(t1)) if horizontal else ((0.0, 0.0), (0.0, 0.0))
+            )
+            dalt = height.at(t1)[0] - height.at(t0)[0] if height else 0.0
+            yaws = (
+                (heading.at(t0, angle=True)[0], heading.at(t1, angle=True)[0]) if heading else None
+            )
+        if horizontal is None and height is None:
+            return Odometry()
         east, north = e1 - e0, n1 - n0
-        known = math.isfinite(yaw0) and math.isfinite(yaw1)
-        forward, right = east_north_to_body(east, north, yaw0 if known else 0.0)
+        forward, right = east_north_to_body(east, north, yaws[0] if yaws else 0.0)
         return Odometry(
             forward_m=float(forward),
             right_m=float(right),
-            dyaw_deg=float(angle_difference_deg(yaw1, yaw0)) if known else 0.0,
-            dalt_m=a1 - a0,
-            east_m=east,
-            north_m=north,
+            dyaw_deg=float(angle_difference_deg(yaws[1], yaws[0])) if yaws else 0.0,
+            dalt_m=dalt,
+            east_m=east if horizontal else None,
+            north_m=north if horizontal else None,
         )
-
-
-class MavlinkMotion(TrackMotion):
-    """A :class:`TrackMotion` filled from a MAVLink link (``udpin:0.0.0.0:14550``, a
-    serial device...): ``LOCAL_POSITION_NED`` (x north, y east, z down, metres) and
-    ``ATTITUDE`` (yaw, rad), at the autopilot's ``time_boot_ms``.
-
-    ``clock``: ``boot`` keeps the autopilot's time (frames must be stamped on it:
-    replays); ``host`` maps it onto ``time.monotonic()`` through the smallest observed
-    (arrival - boot time), which live frames are stamped with. ``odometry`` waits up to
-    ``wait_s`` for a position at or after the frame; a link silent for ``silence_s`` is
-    reported (once per silence)."""
-
-    def __init__(
-        self, url: str, clock: str = "host", wait_s: float = 0.2, silence_s: float = 2.0
-    ) -> None:
-        super().__init__()
-        from pymavlink import mavutil
-
-        if clock not in ("boot", "host"):
-            raise InputError(f"--mavlink-clock {clock}: expected boot or host")
-        try:
-            self._link = mavutil.mavlink_connection(url)
-        except (OSError, ValueError) as exc:
-            raise InputError(f"--mavlink {url}: cannot open ({exc})") from None
-        self.url, self.clock, self.wait_s, self.silence_s = url, clock, wait_s, silence_s
-        self._offset = math.inf
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._receive, daemon=True)
-        self._thread.start()
-
-    def _stamp(self, boot_ms: int, arrived: float) -> float:
-        boot_s = boot_ms / 1000.0
-        if self.clock == "boot":
-            return boot_s
-        self._offset = min(self._offset, arrived - boot_s)
-        return boot_s + self._offset
-
-    def _receive(self) -> None:
-        quiet_since, reported = time.monotonic(), False
-        while not self._stop.is_set():
-            try:
-                message = self._link.recv_match(
-                    type=["LOCAL_POSITION_NED", "ATTITUDE"], blocking=True, timeout=0.1
-                )
-            except OSError as exc:
-                _log.warning("%s: %s; retrying", self.url, exc)
-                self._stop.wait(1.0)
-                continue
-            now = time.monotonic()
-            if message is None:
-                if not reported and now - quiet_since > self.silence_s:
-                    _log.warning("%s: no telemetry for %.0f s", self.url, now - quiet_since)
-                    reported = True
-                continue
-            quiet_since, reported = now, False
-            stamp = self._stamp(message.time_boot_ms, now)
-            if message.get_type() == "LOCAL_POSITION_NED":
-                self.add_position(stamp, float(message.y), float(message.x), -float(message.z))
-            else:
-                self.add_heading(stamp, math.degrees(float(message.yaw)))
-
-    def odometry(self, previous: CapturedFrame | None, frame: CapturedFrame) -> Odometry | None:
-        deadline = time.monotonic() + self.wait_s
-        while time.monotonic() < deadline:
-            last = self.last_time_s
-            if last is not None and last >= frame.time_s:
-                break
-            self._stop.wait(0.005)
-        return super().odometry(previous, frame)
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2)
-        self._link.close()

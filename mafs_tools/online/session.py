@@ -114,7 +114,8 @@ def _track_motion(path: Path, time_offset_s: float) -> MotionSource:
 
 
 def _motion(job: OnlineJob, route: RouteDir | None) -> MotionSource:
-    from mafs_tools.online.motion import MavlinkMotion, RecordedOdometry
+    from mafs_tools.online.mavlink import MavlinkMotion
+    from mafs_tools.online.motion import RecordedOdometry
 
     if job.mavlink is not None:
         return MavlinkMotion(job.mavlink, clock=job.mavlink_clock)

@@ -1,0 +1,240 @@
+"""MAVLink telemetry in (which message wins for the step, the height and the heading) and
+MAVLink links that come back: real pymavlink messages, over real loopback sockets."""
+
+from __future__ import annotations
+
+import logging
+import math
+import socket
+import threading
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from localization.online import CapturedFrame
+from mafs_tools.geo import local_offsets_m
+from mafs_tools.online.mavlink import MavlinkMotion, Reading, telemetry_reading
+
+IMAGE = np.zeros((2, 2, 3), np.uint8)
+LAT0, LON0 = 60.1700000, 24.9400000
+
+
+def frame(time_s: float) -> CapturedFrame:
+    return CapturedFrame(0, "f", time_s, 0.0, IMAGE)
+
+
+def wire(message: mavlink2.MAVLink_message) -> bytes:
+    """The message as MAVLink 2 bytes from system 1, component 1."""
+    return message.pack(mavlink2.MAVLink(None, srcSystem=1, srcComponent=1))
+
+
+def decoded(message: mavlink2.MAVLink_message) -> mavlink2.MAVLink_message:
+    """The message packed and parsed again by pymavlink (what a link receives)."""
+    parsed = mavlink2.MAVLink(None).parse_buffer(wire(message))
+    assert parsed is not None and len(parsed) == 1
+    return parsed[0]
+
+
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def global_position(boot_ms: int, north_m: float, east_m: float, rel_alt_m: float, hdg: float):
+    lat = LAT0 + math.degrees(north_m / 6_378_137.0)
+    lon = LON0 + math.degrees(east_m / (6_378_137.0 * math.cos(math.radians(LAT0))))
+    return mavlink2.MAVLink_global_position_int_message(
+        boot_ms, round(lat * 1e7), round(lon * 1e7), 0, round(rel_alt_m * 1000), 0, 0, 0,
+        round(hdg * 100),
+    )  # fmt: skip
+
+
+def test_each_message_decodes_to_what_it_says() -> None:
+    gpi = telemetry_reading(decoded(global_position(2500, 10.0, 20.0, 123.456, 271.5)))
+    assert gpi is not None and gpi.source == "GLOBAL_POSITION_INT" and gpi.boot_s == 2.5
+    assert gpi.height_m == pytest.approx(123.456) and gpi.heading_deg == pytest.approx(271.5)
+    assert gpi.lat is not None and abs(gpi.lat - (LAT0 + math.degrees(10 / 6_378_137))) < 1e-7
+    unknown = telemetry_reading(
+        decoded(mavlink2.MAVLink_global_position_int_message(1, 0, 0, 0, 5000, 0, 0, 0, 65535))
+    )
+    assert unknown is not None and unknown.lat is None and unknown.heading_deg is None
+    assert unknown.height_m == 5.0
+    hud = telemetry_reading(decoded(mavlink2.MAVLink_vfr_hud_message(12, 11, 359, 40, 88.5, 0)))
+    assert hud == Reading("VFR_HUD", None, height_m=88.5, heading_deg=359.0)
+    alt = telemetry_reading(
+        decoded(mavlink2.MAVLink_altitude_message(3_250_000, 0, 0, 0, 42.25, 0, 0))
+    )
+    assert alt == Reading("ALTITUDE", 3.25, height_m=42.25)
+    unix = telemetry_reading(
+        decoded(mavlink2.MAVLink_altitude_message(1_700_000_000_000_000, 0, 0, 0, 1.0, 0, 0))
+    )
+    assert unix is not None and unix.boot_s is None  # Unix time: placed on arrival
+    att = telemetry_reading(decoded(mavlink2.MAVLink_attitude_message(40, 0, 0, -0.5, 0, 0, 0)))
+    assert att is not None and att.heading_deg == pytest.approx(math.degrees(-0.5))
+    ned = telemetry_reading(
+        decoded(mavlink2.MAVLink_local_position_ned_message(40, 1.5, -2.5, -30.0, 0, 0, 0))
+    )
+    assert ned == Reading("LOCAL_POSITION_NED", 0.04, north_m=1.5, east_m=-2.5, height_m=30.0)
+
+
+@pytest.fixture
+def motion() -> Iterator[MavlinkMotion]:
+    """A motion source on a loopback port nothing sends to (readings are recorded)."""
+    source = MavlinkMotion(f"udpin:127.0.0.1:{free_port()}", clock="boot", wait_s=0.0,
+                           silence_s=60.0)  # fmt: skip
+    yield source
+    source.close()
+
+
+def feed(motion: MavlinkMotion, messages: list[mavlink2.MAVLink_message]) -> None:
+    for message in messages:
+        reading = telemetry_reading(decoded(message))
+        assert reading is not None
+        motion.record(reading, time.monotonic())
+
+
+def test_global_position_alone_gives_the_step_the_height_and_the_heading(
+    motion: MavlinkMotion,
+) -> None:
+    feed(motion, [global_position(1000 * t, 3.0 * t, -4.0 * t, 100.0 + 2 * t, 90.0 + t)
+                  for t in range(5)])  # fmt: skip
+    step = motion.odometry(frame(1.0), frame(3.0))
+    assert step is not None and step.east_m is not None and step.north_m is not None
+    east, north = local_offsets_m(lon=LON0 - math.degrees(8 / (6_378_137 * math.cos(
+        math.radians(LAT0)))), lat=LAT0 + math.degrees(6 / 6_378_137), lon0=LON0, lat0=LAT0)  # fmt: skip
+    assert (step.east_m, step.north_m) == pytest.approx((float(east), float(north)), abs=0.02)
+    assert step.dalt_m == pytest.approx(4.0, abs=1e-3)
+    assert step.dyaw_deg == pytest.approx(2.0)
+    assert motion.heading_deg(frame(2.5)) == pytest.approx(92.5)
+
+
+def test_which_message_wins(motion: MavlinkMotion) -> None:
+    messages: list[mavlink2.MAVLink_message] = []
+    for t in range(5):
+        ms = 1000 * t
+        messages += [
+            global_position(ms, 1.0 * t, 0.0, 10.0 * t, 45.0),  # height: 10 m/s
+            mavlink2.MAVLink_vfr_hud_message(0, 0, 180, 0, 500.0 + 20.0 * t, 0),
+            mavlink2.MAVLink_local_position_ned_message(ms, 0.0, 5.0 * t, -3.0 * t, 0, 0, 0),
+        ]
+    feed(motion, messages)
+    step = motion.odometry(frame(1.0), frame(3.0))
+    assert step is not None
+    # horizontal: LOCAL_POSITION_NED over GLOBAL_POSITION_INT; height: GLOBAL_POSITION_INT's
+    # relative_alt over LOCAL_POSITION_NED's z and VFR_HUD's alt; heading: its hdg over VFR_HUD
+    assert (step.east_m, step.north_m, step.dalt_m) == pytest.approx((10.0, 0.0, 20.0))
+    assert motion.heading_deg(frame(2.0)) == pytest.approx(45.0)
+    altitudes = [
+        mavlink2.MAVLink_altitude_message(1_000_000 * t, 0, 0, 0, 7.0 * t, 0, 0) for t in range(5)
+    ]
+    attitudes = [
+        mavlink2.MAVLink_attitude_message(1000 * t, 0, 0, math.radians(300), 0, 0, 0)
+        for t in range(5)
+    ]
+    feed(motion, altitudes + attitudes)
+    step = motion.odometry(frame(1.0), frame(3.0))
+    assert step is not None and step.dalt_m == pytest.approx(14.0)  # ALTITUDE wins
+    assert motion.heading_deg(frame(2.0)) == pytest.approx(300.0)  # ATTITUDE wins
+
+
+def test_a_silent_source_gives_way_to_the_next(motion: MavlinkMotion) -> None:
+    feed(motion, [mavlink2.MAVLink_attitude_message(1000 * t, 0, 0, 0.0, 0, 0, 0)
+                  for t in range(2)])  # fmt: skip
+    feed(motion, [global_position(1000 * t, 0, 0, 0, 120.0) for t in range(10)])
+    assert motion.heading_deg(frame(0.5)) == pytest.approx(0.0)
+    assert motion.heading_deg(frame(8.0)) == pytest.approx(120.0)  # ATTITUDE silent since 1 s
+
+
+def test_vfr_hud_without_a_time_is_placed_after_the_last_stamped_message(
+    motion: MavlinkMotion,
+) -> None:
+    hud = telemetry_reading(decoded(mavlink2.MAVLink_vfr_hud_message(0, 0, 10, 0, 50.0, 0)))
+    assert hud is not None
+    motion.record(hud, 100.0)  # nothing stamped yet: a boot-clock track cannot place it
+    assert motion.heading_deg(frame(0.0)) is None
+    gpi = telemetry_reading(decoded(global_position(4000, 0, 0, 0, 65535 / 100)))
+    assert gpi is not None and gpi.heading_deg is None
+    motion.record(gpi, 100.0)
+    motion.record(hud, 100.5)
+    motion.record(Reading("VFR_HUD", None, heading_deg=20.0), 101.5)
+    assert motion.heading_deg(frame(5.0)) == pytest.approx(15.0)  # 10 at 4.5 s, 20 at 5.5 s
+
+
+class TcpAutopilot:
+    """A TCP server on loopback that plays an autopilot (as ArduPilot SITL on port 5760):
+    it accepts a client, sends it ``LOCAL_POSITION_NED`` messages and hangs up."""
+
+    def __init__(self) -> None:
+        self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.server.bind(("127.0.0.1", 0))
+        self.server.listen(1)
+        self.server.settimeout(15)
+        self.port = int(self.server.getsockname()[1])
+
+    def serve(self, boot_ms: range, north_per_s: float) -> None:
+        """Accept one client, send it a position per boot time, then close."""
+        client, _ = self.server.accept()
+        with client:
+            for ms in boot_ms:
+                client.sendall(wire(mavlink2.MAVLink_local_position_ned_message(
+                    ms, north_per_s * ms / 1000, 0.0, -50.0, 0, 0, 0)))  # fmt: skip
+            time.sleep(0.3)
+
+
+def test_a_lost_tcp_link_is_reported_and_reopened(caplog: pytest.LogCaptureFixture) -> None:
+    autopilot = TcpAutopilot()
+    served = threading.Thread(target=autopilot.serve, args=(range(0, 1001, 100), 2.0))
+    served.start()
+    caplog.set_level(logging.WARNING)
+    motion = MavlinkMotion(f"tcp:127.0.0.1:{autopilot.port}", clock="boot", wait_s=0.0,
+                           silence_s=60.0)  # fmt: skip
+    try:
+        served.join(15)
+        deadline = time.monotonic() + 10
+        while motion.link.losses == 0 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert motion.link.losses == 1  # the autopilot hung up
+        # it comes back (a restarted SITL): the link is reopened after the back-off
+        autopilot.serve(range(5000, 7001, 100), 3.0)
+        step = motion.odometry(frame(0.5), frame(1.0))
+        later = motion.odometry(frame(5.5), frame(6.5))
+    finally:
+        motion.close()
+        autopilot.server.close()
+    assert motion.link.reopened >= 1
+    assert step is not None and step.north_m == pytest.approx(1.0)
+    assert later is not None and later.north_m == pytest.approx(3.0)
+    lost = [r.getMessage() for r in caplog.records if "link lost" in r.getMessage()]
+    assert lost and f"tcp:127.0.0.1:{autopilot.port}" in lost[0]
+
+
+def test_a_silent_link_is_reported_and_reopened_with_back_off(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    from pymavlink import mavutil
+
+    port = free_port()
+    caplog.set_level(logging.WARNING)
+    motion = MavlinkMotion(f"udpin:127.0.0.1:{port}", clock="boot", wait_s=0.0, silence_s=0.2)
+    sender = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1)
+    try:
+        deadline = time.monotonic() + 10
+        while motion.link.losses < 2 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert motion.link.losses == 2 and motion.link.reopened >= 1  # waits 1 s, then 2 s
+        while motion.last_time_s is None and time.monotonic() < deadline:
+            sender.mav.global_position_int_send(1000, round(LAT0 * 1e7), round(LON0 * 1e7),
+                                                0, 9000, 0, 0, 0, 1800)  # fmt: skip
+            time.sleep(0.05)
+        heading = motion.heading_deg(frame(1.0))
+    finally:
+        sender.close()
+        motion.close()
+    assert heading == pytest.approx(18.0)
+    silent = [r.getMessage() for r in caplog.records if "no telemetry" in r.getMessage()]
+    assert len(silent) == 2 and "reopening in 1 s" in silent[0] and "in 2 s" in silent[1]
