@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
 import click
 
 from localization.names import INIT_METHODS, METHODS
-from mafs_tools.cli.localize import _parse_range, _pose, run_setting
+from mafs_tools.cli.localize import _parse_range, _parse_yaw_prior, _pose, run_setting
 from mafs_tools.cli.options import (
     DEVICE_HELP,
     FiniteFloat,
@@ -31,6 +32,24 @@ def _speed(ctx: click.Context, param: click.Parameter, value: str) -> float | No
     if not 0 < speed < 1e6:
         raise click.BadParameter(f"expected a factor > 0 or 'max', got {value!r}")
     return speed
+
+
+def _origin(ctx: click.Context, param: click.Parameter, value: str | None) -> Any:
+    """``LAT,LON[,ALT_M]`` -> a :class:`~mafs_tools.online.sinks.LocalOrigin`."""
+    if value is None:
+        return None
+    from mafs_tools.online.sinks import LocalOrigin
+
+    try:
+        values = [float(v) for v in value.split(",")]
+    except ValueError:
+        raise click.BadParameter(f"expected LAT,LON[,ALT_M], got {value!r}") from None
+    if len(values) not in (2, 3) or not all(math.isfinite(v) for v in values):
+        raise click.BadParameter(f"expected LAT,LON[,ALT_M] (finite), got {value!r}")
+    if not (-90 <= values[0] <= 90 and -180 <= values[1] <= 180):
+        raise click.BadParameter(f"LAT in [-90, 90] and LON in [-180, 180], got {value!r}")
+    alt_m = values[2] if len(values) == 3 else 0.0
+    return LocalOrigin(lat=values[0], lon=values[1], alt_m=alt_m)
 
 
 @click.command("run")
@@ -86,7 +105,27 @@ def _speed(ctx: click.Context, param: click.Parameter, value: str) -> float | No
 )
 @click.option("--watch", is_flag=True, help="Keep taking images added to a --source folder.")
 @click.option("--time-offset", type=FiniteFloat(), default=0.0, help="Video time -> log time, s.")
-@click.option("--mavlink-out", metavar="URL", help="GPS_INPUT out, e.g. udpout:127.0.0.1:14551.")
+@click.option(
+    "--mavlink-out",
+    metavar="URL",
+    help="Fixes out over MAVLink, e.g. udpout:127.0.0.1:14551, tcp:127.0.0.1:5760, /dev/ttyAMA0.",
+)
+@click.option(
+    "--mavlink-out-msg",
+    "mavlink_message",
+    type=click.Choice(["gps_input", "vision_position_estimate"]),
+    default="gps_input",
+    show_default=True,
+    help="GPS_INPUT (every fix, fix type 0 or 3) or VISION_POSITION_ESTIMATE (valid fixes, "
+    "local NED metres about --vision-origin, covariance from the particle spread).",
+)
+@click.option(
+    "--vision-origin",
+    callback=_origin,
+    metavar="LAT,LON[,ALT_M]",
+    help="Origin of VISION_POSITION_ESTIMATE's local frame (ALT_M above the mapped ground, "
+    "default 0); default: the first valid fix.",
+)
 @click.option(
     "--system-id",
     type=click.IntRange(1, 255),
@@ -132,6 +171,14 @@ def _speed(ctx: click.Context, param: click.Parameter, value: str) -> float | No
     key="filter.altitude.range_m",
     callback=_parse_range,
     help="LOW-HIGH metres at the first frame.",
+)
+@run_setting(
+    "--yaw-prior",
+    key="localize.yaw_prior_deg",
+    callback=_parse_yaw_prior,
+    help="telemetry[,SIGMA_DEG] or none: keep the yaws within 3 SIGMA of the heading the "
+    "aircraft reports (MAVLink ATTITUDE, GLOBAL_POSITION_INT or VFR_HUD; the SRT's or flight "
+    "log's yaw; a route's compass_yaw_deg). On by default (10 deg); none turns it off.",
 )
 @run_setting(
     "--samples",
@@ -208,7 +255,8 @@ def _run(ctx: click.Context, params: dict[str, Any]) -> None:
         hfov_deg=params["hfov_deg"], speed=params["speed"], watch=params["watch"],
         time_offset_s=params["time_offset"],
         sinks=SinkOptions(params["mavlink_out"], params["system_id"], params["component_id"],
-                          params["nmea_out"], params["jsonl"], params["ground_amsl_m"]),
+                          params["nmea_out"], params["jsonl"], params["ground_amsl_m"],
+                          params["mavlink_message"], params["vision_origin"]),
     )  # fmt: skip
     stop = threading.Event()
     previous = {

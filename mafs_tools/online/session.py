@@ -22,13 +22,14 @@ from mafs_tools.camera import Camera
 from mafs_tools.dataset import MapDir, RouteDir
 from mafs_tools.dataset.layout import RouteLayout, RunLayout
 from mafs_tools.errors import InputError
+from mafs_tools.online.sinks import LocalOrigin
 
 _log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
 class SinkOptions:
-    """Where fixes go: MAVLink (``mavlink_out``, with its ids), NMEA, JSON lines."""
+    """Where fixes go: MAVLink (``mavlink_out``, with its ids and message), NMEA, JSON lines."""
 
     mavlink_out: str | None = None
     system_id: int = 1
@@ -38,6 +39,10 @@ class SinkOptions:
     ground_amsl_m: float | None = None
     """Height of the mapped ground above mean sea level (MAVLink/NMEA altitudes); None:
     the altitude is left out."""
+    mavlink_message: str = "gps_input"
+    """``gps_input`` or ``vision_position_estimate``."""
+    vision_origin: LocalOrigin | None = None
+    """The local NED origin of ``vision_position_estimate`` (None: the first valid fix)."""
 
 
 @dataclass(frozen=True)
@@ -195,7 +200,8 @@ def open_sinks(options: SinkOptions) -> list[FixSink]:
     sinks: list[FixSink] = []
     if options.mavlink_out is not None:
         sinks.append(MavlinkSink(options.mavlink_out, options.system_id, options.component_id,
-                                 options.ground_amsl_m))  # fmt: skip
+                                 options.ground_amsl_m, message=options.mavlink_message,
+                                 origin=options.vision_origin))  # fmt: skip
     if options.nmea_out is not None:
         sinks.append(NmeaSink(options.nmea_out, options.ground_amsl_m))
     if options.jsonl is not None:

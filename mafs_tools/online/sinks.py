@@ -1,9 +1,11 @@
-"""Where ``mafs run`` sends its fixes: MAVLink ``GPS_INPUT`` to an autopilot, NMEA 0183
-``GGA`` + ``RMC`` to any GPS-input device, JSON lines to a file or stdout.
+"""Where ``mafs run`` sends its fixes: MAVLink ``GPS_INPUT`` or ``VISION_POSITION_ESTIMATE``
+to an autopilot, NMEA 0183 ``GGA`` + ``RMC`` to any GPS-input device, JSON lines to a file
+or stdout.
 
 Each sink turns a :class:`localization.online.Fix` into its wire format (pure functions,
 tested alone) and writes it to a transport opened from a connection string:
-``udpout:HOST:PORT`` / ``udpin:...`` / a serial device (pymavlink's strings) for MAVLink,
+``udpout:HOST:PORT`` / ``udpin:...`` / ``tcp:HOST:PORT`` / a serial device (pymavlink's
+strings; a lost link is reopened with back-off, :mod:`mafs_tools.online.link`) for MAVLink,
 ``udp:HOST:PORT`` or ``serial:DEVICE[:BAUD]`` for NMEA, a path or ``-`` for JSON lines.
 """
 
@@ -22,6 +24,8 @@ from typing import IO, Any
 
 from localization.online import Fix
 from mafs_tools.errors import InputError
+from mafs_tools.geo import local_offsets_m
+from mafs_tools.online.link import MavlinkLink
 
 GPS_EPOCH_UNIX_S = 315_964_800
 """1980-01-06T00:00:00Z, the start of GPS time, in Unix seconds."""
@@ -111,9 +115,107 @@ def gps_input(fix: Fix, unix_s: float, ground_amsl_m: float | None, gps_id: int 
     )
 
 
+MAVLINK_MESSAGES = ("gps_input", "vision_position_estimate")
+"""What ``--mavlink-out-msg`` may name."""
+RADIUS_90_PER_SIGMA = math.sqrt(-2.0 * math.log(0.1))
+"""The radius that holds 90 % of a round 2-D Gaussian's mass, in its per-axis sigmas."""
+UNMEASURED_ANGLE_VARIANCE_RAD2 = math.pi**2
+"""The variance of the angles, rad^2: "not measured" (the filter estimates no roll or
+pitch, and its yaw leans on the autopilot's own compass: feeding it back as a yaw source
+would count the compass twice)."""
+
+
+@dataclass(frozen=True)
+class LocalOrigin:
+    """The origin of ``VISION_POSITION_ESTIMATE``'s local NED frame: WGS 84 degrees and
+    metres above the mapped ground (the frame's x points north, y east, z down)."""
+
+    lat: float
+    lon: float
+    alt_m: float = 0.0
+
+
+@dataclass(frozen=True)
+class VisionPositionEstimate:
+    """The fields of one MAVLink ``VISION_POSITION_ESTIMATE`` (metres, radians)."""
+
+    usec: int
+    x: float
+    y: float
+    z: float
+    roll: float
+    pitch: float
+    yaw: float
+    covariance: tuple[float, ...]
+    """The upper-right triangle of the 6 x 6 covariance of (x, y, z, roll, pitch, yaw),
+    row by row (21 values)."""
+    reset_counter: int
+
+    def send_args(self) -> tuple[Any, ...]:
+        """The positional arguments of pymavlink's ``vision_position_estimate_send``."""
+        return (self.usec, self.x, self.y, self.z, self.roll, self.pitch, self.yaw,
+                list(self.covariance), self.reset_counter)  # fmt: skip
+
+
+def pose_covariance(accuracy_m: float) -> tuple[float, ...]:
+    """The 21 upper-triangle values of a fix's pose covariance: x and y independent with
+    the sigma whose 90 % radius is the fix's horizontal accuracy (the particle spread as
+    :func:`localization.online.horizontal_accuracy_m` calibrates it), z as x (the filter
+    keeps no vertical spread of its own), the angles unmeasured."""
+    horizontal = (accuracy_m / RADIUS_90_PER_SIGMA) ** 2
+    diagonal = [horizontal] * 3 + [UNMEASURED_ANGLE_VARIANCE_RAD2] * 3
+    return tuple(
+        diagonal[row] if column == row else 0.0 for row in range(6) for column in range(row, 6)
+    )
+
+
+def vision_position_estimate(
+    fix: Fix, origin: LocalOrigin, usec: int, reset_counter: int
+) -> VisionPositionEstimate:
+    """The ``VISION_POSITION_ESTIMATE`` of a valid ``fix`` in the NED frame about
+    ``origin``, at ``usec`` (microseconds); ``reset_counter`` modulo 256."""
+    east, north = local_offsets_m(lon=fix.lon, lat=fix.lat, lon0=origin.lon, lat0=origin.lat)
+    yaw = math.radians((fix.yaw_deg + 180.0) % 360.0 - 180.0)
+    return VisionPositionEstimate(
+        usec=usec, x=float(north), y=float(east), z=-(fix.alt_m - origin.alt_m), roll=0.0,
+        pitch=0.0, yaw=yaw, covariance=pose_covariance(fix.accuracy_m),
+        reset_counter=reset_counter % 256,
+    )  # fmt: skip
+
+
+class VisionState:
+    """What ``VISION_POSITION_ESTIMATE`` needs across fixes: the frame's origin (given, or
+    the first valid fix) and the reset counter, incremented each time a valid fix follows
+    a spell without one after an earlier valid fix (the filter may come back on another
+    mode: the estimate can jump)."""
+
+    def __init__(self, origin: LocalOrigin | None) -> None:
+        self.origin = origin
+        self.reset_counter = 0
+        self._lost = False
+        self._seen_valid = False
+
+    def update(self, fix: Fix) -> LocalOrigin | None:
+        """Take ``fix`` into account; the origin to send it about (None: not sent, it is
+        not valid)."""
+        if not fix.valid:
+            self._lost = self._seen_valid
+            return None
+        if self.origin is None:
+            self.origin = LocalOrigin(fix.lat, fix.lon, fix.alt_m)
+        if self._lost:
+            self.reset_counter += 1
+            self._lost = False
+        self._seen_valid = True
+        return self.origin
+
+
 class MavlinkSink:
-    """Sends each fix as ``GPS_INPUT`` on a pymavlink connection (``udpout:HOST:PORT``,
-    a serial device...), with the given system and component ids."""
+    """Sends each fix on a MAVLink link (``udpout:HOST:PORT``, ``tcp:HOST:PORT``, a serial
+    device...) with the given system and component ids, as ``GPS_INPUT`` (every fix; fix
+    type 0 when not valid) or ``VISION_POSITION_ESTIMATE`` (valid fixes only, in a local
+    NED frame about ``origin`` or the first valid fix). A link that fails is reported and
+    reopened with back-off; fixes sent while it is down are counted in ``unsent``."""
 
     def __init__(
         self,
@@ -122,24 +224,42 @@ class MavlinkSink:
         component_id: int = 220,
         ground_amsl_m: float | None = None,
         baud: int = 57600,
+        message: str = "gps_input",
+        origin: LocalOrigin | None = None,
     ) -> None:
-        from pymavlink import mavutil
-
-        try:
-            self._link = mavutil.mavlink_connection(
-                url, source_system=system_id, source_component=component_id, baud=baud
-            )
-        except (OSError, ValueError) as exc:
-            raise InputError(f"--mavlink-out {url}: cannot open ({exc})") from None
-        self._ground = ground_amsl_m
+        if message not in MAVLINK_MESSAGES:
+            raise InputError(f"--mavlink-out-msg {message}: expected one of {MAVLINK_MESSAGES}")
+        self.link = MavlinkLink(url, "--mavlink-out", source_system=system_id,
+                                source_component=component_id, baud=baud)  # fmt: skip
+        self._ground, self.message = ground_amsl_m, message
+        self.vision = VisionState(origin)
+        self.unsent = 0
 
     def send(self, fix: Fix) -> None:
-        message = gps_input(fix, time.time(), self._ground)
-        with contextlib.suppress(OSError):  # a link down now: the next fix tries again
-            self._link.mav.gps_input_send(*message.send_args())
+        now = time.time()
+        if self.message == "vision_position_estimate":
+            origin = self.vision.update(fix)
+            if origin is None:
+                return
+            usec = int((now - fix.latency_s) * 1e6)  # the frame's arrival, Unix time
+            counter = self.vision.reset_counter
+            args = vision_position_estimate(fix, origin, usec, counter).send_args()
+        else:
+            args = gps_input(fix, now, self._ground).send_args()
+        connection = self.link.connection
+        if connection is None:
+            self.unsent += 1
+            return
+        try:
+            getattr(connection.mav, f"{self.message}_send")(*args)
+        except OSError as exc:
+            self.unsent += 1
+            self.link.lost(str(exc))
+            return
+        self.link.ok()
 
     def close(self) -> None:
-        self._link.close()
+        self.link.close()
 
 
 def nmea_checksum(body: str) -> str:

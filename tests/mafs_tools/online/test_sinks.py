@@ -1,12 +1,16 @@
-"""Fix -> wire formats: MAVLink GPS_INPUT and NMEA GGA/RMC, decoded by independent parsers
+"""Fix -> wire formats: MAVLink GPS_INPUT and VISION_POSITION_ESTIMATE, NMEA GGA/RMC, decoded by independent parsers
 (pymavlink, pynmea2) over real loopback sockets."""
 
 from __future__ import annotations
 
+import logging
+import math
 import socket
 import threading
 import time
+from dataclasses import replace
 
+import numpy as np
 import pynmea2
 import pytest
 from pymavlink import mavutil
@@ -14,12 +18,14 @@ from pymavlink import mavutil
 from localization.online import Fix
 from mafs_tools.online.sinks import (
     IGNORE_ALT,
+    LocalOrigin,
     MavlinkSink,
     NmeaSink,
     gps_input,
     gps_week_time,
     nmea_checksum,
     nmea_sentences,
+    pose_covariance,
 )
 
 
@@ -70,6 +76,7 @@ def test_gps_input_reaches_a_mavlink_listener_on_loopback() -> None:
     assert all(m is not None for m in got)
     assert [m.fix_type for m in got] == [0, 3]
     assert got[1].get_srcSystem() == 7 and got[1].get_srcComponent() == 191
+    assert got[1].yaw == 32443  # a MAVLink 2 extension field: it arrives
     for fix, message in zip(fixes, got, strict=True):
         assert abs(message.lat * 1e-7 - fix.lat) <= 1e-7
         assert abs(message.lon * 1e-7 - fix.lon) <= 1e-7
@@ -138,3 +145,134 @@ def collect_gps_input(port: int, stop: threading.Event) -> tuple[list[object], t
     thread = threading.Thread(target=listen, daemon=True)
     thread.start()
     return got, thread
+
+
+def vision_fixes() -> list[Fix]:
+    """No fix, two fixes, no fix, a fix again (a re-acquisition: the estimate may jump)."""
+    base = a_fix()
+    return [
+        replace(base, valid=False, accuracy_m=9999.0),
+        replace(base, lat=60.1700000, lon=24.9400000, alt_m=120.0, yaw_deg=0.0),
+        replace(base, lat=60.1709000, lon=24.9420000, alt_m=118.5, yaw_deg=270.0, accuracy_m=12.0),
+        replace(base, valid=False, accuracy_m=9999.0),
+        replace(base, lat=60.1690000, lon=24.9380000, alt_m=121.0, yaw_deg=90.0),
+    ]
+
+
+def geodesic_north_east_m(lat0: float, lon0: float, lat: float, lon: float) -> tuple[float, float]:
+    from pyproj import Geod
+
+    azimuth, _, distance = Geod(ellps="WGS84").inv(lon0, lat0, lon, lat)
+    return distance * math.cos(math.radians(azimuth)), distance * math.sin(math.radians(azimuth))
+
+
+@pytest.mark.parametrize("given_origin", [True, False], ids=["given origin", "first fix"])
+def test_vision_position_estimate_reaches_a_mavlink_listener(given_origin: bool) -> None:
+    port = free_udp_port()
+    origin = LocalOrigin(lat=60.1695, lon=24.9410, alt_m=20.0) if given_origin else None
+    listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}")
+    sink = MavlinkSink(f"udpout:127.0.0.1:{port}", system_id=1, component_id=197,
+                       message="vision_position_estimate", origin=origin)  # fmt: skip
+    fixes = vision_fixes()
+    sent_at = time.time()
+    for fix in fixes:
+        sink.send(fix)
+    got = [listener.recv_match(type="VISION_POSITION_ESTIMATE", blocking=True, timeout=5)
+           for _ in range(3)]  # fmt: skip
+    extra = listener.recv_match(type="VISION_POSITION_ESTIMATE", blocking=True, timeout=0.3)
+    sink.close()
+    listener.close()
+    assert all(m is not None for m in got) and extra is None  # valid fixes only
+    valid = [f for f in fixes if f.valid]
+    reference = origin or LocalOrigin(valid[0].lat, valid[0].lon, valid[0].alt_m)
+    assert [m.reset_counter for m in got] == [0, 0, 1]
+    for fix, message in zip(valid, got, strict=True):
+        north, east = geodesic_north_east_m(reference.lat, reference.lon, fix.lat, fix.lon)
+        assert message.x == pytest.approx(north, rel=0.005, abs=0.01)
+        assert message.y == pytest.approx(east, rel=0.005, abs=0.01)
+        assert message.z == pytest.approx(-(fix.alt_m - reference.alt_m), abs=1e-4)
+        yaw = math.degrees(message.yaw) % 360.0
+        assert min(abs(yaw - fix.yaw_deg), 360 - abs(yaw - fix.yaw_deg)) < 1e-4
+        assert message.roll == message.pitch == 0.0
+        cov = list(message.covariance)
+        sigma = fix.accuracy_m / math.sqrt(-2 * math.log(0.1))
+        assert cov[0] == cov[6] == cov[11] == pytest.approx(sigma**2, rel=1e-6)
+        assert [cov[i] for i in (15, 18, 20)] == pytest.approx([math.pi**2] * 3)
+        assert all(cov[i] == 0.0 for i in range(21) if i not in (0, 6, 11, 15, 18, 20))
+        assert abs(message.usec / 1e6 - (sent_at - fix.latency_s)) < 1.0
+        assert message.get_srcComponent() == 197
+    if not given_origin:
+        assert (got[0].x, got[0].y, got[0].z) == (0.0, 0.0, 0.0)
+
+
+def test_a_fix_at_90_percent_radius_of_its_covariance() -> None:
+    # the covariance's per-axis sigma puts 90 % of a round Gaussian's mass inside the accuracy
+    rng = np.random.default_rng(5)
+    sigma = math.sqrt(pose_covariance(10.0)[0])
+    radii = np.hypot(*rng.normal(0.0, sigma, (2, 200_000)))
+    assert float(np.mean(radii <= 10.0)) == pytest.approx(0.9, abs=0.005)
+
+
+class TcpAutopilot:
+    """A TCP server on loopback that plays an autopilot: each :meth:`session` accepts one
+    client, decodes what it sends for ``seconds`` and hangs up."""
+
+    def __init__(self) -> None:
+        self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.server.bind(("127.0.0.1", 0))
+        self.server.listen(1)
+        self.server.settimeout(15)
+        self.port = int(self.server.getsockname()[1])
+
+    def session(self, seconds: float) -> list[object]:
+        from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+        client, _ = self.server.accept()
+        parser, got = mavlink2.MAVLink(None), []
+        client.settimeout(0.05)
+        end = time.monotonic() + seconds
+        with client:
+            while time.monotonic() < end:
+                try:
+                    data = client.recv(4096)
+                except TimeoutError:
+                    continue
+                got += parser.parse_buffer(data) or []
+        return got
+
+
+def test_a_lost_mavlink_out_link_is_reported_and_reopened(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    autopilot = TcpAutopilot()
+    first: list[object] = []
+    served = threading.Thread(target=lambda: first.extend(autopilot.session(0.5)))
+    served.start()
+    caplog.set_level(logging.WARNING)
+    sink = MavlinkSink(f"tcp:127.0.0.1:{autopilot.port}")
+    stop = threading.Event()
+
+    def keep_sending() -> None:
+        latitude = 45.0
+        while not stop.is_set():
+            latitude += 1e-6
+            sink.send(a_fix(lat=latitude))
+            time.sleep(0.02)
+
+    sender = threading.Thread(target=keep_sending)
+    sender.start()
+    try:
+        served.join(15)  # the autopilot hung up after 0.5 s; it is back at once
+        second = autopilot.session(1.5)
+    finally:
+        stop.set()
+        sender.join(5)
+        sink.close()
+        autopilot.server.close()
+    assert first and second and all(m.get_type() == "GPS_INPUT" for m in first + second)
+    assert sink.link.losses >= 1 and sink.link.reopened >= 1 and sink.unsent > 0
+    lats = [m.lat for m in first + second]
+    assert lats == sorted(lats) and abs(second[0].lat * 1e-7 - 45.0) < 0.01
+    assert any("--mavlink-out" in r.getMessage() and "link lost" in r.getMessage()
+               for r in caplog.records)  # fmt: skip
