@@ -232,6 +232,80 @@ def test_mavlink_telemetry_gives_the_offline_trajectory(clean_route: Path, tmp_p
     assert [r["converged"] for r in online][-5:] == [r["converged"] for r in reference][-5:]
 
 
+def _global_route(route: Path, out: Path) -> Path:
+    """A copy of ``route`` without odometry columns whose compass reads the flown yaw (the
+    one heading a GLOBAL_POSITION_INT carries serves as both, as offline)."""
+    copy = _strip_odometry(route, out)
+    table = rows(copy / "route" / "telemetry.csv")
+    for r in table:
+        r["compass_yaw_deg"] = r["yaw_deg"]
+    with open(copy / "route" / "telemetry.csv", "w", newline="") as handle:
+        writer = csv.DictWriter(handle, list(table[0]), lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(table)
+    return copy
+
+
+def _send_global_track(route: Path, port: int, stop: threading.Event) -> threading.Thread:
+    """Send the route's track as GLOBAL_POSITION_INT only (lat/lon, relative_alt, hdg at
+    boot time = route time), over and over until ``stop``."""
+    table = rows(route / "route" / "telemetry.csv")
+    link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1)
+
+    def send() -> None:
+        while not stop.is_set():
+            for r in table:
+                link.mav.global_position_int_send(
+                    round(float(r["time_s"]) * 1000), round(float(r["lat"]) * 1e7),
+                    round(float(r["lon"]) * 1e7), 0, round(float(r["alt_m"]) * 1000), 0, 0, 0,
+                    round(float(r["compass_yaw_deg"]) * 100) % 36000,
+                )  # fmt: skip
+            time.sleep(0.05)
+        link.close()
+
+    thread = threading.Thread(target=send, daemon=True)
+    thread.start()
+    return thread
+
+
+def test_global_position_telemetry_gives_the_offline_trajectory(
+    clean_route: Path, tmp_path: Path
+) -> None:
+    route = _global_route(clean_route, tmp_path / "route")
+    port, stop = free_udp_port(), threading.Event()
+    sender = _send_global_track(route, port, stop)
+    try:
+        args = ["run", "--source", str(route), "--masks", "--speed", "max", *FILTER,
+                "--mavlink", f"udpin:127.0.0.1:{port}", "--mavlink-clock", "boot",
+                "--yaw-prior", "telemetry,5", "--out", str(tmp_path / "online"), "--quiet"]  # fmt: skip
+        assert main(args) == 0
+    finally:
+        stop.set()
+        sender.join(5)
+    offline = ["localize", str(route), "--masks", *FILTER, "--yaw-prior", "telemetry,5",
+               "--out", str(tmp_path / "offline"), "--quiet", "--no-plots"]  # fmt: skip
+    assert main(offline) == 0
+    online, reference = (
+        rows(tmp_path / "online" / "trajectory.csv"),
+        rows(tmp_path / "offline" / "trajectory.csv"),
+    )
+    assert len(online) == len(reference) == 21
+    from localization.scored import horizontal_errors_m
+
+    gap = horizontal_errors_m(
+        lat=np.array([float(r["lat"]) for r in online]),
+        lon=np.array([float(r["lon"]) for r in online]),
+        true_lat=np.array([float(r["lat"]) for r in reference]),
+        true_lon=np.array([float(r["lon"]) for r in reference]),
+    )
+    # degE7 positions (~1 cm), mm heights and centidegree headings: < 1 cm per step apart
+    assert np.median(gap) < 0.5 and gap[-5:].max() < 2.0
+    yaw_gap = [abs((float(a["yaw_deg"]) - float(b["yaw_deg"]) + 180) % 360 - 180)
+               for a, b in zip(online, reference, strict=True)]  # fmt: skip
+    assert np.median(yaw_gap) < 1.0
+    assert [r["converged"] for r in online][-5:] == [r["converged"] for r in reference][-5:]
+
+
 def test_sigterm_stops_cleanly_and_writes_the_run_folder(clean_route: Path, tmp_path: Path) -> None:
     out, fixes = tmp_path / "live", tmp_path / "fixes.jsonl"
     command = [sys.executable, "-m", "mafs_tools.cli.main", "run", "--source", str(clean_route),
