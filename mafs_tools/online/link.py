@@ -49,12 +49,19 @@ def _lost(kind: str) -> Any:
     return raise_lost
 
 
+def _raising_write(port: Any) -> Any:
+    def write(data: bytes) -> int:
+        return int(port.write(bytes(data)))  # a device gone raises (SerialException: OSError)
+
+    return write
+
+
 def open_mavlink(url: str, **options: Any) -> Any:
     """A pymavlink connection (``udpin:``/``udpout:``/``tcp:HOST:PORT``/a serial device),
     tried once, that speaks MAVLink 2 (the extension fields: ``GPS_INPUT.yaw``, the
     ``VISION_POSITION_ESTIMATE`` covariance; it reads MAVLink 1 as well). A TCP peer that
-    closes raises :class:`ConnectionResetError` (pymavlink would print and carry on with
-    a dead socket)."""
+    closes raises :class:`ConnectionResetError`, and a serial device that fails to write
+    raises (pymavlink would print and carry on with a dead socket or port)."""
     from pymavlink import mavutil
     from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
@@ -67,6 +74,8 @@ def open_mavlink(url: str, **options: Any) -> Any:
     if hasattr(link, "handle_eof"):  # tcp: pymavlink's hooks for a closed peer
         link.handle_eof = _lost("EOF")
         link.handle_disconnect = _lost("reset")
+    if isinstance(link, mavutil.mavserial):  # pymavlink would print and carry on
+        link.write = _raising_write(link.port)
     return link
 
 

@@ -276,3 +276,28 @@ def test_a_lost_mavlink_out_link_is_reported_and_reopened(
     assert lats == sorted(lats) and abs(second[0].lat * 1e-7 - 45.0) < 0.01
     assert any("--mavlink-out" in r.getMessage() and "link lost" in r.getMessage()
                for r in caplog.records)  # fmt: skip
+
+
+def test_a_serial_link_that_dies_is_reported_not_printed(
+    caplog: pytest.LogCaptureFixture, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import os
+
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+    controller, device = os.openpty()  # a pseudo-terminal: the serial port of the test
+    caplog.set_level(logging.WARNING)
+    sink = MavlinkSink(os.ttyname(device))
+    try:
+        sink.send(a_fix())
+        parsed = mavlink2.MAVLink(None).parse_buffer(os.read(controller, 1024))
+        os.close(controller)  # the cable is pulled
+        for _ in range(3):
+            sink.send(a_fix())
+    finally:
+        sink.close()
+        os.close(device)
+    assert parsed is not None and parsed[0].get_type() == "GPS_INPUT"
+    assert sink.link.losses == 1 and sink.unsent == 3
+    assert any("link lost" in r.getMessage() for r in caplog.records)
+    assert capsys.readouterr().out == ""  # pymavlink's own "Device ... is dead" print: none
