@@ -272,12 +272,32 @@ def run_session(
         if close is not None:
             close()
     if job.out is not None:
-        write_run_folder(job.out, run, inputs, localizer.semantic_map, job)
+        links = link_counts(inputs.motion, sinks)
+        write_run_folder(job.out, run, inputs, localizer.semantic_map, job, links)
     return run, inputs
 
 
-def summary(run: OnlineRun) -> dict[str, Any]:
-    """The counters and latency figures of a run (``online.json``)."""
+def link_counts(motion: MotionSource, sinks: list[FixSink]) -> dict[str, int]:
+    """How often the MAVLink links were lost and reopened, and the fixes that could not be
+    sent meanwhile (only for the links the run had)."""
+    from mafs_tools.online.mavlink import MavlinkMotion
+    from mafs_tools.online.sinks import MavlinkSink
+
+    counts: dict[str, int] = {}
+    if isinstance(motion, MavlinkMotion):
+        counts |= {"mavlink_in_lost": motion.link.losses,
+                   "mavlink_in_reopened": motion.link.reopened}  # fmt: skip
+    for sink in sinks:
+        if isinstance(sink, MavlinkSink):
+            counts |= {"mavlink_out_lost": sink.link.losses,
+                       "mavlink_out_reopened": sink.link.reopened,
+                       "mavlink_out_unsent": sink.unsent}  # fmt: skip
+    return counts
+
+
+def summary(run: OnlineRun, links: dict[str, int] | None = None) -> dict[str, Any]:
+    """The counters and latency figures of a run (``online.json``), with the MAVLink
+    links' :func:`link_counts` when given."""
     c = run.counters
     seen = c.processed + c.dropped
     valid = [f for f in run.fixes if f.valid]
@@ -291,11 +311,16 @@ def summary(run: OnlineRun) -> dict[str, Any]:
         "latency_ms_max": c.latency_ms(1.0),
         "valid_fixes": len(valid),
         "first_valid_fix": valid[0].frame if valid else None,
-    }
+    } | (links or {})
 
 
 def write_run_folder(
-    out: Path, run: OnlineRun, inputs: Inputs, semantic_map: Any, job: OnlineJob
+    out: Path,
+    run: OnlineRun,
+    inputs: Inputs,
+    semantic_map: Any,
+    job: OnlineJob,
+    links: dict[str, int] | None = None,
 ) -> None:
     """``trajectory.csv`` (+ GIS tracks), ``online.json``; for a replayed route also its
     scored outputs against the route's telemetry (the frames processed only)."""
@@ -308,7 +333,7 @@ def write_run_folder(
     from mafs_tools.dataset.atomic import atomic_write_json, atomic_write_text, json_safe
 
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_json(RunLayout(out).online_json, json_safe(summary(run)))
+    atomic_write_json(RunLayout(out).online_json, json_safe(summary(run, links)))
     if inputs.route is None or not run.estimates:
         atomic_write_text(RunLayout(out).trajectory_csv, trajectory_csv(run.estimates))
         write_gis(out, run.estimates, f"mafs run: {job.source}")

@@ -161,6 +161,56 @@ def test_frames_the_loop_has_no_time_for_are_dropped_and_counted(
     assert summary["latency_ms_p50"] == pytest.approx(np.median(latencies), abs=0.2)
 
 
+def test_vision_position_estimate_follows_the_valid_fixes(
+    clean_route: Path, tmp_path: Path
+) -> None:
+    from mafs_tools.geo import local_offsets_m
+
+    port, stop = free_udp_port(), threading.Event()
+    link = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}")
+    got: list = []
+
+    def listen() -> None:
+        quiet_until = math.inf
+        while time.monotonic() < quiet_until:
+            if stop.is_set() and quiet_until == math.inf:
+                quiet_until = time.monotonic() + 0.5
+            message = link.recv_match(type="VISION_POSITION_ESTIMATE", blocking=True, timeout=0.05)
+            if message is not None:
+                got.append(message)
+        link.close()
+
+    listener = threading.Thread(target=listen, daemon=True)
+    listener.start()
+    jsonl, out = tmp_path / "fixes.jsonl", tmp_path / "online"
+    args = ["run", "--source", str(clean_route), "--masks", "--speed", "max", *FILTER,
+            "--mavlink-out", f"udpout:127.0.0.1:{port}", "--mavlink-out-msg",
+            "vision_position_estimate", "--jsonl", str(jsonl), "--out", str(out), "--quiet"]  # fmt: skip
+    assert main(args) == 0
+    stop.set()
+    listener.join(5)
+    fixes = [json.loads(line) for line in jsonl.read_text().splitlines()]
+    valid = [f for f in fixes if f["valid"]]
+    assert valid and len(got) == len(valid) < len(fixes)  # nothing sent without a fix
+    trajectory = {r["frame"]: r for r in rows(out / "trajectory.csv")}
+    first = trajectory[valid[0]["frame"]]
+    lat0, lon0, alt0 = float(first["lat"]), float(first["lon"]), float(first["alt_m"])
+    spells = np.cumsum(np.diff([f["valid"] for f in fixes], prepend=False) == 1) - 1
+    resets = [int(spell) for spell, f in zip(spells, fixes, strict=True) if f["valid"]]
+    for message, fix, reset in zip(got, valid, resets, strict=True):
+        row = trajectory[fix["frame"]]
+        east, north = local_offsets_m(lon=float(row["lon"]), lat=float(row["lat"]),
+                                      lon0=lon0, lat0=lat0)  # fmt: skip
+        assert message.x == pytest.approx(float(north), abs=2e-3)
+        assert message.y == pytest.approx(float(east), abs=2e-3)
+        assert message.z == pytest.approx(-(float(row["alt_m"]) - alt0), abs=0.02)
+        sigma = fix["accuracy_m"] / math.sqrt(-2 * math.log(0.1))
+        assert message.covariance[0] == pytest.approx(sigma**2, rel=0.01)
+        assert message.reset_counter == reset
+    summary = json.loads((out / "online.json").read_text())
+    assert summary["mavlink_out_lost"] == summary["mavlink_out_unsent"] == 0
+
+
 def _strip_odometry(route: Path, out: Path) -> Path:
     """A copy of ``route`` whose telemetry has no odometry columns (GPS deltas offline)."""
     shutil.copytree(route, out)
