@@ -238,3 +238,17 @@ def test_a_silent_link_is_reported_and_reopened_with_back_off(
     assert heading == pytest.approx(18.0)
     silent = [r.getMessage() for r in caplog.records if "no telemetry" in r.getMessage()]
     assert len(silent) == 2 and "reopening in 1 s" in silent[0] and "in 2 s" in silent[1]
+
+
+def test_an_autopilot_reboot_restarts_the_host_clock_mapping() -> None:
+    motion = MavlinkMotion(f"udpin:127.0.0.1:{free_port()}", clock="host", wait_s=0.0,
+                           silence_s=60.0)  # fmt: skip
+    try:
+        for boot_s, arrived, yaw in [(10.0, 1000.0, 10.0), (11.0, 1001.0, 20.0),
+                                     (0.5, 1010.0, 100.0), (1.5, 1011.0, 110.0)]:  # fmt: skip
+            motion.record(Reading("ATTITUDE", boot_s, heading_deg=yaw), arrived)
+        assert motion.heading_deg(frame(1000.5)) == pytest.approx(15.0)
+        # after the reboot the boot time starts again: its messages are still placed now
+        assert motion.heading_deg(frame(1010.5)) == pytest.approx(105.0)
+    finally:
+        motion.close()

@@ -412,8 +412,31 @@ def _video(path: Path, frames: int = 3) -> Path:
         (["--source", "ROUTE", "--masks", "--speed", "0"], ["--speed"]),
         (["--source", "ROUTE", "--masks", "--nmea-out", "tcp:x"], ["--nmea-out tcp:x"]),
         (["--source", "ROUTE", "--masks", "--model", "VIDEO"], ["one of --masks or --model"]),
+        (["--source", "ROUTE", "--masks", "--vision-origin", "95,10"], ["--vision-origin"]),
+        (["--source", "ROUTE", "--masks", "--vision-origin", "60,x"], ["LAT,LON[,ALT_M]"]),
+        (["--source", "ROUTE", "--masks", "--mavlink-out-msg", "gps"], ["--mavlink-out-msg"]),
+        (
+            ["--source", "ROUTE", "--masks", "--mavlink", "tcp:127.0.0.1:1"],
+            ["--mavlink tcp:127.0.0.1:1: cannot open"],
+        ),
+        (
+            ["--source", "ROUTE", "--masks", "--mavlink-out", "tcp:127.0.0.1:1"],
+            ["--mavlink-out tcp:127.0.0.1:1: cannot open"],
+        ),
     ],
-    ids=["no masks", "no telemetry", "no camera", "speed 0", "bad nmea", "masks and model"],
+    ids=[
+        "no masks",
+        "no telemetry",
+        "no camera",
+        "speed 0",
+        "bad nmea",
+        "masks and model",
+        "origin off the globe",
+        "origin not numbers",
+        "unknown message",
+        "mavlink in down",
+        "mavlink out down",
+    ],
 )
 def test_bad_input_is_one_line(
     extra: list[str], names: list[str], clean_route: Path, tmp_path: Path, refused
