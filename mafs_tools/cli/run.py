@@ -216,8 +216,9 @@ def run(**params: Any) -> None:
     and counted. A fix is valid once the filter declares one place; before that, and
     whenever its wrong-mode detector fires, it is sent as "no fix". Ctrl-C (or SIGTERM)
     stops cleanly and writes the run folder: trajectory.csv (+ .geojson/.gpx/.kml),
-    online.json (frames processed and dropped, latency p50/p95), and for a replayed
-    route scored.csv and metrics.json.
+    online.json (frames processed and dropped, latency p50/p95, MAVLink links lost and
+    fixes unsent), and for a replayed route scored.csv and metrics.json. A lost MAVLink
+    link is reported and reopened with back-off.
 
     \b
     Example:
@@ -226,6 +227,9 @@ def run(**params: Any) -> None:
       mafs run --source rtsp://10.0.0.2/cam --mavlink udpin:0.0.0.0:14550 --map map \\
           --hfov 82 --model best.onnx --mavlink-out /dev/ttyAMA0 --nmea-out udp:127.0.0.1:10110
       mafs run --source helsinki/200m --masks --speed 2 --jsonl - --out replay
+      mafs run --source rtsp://10.0.0.2/cam --mavlink tcp:127.0.0.1:5760 --map map \\
+          --hfov 82 --model best.onnx --mavlink-out tcp:127.0.0.1:5762 \\
+          --mavlink-out-msg vision_position_estimate --vision-origin 60.1699,24.9384
     """
     _run(click.get_current_context(), params)
 
