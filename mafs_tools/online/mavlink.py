@@ -166,8 +166,8 @@ class MavlinkMotion(TrackMotion):
                 continue
             try:
                 message = connection.recv_match(type=TELEMETRY_MESSAGES, blocking=True, timeout=0.1)
-            except OSError as exc:
-                self.link.lost(str(exc))
+            except Exception as exc:  # any failure is a loss: a dead receiver would go silent
+                self.link.lost(f"{type(exc).__name__}: {exc}")
                 continue
             now = time.monotonic()
             if message is None:

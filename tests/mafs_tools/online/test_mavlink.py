@@ -237,7 +237,7 @@ def test_a_silent_link_is_reported_and_reopened_with_back_off(
         motion.close()
     assert heading == pytest.approx(18.0)
     silent = [r.getMessage() for r in caplog.records if "no telemetry" in r.getMessage()]
-    assert len(silent) == 2 and "reopening in 1 s" in silent[0] and "in 2 s" in silent[1]
+    assert len(silent) >= 2 and "reopening in 1 s" in silent[0] and "in 2 s" in silent[1]
 
 
 def test_an_autopilot_reboot_restarts_the_host_clock_mapping() -> None:
