@@ -84,10 +84,13 @@ class Series:
     values: list[tuple[float, ...]] = field(default_factory=list)
 
     def add(self, time_s: float, *values: float) -> None:
-        if self.times and time_s <= self.times[-1]:
-            return  # out of order or repeated: the series keeps time order
-        self.times.append(time_s)
-        self.values.append(values)
+        """One sample, put in its place in time (a datagram that arrives late, or a link
+        that replays its track, fills the gap); a time already held keeps its sample."""
+        index = bisect.bisect_left(self.times, time_s)
+        if index < len(self.times) and self.times[index] == time_s:
+            return
+        self.times.insert(index, time_s)
+        self.values.insert(index, values)
 
     def spans(self, start_s: float, end_s: float) -> bool:
         """Whether the samples start by ``start_s`` and go on until at most

@@ -75,9 +75,21 @@ def test_a_track_is_interpolated_at_the_frames_times() -> None:
     for t in range(5):
         track.add_position(float(t), east_m=2.0 * t, north_m=-1.0 * t, alt_m=100.0 + t)
         track.add_heading(float(t), yaw_deg=(350.0 + 5.0 * t) % 360.0)
-    track.add_position(2.0, 99.0, 99.0, 99.0)  # out of order: ignored
+    track.add_position(2.0, 99.0, 99.0, 99.0)  # a time already held: ignored
     got = track.odometry(frame(0, 0.5), frame(1, 3.5))
     assert got is not None
     assert (got.east_m, got.north_m, got.dalt_m) == pytest.approx((6.0, -3.0, 3.0))
     assert got.dyaw_deg == pytest.approx(15.0)  # across north: 352.5 -> 7.5
     assert track.odometry(None, frame(1, 1.0)) is None
+
+
+def test_a_late_sample_takes_its_place_in_time() -> None:
+    """A datagram that arrives after later ones (UDP reorders; a replayed track starts over)
+    is put where its time says, so the track between the frames is whole."""
+    track = TrackMotion()
+    for t in (0.0, 1.0, 3.0):
+        track.add_position(t, east_m=10.0 * t, north_m=0.0, alt_m=100.0)
+    track.add_position(2.0, east_m=50.0, north_m=0.0, alt_m=100.0)  # late
+    got = track.odometry(frame(0, 1.0), frame(1, 2.0))
+    assert got is not None
+    assert got.east_m == pytest.approx(40.0)  # 10 -> 50: the late sample counts
