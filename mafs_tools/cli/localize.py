@@ -2,78 +2,40 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any
 
 import click
 
-from localization.names import (
-    ADAPTIVE_SCHEMES,
-    INIT_METHODS,
-    LIKELIHOOD_NAMES,
-    METHODS,
-    RESAMPLER_NAMES,
-)
+from localization.names import ADAPTIVE_SCHEMES, LIKELIHOOD_NAMES, RESAMPLER_NAMES
 from mafs_tools.cli.limits import max_memory_option
 from mafs_tools.cli.options import (
-    DEVICE_HELP,
-    comma_floats,
-    device_callback,
     echo_json,
     existing_dirs_argument,
     json_option,
     options_object,
     out_option,
-    resolve_device,
     verbosity_options,
 )
-from mafs_tools.cli.settings import given_options, setting_option, settings_options, show
+from mafs_tools.cli.run_settings import (
+    resolved_run,
+    run_setting,
+    start_settings,
+    view_settings,
+)
+from mafs_tools.cli.settings import given_options, settings_options, show
 
 if TYPE_CHECKING:
     from localization.batch import RouteJob
     from localization.config import FilterConfig
     from localization.types import LocalizeOptions, RunConfig
-    from mafs_tools.config import Configured
-    from mafs_tools.geo import Pose
-
-F = TypeVar("F", bound=Callable[..., Any])
-
-RUN_CONFIG = "localization.types:RunConfig"
-"""The configuration every run setting option is a key of (``--set`` reaches them all)."""
-
-
-def run_setting(*decls: str, key: str, **kwargs: Any) -> Callable[[F], F]:
-    """An option for one key of :data:`RUN_CONFIG` (no default of its own)."""
-    return setting_option(*decls, key=key, root=RUN_CONFIG, **kwargs)
-
 
 PARTICLE_BYTES = 256
 """Memory per particle, bytes, over a whole run: the state (five (N,) float32 tensors,
 :class:`localization.state.Particles`) and its resampled and propagated copies,
 weights, log-likelihoods and index arrays (measurement temporaries are chunked, so they
 do not grow with N)."""
-
-
-def _pose(lat: float, lon: float, alt_m: float, yaw_deg: float) -> Pose:
-    from mafs_tools.geo import Pose
-
-    return Pose(lat=lat, lon=lon, alt_m=alt_m, yaw_deg=yaw_deg)
-
-
-def _parse_range(
-    ctx: click.Context, param: click.Parameter, value: str | None
-) -> tuple[float, float] | None:
-    if value is None:
-        return None
-    try:
-        low, high = (float(v) for v in value.split("-"))
-    except ValueError:
-        raise click.BadParameter(f"expected LOW-HIGH in metres, got {value!r}") from None
-    if not 0 < low <= high:
-        raise click.BadParameter(f"need 0 < LOW <= HIGH, got {value!r}")
-    return low, high
 
 
 def _parse_altitude_prior(
@@ -93,22 +55,6 @@ def _parse_altitude_prior(
     return alt - 2 * sigma, alt + 2 * sigma
 
 
-def _parse_yaw_prior(ctx: click.Context, param: click.Parameter, value: str | None) -> float | None:
-    """``telemetry[,SIGMA_DEG]`` -> SIGMA_DEG (default 10); ``none`` -> None."""
-    if value is None or value.strip().lower() == "none":
-        return None
-    source, _, sigma = value.partition(",")
-    if source.strip().lower() != "telemetry":
-        raise click.BadParameter(f"expected telemetry[,SIGMA_DEG] or none, got {value!r}")
-    try:
-        sigma_deg = float(sigma) if sigma.strip() else 10.0
-    except ValueError:
-        raise click.BadParameter(f"expected telemetry[,SIGMA_DEG], got {value!r}") from None
-    if not 0 < sigma_deg <= 180:
-        raise click.BadParameter(f"SIGMA_DEG must be in (0, 180], got {value!r}")
-    return sigma_deg
-
-
 @click.command()
 @existing_dirs_argument("route_dirs")
 @out_option("Output folder; with several routes, OUT/<route folder name>/ for each.")
@@ -120,18 +66,7 @@ def _parse_yaw_prior(ctx: click.Context, param: click.Parameter, value: str | No
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
     help="Segment frames with an exported model (.onnx from mafs export).",
 )
-@run_setting(
-    "--method",
-    key="localize.method",
-    type=click.Choice(METHODS),
-    help="swa: SWA-PF on semantic masks; ncc, hist, mi, orb: baselines on the RGB frames.",
-)
-@run_setting(
-    "--particles",
-    key="filter.particles",
-    type=click.IntRange(10),
-    help="Particles at the start (the paper uses 5,000 to 20,000).",
-)
+@start_settings("swa: SWA-PF on semantic masks; ncc, hist, mi, orb: baselines on the RGB frames.")
 @run_setting(
     "--min-particles",
     key="filter.adaptive.min_particles",
@@ -145,27 +80,6 @@ def _parse_yaw_prior(ctx: click.Context, param: click.Parameter, value: str | No
     help="Particle-count schedule: shrink after convergence, KLD-sampling, or fixed.",
 )
 @run_setting(
-    "--init",
-    "init_method",
-    key="filter.init.method",
-    type=click.Choice(INIT_METHODS),
-    help="Initial particles: uniform over the map, altitude-layered, on the class seen at "
-    "the image centre, or around --prior.",
-)
-@run_setting(
-    "--prior",
-    key="localize.prior",
-    callback=comma_floats(("LAT", "LON", "ALT_M", "YAW_DEG"), _pose),
-    help="LAT,LON,ALT_M,YAW_DEG for --init prior.",
-)
-@run_setting(
-    "--altitude-range",
-    key="filter.altitude.range_m",
-    callback=_parse_range,
-    help="Altitude range at the first frame, metres; moved by the odometry's height "
-    "changes, it bounds the altitude over the whole flight.",
-)
-@run_setting(
     "--altitude-prior",
     key="filter.altitude.range_m",
     shows_default=False,
@@ -173,14 +87,6 @@ def _parse_yaw_prior(ctx: click.Context, param: click.Parameter, value: str | No
     help="ALT_M[,SIGMA_M]: known height above the mapped ground at the first frame (the "
     "take-off point's height above the area plus the barometric relative height); "
     "replaces --altitude-range by ALT +- 2 SIGMA (SIGMA default 5 m).",
-)
-@run_setting(
-    "--yaw-prior",
-    key="localize.yaw_prior_deg",
-    callback=_parse_yaw_prior,
-    help="telemetry[,SIGMA_DEG] or none: keep the yaws within 3 SIGMA of the heading the "
-    "drone reports (telemetry column compass_yaw_deg; SIGMA default 10 deg). On by default "
-    "when the route has that column; none turns it off.",
 )
 @run_setting(
     "--likelihood",
@@ -200,31 +106,7 @@ def _parse_yaw_prior(ctx: click.Context, param: click.Parameter, value: str | No
     type=click.Choice(RESAMPLER_NAMES),
     help="Resampling scheme.",
 )
-@run_setting(
-    "--samples",
-    key="localize.samples",
-    type=click.IntRange(16, 65536),
-    help="Mask points per view.",
-)
-@run_setting(
-    "--map-resolution",
-    key="localize.map_resolution_m",
-    type=click.FloatRange(min=0.05),
-    help="Working grid, metres per pixel.",
-)
-@run_setting(
-    "--seed",
-    key="localize.seed",
-    type=int,
-    help="Seed of the filter's random generator (same seed, same trajectory).",
-)
-@run_setting("--device", key="localize.device", callback=device_callback, help=DEVICE_HELP)
-@run_setting(
-    "--max-frames",
-    key="localize.max_frames",
-    type=click.IntRange(1),
-    help="Stop after this many frames.",
-)
+@view_settings("Stop after this many frames.")
 @run_setting(
     "--fields-cache",
     key="localize.fields_cache",
@@ -327,29 +209,6 @@ def run_localize(args: LocalizeArgs, ctx: click.Context) -> None:
         for path in args.route_dirs
     ]
     _run_jobs(args, jobs)
-
-
-def resolved_run(configured: Configured[RunConfig]) -> Configured[RunConfig]:
-    """What runs: ``localize.device`` as the device found here (``auto``: CUDA when there;
-    a device this machine lacks is refused), an unset ``filter.likelihood.scale`` as the
-    method's own scale, and ``filter.adaptive.min_particles`` at most ``filter.particles``."""
-    from localization.names import LIKELIHOOD_SCALE
-
-    run = configured.value
-    device = run.localize.device
-    found = resolve_device(device)
-    if found != device:
-        configured = configured.resolved("localize.device", found, f"{device} -> {found}")
-    if run.filter.adaptive.min_particles > run.filter.particles:
-        configured = configured.resolved(
-            "filter.adaptive.min_particles", run.filter.particles, "capped at filter.particles"
-        )
-    if run.filter.likelihood.scale is None:
-        scale = LIKELIHOOD_SCALE[run.localize.method]
-        configured = configured.resolved(
-            "filter.likelihood.scale", scale, f"the {run.localize.method} method's scale"
-        )
-    return configured
 
 
 def _checked_settings(args: LocalizeArgs, run: RunConfig) -> tuple[FilterConfig, LocalizeOptions]:

@@ -8,17 +8,13 @@ from typing import Any
 
 import click
 
-from localization.names import INIT_METHODS, METHODS
-from mafs_tools.cli.localize import _parse_range, _parse_yaw_prior, _pose, run_setting
 from mafs_tools.cli.options import (
-    DEVICE_HELP,
     FiniteFloat,
-    comma_floats,
-    device_callback,
     echo_json,
     json_option,
     verbosity_options,
 )
+from mafs_tools.cli.run_settings import resolved_run, start_settings, view_settings
 from mafs_tools.cli.settings import given_options, settings_options, show
 
 
@@ -72,9 +68,7 @@ def _origin(ctx: click.Context, param: click.Parameter, value: str | None) -> An
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
     help="Segment each frame with an exported model (.onnx), in a worker thread.",
 )
-@run_setting(
-    "--method", key="localize.method", type=click.Choice(METHODS), help="swa or an RGB method."
-)
+@start_settings("swa: SWA-PF on semantic masks; ncc, hist, mi, orb: RGB baselines.")
 @click.option(
     "--telemetry",
     type=click.Path(exists=True, dir_okay=False, path_type=Path),
@@ -150,56 +144,7 @@ def _origin(ctx: click.Context, param: click.Parameter, value: str | None) -> An
     type=FiniteFloat(-500, 9000),
     help="Height of the mapped ground above sea level, m (MAVLink/NMEA altitude).",
 )
-@run_setting(
-    "--particles", key="filter.particles", type=click.IntRange(10), help="Particles at the start."
-)
-@run_setting(
-    "--init",
-    "init_method",
-    key="filter.init.method",
-    type=click.Choice(INIT_METHODS),
-    help="Initial particles.",
-)
-@run_setting(
-    "--prior",
-    key="localize.prior",
-    callback=comma_floats(("LAT", "LON", "ALT_M", "YAW_DEG"), _pose),
-    help="LAT,LON,ALT_M,YAW_DEG for --init prior.",
-)
-@run_setting(
-    "--altitude-range",
-    key="filter.altitude.range_m",
-    callback=_parse_range,
-    help="LOW-HIGH metres at the first frame.",
-)
-@run_setting(
-    "--yaw-prior",
-    key="localize.yaw_prior_deg",
-    callback=_parse_yaw_prior,
-    help="telemetry[,SIGMA_DEG] or none: keep the yaws within 3 SIGMA of the heading the "
-    "aircraft reports (MAVLink ATTITUDE, GLOBAL_POSITION_INT or VFR_HUD; the SRT's or flight "
-    "log's yaw; a route's compass_yaw_deg). On by default (10 deg); none turns it off.",
-)
-@run_setting(
-    "--samples",
-    key="localize.samples",
-    type=click.IntRange(16, 65536),
-    help="Mask points per view.",
-)
-@run_setting(
-    "--map-resolution",
-    key="localize.map_resolution_m",
-    type=FiniteFloat(0.05, 100),
-    help="Working grid, m/px.",
-)
-@run_setting("--seed", key="localize.seed", type=int, help="Seed of the filter's random generator.")
-@run_setting("--device", key="localize.device", callback=device_callback, help=DEVICE_HELP)
-@run_setting(
-    "--max-frames",
-    key="localize.max_frames",
-    type=click.IntRange(1),
-    help="Stop after this many fixes.",
-)
+@view_settings("Stop after this many fixes.")
 @click.option(
     "--config",
     "config_path",
@@ -239,7 +184,6 @@ def _run(ctx: click.Context, params: dict[str, Any]) -> None:
     import threading
 
     from localization.types import RunConfig
-    from mafs_tools.cli.localize import resolved_run
     from mafs_tools.config import build, read_yaml
     from mafs_tools.online.session import OnlineJob, SinkOptions, run_session, summary
 
