@@ -32,9 +32,11 @@ def free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-def gps_input_listener(port: int, stop: threading.Event) -> tuple[list, threading.Thread]:
-    """A thread gathering every GPS_INPUT sent to 127.0.0.1:port until ``stop`` (and a
-    moment after, for the last datagrams)."""
+def mavlink_listener(
+    port: int, stop: threading.Event, message_type: str = "GPS_INPUT"
+) -> tuple[list, threading.Thread]:
+    """A thread gathering every ``message_type`` message sent to 127.0.0.1:port until
+    ``stop`` (and a moment after, for the last datagrams)."""
     link = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}")
     got: list = []
 
@@ -43,7 +45,7 @@ def gps_input_listener(port: int, stop: threading.Event) -> tuple[list, threadin
         while time.monotonic() < deadline:
             if stop.is_set() and deadline == math.inf:
                 deadline = time.monotonic() + 0.5
-            message = link.recv_match(type="GPS_INPUT", blocking=True, timeout=0.05)
+            message = link.recv_match(type=message_type, blocking=True, timeout=0.05)
             if message is not None:
                 got.append(message)
         link.close()
@@ -85,7 +87,7 @@ def replay(clean_route: Path, tmp_path_factory: pytest.TempPathFactory) -> dict:
     work = tmp_path_factory.mktemp("online")
     stop = threading.Event()
     mav_port = free_udp_port()
-    messages, mav_thread = gps_input_listener(mav_port, stop)
+    messages, mav_thread = mavlink_listener(mav_port, stop)
     nmea_port, nmea, nmea_thread = udp_lines(stop)
     args = ["run", "--source", str(clean_route), "--masks", "--speed", "max", *FILTER,
             "--mavlink-out", f"udpout:127.0.0.1:{mav_port}", "--nmea-out",
@@ -167,21 +169,7 @@ def test_vision_position_estimate_follows_the_valid_fixes(
     from mafs_tools.geo import local_offsets_m
 
     port, stop = free_udp_port(), threading.Event()
-    link = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}")
-    got: list = []
-
-    def listen() -> None:
-        quiet_until = math.inf
-        while time.monotonic() < quiet_until:
-            if stop.is_set() and quiet_until == math.inf:
-                quiet_until = time.monotonic() + 0.5
-            message = link.recv_match(type="VISION_POSITION_ESTIMATE", blocking=True, timeout=0.05)
-            if message is not None:
-                got.append(message)
-        link.close()
-
-    listener = threading.Thread(target=listen, daemon=True)
-    listener.start()
+    got, listener = mavlink_listener(port, stop, "VISION_POSITION_ESTIMATE")
     jsonl, out = tmp_path / "fixes.jsonl", tmp_path / "online"
     args = ["run", "--source", str(clean_route), "--masks", "--speed", "max", *FILTER,
             "--mavlink-out", f"udpout:127.0.0.1:{port}", "--mavlink-out-msg",
