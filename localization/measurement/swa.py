@@ -29,6 +29,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Protocol
 
 import numba
 import numpy as np
@@ -55,7 +56,19 @@ freshly compiled and a disk-cached kernel, so a ``--jobs`` worker (cached) and t
 run (fresh) drifted apart."""
 
 
-def swa_costs(particles: Particles, obs: Observation, semantic_map: SemanticMap) -> torch.Tensor:
+class FieldGrid(Protocol):
+    """What the SWA cost reads of a map: ``fields`` (C, H + 2, W + 2) uint8 distance
+    fields with a one-pixel off-map border, on a grid of ``meters_per_pixel``
+    (:class:`~localization.maps.SemanticMap`, or one of its :class:`FieldLevel`)."""
+
+    @property
+    def fields(self) -> torch.Tensor: ...
+
+    @property
+    def meters_per_pixel(self) -> float: ...
+
+
+def swa_costs(particles: Particles, obs: Observation, semantic_map: FieldGrid) -> torch.Tensor:
     """(N,) float32 cost per particle, working pixels (0 .. ``outside_px``).
 
     CPU fields go through the fused numba kernel, any other device through torch.
@@ -76,7 +89,7 @@ def _coefficients(
 
 
 def swa_costs_torch(
-    particles: Particles, obs: Observation, semantic_map: SemanticMap
+    particles: Particles, obs: Observation, semantic_map: FieldGrid
 ) -> torch.Tensor:
     """(N,) float32 costs with torch operations on the fields' device (the CUDA path)."""
     fields = semantic_map.fields
@@ -175,7 +188,7 @@ def locality_order(col: NDArray[np.float32], row: NDArray[np.float32]) -> NDArra
 
 
 def swa_costs_fused(
-    particles: Particles, obs: Observation, semantic_map: SemanticMap
+    particles: Particles, obs: Observation, semantic_map: FieldGrid
 ) -> torch.Tensor:
     """(N,) float32 costs with the fused numba kernel (CPU fields only)."""
     fields = semantic_map.fields
@@ -206,6 +219,54 @@ def swa_costs_fused(
         out,
     )
     return torch.from_numpy(out)
+
+
+# ----------------------------------------------------------------- a coarser level of the fields
+
+COARSE_FACTOR = 4
+"""Working pixels per side of a coarse level's cell. The fields change by at most one
+working pixel per pixel, so their block means keep the ranking: on the agreement
+frames (20,000 particles, 256 points) the costs' Spearman against the full cost is the
+same to 1e-4 at factors 1, 2 and 4, and the gathers of a 16x smaller array run ~2.6x
+faster per point (docs/benchmarks.md, issue 24)."""
+
+
+@dataclass(frozen=True)
+class FieldLevel:
+    """A map's distance fields at ``factor`` working pixels per cell: ``fields`` (C, h +
+    2, w + 2) uint8, each cell the rounded mean of its block of working-grid fields (still
+    in working pixels; blocks cut by the map's edge repeat its last pixels), the border
+    the map's off-map cost; ``meters_per_pixel`` of a cell."""
+
+    fields: torch.Tensor
+    meters_per_pixel: float
+    factor: int
+
+    @classmethod
+    def of(cls, semantic_map: SemanticMap, factor: int = COARSE_FACTOR) -> FieldLevel:
+        """The level of ``semantic_map`` at ``factor`` (>= 1), on the map's device (built
+        on the CPU one channel at a time: memory of one channel's float32 copy)."""
+        if factor < 1:
+            raise ValueError(f"a field level's factor is at least 1, got {factor}")
+        fields = semantic_map.fields
+        channels, padded_height, padded_width = fields.shape
+        height, width = padded_height - 2, padded_width - 2
+        h, w = -(-height // factor), -(-width // factor)
+        out = np.full((channels, h + 2, w + 2), semantic_map.outside_px, dtype=np.uint8)
+        for c in range(channels):
+            inner = fields[c, 1:-1, 1:-1].cpu().numpy().astype(np.float32)
+            pad = ((0, h * factor - height), (0, w * factor - width))
+            blocks = np.pad(inner, pad, mode="edge").reshape(h, factor, w, factor)
+            out[c, 1:-1, 1:-1] = np.rint(blocks.mean(axis=(1, 3)))
+        level = torch.from_numpy(out).to(fields.device)
+        return cls(level, semantic_map.meters_per_pixel * factor, factor)
+
+
+def level_costs(particles: Particles, obs: Observation, level: FieldLevel) -> torch.Tensor:
+    """(N,) float32 SWA costs of ``particles`` (working-grid poses) read from ``level``
+    (working pixels, as :func:`swa_costs`; a cheaper approximation of it)."""
+    scaled = particles.replace(col=particles.col / level.factor, row=particles.row / level.factor)
+    return swa_costs(scaled, obs, level)
 
 
 # ----------------------------------------------------------------- the segmenter's quality
