@@ -104,6 +104,12 @@ class LikelihoodConfig:
     None: the model's own scale, :data:`localization.names.LIKELIHOOD_SCALE`."""
     ess_share: float = 0.3
     """Tempering keeps the effective sample size above this share of the particles."""
+    coarse_keep: Annotated[float, Range(0.0, 1.0, low_open=True)] = 0.15
+    """Coarse-to-fine weighing (:mod:`localization.coarse`): every particle is scored on
+    the measurement's coarse cost (SWA: ``localize.coarse_samples`` points on a coarser
+    level of the fields) and only this share, the best by that coarse weight, on the full
+    cost; the others get their coarse cost shifted onto the full cost's scale. 1: every
+    particle on the full cost (also whenever the measurement has no coarse cost)."""
 
     def scale_for(self, method: Method) -> float:
         """``scale``, or ``method``'s scale when it is unset."""
@@ -116,6 +122,7 @@ class LikelihoodConfig:
             )
         if self.scale is not None and not self.scale > 0:
             raise ConfigError(f"likelihood.scale must be positive, got {self.scale}")
+        check_ranges(self)
 
 
 @dataclass(frozen=True)

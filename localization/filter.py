@@ -12,7 +12,7 @@ cost) and odometry, and composes the other modules: the motion model, the likeli
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, replace
 from functools import partial
@@ -20,6 +20,7 @@ from functools import partial
 import torch
 
 from localization import adaptive, initial
+from localization.coarse import coarse_to_fine
 from localization.config import FilterConfig
 from localization.convergence import Convergence, Verdict
 from localization.estimate import Estimate, estimate
@@ -166,9 +167,7 @@ class ParticleFilter:
 
         The filter's arithmetic runs on :data:`FILTER_THREADS` torch threads, the cost
         functions on the caller's, so the result does not depend on the thread count."""
-        on_caller_threads = partial(on_threads, count=torch.get_num_threads())
-        search = None if measurement.search is None else on_caller_threads(measurement.search)
-        wrapped = replace(measurement, cost=on_caller_threads(measurement.cost), search=search)
+        wrapped = _on_threads(measurement, torch.get_num_threads())
         with torch_threads(FILTER_THREADS):
             return self._step(odometry, wrapped)
 
@@ -179,7 +178,7 @@ class ParticleFilter:
         particles = self._start(self.particles, measurement)
         self.moves.remember(cost, odometry)
         particles = self._predict(particles, odometry, measurement.yaw_range())
-        weighed = self._weigh(particles, cost)
+        weighed = self._weigh(particles, measurement)
         weighed, current, mode_costs = self._find_modes(weighed, cost)
         cost_at_estimate = partial(
             _cost_at_estimate, current, mode_costs, cost, self.map.fields.device
@@ -250,11 +249,14 @@ class ParticleFilter:
             particles = clamp_yaw(particles, yaw_range)
         return particles
 
-    def _weigh(self, particles: Particles, cost: CostFunction) -> Weighed:
+    def _weigh(self, particles: Particles, measurement: Measurement) -> Weighed:
         """Multiply the normalised weights by the view's likelihood, tempered so the
-        effective sample size stays above ``likelihood.ess_share`` of the particles."""
+        effective sample size stays above ``likelihood.ess_share`` of the particles. The
+        costs are the full cost's, or coarse to fine (``likelihood.coarse_keep`` below 1
+        and a coarse cost: :mod:`localization.coarse`)."""
         prior_log_w = particles.log_w - torch.logsumexp(particles.log_w, dim=0)
-        costs = cost(particles)
+        keep = self.config.likelihood.coarse_keep
+        costs = _view_costs(particles, measurement, keep, prior_log_w, self._log_likelihood)
         log_lik = self._log_likelihood(costs)
         beta = temper(prior_log_w, log_lik, self.config.likelihood.ess_share)
         log_w = prior_log_w + beta * log_lik
@@ -363,6 +365,32 @@ class ParticleFilter:
 
     def _log_likelihood(self, costs: torch.Tensor) -> torch.Tensor:
         return LIKELIHOODS[self.config.likelihood.function](costs, self.likelihood_params)
+
+
+def _on_threads(measurement: Measurement, count: int) -> Measurement:
+    """``measurement`` with every cost function run on ``count`` torch threads."""
+    search, coarse = (
+        None if f is None else on_threads(f, count)
+        for f in (measurement.search, measurement.coarse)
+    )
+    cost = on_threads(measurement.cost, count)
+    return replace(measurement, cost=cost, search=search, coarse=coarse)
+
+
+def _view_costs(
+    particles: Particles,
+    measurement: Measurement,
+    keep: float,
+    prior_log_w: torch.Tensor,
+    log_likelihood: Callable[[torch.Tensor], torch.Tensor],
+) -> torch.Tensor:
+    """(N,) costs of the view at ``particles``: coarse to fine at a ``keep`` share below 1
+    when the measurement has a coarse cost (ranked by ``prior_log_w`` plus the coarse
+    ``log_likelihood``), else the full cost of every particle."""
+    if keep >= 1 or measurement.coarse is None:
+        return measurement.cost(particles)
+    posterior = lambda coarse: prior_log_w + log_likelihood(coarse)  # noqa: E731
+    return coarse_to_fine(particles, measurement.cost, measurement.coarse, posterior, keep).costs
 
 
 def _keep_heading(particles: Particles, yaw_range: tuple[float, float] | None) -> Particles:

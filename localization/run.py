@@ -12,6 +12,7 @@ import logging
 import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import replace
+from functools import cache, partial
 from pathlib import Path
 from typing import Any
 
@@ -23,7 +24,7 @@ from localization.filter import ParticleFilter, StepResult
 from localization.gis import write_gis
 from localization.initial import PriorPose
 from localization.maps import SemanticMap
-from localization.measurement.swa import ChannelConfusion, swa_costs
+from localization.measurement.swa import ChannelConfusion, FieldLevel, level_costs, swa_costs
 from localization.metrics import METRIC_FIELDS, compute_metrics
 from localization.motion import Odometry
 from localization.observation import Observation, observation_from_mask
@@ -205,8 +206,10 @@ def swa_measure(
     confusion: ChannelConfusion | None = None,
 ) -> Callable[[NDArray[np.uint8]], Measurement]:
     """``UAV mask -> Measurement`` of SWA: the cost at ``options.samples`` mask points, the
-    search cost and the structured search's view at ``options.search_samples``; the class
-    weights measured from ``confusion`` (see :func:`semantic_weights`)."""
+    search cost and the structured search's view at ``options.search_samples``, the
+    coarse cost at ``options.coarse_samples`` on the map's coarse field level (built
+    once, when the filter first reads it); the class weights measured from ``confusion``
+    (see :func:`semantic_weights`)."""
     weights = semantic_weights(options, confusion)
 
     def observe(mask: NDArray[np.uint8], samples: int) -> Observation:
@@ -222,12 +225,20 @@ def swa_measure(
     def bind(obs: Observation) -> CostFunction:
         return lambda particles: swa_costs(particles, obs, semantic_map)
 
+    level = cache(partial(FieldLevel.of, semantic_map))  # built when first read
+
+    def bind_coarse(obs: Observation) -> CostFunction:
+        return lambda particles: level_costs(particles, obs, level())
+
     def measure(mask: NDArray[np.uint8]) -> Measurement:
         cost = bind(observe(mask, options.samples))
+        coarse = None
+        if options.coarse_samples > 0:
+            coarse = bind_coarse(observe(mask, options.coarse_samples))
         if options.search_samples <= 0:
-            return Measurement(cost)
+            return Measurement(cost, coarse=coarse)
         view = observe(mask, options.search_samples)
-        return Measurement(cost, bind(view), view)
+        return Measurement(cost, bind(view), view, coarse=coarse)
 
     return measure
 

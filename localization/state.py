@@ -130,6 +130,10 @@ class Measurement:
     search: CostFunction | None = None
     view: Observation | None = None
     heading: YawPrior | None = None
+    coarse: CostFunction | None = None
+    """A cheap approximation of ``cost`` on the same scale (SWA: fewer points on a coarser
+    level of the fields) that the coarse-to-fine weighing scores every particle with
+    (:mod:`localization.coarse`); None: every particle is weighed on ``cost``."""
 
     def yaw_range(self) -> tuple[float, float] | None:
         """(start, width) degrees of the yaws the heading allows; None: every yaw."""

@@ -47,6 +47,11 @@ class LocalizeOptions:
     search_samples: Annotated[int, Range(0, 65_536)] = 128
     """Mask points per view of the cheap cost that scores a global search's candidates
     (SWA only; 0: no search cost, the filter's searches draw uniformly)."""
+    coarse_samples: Annotated[int, Range(0, 65_536)] = 256
+    """Mask points per view of the coarse cost that the coarse-to-fine weighing scores
+    every particle with (``filter.likelihood.coarse_keep``; SWA only, read from a 4x
+    coarser level of the distance fields; 0: no coarse cost, every particle is weighed
+    on the full cost)."""
     map_resolution_m: Annotated[float, Range(0.05, 100.0, unit="m")] = 0.5
     """Working grid, metres per pixel."""
     clip_m: Annotated[float, Range(0.0, 10_000.0, low_open=True, unit="m")] = 25.0
