@@ -11,7 +11,8 @@ the coarse one (so their weights keep the coarse ranking), on the fine cost's sc
 (so they are not lifted above kept particles by the selection's bias: the kept set is
 chosen for low coarse costs, its fine costs are higher on average).
 
-With ``keep`` 1 (or no coarse cost) the filter scores every particle on the fine cost.
+With ``keep`` 1, no coarse cost, or no more particles than the least kept count, the
+filter scores every particle on the fine cost.
 """
 
 from __future__ import annotations
@@ -38,10 +39,10 @@ class CoarseToFine:
     shift: float
 
 
-def kept_count(total: int, keep: float) -> int:
-    """Particles of ``total`` scored on the fine cost at a ``keep`` share: at least one
-    (of a non-empty set), rounded up."""
-    return min(total, max(1 if total else 0, math.ceil(keep * total)))
+def kept_count(total: int, keep: float, least: int = 1) -> int:
+    """Particles of ``total`` scored on the fine cost at a ``keep`` share, rounded up:
+    at least ``least`` (>= 1), at most ``total``."""
+    return min(total, max(least, math.ceil(keep * total)))
 
 
 def coarse_to_fine(
@@ -50,14 +51,15 @@ def coarse_to_fine(
     coarse: CostFunction,
     posterior: Callable[[torch.Tensor], torch.Tensor],
     keep: float,
+    least: int = 1,
 ) -> CoarseToFine:
     """Score ``particles`` (N) coarse to fine (see the module's docstring).
 
     ``posterior``: (N,) coarse costs -> (N,) log weights the particles would get under
     them (the ranking of the kept set; ties go to the lower index); ``keep`` in (0, 1]:
-    the share of particles scored on ``fine``."""
+    the share of particles scored on ``fine``, at least ``least`` of them."""
     coarse_costs = coarse(particles)
-    count = kept_count(len(particles), keep)
+    count = kept_count(len(particles), keep, least)
     order = torch.argsort(posterior(coarse_costs), descending=True, stable=True)
     kept = torch.sort(order[:count]).values
     fine_kept = fine(particles.take(kept))

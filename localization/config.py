@@ -110,6 +110,12 @@ class LikelihoodConfig:
     level of the fields) and only this share, the best by that coarse weight, on the full
     cost; the others get their coarse cost shifted onto the full cost's scale. 1: every
     particle on the full cost (also whenever the measurement has no coarse cost)."""
+    coarse_min_kept: Annotated[int, Range(1, 10_000_000)] = 2000
+    """The coarse-to-fine weighing keeps at least this many particles on the full cost
+    (a cloud of at most this many is weighed densely): tempering spreads the weight over
+    about half the particles on every frame, so a small kept set would leave most of a
+    small cloud's weight on coarse costs, and below a few thousand particles the full
+    update costs a few ms anyway."""
 
     def scale_for(self, method: Method) -> float:
         """``scale``, or ``method``'s scale when it is unset."""

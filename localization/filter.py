@@ -21,7 +21,7 @@ import torch
 
 from localization import adaptive, initial
 from localization.coarse import coarse_to_fine
-from localization.config import FilterConfig
+from localization.config import FilterConfig, LikelihoodConfig
 from localization.convergence import Convergence, Verdict
 from localization.estimate import Estimate, estimate
 from localization.likelihood import LIKELIHOODS, LikelihoodParams, temper
@@ -255,8 +255,9 @@ class ParticleFilter:
         costs are the full cost's, or coarse to fine (``likelihood.coarse_keep`` below 1
         and a coarse cost: :mod:`localization.coarse`)."""
         prior_log_w = particles.log_w - torch.logsumexp(particles.log_w, dim=0)
-        keep = self.config.likelihood.coarse_keep
-        costs = _view_costs(particles, measurement, keep, prior_log_w, self._log_likelihood)
+        costs = _view_costs(
+            particles, measurement, self.config.likelihood, prior_log_w, self._log_likelihood
+        )
         log_lik = self._log_likelihood(costs)
         beta = temper(prior_log_w, log_lik, self.config.likelihood.ess_share)
         log_w = prior_log_w + beta * log_lik
@@ -380,17 +381,20 @@ def _on_threads(measurement: Measurement, count: int) -> Measurement:
 def _view_costs(
     particles: Particles,
     measurement: Measurement,
-    keep: float,
+    settings: LikelihoodConfig,
     prior_log_w: torch.Tensor,
     log_likelihood: Callable[[torch.Tensor], torch.Tensor],
 ) -> torch.Tensor:
-    """(N,) costs of the view at ``particles``: coarse to fine at a ``keep`` share below 1
-    when the measurement has a coarse cost (ranked by ``prior_log_w`` plus the coarse
-    ``log_likelihood``), else the full cost of every particle."""
-    if keep >= 1 or measurement.coarse is None:
+    """(N,) costs of the view at ``particles``: coarse to fine (``settings.coarse_keep``
+    below 1, more than ``settings.coarse_min_kept`` particles and a coarse cost; the kept
+    set ranked by ``prior_log_w`` plus the coarse ``log_likelihood``), else the full
+    cost of every particle."""
+    keep, least = settings.coarse_keep, settings.coarse_min_kept
+    if keep >= 1 or len(particles) <= least or measurement.coarse is None:
         return measurement.cost(particles)
     posterior = lambda coarse: prior_log_w + log_likelihood(coarse)  # noqa: E731
-    return coarse_to_fine(particles, measurement.cost, measurement.coarse, posterior, keep).costs
+    scored = coarse_to_fine(particles, measurement.cost, measurement.coarse, posterior, keep, least)
+    return scored.costs
 
 
 def _keep_heading(particles: Particles, yaw_range: tuple[float, float] | None) -> Particles:

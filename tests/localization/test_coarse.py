@@ -165,6 +165,9 @@ def test_keeping_everything_is_the_dense_evaluation(scene: Scene) -> None:
     assert kept_count(0, 0.5) == 0
     assert kept_count(10, 0.01) == 1
     assert kept_count(10, 0.25) == 3
+    assert kept_count(100, 0.1, least=30) == 30
+    assert kept_count(100, 0.5, least=30) == 50
+    assert kept_count(20, 0.1, least=30) == 20
 
 
 def test_the_coarse_level_averages_blocks_and_keeps_the_border() -> None:
@@ -195,13 +198,17 @@ def test_the_level_costs_approximate_the_full_costs(scene: Scene) -> None:
 def test_the_keep_share_is_checked(keep: float) -> None:
     with pytest.raises(ConfigError, match="coarse_keep"):
         LikelihoodConfig(coarse_keep=keep)
+    with pytest.raises(ConfigError, match="coarse_min_kept"):
+        LikelihoodConfig(coarse_min_kept=0)
 
 
-def _run(scene: Scene, keep: float, with_coarse: bool, seed: int = 3) -> torch.Tensor:
+def _run(
+    scene: Scene, keep: float, with_coarse: bool, seed: int = 3, least: int = 100
+) -> torch.Tensor:
     smap, fine, coarse, level = scene
     config = FilterConfig(
         particles=3000,
-        likelihood=LikelihoodConfig(coarse_keep=keep),
+        likelihood=LikelihoodConfig(coarse_keep=keep, coarse_min_kept=least),
         adaptive=AdaptiveConfig(min_particles=1500),
     )
     pf = ParticleFilter(config.with_likelihood_scale("swa"), smap, seed=seed)
@@ -221,6 +228,7 @@ def test_the_filter_off_or_without_a_coarse_cost_is_the_dense_filter(scene: Scen
     dense = _run(scene, keep=1.0, with_coarse=False)
     assert torch.equal(_run(scene, keep=1.0, with_coarse=True), dense)
     assert torch.equal(_run(scene, keep=0.15, with_coarse=False), dense)
+    assert torch.equal(_run(scene, keep=0.15, with_coarse=True, least=3000), dense)
     assert not torch.equal(_run(scene, keep=0.15, with_coarse=True), dense)
 
 
