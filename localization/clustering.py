@@ -5,7 +5,8 @@ cloud has converged every one of the 2,000 subsample points is within ``eps`` of
 other, so the lists hold 4 M entries per frame (about 40 ms of a 100 ms filter step).
 The labels are a function of the points alone, which :func:`dbscan_labels` computes with
 three brute-force passes over the pairs and no lists (each stops as soon as its answer is
-known, so a converged cloud costs little):
+known, so a converged cloud costs little; the second once every core point is in one
+cluster, and it skips a pair already joined with one load):
 
 1. a point is *core* when at least ``min_samples`` points (itself included) lie within
    ``eps`` (Euclidean, ``<=``);
@@ -38,11 +39,14 @@ def _within(points: NDArray[np.float64], i: int, j: int, eps2: float) -> bool:
     return dx * dx + dy * dy + dz * dz <= eps2
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True)
 def _core_points(points: NDArray[np.float64], eps2: float, min_samples: int) -> NDArray[np.bool_]:
+    """Serial: in a converged cloud each point stops after ``min_samples`` neighbours
+    (microseconds for 2,000 points), where a parallel region's start-up and its workers'
+    wait after it cost milliseconds on a busy machine."""
     n = points.shape[0]
     core = np.zeros(n, dtype=np.bool_)
-    for i in numba.prange(n):
+    for i in range(n):
         count = 0
         for j in range(n):  # itself included
             if _within(points, i, j, eps2):
@@ -65,16 +69,22 @@ def _root(parent: NDArray[np.int64], i: int) -> int:
 def _labels(points: NDArray[np.float64], eps2: float, core: NDArray[np.bool_]) -> NDArray[np.int64]:
     n = points.shape[0]
     parent = np.arange(n)
+    components = int(core.sum())  # of the core points; once one is left, no pair can join
     for i in range(n):
+        if components <= 1:
+            break
         if not core[i]:
             continue
+        root_i = _root(parent, i)
         for j in range(i + 1, n):
-            if not core[j] or _root(parent, i) == _root(parent, j):
+            if not core[j] or parent[j] == root_i:
                 continue
-            if _within(points, i, j, eps2):
-                a, b = _root(parent, i), _root(parent, j)
-                if a != b:
-                    parent[max(a, b)] = min(a, b)  # the root is the lowest index
+            root_j = _root(parent, j)
+            if root_j != root_i and _within(points, i, j, eps2):
+                low, high = min(root_i, root_j), max(root_i, root_j)
+                parent[high] = low  # the root is the lowest index
+                root_i = low
+                components -= 1
     labels = np.full(n, -1, dtype=np.int64)
     cluster_of_root = np.full(n, -1, dtype=np.int64)
     clusters = 0
