@@ -6,9 +6,12 @@ A ``--frames``-frame paper-preset flight at 200 m over the Helsinki zoom-19 map 
 wide frames; the simulated masks are the observations), localised from a uniform
 initialisation with a fixed ``--particles`` count. Reports the filter's frames/s (the
 sum of the per-frame step times) and the end-to-end frames/s (reading masks included),
-with and without the global search's cost function (issue 12: its share of the work).
+with and without the global search's cost function (issue 12: its share of the work),
+and with the coarse-to-fine weighing (issue 24: ``filter.likelihood.coarse_keep`` at its
+default; the other two weigh densely, ``coarse_keep`` 1).
 
-Target (issue 13): >= 50 frames/s on an H100-class GPU with 20,000 particles.
+Target (issue 13): >= 50 frames/s on an H100-class GPU with 20,000 particles; issue 24:
+<= 20 ms per tracked frame on 2 CPU cores.
 """
 
 from __future__ import annotations
@@ -39,9 +42,11 @@ def route(frames: int) -> RouteDir:
 
 
 def main() -> None:
+    from dataclasses import replace
+
     import torch
 
-    from localization.config import AdaptiveConfig, AltitudeConfig, FilterConfig
+    from localization.config import AdaptiveConfig, AltitudeConfig, FilterConfig, LikelihoodConfig
     from localization.run import localize_route
     from localization.types import LocalizeOptions
 
@@ -55,19 +60,26 @@ def main() -> None:
         particles=args.particles,
         adaptive=AdaptiveConfig(scheme="fixed", min_particles=args.particles),
         altitude=AltitudeConfig(range_m=(150.0, 250.0)),
+        likelihood=LikelihoodConfig(coarse_keep=1.0),
     )
+    c2f = replace(config, likelihood=LikelihoodConfig())
     # Warm-up (numba compilation, CUDA context) on a few frames, not timed.
     localize_route(
         flight, config, LocalizeOptions(device=args.device, max_frames=3), progress=False
     )
     # The global search's share of the work: the same route without a search cost (the
     # filter's searches then draw uniformly), alternated with the default, twice each.
-    runs: dict[str, list[dict[str, float]]] = {"search": [], "no_search": []}
+    runs: dict[str, list[dict[str, float]]] = {"search": [], "no_search": [], "c2f": []}
+    samples = LocalizeOptions().search_samples
     for _ in range(2):
-        for name, samples in (("no_search", 0), ("search", LocalizeOptions().search_samples)):
-            options = LocalizeOptions(device=args.device, search_samples=samples)
+        for name, search, settings in (
+            ("no_search", 0, config),
+            ("search", samples, config),
+            ("c2f", samples, c2f),
+        ):
+            options = LocalizeOptions(device=args.device, search_samples=search)
             start = time.perf_counter()
-            result = localize_route(flight, config, options, progress=False)
+            result = localize_route(flight, settings, options, progress=False)
             runs[name].append(_timings(result, time.perf_counter() - start))
     best = {
         name: min(found, key=lambda t: t["filter_ms_per_frame"]) for name, found in runs.items()
@@ -80,6 +92,14 @@ def main() -> None:
             "particles": args.particles,
             **fields,
             "without_search": best["no_search"],
+            "coarse_to_fine": {
+                "coarse_keep": c2f.likelihood.coarse_keep,
+                "coarse_min_kept": c2f.likelihood.coarse_min_kept,
+                **best["c2f"],
+                "median_step_over_dense": round(
+                    best["c2f"]["median_step_ms"] / fields["median_step_ms"], 3
+                ),
+            },
             "search_cost_ratio_mean": round(
                 fields["filter_ms_per_frame"] / best["no_search"]["filter_ms_per_frame"], 3
             ),

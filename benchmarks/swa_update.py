@@ -8,11 +8,16 @@ Measured, as medians of ``--repeats`` (machines are noisy, so compare the ratios
 - ``fused`` (CPU only): the numba kernel :func:`swa_costs_fused`, what CPU maps run;
 - ``floor``: a plain gather-and-sum of the same number of precomputed indices (the
   memory traffic any implementation pays; on CPU a numba loop, on CUDA ``torch.take``);
-- ``full_filter_step``: predict, weigh, estimate, resample with the default backend;
+- ``c2f`` (issue 24, :mod:`localization.coarse`): coarse to fine at each ``--keep`` share:
+  every particle on ``coarse_samples`` points of the 4x coarser field level, the kept
+  share on the full points (the level is built once per map, outside the timing);
+- ``full_filter_step``: predict, weigh, estimate, resample with the default backend
+  (dense, and coarse to fine at the default ``filter.likelihood.coarse_keep``);
 - the paper's per-particle loop, extrapolated from ``--reference-particles``.
 
 Targets (issue 13): <= 25 ms per update and <= 40 ms per filter step on 2 CPU cores; on an
-H100-class GPU 1,000,000 particles per update in <= 20 ms.
+H100-class GPU 1,000,000 particles per update in <= 20 ms. Issue 24: the coarse-to-fine
+update <= 15 ms, i.e. <= 0.45x the gather floor.
 """
 
 from __future__ import annotations
@@ -44,20 +49,25 @@ def main() -> None:
     import torch
 
     from localization import initial
-    from localization.config import AdaptiveConfig, FilterConfig
+    from localization.coarse import coarse_to_fine
+    from localization.config import AdaptiveConfig, FilterConfig, LikelihoodConfig
     from localization.filter import ParticleFilter
     from localization.maps import SemanticMap
     from localization.measurement.dense import reference_loop_costs
     from localization.measurement.projection import project
     from localization.measurement.swa import (
+        FieldLevel,
+        level_costs,
         locality_order,
         swa_costs,
         swa_costs_fused,
         swa_costs_torch,
     )
     from localization.motion import Odometry
+    from localization.names import LIKELIHOOD_SCALE
     from localization.observation import observation_from_mask
-    from localization.state import Measurement
+    from localization.state import Measurement, Particles
+    from localization.types import LocalizeOptions
     from mafs_tools.dataset import RouteDir
 
     parser = argparse.ArgumentParser()
@@ -65,7 +75,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=15)
     parser.add_argument("--reference-particles", type=int, default=10)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--keep", default="0.1,0.15,0.2", help="comma-separated c2f shares")
     args = parser.parse_args()
+    keeps = [float(k) for k in args.keep.split(",")]
     cuda = args.device.startswith("cuda")
 
     def sync() -> None:
@@ -119,6 +131,7 @@ def main() -> None:
             _gather_sum(flat_np, index_np, weight_np, out)
 
     floor_ms = median_ms(floor, args.repeats, sync)
+    update_ms = torch_ms  # the dense update the default backend runs (fused on CPU, below)
     results["torch_update_ms_median"] = round(torch_ms, 2)
     results["floor_gather_ms_median"] = round(floor_ms, 2)
     results["floor_ns_per_point"] = round(floor_ms * 1e6 / points, 3)
@@ -127,21 +140,59 @@ def main() -> None:
         results["fused_update_ms_median"] = round(fused_ms, 2)
         results["fused_speedup_vs_torch"] = round(torch_ms / fused_ms, 2)
         results["fused_over_floor"] = round(fused_ms / floor_ms, 2)
-    update_ms = results.get("fused_update_ms_median", torch_ms)
+        update_ms = fused_ms
+    level = FieldLevel.of(smap)
+    coarse_obs = observation_from_mask(
+        mask, route.camera, LocalizeOptions().coarse_samples, device=args.device
+    )
+    coarse_ms = median_ms(lambda: level_costs(particles, coarse_obs, level), args.repeats, sync)
+    results["coarse_points"] = len(coarse_obs)
+    results["coarse_cost_ms_median"] = round(coarse_ms, 2)
+    results["coarse_over_floor"] = round(coarse_ms / floor_ms, 3)
+    for keep in keeps:
+        c2f_ms = median_ms(
+            lambda keep=keep: coarse_to_fine(
+                particles,
+                lambda p: swa_costs(p, obs, smap),
+                lambda p: level_costs(p, coarse_obs, level),
+                lambda c: -c / LIKELIHOOD_SCALE["swa"],
+                keep,
+            ),
+            args.repeats,
+            sync,
+        )
+        results[f"c2f_keep_{keep:g}_update_ms_median"] = round(c2f_ms, 2)
+        results[f"c2f_keep_{keep:g}_over_floor"] = round(c2f_ms / floor_ms, 3)
+        results[f"c2f_keep_{keep:g}_over_dense"] = round(c2f_ms / update_ms, 3)
+
+    def coarse(p: Particles) -> torch.Tensor:
+        return level_costs(p, coarse_obs, level)
 
     step_ms = {}
-    for name, cost in (("default", swa_costs), ("torch", swa_costs_torch)):
-        config = FilterConfig(particles=args.particles, adaptive=AdaptiveConfig(scheme="fixed"))
+    default_keep = LikelihoodConfig().coarse_keep
+    for name, cost, keep in (
+        ("default", swa_costs, 1.0),
+        ("torch", swa_costs_torch, 1.0),
+        ("c2f", swa_costs, default_keep),
+    ):
+        config = FilterConfig(
+            particles=args.particles,
+            adaptive=AdaptiveConfig(scheme="fixed"),
+            likelihood=LikelihoodConfig(coarse_keep=keep),
+        )
         pf = ParticleFilter(config.with_likelihood_scale("swa"), smap, seed=0)
         pf.initialise()
 
         def full_step(cost: Callable[..., torch.Tensor] = cost, pf: ParticleFilter = pf) -> None:
-            pf.step(Odometry(10.0, 0.0, 0.0, 0.0), Measurement(lambda p: cost(p, obs, smap)))
+            measurement = Measurement(lambda p: cost(p, obs, smap), coarse=coarse)
+            pf.step(Odometry(10.0, 0.0, 0.0, 0.0), measurement)
 
         step_ms[name] = median_ms(full_step, max(5, args.repeats // 2), sync)
     results["full_filter_step_ms_median"] = round(step_ms["default"], 2)
     results["full_filter_step_torch_ms_median"] = round(step_ms["torch"], 2)
     results["full_filter_step_speedup"] = round(step_ms["torch"] / step_ms["default"], 2)
+    results["c2f_default_keep"] = default_keep
+    results["full_filter_step_c2f_ms_median"] = round(step_ms["c2f"], 2)
 
     if args.reference_particles > 0:
         cpu_map = smap.to("cpu")
@@ -160,6 +211,7 @@ def main() -> None:
         "cpu_update_ms_20000": 25,
         "cpu_full_filter_step_ms_20000": 40,
         "gpu_update_ms_1000000": 20,
+        "cpu_c2f_update_ms_20000": 15,
     }
     suffix = "" if args.particles == 20000 else f"_{args.particles}"
     report(f"swa_update_{args.device.split(':')[0]}{suffix}", results)
