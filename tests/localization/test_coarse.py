@@ -14,7 +14,7 @@ from localization.config import AdaptiveConfig, FilterConfig, LikelihoodConfig
 from localization.filter import ParticleFilter
 from localization.maps import MODEL_CLASSES, SemanticMap, class_channel_lut
 from localization.measurement.projection import project
-from localization.measurement.swa import FieldLevel, level_costs, swa_costs
+from localization.measurement.swa import FieldLevel, level_costs, swa_costs, swa_costs_torch
 from localization.motion import Odometry
 from localization.names import LIKELIHOOD_SCALE
 from localization.observation import Observation
@@ -192,6 +192,15 @@ def test_the_level_costs_approximate_the_full_costs(scene: Scene) -> None:
     coarse = level_costs(particles, fine, level).numpy()
     assert spearmanr(full, coarse).statistic > 0.97
     assert np.median(np.abs(full - coarse)) < 1.0  # working px
+
+
+def test_the_level_is_read_alike_by_the_torch_path(scene: Scene) -> None:
+    # The CUDA path (run here on CPU tensors) reads a level as the fused kernel does.
+    smap, fine, _, level = scene
+    particles = _cloud(smap, 500, seed=9)
+    scaled = particles.replace(col=particles.col / level.factor, row=particles.row / level.factor)
+    torch_path = swa_costs_torch(scaled, fine, level)
+    assert torch.allclose(torch_path, level_costs(particles, fine, level), atol=0.05)
 
 
 @pytest.mark.parametrize("keep", [0.0, -0.1, 1.5, float("nan")])
