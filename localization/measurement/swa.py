@@ -231,6 +231,10 @@ same to 1e-4 at factors 1, 2 and 4, and the gathers of a 16x smaller array run ~
 faster per point (docs/benchmarks.md, issue 24)."""
 
 
+LEVEL_STRIP_ROWS = 64
+"""Cells of a field level built per strip (a 20,000-px-wide map: 20 MB of float32)."""
+
+
 @dataclass(frozen=True)
 class FieldLevel:
     """A map's distance fields at ``factor`` working pixels per cell: ``fields`` (C, h +
@@ -243,21 +247,30 @@ class FieldLevel:
     factor: int
 
     @classmethod
-    def of(cls, semantic_map: SemanticMap, factor: int = COARSE_FACTOR) -> FieldLevel:
-        """The level of ``semantic_map`` at ``factor`` (>= 1), on the map's device (built
-        on the CPU one channel at a time: memory of one channel's float32 copy)."""
-        if factor < 1:
-            raise ValueError(f"a field level's factor is at least 1, got {factor}")
+    def of(
+        cls,
+        semantic_map: SemanticMap,
+        factor: int = COARSE_FACTOR,
+        strip_rows: int = LEVEL_STRIP_ROWS,
+    ) -> FieldLevel:
+        """The level of ``semantic_map`` at ``factor`` (>= 1), on the map's device; built
+        on the CPU ``strip_rows`` cells high at a time (memory of one strip's float32
+        copy, whatever the map's size; memory-mapped fields are read once)."""
+        if factor < 1 or strip_rows < 1:
+            raise ValueError(f"a field level needs factor and strip_rows >= 1, got {factor}")
         fields = semantic_map.fields
         channels, padded_height, padded_width = fields.shape
         height, width = padded_height - 2, padded_width - 2
         h, w = -(-height // factor), -(-width // factor)
         out = np.full((channels, h + 2, w + 2), semantic_map.outside_px, dtype=np.uint8)
         for c in range(channels):
-            inner = fields[c, 1:-1, 1:-1].cpu().numpy().astype(np.float32)
-            pad = ((0, h * factor - height), (0, w * factor - width))
-            blocks = np.pad(inner, pad, mode="edge").reshape(h, factor, w, factor)
-            out[c, 1:-1, 1:-1] = np.rint(blocks.mean(axis=(1, 3)))
+            for top in range(0, h, strip_rows):
+                cells = min(strip_rows, h - top)
+                rows = slice(1 + top * factor, 1 + min((top + cells) * factor, height))
+                strip = fields[c, rows, 1 : width + 1].cpu().numpy().astype(np.float32)
+                pad = ((0, cells * factor - strip.shape[0]), (0, w * factor - width))
+                blocks = np.pad(strip, pad, mode="edge").reshape(cells, factor, w, factor)
+                out[c, 1 + top : 1 + top + cells, 1:-1] = np.rint(blocks.mean(axis=(1, 3)))
         level = torch.from_numpy(out).to(fields.device)
         return cls(level, semantic_map.meters_per_pixel * factor, factor)
 

@@ -181,8 +181,26 @@ def test_the_coarse_level_averages_blocks_and_keeps_the_border() -> None:
     block = smap.fields[2, 1 + 8 : 1 + 12, 1 + 20 : 1 + 24].float().mean()
     assert int(level.fields[2, 1 + 2, 1 + 5]) == round(float(block))
     assert bool((level.fields[:, 0, :] == smap.outside_px).all())
-    with pytest.raises(ValueError, match="at least 1"):
+    with pytest.raises(ValueError, match=">= 1"):
         FieldLevel.of(smap, 0)
+
+
+@pytest.mark.parametrize("factor", [4, 7])
+def test_the_level_built_in_strips_is_the_level_built_at_once(factor: int) -> None:
+    smap = _map()
+    whole = FieldLevel.of(smap, factor, strip_rows=10_000)
+    for strip_rows in (1, 3, 7):
+        assert torch.equal(FieldLevel.of(smap, factor, strip_rows=strip_rows).fields, whole.fields)
+    # The last block (cut by the 240 x 320 map at factor 7) repeats its last row and column.
+    inner = smap.fields[1, 1:-1, 1:-1].float()
+    h, w = inner.shape
+    rows, cols = slice((h - 1) // factor * factor, h), slice((w - 1) // factor * factor, w)
+    block = torch.nn.functional.pad(
+        inner[rows, cols][None, None],
+        (0, factor - (cols.stop - cols.start), 0, factor - (rows.stop - rows.start)),
+        mode="replicate",
+    )
+    assert int(whole.fields[1, -2, -2]) == round(float(block.mean()))
 
 
 def test_the_level_costs_approximate_the_full_costs(scene: Scene) -> None:
