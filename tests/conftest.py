@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from pathlib import Path
 
@@ -20,6 +21,20 @@ REPO = Path(__file__).resolve().parents[1]
 HELSINKI = REPO / "data" / "osm" / "Helsinki.osm.pbf"
 TEST_TILE = Tile(296_446, 148_152, 19)
 """A zoom-19 tile in southern Finland (61.38 N, 23.56 E)."""
+
+PACKAGE_LOGGERS = ("mafs_tools", "localization", "training", "annotations")
+
+
+@pytest.fixture(autouse=True)
+def _package_loggers_as_imported() -> None:
+    """Each test starts with the package loggers as a library user finds them (no handler
+    of their own, level unset, records propagate): a CLI call in a test or a fixture sets
+    them up for its stderr (``setup_logging``: own handler, no propagation), which would
+    hide later tests' records from ``caplog``."""
+    for name in PACKAGE_LOGGERS:
+        logger = logging.getLogger(name)
+        logger.handlers, logger.propagate = [], True
+        logger.setLevel(logging.NOTSET)
 
 
 def tiny_route(root: Path, frames: int = 5, seed: int = 0) -> Path:
