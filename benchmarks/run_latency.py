@@ -59,7 +59,9 @@ def _model(work: Path, route: Path) -> Path:
     return onnx
 
 
-def _job(route: Path, particles: int, speed: float | None, model: Path | None) -> object:
+def _job(
+    route: Path, particles: int, speed: float | None, model: Path | None, frames: int | None = None
+) -> object:
     from localization.config import AdaptiveConfig, AltitudeConfig, FilterConfig
     from localization.types import LocalizeOptions
     from mafs_tools.online.session import OnlineJob
@@ -69,11 +71,13 @@ def _job(route: Path, particles: int, speed: float | None, model: Path | None) -
         adaptive=AdaptiveConfig(scheme="fixed", min_particles=particles),
         altitude=AltitudeConfig(range_m=(150.0, 250.0)),
     )
-    return OnlineJob(source=str(route), config=config, options=LocalizeOptions(),
+    return OnlineJob(source=str(route), config=config, options=LocalizeOptions(max_frames=frames),
                      masks=model is None, model=model, speed=speed)  # fmt: skip
 
 
-def _latency(route: Path, particles: int, speed: float, model: Path, settle: int) -> dict:
+def _latency(route: Path, particles: int, speed: float, model: Path | None, settle: int) -> dict:
+    """One paced replay of ``route``: with ``model`` segmenting every frame, or (None) the
+    route's own masks, which time the filter alone."""
     from mafs_tools.online.session import run_session, summary
 
     run, _ = run_session(_job(route, particles, speed, model), threading.Event(), progress=False)  # type: ignore[arg-type]
@@ -81,6 +85,7 @@ def _latency(route: Path, particles: int, speed: float, model: Path, settle: int
     figures = summary(run)
     return {
         "speed": speed,
+        "masks": "model" if model is not None else "route masks (no segmentation)",
         "processed": figures["frames_processed"],
         "dropped": figures["frames_dropped"],
         "drop_rate": round(figures["drop_rate"], 3),
@@ -135,7 +140,12 @@ def main() -> None:
     work = work_dir()
     route = _flight(work, 7, args.frames, args.rate)
     model = _model(work, _flight(work, 8, 4, 1.0))  # one batch: the weights do not matter
+    from mafs_tools.online.session import run_session
+
+    warm = _job(route, args.particles, None, model, frames=3)  # JIT and the map's fields
+    run_session(warm, threading.Event(), progress=False)  # type: ignore[arg-type]
     runs = [_latency(route, args.particles, speed, model, args.settle) for speed in (1.0, 2.0)]
+    runs.append(_latency(route, args.particles, 1.0, None, args.settle))
     results = {
         "particles": args.particles,
         "frames": args.frames,
