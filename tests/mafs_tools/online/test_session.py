@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pynmea2
 import pytest
+from numpy.typing import NDArray
 from pymavlink import mavutil
 
 from mafs_tools.cli.main import main
@@ -238,6 +239,24 @@ def _send_track(route: Path, port: int, stop: threading.Event) -> threading.Thre
     return thread
 
 
+def _gap_to_offline(
+    tmp_path: Path,
+) -> tuple[list[dict[str, str]], list[dict[str, str]], NDArray[np.float64]]:
+    """The rows of ``tmp_path/online`` and ``tmp_path/offline``'s trajectory.csv and the
+    horizontal distance (m) between them frame by frame."""
+    from localization.scored import horizontal_errors_m
+
+    online = rows(tmp_path / "online" / "trajectory.csv")
+    reference = rows(tmp_path / "offline" / "trajectory.csv")
+    gap = horizontal_errors_m(
+        lat=np.array([float(r["lat"]) for r in online]),
+        lon=np.array([float(r["lon"]) for r in online]),
+        true_lat=np.array([float(r["lat"]) for r in reference]),
+        true_lon=np.array([float(r["lon"]) for r in reference]),
+    )
+    return online, reference, gap
+
+
 def test_mavlink_telemetry_gives_the_offline_trajectory(clean_route: Path, tmp_path: Path) -> None:
     route = _strip_odometry(clean_route, tmp_path / "route")
     port, stop = free_udp_port(), threading.Event()
@@ -252,19 +271,8 @@ def test_mavlink_telemetry_gives_the_offline_trajectory(clean_route: Path, tmp_p
         sender.join(5)
     offline = ["localize", str(route), "--masks", *FILTER, "--out", str(tmp_path / "offline")]
     assert main([*offline, "--quiet", "--no-plots"]) == 0
-    online, reference = (
-        rows(tmp_path / "online" / "trajectory.csv"),
-        rows(tmp_path / "offline" / "trajectory.csv"),
-    )
+    online, reference, gap = _gap_to_offline(tmp_path)
     assert len(online) == len(reference) == 21
-    from localization.scored import horizontal_errors_m
-
-    gap = horizontal_errors_m(
-        lat=np.array([float(r["lat"]) for r in online]),
-        lon=np.array([float(r["lon"]) for r in online]),
-        true_lat=np.array([float(r["lat"]) for r in reference]),
-        true_lon=np.array([float(r["lon"]) for r in reference]),
-    )
     # MAVLink carries float32 metres: the odometry differs by < 1 mm per step
     assert np.median(gap) < 0.5 and gap[-5:].max() < 2.0
     assert [r["converged"] for r in online][-5:] == [r["converged"] for r in reference][-5:]
@@ -323,19 +331,8 @@ def test_global_position_telemetry_gives_the_offline_trajectory(
     offline = ["localize", str(route), "--masks", *FILTER, "--yaw-prior", "telemetry,5",
                "--out", str(tmp_path / "offline"), "--quiet", "--no-plots"]  # fmt: skip
     assert main(offline) == 0
-    online, reference = (
-        rows(tmp_path / "online" / "trajectory.csv"),
-        rows(tmp_path / "offline" / "trajectory.csv"),
-    )
+    online, reference, gap = _gap_to_offline(tmp_path)
     assert len(online) == len(reference) == 21
-    from localization.scored import horizontal_errors_m
-
-    gap = horizontal_errors_m(
-        lat=np.array([float(r["lat"]) for r in online]),
-        lon=np.array([float(r["lon"]) for r in online]),
-        true_lat=np.array([float(r["lat"]) for r in reference]),
-        true_lon=np.array([float(r["lon"]) for r in reference]),
-    )
     # degE7 positions (~1 cm), mm heights and centidegree headings: < 1 cm per step apart
     assert np.median(gap) < 0.5 and gap[-5:].max() < 2.0
     yaw_gap = [abs((float(a["yaw_deg"]) - float(b["yaw_deg"]) + 180) % 360 - 180)
