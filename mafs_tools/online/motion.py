@@ -73,6 +73,10 @@ TRACK = "track"
 STALE_S = 1.0
 """A source whose latest sample is older than this before a frame no longer spans it
 (seconds): a preferred source that went silent gives way to the next."""
+KEEP_S = 2.0
+"""Samples older than this before the frame a step ends at are forgotten (seconds), all but
+the last of them: the next step starts at that frame, so nothing earlier is asked for
+again, and a long flight's track stays as long as a few seconds of telemetry."""
 
 
 @dataclass
@@ -91,6 +95,13 @@ class Series:
             return
         self.times.insert(index, time_s)
         self.values.insert(index, values)
+
+    def forget_before(self, time_s: float) -> None:
+        """Drop the samples before ``time_s`` but the last of them (the one interpolation
+        and :meth:`spans` at ``time_s`` still read)."""
+        last_before = bisect.bisect_left(self.times, time_s) - 1
+        if last_before > 0:
+            del self.times[:last_before], self.values[:last_before]
 
     def spans(self, start_s: float, end_s: float) -> bool:
         """Whether the samples start by ``start_s`` and go on until at most
@@ -128,7 +139,9 @@ class TrackMotion:
 
     Each quantity may come from several sources, named in order of preference
     (``horizontal``, ``height``, ``heading``); a step uses the first source whose samples
-    span both frames' times (:func:`pick`), so one step never mixes two sources' origins."""
+    span both frames' times (:func:`pick`), so one step never mixes two sources' origins.
+    Each :meth:`odometry` forgets the samples more than :data:`KEEP_S` before the frame it
+    ends at (frames come in time order), so the track is bounded however long the flight."""
 
     def __init__(
         self,
@@ -161,6 +174,12 @@ class TrackMotion:
             self._heading[source].add(time_s, yaw_deg % 360.0)
 
     @property
+    def samples_held(self) -> int:
+        """How many samples the track holds, every quantity and source together."""
+        with self._lock:
+            return sum(len(series.times) for series in self._all_series())
+
+    @property
     def last_time_s(self) -> float | None:
         """The time of the latest position or height sample (None before any)."""
         with self._lock:
@@ -177,20 +196,25 @@ class TrackMotion:
     def odometry(self, previous: CapturedFrame | None, frame: CapturedFrame) -> Odometry | None:
         """The world-frame step, turn and height change between the frames (each zero
         where no source has a sample; the body-frame step needs a heading)."""
-        if previous is None:
-            return None
-        t0, t1 = previous.time_s, frame.time_s
         with self._lock:
-            horizontal = pick(list(self._horizontal.values()), t0, t1)
-            height = pick(list(self._height.values()), t0, t1)
-            heading = pick(list(self._heading.values()), t0, t1)
-            (e0, n0), (e1, n1) = (
-                (horizontal.at(t0), horizontal.at(t1)) if horizontal else ((0.0, 0.0), (0.0, 0.0))
-            )
-            dalt = height.at(t1)[0] - height.at(t0)[0] if height else 0.0
-            yaws = (
-                (heading.at(t0, angle=True)[0], heading.at(t1, angle=True)[0]) if heading else None
-            )
+            step = None if previous is None else self._step(previous.time_s, frame.time_s)
+            for series in self._all_series():
+                series.forget_before(frame.time_s - KEEP_S)
+        return step
+
+    def _all_series(self) -> list[Series]:
+        return [*self._horizontal.values(), *self._height.values(), *self._heading.values()]
+
+    def _step(self, t0: float, t1: float) -> Odometry:
+        """:meth:`odometry` from ``t0`` to ``t1`` (seconds; the lock held)."""
+        horizontal = pick(list(self._horizontal.values()), t0, t1)
+        height = pick(list(self._height.values()), t0, t1)
+        heading = pick(list(self._heading.values()), t0, t1)
+        (e0, n0), (e1, n1) = (
+            (horizontal.at(t0), horizontal.at(t1)) if horizontal else ((0.0, 0.0), (0.0, 0.0))
+        )
+        dalt = height.at(t1)[0] - height.at(t0)[0] if height else 0.0
+        yaws = (heading.at(t0, angle=True)[0], heading.at(t1, angle=True)[0]) if heading else None
         if horizontal is None and height is None:
             return Odometry()
         east, north = e1 - e0, n1 - n0

@@ -252,3 +252,50 @@ def test_an_autopilot_reboot_restarts_the_host_clock_mapping() -> None:
         assert motion.heading_deg(frame(1010.5)) == pytest.approx(105.0)
     finally:
         motion.close()
+
+
+def test_a_three_hour_flight_keeps_a_few_seconds_of_telemetry(motion: MavlinkMotion) -> None:
+    """3 h of LOCAL_POSITION_NED + ATTITUDE at 5 Hz, a frame a second, each step asked for
+    as the telemetry arrives: the track never holds more than the seconds around the last
+    frame, and every step is the one the whole recorded track gives."""
+    from mafs_tools.online.motion import KEEP_S
+
+    rate_hz, hours = 5, 3
+    times = np.arange(hours * 3600 * rate_hz) / rate_hz
+    north, east = 800 * np.sin(times / 900), 600 * np.sin(times / 400) + 0.5 * times
+    yaw = 2.5 * np.sin(times / 700)  # rad, through north and south
+    messages = []
+    for t, n, e, y in zip(times, north, east, yaw, strict=True):
+        ms = round(t * 1000)
+        messages += [mavlink2.MAVLink_local_position_ned_message(ms, n, e, -120.0, 0, 0, 0),
+                     mavlink2.MAVLink_attitude_message(ms, 0, 0, y, 0, 0, 0)]  # fmt: skip
+    parsed = mavlink2.MAVLink(None).parse_buffer(b"".join(wire(m) for m in messages))
+    assert parsed is not None and len(parsed) == len(messages)
+    # what the autopilot sent, as the receiver decodes it (float32 on the wire)
+    sent_n = np.array([m.x for m in parsed[::2]])
+    sent_e = np.array([m.y for m in parsed[::2]])
+    sent_yaw = np.unwrap(np.array([m.yaw for m in parsed[1::2]]))
+    held, previous, fed = [], None, 0
+    for second in range(1, hours * 3600 - 1):
+        while fed < len(parsed) and parsed[fed].time_boot_ms <= (second + 0.5) * 1000:
+            reading = telemetry_reading(parsed[fed])
+            assert reading is not None
+            motion.record(reading, 0.0)
+            fed += 1
+        now = frame(second + 0.1)
+        step = motion.odometry(previous, now)
+        held.append(motion.samples_held)
+        if previous is not None:
+            t0, t1 = previous.time_s, now.time_s
+            assert step is not None and step.north_m is not None and step.east_m is not None
+            assert step.north_m == pytest.approx(
+                np.interp(t1, times, sent_n) - np.interp(t0, times, sent_n), abs=1e-6)  # fmt: skip
+            assert step.east_m == pytest.approx(
+                np.interp(t1, times, sent_e) - np.interp(t0, times, sent_e), abs=1e-6)  # fmt: skip
+            turn = math.degrees(np.interp(t1, times, sent_yaw) - np.interp(t0, times, sent_yaw))
+            assert step.dyaw_deg == pytest.approx(turn, abs=1e-6)
+        previous = now
+    # per quantity (east/north, height, heading) the samples of KEEP_S + the 0.4 s fed
+    # past the frame, and the one before
+    bound = 3 * ((KEEP_S + 0.4) * rate_hz + 2)
+    assert len(parsed) // 2 > 50_000 and max(held) <= bound

@@ -3,6 +3,7 @@ track; one step is the offline step itself."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -93,3 +94,48 @@ def test_a_late_sample_takes_its_place_in_time() -> None:
     got = track.odometry(frame(0, 1.0), frame(1, 2.0))
     assert got is not None
     assert got.east_m == pytest.approx(40.0)  # 10 -> 50: the late sample counts
+
+
+def _track(samples: list[tuple[float, float, float, float]]) -> TrackMotion:
+    track = TrackMotion()
+    for t, east, alt, yaw in samples:
+        track.add_position(t, east_m=east, north_m=-east, alt_m=alt)
+        track.add_heading(t, yaw_deg=yaw)
+    return track
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    samples=st.lists(
+        st.tuples(st.floats(0, 60), st.floats(-500, 500), st.floats(0, 300), st.floats(0, 360)),
+        min_size=2,
+        max_size=80,
+        unique_by=lambda s: s[0],
+    ),
+    gaps=st.lists(st.floats(0.05, 5.0), min_size=2, max_size=40),
+)
+def test_forgetting_old_samples_changes_no_step(
+    samples: list[tuple[float, float, float, float]], gaps: list[float]
+) -> None:
+    """A track that forgets what lies more than KEEP_S before each step's end gives every
+    step of a flight in time order as a track that kept everything."""
+    kept = _track(samples)
+    times = np.cumsum(gaps)
+    for i, (t0, t1) in enumerate(itertools.pairwise(times)):
+        # a fresh track's first step reads every sample: nothing forgotten yet
+        assert kept.odometry(frame(i, t0), frame(i + 1, t1)) == _track(samples).odometry(
+            frame(i, t0), frame(i + 1, t1)
+        )
+        assert kept.heading_deg(frame(i + 1, t1)) == _track(samples).heading_deg(frame(i + 1, t1))
+
+
+def test_a_track_forgets_what_no_step_asks_for_again() -> None:
+    track = _track([(float(t), 2.0 * t, 100.0, 10.0) for t in range(100)])
+    assert track.samples_held == 300  # east/north, height and heading: 100 each
+    got = track.odometry(frame(0, 49.5), frame(1, 50.5))
+    assert got is not None and got.east_m == pytest.approx(2.0)
+    # kept: the last sample before 50.5 - KEEP_S (48) and everything after it
+    assert track.samples_held == 3 * (100 - 48)
+    later = track.odometry(frame(1, 50.5), frame(2, 60.0))
+    assert later is not None and later.east_m == pytest.approx(19.0)
+    assert track.samples_held == 3 * (100 - 57)
