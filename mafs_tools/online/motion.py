@@ -123,6 +123,66 @@ class Series:
         return tuple(a + share * (b - a) for a, b in zip(before, after, strict=True))
 
 
+@dataclass
+class StepSeries(Series):
+    """Changes of a quantity measured over intervals (a displacement that a flow sensor
+    integrates): ``times`` are the intervals' ends, ``starts`` their starts, ``values``
+    their changes, in time order; the quantity at a time (:meth:`at`) is the sum of the
+    changes until then, each spread evenly over its interval and none between intervals
+    (nothing was measured there), from 0 at the first interval's start."""
+
+    starts: list[float] = field(default_factory=list)
+    forgotten: tuple[float, ...] = ()
+    """The sum of the changes :meth:`forget_before` dropped."""
+    first_s: float = math.inf
+    """The earliest start of an interval ever held (where the sum starts)."""
+    forgotten_until_s: float = -math.inf
+    """The end of the last interval :meth:`forget_before` dropped."""
+
+    def add_step(self, start_s: float, end_s: float, *changes: float) -> bool:
+        """One interval's change, put in its place by its end (a datagram that arrives
+        late fills its gap); an end already held, or one no later than an interval
+        forgotten (a replay), keeps what is held. Returns whether it was added."""
+        index = bisect.bisect_left(self.times, end_s)
+        held = index < len(self.times) and self.times[index] == end_s
+        if held or end_s <= self.forgotten_until_s:
+            return False
+        self.times.insert(index, end_s)
+        self.starts.insert(index, min(start_s, end_s))
+        self.values.insert(index, changes)
+        self.first_s = min(self.first_s, start_s)
+        self.forgotten = self.forgotten or tuple(0.0 for _ in changes)
+        return True
+
+    def forget_before(self, time_s: float) -> None:
+        """Drop the intervals that end before ``time_s`` but the last of them, their
+        changes kept in :attr:`forgotten` (the sum at ``time_s`` and later stays)."""
+        last_before = bisect.bisect_left(self.times, time_s) - 1
+        if last_before > 0:
+            dropped = zip(*self.values[:last_before], strict=True)
+            self.forgotten = tuple(
+                f + math.fsum(c) for f, c in zip(self.forgotten, dropped, strict=True)
+            )
+            self.forgotten_until_s = self.times[last_before - 1]
+            del self.times[:last_before], self.starts[:last_before], self.values[:last_before]
+
+    def spans(self, start_s: float, end_s: float) -> bool:
+        """Whether the intervals start by ``start_s`` and go on until at most
+        :data:`STALE_S` before ``end_s``."""
+        return bool(self.times) and self.first_s <= start_s and self.times[-1] >= end_s - STALE_S
+
+    def at(self, time_s: float, angle: bool = False) -> tuple[float, ...]:
+        """The sum of the changes until ``time_s`` (an interval that ``time_s`` falls in
+        counts by the share of it that has passed; ``angle`` is not for steps)."""
+        total = list(self.forgotten)
+        for start, end, change in zip(self.starts, self.times, self.values, strict=True):
+            if time_s <= start:
+                continue
+            share = 1.0 if time_s >= end else (time_s - start) / (end - start)
+            total = [t + share * c for t, c in zip(total, change, strict=True)]
+        return tuple(total)
+
+
 def pick(series: Sequence[Series], start_s: float, end_s: float) -> Series | None:
     """The first of ``series`` (in order of preference) whose samples span
     [``start_s``, ``end_s``] (:meth:`Series.spans`); failing that the first with any
@@ -140,6 +200,8 @@ class TrackMotion:
     Each quantity may come from several sources, named in order of preference
     (``horizontal``, ``height``, ``heading``); a step uses the first source whose samples
     span both frames' times (:func:`pick`), so one step never mixes two sources' origins.
+    The horizontal sources named in ``stepped`` measure displacements over intervals
+    instead of positions (:meth:`add_horizontal_step`, :class:`StepSeries`).
     Each :meth:`odometry` forgets the samples more than :data:`KEEP_S` before the frame it
     ends at (frames come in time order), so the track is bounded however long the flight."""
 
@@ -148,9 +210,12 @@ class TrackMotion:
         horizontal: Sequence[str] = (TRACK,),
         height: Sequence[str] = (TRACK,),
         heading: Sequence[str] = (TRACK,),
+        stepped: Sequence[str] = (),
     ) -> None:
         self._lock = threading.Lock()
-        self._horizontal = {name: Series() for name in horizontal}
+        self._horizontal = {
+            name: StepSeries() if name in stepped else Series() for name in horizontal
+        }
         self._height = {name: Series() for name in height}
         self._heading = {name: Series() for name in heading}
 
@@ -162,8 +227,21 @@ class TrackMotion:
         self.add_height(time_s, alt_m, source)
 
     def add_horizontal(self, time_s: float, east_m: float, north_m: float, source: str) -> None:
+        """A horizontal position (a source not among the track's horizontal ones: ignored)."""
         with self._lock:
-            self._horizontal[source].add(time_s, east_m, north_m)
+            if source in self._horizontal:
+                self._horizontal[source].add(time_s, east_m, north_m)
+
+    def add_horizontal_step(
+        self, start_s: float, end_s: float, east_m: float, north_m: float, source: str
+    ) -> bool:
+        """A horizontal displacement measured over [``start_s``, ``end_s``] by a ``stepped``
+        source (:meth:`StepSeries.add_step`); whether it was added."""
+        with self._lock:
+            series = self._horizontal.get(source)
+            if not isinstance(series, StepSeries):
+                return False
+            return series.add_step(start_s, end_s, east_m, north_m)
 
     def add_height(self, time_s: float, alt_m: float, source: str) -> None:
         with self._lock:
@@ -172,6 +250,18 @@ class TrackMotion:
     def add_heading(self, time_s: float, yaw_deg: float, source: str = TRACK) -> None:
         with self._lock:
             self._heading[source].add(time_s, yaw_deg % 360.0)
+
+    def height_at(self, time_s: float) -> float | None:
+        """The preferred height source's height at ``time_s``, metres (None before any)."""
+        with self._lock:
+            series = pick(list(self._height.values()), time_s, time_s)
+            return None if series is None else series.at(time_s)[0]
+
+    def heading_at(self, time_s: float) -> float | None:
+        """The preferred heading source's heading at ``time_s``, degrees (None before any)."""
+        with self._lock:
+            series = pick(list(self._heading.values()), time_s, time_s)
+            return None if series is None else series.at(time_s, angle=True)[0]
 
     @property
     def samples_held(self) -> int:
@@ -189,9 +279,7 @@ class TrackMotion:
 
     def heading_deg(self, frame: CapturedFrame) -> float | None:
         """The preferred heading source's heading at the frame's time (None before any)."""
-        with self._lock:
-            series = pick(list(self._heading.values()), frame.time_s, frame.time_s)
-            return None if series is None else series.at(frame.time_s, angle=True)[0]
+        return self.heading_at(frame.time_s)
 
     def odometry(self, previous: CapturedFrame | None, frame: CapturedFrame) -> Odometry | None:
         """The world-frame step, turn and height change between the frames (each zero

@@ -3,6 +3,7 @@ MAVLink links that come back: real pymavlink messages, over real loopback socket
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import socket
@@ -299,3 +300,129 @@ def test_a_three_hour_flight_keeps_a_few_seconds_of_telemetry(motion: MavlinkMot
     # past the frame, and the one before
     bound = 3 * ((KEEP_S + 0.4) * rate_hz + 2)
     assert len(parsed) // 2 > 50_000 and max(held) <= bound
+
+
+def test_optical_flow_decodes_to_the_compensated_flow() -> None:
+    message = mavlink2.MAVLink_optical_flow_rad_message(
+        2_500_000, 3, 50_000, 0.125, -0.25, 0.0625, 0.5, 0.1, 0, 200, 0, 42.5)  # fmt: skip
+    reading = telemetry_reading(decoded(message))
+    assert reading is not None and reading.source == "OPTICAL_FLOW_RAD" and reading.boot_s == 2.5
+    flow = reading.flow
+    assert flow is not None and (flow.x_rad, flow.y_rad) == (0.0625, -0.75)
+    assert (flow.interval_s, flow.distance_m, flow.quality, flow.sensor_id) == (0.05, 42.5, 200, 3)
+    unknown = telemetry_reading(decoded(mavlink2.MAVLink_optical_flow_rad_message(
+        1, 0, 1, 0, 0, 0, 0, 0, 0, 255, 0, -1.0)))  # fmt: skip
+    assert unknown is not None and unknown.flow is not None and unknown.flow.distance_m is None
+    # forward along +x: a positive flow about y; rightward along +y: a negative one about x
+    from mafs_tools.online.mavlink import Flow, flow_body_step_m
+
+    assert flow_body_step_m(Flow(0.0, 0.1, 0.05, None, 255), 50.0) == pytest.approx((5.0, 0.0))
+    assert flow_body_step_m(Flow(-0.1, 0.0, 0.05, None, 255), 50.0) == pytest.approx((0.0, 5.0))
+
+
+FLOW_HZ = 20
+
+
+def flown(t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A curved 60 s route: (north m, east m, yaw rad, height m) at times ``t`` (s); the
+    aircraft yaws on its own (a multicopter), not along its track."""
+    north = 150 * np.sin(t / 25)
+    east = 7 * t - 40 * np.cos(t / 15)
+    return north, east, 1.2 * np.sin(t / 9) + 0.3, 80 + 10 * np.sin(t / 20)
+
+
+def flow_messages(duration_s: float, skipped: set[int], ranged: bool = True) -> list:
+    """The route's true motion as OPTICAL_FLOW_RAD at FLOW_HZ (each interval's body-frame
+    displacement integrated finely, over the height; the sensor's own rotation in both the
+    flow and the gyro terms), each after the ATTITUDE and, at 5 Hz, the ALTITUDE of its
+    end: messages ``skipped`` carry quality 0 and a flow that means nothing; every 7th
+    has no distance (-1), none when not ``ranged``."""
+    messages: list = []
+    dt = 1 / FLOW_HZ
+    rng = np.random.default_rng(8)
+    for k in range(round(duration_s * FLOW_HZ) + 1):
+        t = k * dt
+        fine = np.linspace(t - dt, t, 41)
+        north, east, yaw, height = flown(fine)
+        messages.append(mavlink2.MAVLink_attitude_message(round(t * 1000), 0, 0, yaw[-1], 0, 0, 0))
+        if k % (FLOW_HZ // 5) == 0:
+            messages.append(mavlink2.MAVLink_altitude_message(
+                round(t * 1e6), 0, 0, 0, height[-1], 0, 0))  # fmt: skip
+        if k == 0:
+            continue
+        de, dn = np.diff(east), np.diff(north)
+        middle = (yaw[1:] + yaw[:-1]) / 2
+        forward = np.sum(de * np.sin(middle) + dn * np.cos(middle))
+        right = np.sum(de * np.cos(middle) - dn * np.sin(middle))
+        distance = float(height.mean())
+        gyro_x, gyro_y = rng.normal(0, 0.02, 2)  # the sensor rolls and pitches
+        flow_x, flow_y = -right / distance + gyro_x, forward / distance + gyro_y
+        quality = 0 if k in skipped else 180
+        if k in skipped:
+            flow_x, flow_y = 3.0, -2.0
+        no_range = not ranged or k % 7 == 3
+        messages.append(mavlink2.MAVLink_optical_flow_rad_message(
+            round(t * 1e6), 0, round(dt * 1e6), flow_x, flow_y, gyro_x, gyro_y, 0.0, 0,
+            quality, 0, -1.0 if no_range else distance))  # fmt: skip
+    return messages
+
+
+def test_optical_flow_over_loopback_gives_the_route_steps() -> None:
+    from pymavlink import mavutil
+
+    port = free_port()
+    motion = MavlinkMotion(f"udpin:127.0.0.1:{port}", clock="boot", wait_s=2.0,
+                           silence_s=60.0)  # fmt: skip
+    skipped = set(range(300, 306)) | {500, 777}
+    messages = flow_messages(60.0, skipped)
+    sender = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1)
+    try:
+        for i, message in enumerate(messages):
+            sender.mav.send(message)
+            if i % 30 == 0:
+                time.sleep(0.002)  # no burst bigger than the socket's buffer
+        frames = [frame(t) for t in np.arange(1.0, 59.5, 2.3)]
+        steps = [motion.odometry(a, b) for a, b in itertools.pairwise(frames)]
+    finally:
+        sender.close()
+        motion.close()
+    flows = sum(m.get_type() == "OPTICAL_FLOW_RAD" for m in messages)
+    assert motion.flow.quality_0 == len(skipped) and motion.flow.unusable == 0
+    assert motion.flow.used == flows - len(skipped)
+    for a, b, step in zip(frames, frames[1:], steps, strict=False):
+        north, east, _, _ = flown(np.array([a.time_s, b.time_s]))
+        lost_n = lost_e = 0.0  # what the skipped intervals saw is lost, nothing else
+        for k in skipped:
+            if a.time_s <= k / FLOW_HZ <= b.time_s:
+                n, e, _, _ = flown(np.array([(k - 1) / FLOW_HZ, k / FLOW_HZ]))
+                lost_n, lost_e = lost_n + n[1] - n[0], lost_e + e[1] - e[0]
+        assert step is not None and step.north_m is not None and step.east_m is not None
+        assert step.north_m == pytest.approx(north[1] - north[0] - lost_n, abs=0.01)
+        assert step.east_m == pytest.approx(east[1] - east[0] - lost_e, abs=0.01)
+
+
+def test_flow_is_the_last_horizontal_source_unless_chosen() -> None:
+    """LOCAL_POSITION_NED (here: hovering) wins over the flow in auto; chosen, the flow
+    alone gives the step."""
+    messages = flow_messages(4.0, set(), ranged=False)  # the height scales every flow
+    messages += [mavlink2.MAVLink_local_position_ned_message(100 * i, 0.0, 0.0, -80.0, 0, 0, 0)
+                 for i in range(41)]  # fmt: skip
+    north, east, _, _ = flown(np.array([1.0, 3.5]))
+    for horizontal, expected in [("auto", (0.0, 0.0)), ("OPTICAL_FLOW_RAD", (north, east))]:
+        motion = MavlinkMotion(f"udpin:127.0.0.1:{free_port()}", clock="boot", wait_s=0.0,
+                               silence_s=60.0, horizontal=horizontal)  # fmt: skip
+        try:
+            feed(motion, messages)
+            step = motion.odometry(frame(1.0), frame(3.5))
+        finally:
+            motion.close()
+        assert step is not None and motion.flow.used == 80
+        want_n, want_e = (np.diff(v)[0] if isinstance(v, np.ndarray) else v for v in expected)
+        assert (step.north_m, step.east_m) == pytest.approx((want_n, want_e), abs=0.05)
+
+
+def test_an_unknown_horizontal_source_is_refused() -> None:
+    from mafs_tools.errors import InputError
+
+    with pytest.raises(InputError, match=r"^--mavlink-horizontal GPS_RAW_INT: expected auto"):
+        MavlinkMotion(f"udpin:127.0.0.1:{free_port()}", horizontal="GPS_RAW_INT")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import random
 
 import numpy as np
 import pytest
@@ -139,3 +140,63 @@ def test_a_track_forgets_what_no_step_asks_for_again() -> None:
     later = track.odometry(frame(1, 50.5), frame(2, 60.0))
     assert later is not None and later.east_m == pytest.approx(19.0)
     assert track.samples_held == 3 * (100 - 57)
+
+
+def test_steps_add_up_flat_across_a_gap_and_a_late_step_fills_it() -> None:
+    from mafs_tools.online.motion import StepSeries
+
+    steps = StepSeries()
+    for start, end, east in [(0.0, 1.0, 1.0), (1.0, 2.0, 2.0), (3.0, 4.0, 4.0)]:
+        assert steps.add_step(start, end, east, 0.0)
+    assert steps.at(0.5) == (0.5, 0.0) and steps.at(2.5) == (3.0, 0.0)  # nothing in the gap
+    assert steps.at(3.5) == (5.0, 0.0) and steps.at(9.0) == (7.0, 0.0)
+    assert not steps.add_step(1.0, 2.0, 99.0, 0.0)  # a replay: the end is held
+    assert steps.add_step(2.0, 3.0, 10.0, -1.0)  # late: fills the gap
+    assert steps.at(2.5) == (8.0, -0.5) and steps.at(3.5) == (15.0, -1.0)
+    steps.forget_before(3.5)
+    assert steps.times == [3.0, 4.0] and steps.at(3.5) == (15.0, -1.0)
+    assert not steps.add_step(0.5, 1.5, 5.0, 5.0)  # before what was forgotten: a replay
+    assert steps.spans(0.0, 4.0) and not steps.spans(-1.0, 4.0)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    intervals=st.lists(
+        st.tuples(st.floats(0.01, 2.0), st.floats(0.0, 1.5), st.floats(-50, 50)),
+        min_size=1,
+        max_size=40,
+    ),
+    order=st.randoms(use_true_random=False),
+    asks=st.lists(st.floats(0.0, 100.0), min_size=2, max_size=30),
+)
+def test_steps_in_any_order_and_forgotten_give_the_same_changes(
+    intervals: list[tuple[float, float, float]], order: random.Random, asks: list[float]
+) -> None:
+    """Intervals that arrive in any order sum as in time order; forgetting what lies more
+    than KEEP_S before each ask changes no difference between two asks in time order."""
+    from mafs_tools.online.motion import KEEP_S, StepSeries
+
+    spans, t = [], 0.0
+    for duration, gap, change in intervals:
+        spans.append((t + gap, t + gap + duration, change))
+        t += gap + duration
+
+    def truth(time_s: float) -> float:
+        return math.fsum(c * min(max((time_s - a) / (b - a), 0.0), 1.0) for a, b, c in spans)
+
+    shuffled = StepSeries()
+    for a, b, c in order.sample(spans, len(spans)):
+        assert shuffled.add_step(a, b, c)
+    kept, times = StepSeries(), sorted(asks)
+    for a, b, c in spans:
+        kept.add_step(a, b, c)
+    previous = None
+    for time_s in times:
+        assert shuffled.at(time_s)[0] == pytest.approx(truth(time_s), abs=1e-9)
+        now = kept.at(time_s)[0]
+        if previous is not None:
+            want = truth(time_s) - truth(previous[0])
+            assert now - previous[1] == pytest.approx(want, abs=1e-9)
+        previous = (time_s, now)
+        kept.forget_before(time_s - KEEP_S)
+        assert kept.at(time_s)[0] == pytest.approx(now, abs=1e-9)  # what a step asks again
