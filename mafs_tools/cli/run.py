@@ -48,6 +48,11 @@ def _origin(ctx: click.Context, param: click.Parameter, value: str | None) -> An
     return LocalOrigin(lat=values[0], lon=values[1], alt_m=alt_m)
 
 
+def _message_name(choice: str) -> str:
+    """``auto`` as it is; a lower-case MAVLink message name in MAVLink's own capitals."""
+    return choice if choice == "auto" else choice.upper()
+
+
 @click.command("run")
 @click.option(
     "--source",
@@ -81,6 +86,14 @@ def _origin(ctx: click.Context, param: click.Parameter, value: str | None) -> An
     default="host",
     show_default=True,
     help="host: live frames; boot: frames stamped on the autopilot's boot clock (replays).",
+)
+@click.option(
+    "--mavlink-horizontal",
+    type=click.Choice(["auto", "local_position_ned", "global_position_int", "optical_flow_rad"]),
+    default="auto",
+    show_default=True,
+    help="The MAVLink message of the horizontal step: auto (LOCAL_POSITION_NED, then "
+    "GLOBAL_POSITION_INT, then OPTICAL_FLOW_RAD with the rangefinder or height) or that one.",
 )
 @click.option(
     "--camera",
@@ -162,8 +175,9 @@ def run(**params: Any) -> None:
     whenever its wrong-mode detector fires, it is sent as "no fix". Ctrl-C (or SIGTERM)
     stops cleanly and writes the run folder: trajectory.csv (+ .geojson/.gpx/.kml),
     online.json (frames processed and dropped, latency p50/p95, MAVLink links lost and
-    fixes unsent), and for a replayed route scored.csv and metrics.json. A lost MAVLink
-    link is reported and reopened with back-off.
+    fixes unsent, OPTICAL_FLOW_RAD messages used and skipped), and for a replayed route
+    scored.csv and metrics.json. A lost MAVLink link is reported and reopened with
+    back-off.
 
     \b
     Example:
@@ -199,7 +213,9 @@ def _run(ctx: click.Context, params: dict[str, Any]) -> None:
         source=params["source"], config=configured.value.filter, options=options,
         map_dir=params["map_dir"], out=params["out"], masks=params["masks"],
         model=params["model"], telemetry=params["telemetry"], mavlink=params["mavlink"],
-        mavlink_clock=params["mavlink_clock"], camera_json=params["camera_json"],
+        mavlink_clock=params["mavlink_clock"],
+        mavlink_horizontal=_message_name(params["mavlink_horizontal"]),
+        camera_json=params["camera_json"],
         hfov_deg=params["hfov_deg"], speed=params["speed"], watch=params["watch"],
         time_offset_s=params["time_offset"],
         sinks=SinkOptions(params["mavlink_out"], params["system_id"], params["component_id"],

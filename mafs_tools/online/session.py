@@ -61,6 +61,9 @@ class OnlineJob:
     telemetry: Path | None = None
     mavlink: str | None = None
     mavlink_clock: str = "host"
+    mavlink_horizontal: str = "auto"
+    """``auto``, or the one MAVLink message the horizontal step comes from
+    (:data:`mafs_tools.online.mavlink.HORIZONTAL_SOURCES`)."""
     camera_json: Path | None = None
     hfov_deg: float | None = None
     speed: float | None = 1.0
@@ -123,7 +126,8 @@ def _motion(job: OnlineJob, route: RouteDir | None) -> MotionSource:
     from mafs_tools.online.motion import RecordedOdometry
 
     if job.mavlink is not None:
-        return MavlinkMotion(job.mavlink, clock=job.mavlink_clock)
+        return MavlinkMotion(job.mavlink, clock=job.mavlink_clock,
+                             horizontal=job.mavlink_horizontal)  # fmt: skip
     if job.telemetry is not None:
         return _track_motion(job.telemetry, job.time_offset_s)
     if route is not None:
@@ -278,15 +282,19 @@ def run_session(
 
 
 def link_counts(motion: MotionSource, sinks: list[FixSink]) -> dict[str, int]:
-    """How often the MAVLink links were lost and reopened, and the fixes that could not be
-    sent meanwhile (only for the links the run had)."""
+    """How often the MAVLink links were lost and reopened, the fixes that could not be sent
+    meanwhile, and the ``OPTICAL_FLOW_RAD`` messages used and skipped (only for the links
+    the run had)."""
     from mafs_tools.online.mavlink import MavlinkMotion
     from mafs_tools.online.sinks import MavlinkSink
 
     counts: dict[str, int] = {}
     if isinstance(motion, MavlinkMotion):
         counts |= {"mavlink_in_lost": motion.link.losses,
-                   "mavlink_in_reopened": motion.link.reopened}  # fmt: skip
+                   "mavlink_in_reopened": motion.link.reopened,
+                   "mavlink_flow_used": motion.flow.used,
+                   "mavlink_flow_quality_0": motion.flow.quality_0,
+                   "mavlink_flow_unusable": motion.flow.unusable}  # fmt: skip
     for sink in sinks:
         if isinstance(sink, MavlinkSink):
             counts |= {"mavlink_out_lost": sink.link.losses,

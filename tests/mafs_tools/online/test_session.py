@@ -400,6 +400,7 @@ def _video(path: Path, frames: int = 3) -> Path:
         (["--source", "ROUTE", "--masks", "--vision-origin", "95,10"], ["--vision-origin"]),
         (["--source", "ROUTE", "--masks", "--vision-origin", "60,x"], ["LAT,LON[,ALT_M]"]),
         (["--source", "ROUTE", "--masks", "--mavlink-out-msg", "gps"], ["--mavlink-out-msg"]),
+        (["--source", "ROUTE", "--masks", "--mavlink-horizontal", "gps"], ["--mavlink-horizontal"]),
         (
             ["--source", "ROUTE", "--masks", "--mavlink", "tcp:127.0.0.1:1"],
             ["--mavlink tcp:127.0.0.1:1: cannot open"],
@@ -419,6 +420,7 @@ def _video(path: Path, frames: int = 3) -> Path:
         "origin off the globe",
         "origin not numbers",
         "unknown message",
+        "unknown horizontal source",
         "mavlink in down",
         "mavlink out down",
     ],
@@ -430,3 +432,75 @@ def test_bad_input_is_one_line(
     where = {"ROUTE": str(clean_route), "VIDEO": str(video), "MAP": str(clean_route / "map")}
     args = ["run", *[where.get(a, a) for a in extra], "--out", str(tmp_path / "o")]
     refused(args, [clean_route, video], *names)
+
+
+def _send_flow_track(route: Path, port: int, stop: threading.Event) -> threading.Thread:
+    """Send the route's track as a flow sensor and rangefinder would see it: OPTICAL_FLOW_RAD
+    at 20 Hz (the straight line between telemetry rows, in the body frame of the heading
+    at each interval's middle, over the height) after ATTITUDE and ALTITUDE, no position,
+    over and over until ``stop``."""
+    from mafs_tools.geo import local_offsets_m
+
+    table = rows(route / "route" / "telemetry.csv")
+    t = np.array([float(r["time_s"]) for r in table])
+    lat = np.array([float(r["lat"]) for r in table])
+    lon = np.array([float(r["lon"]) for r in table])
+    east, north = local_offsets_m(lon=lon, lat=lat, lon0=lon[0], lat0=lat[0])
+    yaw = np.unwrap(np.radians([float(r["yaw_deg"]) for r in table]))
+    alt = np.array([float(r["alt_m"]) for r in table])
+    dt = 0.05
+    ticks = np.arange(t[0], t[-1] + dt / 2, dt)
+    link = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1)
+
+    def send() -> None:
+        while not stop.is_set():
+            for k, tick in enumerate(ticks):
+                link.mav.attitude_send(round(tick * 1000), 0, 0, np.interp(tick, t, yaw), 0, 0, 0)
+                link.mav.altitude_send(round(tick * 1e6), 0, 0, 0, np.interp(tick, t, alt), 0, 0)
+                if k == 0:
+                    continue
+                de = np.interp(tick, t, east) - np.interp(tick - dt, t, east)
+                dn = np.interp(tick, t, north) - np.interp(tick - dt, t, north)
+                middle = float(np.interp(tick - dt / 2, t, yaw))
+                forward = de * math.sin(middle) + dn * math.cos(middle)
+                right = de * math.cos(middle) - dn * math.sin(middle)
+                distance = float(np.interp(tick - dt / 2, t, alt))
+                link.mav.optical_flow_rad_send(
+                    round(tick * 1e6), 0, round(dt * 1e6), -right / distance,
+                    forward / distance, 0.0, 0.0, 0.0, 0, 255, 0, distance,
+                )  # fmt: skip
+                if k % 20 == 0:
+                    time.sleep(0.002)  # no burst bigger than the socket's buffer
+            time.sleep(0.05)
+        link.close()
+
+    thread = threading.Thread(target=send, daemon=True)
+    thread.start()
+    return thread
+
+
+def test_optical_flow_telemetry_gives_the_offline_trajectory(
+    clean_route: Path, tmp_path: Path
+) -> None:
+    """Only a flow sensor and a rangefinder: OPTICAL_FLOW_RAD is the horizontal step (the
+    last source, taken when no position comes), and the run is the offline one's."""
+    route = _strip_odometry(clean_route, tmp_path / "route")
+    port, stop = free_udp_port(), threading.Event()
+    sender = _send_flow_track(route, port, stop)
+    try:
+        args = ["run", "--source", str(route), "--masks", "--speed", "max", *FILTER,
+                "--mavlink", f"udpin:127.0.0.1:{port}", "--mavlink-clock", "boot",
+                "--out", str(tmp_path / "online"), "--quiet"]  # fmt: skip
+        assert main(args) == 0
+    finally:
+        stop.set()
+        sender.join(5)
+    offline = ["localize", str(route), "--masks", *FILTER, "--out", str(tmp_path / "offline")]
+    assert main([*offline, "--quiet", "--no-plots"]) == 0
+    online, reference, gap = _gap_to_offline(tmp_path)
+    assert len(online) == len(reference) == 21
+    # float32 flow angles and distances: the steps differ by millimetres
+    assert np.median(gap) < 0.5 and gap[-5:].max() < 2.0
+    summary = json.loads((tmp_path / "online" / "online.json").read_text())
+    assert summary["mavlink_flow_used"] == 20 * 20  # 20 s at 20 Hz, each interval once
+    assert summary["mavlink_flow_quality_0"] == summary["mavlink_flow_unusable"] == 0
