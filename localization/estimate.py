@@ -21,6 +21,20 @@ from localization.state import Particles
 
 
 @dataclass(frozen=True)
+class ModeCovariance:
+    """How a mode's particles spread about its mean pose (each particle of the clustered,
+    weight-resampled subsample counting once): ``north_m2`` and ``east_m2`` and their
+    covariance ``north_east_m2`` (m^2), ``alt_m2`` (m^2), and ``yaw_deg2`` (deg^2, of the
+    yaws' differences from their circular mean)."""
+
+    north_m2: float
+    east_m2: float
+    north_east_m2: float
+    alt_m2: float
+    yaw_deg2: float
+
+
+@dataclass(frozen=True)
 class Mode:
     """One DBSCAN cluster: mean ``col``/``row`` (working px), ``alt`` (m), ``yaw`` (deg),
     ``spread_m`` (RMS horizontal distance of its particles from the mean, metres) and
@@ -35,6 +49,8 @@ class Mode:
     plausible: bool = True
     """Whether the view at the mode's centre fits about as well as at the best mode's
     (judged by the filter; True until then)."""
+    covariance: ModeCovariance | None = None
+    """How its particles spread about the mean (None: not measured)."""
 
 
 @dataclass(frozen=True)
@@ -66,6 +82,24 @@ def circular_mean_deg(angles: np.ndarray) -> float:
     return float(np.degrees(np.arctan2(np.sin(rad).mean(), np.cos(rad).mean())) % 360.0)
 
 
+def mode_covariance(
+    xy_m: NDArray[np.float64], alt_m: NDArray[np.float64], yaw_deg: NDArray[np.float64]
+) -> ModeCovariance:
+    """The :class:`ModeCovariance` of one mode's points: ``xy_m`` (K, 2) metres along the
+    working grid's columns (east) and rows (south: rows go down), ``alt_m`` and
+    ``yaw_deg`` (K,)."""
+    east, south = (xy_m - xy_m.mean(axis=0)).T
+    alt = alt_m - alt_m.mean()
+    turn = (yaw_deg - circular_mean_deg(yaw_deg) + 180.0) % 360.0 - 180.0
+    return ModeCovariance(
+        north_m2=float(np.mean(south * south)),
+        east_m2=float(np.mean(east * east)),
+        north_east_m2=-float(np.mean(south * east)),
+        alt_m2=float(np.mean(alt * alt)),
+        yaw_deg2=float(np.mean(turn * turn)),
+    )
+
+
 def cluster_modes(
     xy_m: NDArray[np.float64],
     alt_m: NDArray[np.float64],
@@ -92,6 +126,7 @@ def cluster_modes(
                 yaw=circular_mean_deg(yaw_deg[members]),
                 spread_m=spread,
                 mass=float(members.sum()) / count,
+                covariance=mode_covariance(xy_m[members], alt_m[members], yaw_deg[members]),
             )
         )
     modes.sort(key=lambda m: -m.mass)
@@ -180,6 +215,7 @@ def estimate(
             yaw=circular_mean_deg(yaw),
             spread_m=spread,
             mass=1.0,
+            covariance=mode_covariance(xy, alt, yaw),
         )
     return Estimate(
         best,

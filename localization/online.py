@@ -27,6 +27,7 @@ from typing import Generic, Protocol, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from localization.estimate import ModeCovariance
 from localization.filter import ParticleFilter, StepResult
 from localization.maps import SemanticMap
 from localization.motion import Odometry
@@ -110,6 +111,8 @@ class Fix:
     modes: int
     particles: int
     latency_s: float
+    covariance: ModeCovariance | None = None
+    """How the particles of the place the fix declares spread (None: not a valid fix)."""
 
     def to_json(self) -> dict[str, object]:
         """The fix as one JSON object (``--jsonl``), rounded to what it means."""
@@ -294,6 +297,7 @@ def make_fix(frame: CapturedFrame, result: StepResult, estimate: FrameEstimate) 
         modes=estimate.modes,
         particles=estimate.particle_count,
         latency_s=time.monotonic() - frame.received_s,
+        covariance=result.estimate.mode.covariance if valid else None,
     )
 
 

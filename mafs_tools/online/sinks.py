@@ -22,6 +22,9 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import IO, Any
 
+import numpy as np
+
+from localization.estimate import ModeCovariance
 from localization.online import Fix
 from mafs_tools.errors import InputError
 from mafs_tools.geo import local_offsets_m
@@ -120,9 +123,7 @@ MAVLINK_MESSAGES = ("gps_input", "vision_position_estimate")
 RADIUS_90_PER_SIGMA = math.sqrt(-2.0 * math.log(0.1))
 """The radius that holds 90 % of a round 2-D Gaussian's mass, in its per-axis sigmas."""
 UNMEASURED_ANGLE_VARIANCE_RAD2 = math.pi**2
-"""The variance of the angles, rad^2: "not measured" (the filter estimates no roll or
-pitch, and its yaw leans on the autopilot's own compass: feeding it back as a yaw source
-would count the compass twice)."""
+"""The variance of an angle the filter does not estimate (roll, pitch), rad^2."""
 
 
 @dataclass(frozen=True)
@@ -157,16 +158,33 @@ class VisionPositionEstimate:
                 list(self.covariance), self.reset_counter)  # fmt: skip
 
 
-def pose_covariance(accuracy_m: float) -> tuple[float, ...]:
-    """The 21 upper-triangle values of a fix's pose covariance: x and y independent with
-    the sigma whose 90 % radius is the fix's horizontal accuracy (the particle spread as
-    :func:`localization.online.horizontal_accuracy_m` calibrates it), z as x (the filter
-    keeps no vertical spread of its own), the angles unmeasured."""
-    horizontal = (accuracy_m / RADIUS_90_PER_SIGMA) ** 2
-    diagonal = [horizontal] * 3 + [UNMEASURED_ANGLE_VARIANCE_RAD2] * 3
-    return tuple(
-        diagonal[row] if column == row else 0.0 for row in range(6) for column in range(row, 6)
-    )
+def pose_covariance(accuracy_m: float, spread: ModeCovariance | None) -> tuple[float, ...]:
+    """The 21 upper-triangle values, row by row, of a fix's pose covariance (x north,
+    y east, z down, roll, pitch, yaw; m^2, rad^2); ``spread``: how the particles of the
+    fix's mode spread (None: unknown, as before a fix: NaN first, MAVLink's "unknown").
+
+    The x/y block is the particles' covariance (its shape: both variances and their
+    cross term) scaled to the size the fix's calibrated horizontal ``accuracy_m`` claims:
+    its trace is that of a round Gaussian whose 90 % radius is ``accuracy_m`` (the
+    particle spread alone covers too little of the true error, see
+    :data:`localization.online.ACCURACY_SPREAD_FACTOR`); a cloud with no horizontal
+    spread gives that round Gaussian. z and yaw: the particles' own altitude and yaw variances (not
+    calibrated); roll and pitch: unmeasured (the filter estimates neither)."""
+    if spread is None:
+        return (math.nan,) + (0.0,) * 20
+    round_m2 = (accuracy_m / RADIUS_90_PER_SIGMA) ** 2
+    trace = spread.north_m2 + spread.east_m2
+    if trace > 0:
+        scale = 2 * round_m2 / trace
+        north, north_east, east = (v * scale for v in
+                                   (spread.north_m2, spread.north_east_m2, spread.east_m2))  # fmt: skip
+    else:
+        north, north_east, east = round_m2, 0.0, round_m2
+    yaw_rad2 = spread.yaw_deg2 * math.radians(1.0) ** 2
+    matrix = np.diag([north, east, spread.alt_m2, UNMEASURED_ANGLE_VARIANCE_RAD2,
+                      UNMEASURED_ANGLE_VARIANCE_RAD2, yaw_rad2])  # fmt: skip
+    matrix[0, 1] = north_east
+    return tuple(float(v) for v in matrix[np.triu_indices(6)])
 
 
 def vision_position_estimate(
@@ -178,7 +196,7 @@ def vision_position_estimate(
     yaw = math.radians((fix.yaw_deg + 180.0) % 360.0 - 180.0)
     return VisionPositionEstimate(
         usec=usec, x=float(north), y=float(east), z=-(fix.alt_m - origin.alt_m), roll=0.0,
-        pitch=0.0, yaw=yaw, covariance=pose_covariance(fix.accuracy_m),
+        pitch=0.0, yaw=yaw, covariance=pose_covariance(fix.accuracy_m, fix.covariance),
         reset_counter=reset_counter % 256,
     )  # fmt: skip
 

@@ -62,6 +62,21 @@ def test_cluster_modes_orders_by_mass_and_counts_noise_in_the_total() -> None:
     assert mode_ratio(modes[:1]) == 0.0
 
 
+def test_a_mode_carries_its_particles_covariance_north_up() -> None:
+    # x east along the columns, y south along the rows: (0,0), (2,0), (0,2) about (2/3, 2/3)
+    xy = np.array([[0, 0], [2, 0], [0, 2]], dtype=float)
+    alt = np.array([100, 103, 97], dtype=float)
+    yaw = np.array([350, 10, 0], dtype=float)
+    (mode,) = cluster_modes(xy, alt, yaw, np.zeros(3, dtype=np.int64), meters_per_pixel=1.0)
+    spread = mode.covariance
+    assert spread is not None
+    assert (spread.east_m2, spread.north_m2) == pytest.approx((8 / 9, 8 / 9))
+    # east and south go together negatively (-4/9): east and north positively
+    assert spread.north_east_m2 == pytest.approx(4 / 9)
+    assert spread.alt_m2 == pytest.approx(6.0) and spread.yaw_deg2 == pytest.approx(200 / 3)
+    assert mode.spread_m**2 == pytest.approx(spread.north_m2 + spread.east_m2)
+
+
 def test_single_mode_needs_mass_tightness_and_no_rival() -> None:
     assert single_mode([_mode(0, 0.9)])
     assert not single_mode([])

@@ -193,8 +193,13 @@ def test_vision_position_estimate_follows_the_valid_fixes(
         assert message.x == pytest.approx(float(north), abs=2e-3)
         assert message.y == pytest.approx(float(east), abs=2e-3)
         assert message.z == pytest.approx(-(float(row["alt_m"]) - alt0), abs=0.02)
+        # the particles' horizontal covariance, as big as the accuracy says (its trace
+        # a round Gaussian's whose 90 % radius that is), z and yaw of the particles
         sigma = fix["accuracy_m"] / math.sqrt(-2 * math.log(0.1))
-        assert message.covariance[0] == pytest.approx(sigma**2, rel=0.01)
+        cov = list(message.covariance)
+        assert cov[0] + cov[6] == pytest.approx(2 * sigma**2, rel=0.01)
+        assert cov[0] > 0 and cov[6] > 0 and cov[1] ** 2 < cov[0] * cov[6]
+        assert 0 < cov[11] < 100 and 0 < cov[20] < math.radians(30) ** 2
         assert message.reset_counter == reset
     summary = json.loads((out / "online.json").read_text())
     assert summary["mavlink_out_lost"] == summary["mavlink_out_unsent"] == 0

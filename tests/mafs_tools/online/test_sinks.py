@@ -15,6 +15,7 @@ import pynmea2
 import pytest
 from pymavlink import mavutil
 
+from localization.estimate import ModeCovariance
 from localization.online import Fix
 from mafs_tools.online.sinks import (
     IGNORE_ALT,
@@ -35,12 +36,24 @@ def free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
+SPREAD = ModeCovariance(north_m2=4.0, east_m2=1.0, north_east_m2=1.2, alt_m2=2.25, yaw_deg2=9.0)
+"""A mode's particles: twice as spread north as east, correlated."""
+
+
 def a_fix(valid: bool = True, lat: float = 60.16952319, lon: float = -24.94624939) -> Fix:
     return Fix(
         sequence=3, frame="000003.jpg", time_s=15.0, lat=lat, lon=lon, alt_m=151.25,
         yaw_deg=324.43, accuracy_m=7.5, valid=valid, converged=valid, modes=1,
-        particles=1000, latency_s=0.05,
+        particles=1000, latency_s=0.05, covariance=SPREAD if valid else None,
     )  # fmt: skip
+
+
+def horizontal_block(accuracy_m: float, spread: ModeCovariance) -> list[float]:
+    """(north, north-east, east) as pose_covariance scales them: the trace of a round
+    Gaussian whose 90 % radius is the accuracy."""
+    round_m2 = (accuracy_m / math.sqrt(-2 * math.log(0.1))) ** 2
+    scale = 2 * round_m2 / (spread.north_m2 + spread.east_m2)
+    return [scale * spread.north_m2, scale * spread.north_east_m2, scale * spread.east_m2]
 
 
 def test_gps_week_time_matches_the_gps_calendar() -> None:
@@ -151,10 +164,10 @@ def vision_fixes() -> list[Fix]:
     """No fix, two fixes, no fix, a fix again (a re-acquisition: the estimate may jump)."""
     base = a_fix()
     return [
-        replace(base, valid=False, accuracy_m=9999.0),
+        replace(base, valid=False, accuracy_m=9999.0, covariance=None),
         replace(base, lat=60.1700000, lon=24.9400000, alt_m=120.0, yaw_deg=0.0),
         replace(base, lat=60.1709000, lon=24.9420000, alt_m=118.5, yaw_deg=270.0, accuracy_m=12.0),
-        replace(base, valid=False, accuracy_m=9999.0),
+        replace(base, valid=False, accuracy_m=9999.0, covariance=None),
         replace(base, lat=60.1690000, lon=24.9380000, alt_m=121.0, yaw_deg=90.0),
     ]
 
@@ -195,10 +208,12 @@ def test_vision_position_estimate_reaches_a_mavlink_listener(given_origin: bool)
         assert min(abs(yaw - fix.yaw_deg), 360 - abs(yaw - fix.yaw_deg)) < 1e-4
         assert message.roll == message.pitch == 0.0
         cov = list(message.covariance)
-        sigma = fix.accuracy_m / math.sqrt(-2 * math.log(0.1))
-        assert cov[0] == cov[6] == cov[11] == pytest.approx(sigma**2, rel=1e-6)
-        assert [cov[i] for i in (15, 18, 20)] == pytest.approx([math.pi**2] * 3)
-        assert all(cov[i] == 0.0 for i in range(21) if i not in (0, 6, 11, 15, 18, 20))
+        block = horizontal_block(fix.accuracy_m, SPREAD)
+        assert [cov[0], cov[1], cov[6]] == pytest.approx(block, rel=1e-6)
+        assert cov[11] == pytest.approx(2.25, rel=1e-6)  # the altitude's variance
+        assert [cov[15], cov[18]] == pytest.approx([math.pi**2] * 2)  # roll, pitch: unmeasured
+        assert cov[20] == pytest.approx(math.radians(3.0) ** 2, rel=1e-6)  # yaw: 3 deg sigma
+        assert all(cov[i] == 0.0 for i in range(21) if i not in (0, 1, 6, 11, 15, 18, 20))
         assert abs(message.usec / 1e6 - (sent_at - fix.latency_s)) < 1.0
         assert message.get_srcComponent() == 197
     if not given_origin:
@@ -208,9 +223,88 @@ def test_vision_position_estimate_reaches_a_mavlink_listener(given_origin: bool)
 def test_a_fix_at_90_percent_radius_of_its_covariance() -> None:
     # the covariance's per-axis sigma puts 90 % of a round Gaussian's mass inside the accuracy
     rng = np.random.default_rng(5)
-    sigma = math.sqrt(pose_covariance(10.0)[0])
+    round_cloud = ModeCovariance(north_m2=1.0, east_m2=1.0, north_east_m2=0.0, alt_m2=0.0,
+                                 yaw_deg2=0.0)  # fmt: skip
+    covariance = pose_covariance(10.0, round_cloud)
+    assert covariance[0] == covariance[6] and covariance[1] == 0.0
+    sigma = math.sqrt(covariance[0])
     radii = np.hypot(*rng.normal(0.0, sigma, (2, 200_000)))
     assert float(np.mean(radii <= 10.0)) == pytest.approx(0.9, abs=0.005)
+
+
+def test_a_covariance_unknown_is_nan_first() -> None:
+    unknown = pose_covariance(9999.0, None)
+    assert len(unknown) == 21 and math.isnan(unknown[0]) and not any(unknown[1:])
+
+
+def a_cloud(count: int, seed: int) -> tuple[object, float]:
+    """A converged cloud on a 0.5 m grid: (Particles, metres per pixel): horizontally
+    an elongated, tilted Gaussian (3 m and 1.2 m sigmas, its long axis 30 deg east of
+    north), altitudes about 120 m, yaws about north (across 0/360)."""
+    import torch
+
+    from localization.state import Particles
+
+    rng = np.random.default_rng(seed)
+    along, across = rng.normal(0, 3.0, count), rng.normal(0, 1.2, count)
+    axis = math.radians(30.0)
+    north = along * math.cos(axis) - across * math.sin(axis)
+    east = along * math.sin(axis) + across * math.cos(axis)
+    mpp = 0.5
+    col, row = 400 + east / mpp, 300 - north / mpp
+    yaw = (rng.normal(0, 4.0, count) + 360.0) % 360.0
+    alt = rng.normal(120.0, 1.5, count)
+    tensors = [torch.tensor(v, dtype=torch.float32) for v in (col, row, alt, yaw)]
+    return Particles(*tensors, torch.zeros(count)), mpp
+
+
+def test_vision_position_estimate_carries_the_mode_particles_covariance() -> None:
+    """Particles -> the filter's estimate -> a fix -> VISION_POSITION_ESTIMATE on loopback:
+    the decoded covariance is the one computed here from the particles themselves."""
+    import torch
+
+    from localization.estimate import estimate
+    from localization.filter import StepResult
+    from localization.online import CapturedFrame, horizontal_accuracy_m, make_fix
+    from localization.trajectory import FrameEstimate
+
+    particles, mpp = a_cloud(1500, seed=2)
+    est = estimate(particles, mpp, torch.Generator().manual_seed(0))
+    mode = est.mode
+    assert est.converged and mode.mass == 1.0  # every particle in the one mode
+    result = StepResult(est, particle_count=1500, ess=1500.0, beta=1.0, mean_cost=0.0,
+                        reseeded=0)  # fmt: skip
+    frame_estimate = FrameEstimate(
+        frame="f", time_s=0.0, lat=60.17, lon=24.94, alt_m=mode.alt, yaw_deg=mode.yaw,
+        converged=True, spread_m=mode.spread_m, particle_count=1500, processing_s=0.0,
+    )  # fmt: skip
+    image = np.zeros((2, 2, 3), np.uint8)
+    fix = make_fix(CapturedFrame(0, "f", 0.0, time.monotonic(), image), result, frame_estimate)
+    assert fix.valid and fix.accuracy_m == horizontal_accuracy_m(mode.spread_m)
+    port = free_udp_port()
+    listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}")
+    sink = MavlinkSink(f"udpout:127.0.0.1:{port}", message="vision_position_estimate")
+    sink.send(fix)
+    message = listener.recv_match(type="VISION_POSITION_ESTIMATE", blocking=True, timeout=5)
+    sink.close()
+    listener.close()
+    assert message is not None
+    # from the particles: north is up the map (-row), east along the columns
+    north = -particles.row.double().numpy() * mpp
+    east = particles.col.double().numpy() * mpp
+    cloud = np.cov(np.stack([north, east]), bias=True)
+    turn = (particles.yaw.double().numpy() - mode.yaw + 180.0) % 360.0 - 180.0
+    spread = ModeCovariance(north_m2=cloud[0, 0], east_m2=cloud[1, 1],
+                            north_east_m2=cloud[0, 1], alt_m2=float(np.var(particles.alt.double().numpy())),
+                            yaw_deg2=float(np.mean(turn**2)))  # fmt: skip
+    cov = list(message.covariance)
+    assert [cov[0], cov[1], cov[6]] == pytest.approx(horizontal_block(fix.accuracy_m, spread),
+                                                     rel=1e-5)  # fmt: skip
+    assert cov[1] > 0.3 * math.sqrt(cov[0] * cov[6])  # tilted east of north: correlated
+    assert cov[0] > cov[6]  # longer north-south than east-west at 30 deg
+    assert cov[11] == pytest.approx(spread.alt_m2, rel=1e-5)
+    assert cov[20] == pytest.approx(math.radians(1.0) ** 2 * spread.yaw_deg2, rel=1e-5)
+    assert math.degrees(math.sqrt(cov[20])) == pytest.approx(4.0, rel=0.1)  # across north
 
 
 class TcpAutopilot:
