@@ -175,9 +175,11 @@ def run(**params: Any) -> None:
     whenever its wrong-mode detector fires, it is sent as "no fix". Ctrl-C (or SIGTERM)
     stops cleanly and writes the run folder: trajectory.csv (+ .geojson/.gpx/.kml),
     online.json (frames processed and dropped, latency p50/p95, MAVLink links lost and
-    fixes unsent, OPTICAL_FLOW_RAD messages used and skipped), and for a replayed route
-    scored.csv and metrics.json. A lost MAVLink link is reported and reopened with
-    back-off.
+    fixes unsent, OPTICAL_FLOW_RAD messages used and skipped, the autopilot's HEARTBEAT
+    missing), and for a replayed route scored.csv and metrics.json. A lost MAVLink link
+    is reported and reopened with back-off; --mavlink-out carries mafs's own HEARTBEAT
+    (an onboard controller) at 1 Hz; an autopilot not heard on --mavlink for 3 s is
+    reported.
 
     \b
     Example:
@@ -227,11 +229,13 @@ def _run(ctx: click.Context, params: dict[str, Any]) -> None:
         sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)
     }
     try:
-        result, _ = run_session(job, stop, progress=not params["quiet"] and params["jsonl"] != "-")
+        result, _, links = run_session(
+            job, stop, progress=not params["quiet"] and params["jsonl"] != "-"
+        )
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    figures = summary(result)
+    figures = summary(result, links)
     if params["as_json"]:
         echo_json(figures)
     elif params["jsonl"] != "-":
@@ -241,3 +245,10 @@ def _run(ctx: click.Context, params: dict[str, Any]) -> None:
             f"{figures['latency_ms_p50']:.0f} ms, p95 {figures['latency_ms_p95']:.0f} ms",
             err=True,
         )
+        if figures.get("mavlink_in_heartbeat_gaps"):
+            click.echo(
+                f"the autopilot's HEARTBEAT went missing {figures['mavlink_in_heartbeat_gaps']}"
+                f" time(s) on --mavlink, the longest for "
+                f"{figures['mavlink_in_heartbeat_longest_gap_s']:.1f} s",
+                err=True,
+            )

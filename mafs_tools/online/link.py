@@ -6,6 +6,9 @@ such as SITL restarted) or, for telemetry, when it is silent; each loss is repor
 (a warning naming the link), the connection is closed and reopened in a background
 thread after 1, 2, 4 ... :data:`MAX_BACKOFF_S` seconds until it opens again. What is
 sent meanwhile is dropped and counted, never queued; the loop never waits for a link.
+An autopilot that stops sending its HEARTBEAT on a link is reported too
+(:class:`HeartbeatWatch`): telemetry may still come (a router, a replay), but the
+autopilot itself is not heard.
 """
 
 from __future__ import annotations
@@ -23,6 +26,9 @@ FIRST_BACKOFF_S = 1.0
 """Wait before the first attempt to reopen a lost link, seconds."""
 MAX_BACKOFF_S = 30.0
 """Longest wait between two attempts to reopen a lost link or stream, seconds."""
+HEARTBEAT_TIMEOUT_S = 3.0
+"""An autopilot whose HEARTBEAT (1 Hz) has not been heard for longer than this is
+reported missing, seconds."""
 
 
 class Backoff:
@@ -40,6 +46,41 @@ class Backoff:
 
     def reset(self) -> None:
         self._next_s = self.first_s
+
+
+class HeartbeatWatch:
+    """Whether a link's autopilot is heard: :meth:`beat` at each of its HEARTBEATs,
+    :meth:`check` often. A spell of more than ``timeout_s`` without one (from ``start_s``,
+    ``time.monotonic()`` seconds, before the first) is reported once as a warning naming
+    the link (``name``), its end as a notice; ``gaps`` counts the spells and
+    ``longest_gap_s`` holds the longest (one still going counts up to the last check)."""
+
+    def __init__(self, name: str, start_s: float, timeout_s: float = HEARTBEAT_TIMEOUT_S) -> None:
+        self.name, self.timeout_s = name, timeout_s
+        self.last_s = start_s
+        self.heard = False
+        """Whether any HEARTBEAT came."""
+        self.gaps = 0
+        self.longest_gap_s = 0.0
+        self._missing = False
+
+    def beat(self, now_s: float) -> None:
+        if self._missing:
+            _log.warning("%s: autopilot HEARTBEAT back after %.1f s", self.name,
+                         now_s - self.last_s)  # fmt: skip
+            self.longest_gap_s = max(self.longest_gap_s, now_s - self.last_s)
+            self._missing = False
+        self.last_s, self.heard = now_s, True
+
+    def check(self, now_s: float) -> None:
+        gap = now_s - self.last_s
+        if gap > self.timeout_s and not self._missing:
+            self._missing = True
+            self.gaps += 1
+            heard = "has not been heard" if self.heard else "not heard yet"
+            _log.warning("%s: autopilot HEARTBEAT %s for %.1f s", self.name, heard, gap)
+        if self._missing:
+            self.longest_gap_s = max(self.longest_gap_s, gap)
 
 
 def _lost(kind: str) -> Any:

@@ -16,6 +16,10 @@ the first source whose samples span both of its frames, so it never mixes two or
 - heading (the step's turn and each frame's compass yaw prior, ``localize.yaw_prior_deg``):
   ``ATTITUDE.yaw``, ``GLOBAL_POSITION_INT.hdg``, ``VFR_HUD.heading``.
 
+The autopilot's ``HEARTBEAT`` (one whose ``autopilot`` is not ``MAV_AUTOPILOT_INVALID``:
+not a GCS's, nor mafs's own) is watched: one not heard for more than 3 s is reported
+(:class:`~mafs_tools.online.link.HeartbeatWatch`).
+
 Messages stamped with ``time_boot_ms`` (or ``ALTITUDE``'s and ``OPTICAL_FLOW_RAD``'s
 boot-time ``time_usec``) are
 placed at that time; ``VFR_HUD``, which has none, at the last stamped message's time plus
@@ -34,7 +38,7 @@ from localization.motion import Odometry
 from localization.online import CapturedFrame
 from mafs_tools.errors import InputError
 from mafs_tools.geo import body_to_east_north, local_offsets_m
-from mafs_tools.online.link import MavlinkLink
+from mafs_tools.online.link import HEARTBEAT_TIMEOUT_S, HeartbeatWatch, MavlinkLink
 from mafs_tools.online.motion import TrackMotion
 
 FLOW = "OPTICAL_FLOW_RAD"
@@ -42,6 +46,9 @@ HORIZONTAL_SOURCES = ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", FLOW)
 HEIGHT_SOURCES = ("ALTITUDE", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED", "VFR_HUD")
 HEADING_SOURCES = ("ATTITUDE", "GLOBAL_POSITION_INT", "VFR_HUD")
 TELEMETRY_MESSAGES = sorted({*HORIZONTAL_SOURCES, *HEIGHT_SOURCES, *HEADING_SOURCES})
+RECEIVED = [*TELEMETRY_MESSAGES, "HEARTBEAT"]
+MAV_AUTOPILOT_INVALID = 8
+"""``HEARTBEAT.autopilot`` of a component that is no autopilot (a GCS, a companion)."""
 UNKNOWN_HDG = 65535
 """``GLOBAL_POSITION_INT.hdg`` when the autopilot does not know its heading."""
 UNIX_USEC_AFTER = 10**15
@@ -162,7 +169,8 @@ class MavlinkMotion(TrackMotion):
     boot time going back by more than a second, starts that mapping afresh).
     ``odometry`` waits up to ``wait_s`` for a position at or after the frame. A link
     that fails, or is silent for ``silence_s``, is reported and reopened with back-off
-    (:class:`~mafs_tools.online.link.MavlinkLink`), never fatal."""
+    (:class:`~mafs_tools.online.link.MavlinkLink`), never fatal; an autopilot whose
+    HEARTBEAT is not heard for ``heartbeat_timeout_s`` is reported (``heartbeat``)."""
 
     def __init__(
         self,
@@ -171,6 +179,7 @@ class MavlinkMotion(TrackMotion):
         wait_s: float = 0.2,
         silence_s: float = 2.0,
         horizontal: str = "auto",
+        heartbeat_timeout_s: float = HEARTBEAT_TIMEOUT_S,
     ) -> None:
         if horizontal != "auto" and horizontal not in HORIZONTAL_SOURCES:
             raise InputError(
@@ -185,6 +194,7 @@ class MavlinkMotion(TrackMotion):
         """The ``sensor_id`` of the first ``OPTICAL_FLOW_RAD``: the one flow sensor read."""
         self.link = MavlinkLink(url, "--mavlink")
         self.url, self.clock, self.wait_s, self.silence_s = url, clock, wait_s, silence_s
+        self.heartbeat = HeartbeatWatch(f"--mavlink {url}", time.monotonic(), heartbeat_timeout_s)
         self._offset = math.inf
         self._last_boot: tuple[float, float] | None = None
         """(boot time, arrival) of the latest message with a boot time, seconds."""
@@ -258,17 +268,22 @@ class MavlinkMotion(TrackMotion):
     def _receive(self) -> None:
         quiet_since = time.monotonic()
         while not self._stop.is_set():
+            self.heartbeat.check(time.monotonic())
             connection = self.link.connection
             if connection is None:  # down: the link reopens itself
                 self._stop.wait(0.05)
                 quiet_since = time.monotonic()
                 continue
             try:
-                message = connection.recv_match(type=TELEMETRY_MESSAGES, blocking=True, timeout=0.1)
+                message = connection.recv_match(type=RECEIVED, blocking=True, timeout=0.1)
             except Exception as exc:  # any failure is a loss: a dead receiver would go silent
                 self.link.lost(f"{type(exc).__name__}: {exc}")
                 continue
             now = time.monotonic()
+            if message is not None and message.get_type() == "HEARTBEAT":
+                if message.autopilot != MAV_AUTOPILOT_INVALID:
+                    self.heartbeat.beat(now)
+                continue
             if message is None:
                 if now - quiet_since > self.silence_s:
                     self.link.lost(f"no telemetry for {now - quiet_since:.1f} s")

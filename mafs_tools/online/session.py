@@ -246,9 +246,10 @@ def build_localizer(job: OnlineJob, inputs: Inputs) -> Any:
 
 def run_session(
     job: OnlineJob, stop: threading.Event, progress: bool = True
-) -> tuple[OnlineRun, Inputs]:
+) -> tuple[OnlineRun, Inputs, dict[str, float]]:
     """Set the job up, run the loop until the source ends or ``stop`` is set, close
-    everything, and write the run folder (when ``job.out`` is set)."""
+    everything, and write the run folder (when ``job.out`` is set); the run, its inputs
+    and its MAVLink links' :func:`link_counts`."""
     from tqdm import tqdm
 
     from localization.online import run_online
@@ -275,35 +276,39 @@ def run_session(
         close = getattr(inputs.motion, "close", None)
         if close is not None:
             close()
+    links = link_counts(inputs.motion, sinks)
     if job.out is not None:
-        links = link_counts(inputs.motion, sinks)
         write_run_folder(job.out, run, inputs, localizer.semantic_map, job, links)
-    return run, inputs
+    return run, inputs, links
 
 
-def link_counts(motion: MotionSource, sinks: list[FixSink]) -> dict[str, int]:
+def link_counts(motion: MotionSource, sinks: list[FixSink]) -> dict[str, float]:
     """How often the MAVLink links were lost and reopened, the fixes that could not be sent
-    meanwhile, and the ``OPTICAL_FLOW_RAD`` messages used and skipped (only for the links
-    the run had)."""
+    meanwhile, the heartbeats sent, the spells without the autopilot's heartbeat (and
+    the longest, seconds), and the ``OPTICAL_FLOW_RAD`` messages used and skipped (only
+    for the links the run had)."""
     from mafs_tools.online.mavlink import MavlinkMotion
     from mafs_tools.online.sinks import MavlinkSink
 
-    counts: dict[str, int] = {}
+    counts: dict[str, float] = {}
     if isinstance(motion, MavlinkMotion):
         counts |= {"mavlink_in_lost": motion.link.losses,
                    "mavlink_in_reopened": motion.link.reopened,
                    "mavlink_flow_used": motion.flow.used,
                    "mavlink_flow_quality_0": motion.flow.quality_0,
-                   "mavlink_flow_unusable": motion.flow.unusable}  # fmt: skip
+                   "mavlink_flow_unusable": motion.flow.unusable,
+                   "mavlink_in_heartbeat_gaps": motion.heartbeat.gaps,
+                   "mavlink_in_heartbeat_longest_gap_s": round(motion.heartbeat.longest_gap_s, 1)}  # fmt: skip
     for sink in sinks:
         if isinstance(sink, MavlinkSink):
             counts |= {"mavlink_out_lost": sink.link.losses,
                        "mavlink_out_reopened": sink.link.reopened,
-                       "mavlink_out_unsent": sink.unsent}  # fmt: skip
+                       "mavlink_out_unsent": sink.unsent,
+                       "mavlink_out_heartbeats": sink.heartbeats}  # fmt: skip
     return counts
 
 
-def summary(run: OnlineRun, links: dict[str, int] | None = None) -> dict[str, Any]:
+def summary(run: OnlineRun, links: dict[str, float] | None = None) -> dict[str, Any]:
     """The counters and latency figures of a run (``online.json``), with the MAVLink
     links' :func:`link_counts` when given."""
     c = run.counters
@@ -328,7 +333,7 @@ def write_run_folder(
     inputs: Inputs,
     semantic_map: Any,
     job: OnlineJob,
-    links: dict[str, int] | None = None,
+    links: dict[str, float] | None = None,
 ) -> None:
     """``trajectory.csv`` (+ GIS tracks), ``online.json``; for a replayed route also its
     scored outputs against the route's telemetry (the frames processed only)."""

@@ -16,6 +16,7 @@ import json
 import math
 import socket
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -120,6 +121,14 @@ def gps_input(fix: Fix, unix_s: float, ground_amsl_m: float | None, gps_id: int 
 
 MAVLINK_MESSAGES = ("gps_input", "vision_position_estimate")
 """What ``--mavlink-out-msg`` may name."""
+HEARTBEAT_PERIOD_S = 1.0
+"""How often the MAVLink sink sends its own HEARTBEAT, seconds."""
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+MAV_AUTOPILOT_INVALID = 8
+MAV_STATE_ACTIVE = 4
+HEARTBEAT_ARGS = (MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE_ACTIVE)
+"""``heartbeat_send``'s type, autopilot, base mode, custom mode and system status: a
+companion computer (no autopilot, no modes), active."""
 RADIUS_90_PER_SIGMA = math.sqrt(-2.0 * math.log(0.1))
 """The radius that holds 90 % of a round 2-D Gaussian's mass, in its per-axis sigmas."""
 UNMEASURED_ANGLE_VARIANCE_RAD2 = math.pi**2
@@ -232,8 +241,11 @@ class MavlinkSink:
     """Sends each fix on a MAVLink link (``udpout:HOST:PORT``, ``tcp:HOST:PORT``, a serial
     device...) with the given system and component ids, as ``GPS_INPUT`` (every fix; fix
     type 0 when not valid) or ``VISION_POSITION_ESTIMATE`` (valid fixes only, in a local
-    NED frame about ``origin`` or the first valid fix). A link that fails is reported and
-    reopened with back-off; fixes sent while it is down are counted in ``unsent``."""
+    NED frame about ``origin`` or the first valid fix), and a ``HEARTBEAT`` of its own
+    (:data:`HEARTBEAT_ARGS`) every :data:`HEARTBEAT_PERIOD_S` from a thread, so that the
+    autopilot and a GCS see the companion whether fixes come or not. A link that fails is
+    reported and reopened with back-off; fixes sent while it is down are counted in
+    ``unsent``, heartbeats sent in ``heartbeats``."""
 
     def __init__(
         self,
@@ -252,6 +264,32 @@ class MavlinkSink:
         self._ground, self.message = ground_amsl_m, message
         self.vision = VisionState(origin)
         self.unsent = 0
+        self.heartbeats = 0
+        self._writing = threading.Lock()
+        """One message at a time on the link (fixes and heartbeats come from two threads)."""
+        self._closed = threading.Event()
+        self._beating = threading.Thread(target=self._beat, daemon=True)
+        self._beating.start()
+
+    def _beat(self) -> None:
+        while True:
+            self.heartbeats += self._write("heartbeat", HEARTBEAT_ARGS)
+            if self._closed.wait(HEARTBEAT_PERIOD_S):
+                return
+
+    def _write(self, name: str, args: tuple[Any, ...]) -> bool:
+        """Send one ``name`` message; whether it went (a failure loses the link)."""
+        connection = self.link.connection
+        if connection is None:
+            return False
+        try:
+            with self._writing:
+                getattr(connection.mav, f"{name}_send")(*args)
+        except OSError as exc:
+            self.link.lost(str(exc))
+            return False
+        self.link.ok()
+        return True
 
     def send(self, fix: Fix) -> None:
         now = time.time()
@@ -264,19 +302,12 @@ class MavlinkSink:
             args = vision_position_estimate(fix, origin, usec, counter).send_args()
         else:
             args = gps_input(fix, now, self._ground).send_args()
-        connection = self.link.connection
-        if connection is None:
+        if not self._write(self.message, args):
             self.unsent += 1
-            return
-        try:
-            getattr(connection.mav, f"{self.message}_send")(*args)
-        except OSError as exc:
-            self.unsent += 1
-            self.link.lost(str(exc))
-            return
-        self.link.ok()
 
     def close(self) -> None:
+        self._closed.set()
+        self._beating.join(timeout=2)
         self.link.close()
 
 

@@ -426,3 +426,49 @@ def test_an_unknown_horizontal_source_is_refused() -> None:
 
     with pytest.raises(InputError, match=r"^--mavlink-horizontal GPS_RAW_INT: expected auto"):
         MavlinkMotion(f"udpin:127.0.0.1:{free_port()}", horizontal="GPS_RAW_INT")
+
+
+def test_an_autopilot_heartbeat_missing_for_3_s_is_reported(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """Over UDP loopback: the autopilot's HEARTBEAT at 5 Hz, then none for 4 s while its
+    telemetry goes on (a GCS's and mafs's own heartbeats do not count), then back."""
+    from pymavlink import mavutil
+
+    port = free_port()
+    caplog.set_level(logging.INFO)
+    motion = MavlinkMotion(f"udpin:127.0.0.1:{port}", clock="host", wait_s=0.0, silence_s=60.0)
+    sender = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1)
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255)
+    start = time.monotonic()
+    try:
+        while (elapsed := time.monotonic() - start) < 6.0:
+            sender.mav.attitude_send(round(elapsed * 1000), 0, 0, 0.5, 0, 0, 0)
+            if elapsed < 1.0 or elapsed > 5.0:  # ArduPilot: a quadrotor
+                sender.mav.heartbeat_send(2, 3, 81, 0, 4)
+            else:  # a GCS, and a companion like mafs: no autopilot
+                gcs.mav.heartbeat_send(6, 8, 0, 0, 4)
+                gcs.mav.heartbeat_send(18, 8, 0, 0, 4)
+            time.sleep(0.2)
+        time.sleep(0.3)
+    finally:
+        sender.close()
+        gcs.close()
+        motion.close()
+    assert motion.heartbeat.heard and motion.heartbeat.gaps == 1
+    assert 3.0 < motion.heartbeat.longest_gap_s < 5.0  # ~4 s: 1 s to 5 s
+    assert motion.link.losses == 0  # the telemetry went on: the link was not lost
+    said = [r.getMessage() for r in caplog.records if "HEARTBEAT" in r.getMessage()]
+    assert len(said) == 2 and f"--mavlink udpin:127.0.0.1:{port}" in said[0]
+    assert "has not been heard for 3." in said[0] and "back after 4." in said[1]
+
+
+def test_an_autopilot_never_heard_is_reported_once() -> None:
+    motion = MavlinkMotion(f"udpin:127.0.0.1:{free_port()}", wait_s=0.0, silence_s=60.0,
+                           heartbeat_timeout_s=0.2)  # fmt: skip
+    try:
+        time.sleep(0.8)
+    finally:
+        motion.close()
+    assert not motion.heartbeat.heard and motion.heartbeat.gaps == 1
+    assert motion.heartbeat.longest_gap_s > 0.5

@@ -203,6 +203,7 @@ def test_vision_position_estimate_follows_the_valid_fixes(
         assert message.reset_counter == reset
     summary = json.loads((out / "online.json").read_text())
     assert summary["mavlink_out_lost"] == summary["mavlink_out_unsent"] == 0
+    assert summary["mavlink_out_heartbeats"] >= 1  # one as the link opened, then 1 Hz
 
 
 def _strip_odometry(route: Path, out: Path) -> Path:
@@ -219,7 +220,7 @@ def _strip_odometry(route: Path, out: Path) -> Path:
 
 def _send_track(route: Path, port: int, stop: threading.Event) -> threading.Thread:
     """Send the route's track as LOCAL_POSITION_NED + ATTITUDE (boot time = route time),
-    over and over until ``stop``."""
+    and the autopilot's HEARTBEAT, over and over until ``stop``."""
     from mafs_tools.geo import local_offsets_m
 
     table = rows(route / "route" / "telemetry.csv")
@@ -236,6 +237,7 @@ def _send_track(route: Path, port: int, stop: threading.Event) -> threading.Thre
                     boot_ms, north[i], east[i], -float(r["alt_m"]), 0, 0, 0
                 )
                 link.mav.attitude_send(boot_ms, 0, 0, math.radians(float(r["yaw_deg"])), 0, 0, 0)
+            link.mav.heartbeat_send(2, 3, 81, 0, 4)  # ArduPilot, a quadrotor, active
             time.sleep(0.05)
         link.close()
 
@@ -280,6 +282,8 @@ def test_mavlink_telemetry_gives_the_offline_trajectory(clean_route: Path, tmp_p
     assert len(online) == len(reference) == 21
     # MAVLink carries float32 metres: the odometry differs by < 1 mm per step
     assert np.median(gap) < 0.5 and gap[-5:].max() < 2.0
+    summary = json.loads((tmp_path / "online" / "online.json").read_text())
+    assert summary["mavlink_in_heartbeat_gaps"] == 0  # the autopilot was heard throughout
     assert [r["converged"] for r in online][-5:] == [r["converged"] for r in reference][-5:]
 
 
@@ -509,3 +513,27 @@ def test_optical_flow_telemetry_gives_the_offline_trajectory(
     summary = json.loads((tmp_path / "online" / "online.json").read_text())
     assert summary["mavlink_flow_used"] == 20 * 20  # 20 s at 20 Hz, each interval once
     assert summary["mavlink_flow_quality_0"] == summary["mavlink_flow_unusable"] == 0
+
+
+def test_an_autopilot_not_heard_is_in_the_run_summary(
+    clean_route: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Telemetry without the autopilot's HEARTBEAT (a router that drops it) for a run of
+    more than 3 s: reported at the end and in online.json."""
+    route = _global_route(clean_route, tmp_path / "route")
+    port, stop = free_udp_port(), threading.Event()
+    sender = _send_global_track(route, port, stop)
+    try:
+        args = ["run", "--source", str(route), "--masks", "--speed", "1", "--max-frames", "5",
+                *FILTER, "--mavlink", f"udpin:127.0.0.1:{port}", "--mavlink-clock", "boot",
+                "--out", str(tmp_path / "online"), "--quiet"]  # fmt: skip
+        assert main(args) == 0
+    finally:
+        stop.set()
+        sender.join(5)
+    summary = json.loads((tmp_path / "online" / "online.json").read_text())
+    assert summary["mavlink_in_heartbeat_gaps"] == 1 and summary["mavlink_in_lost"] == 0
+    assert summary["mavlink_in_heartbeat_longest_gap_s"] > 3.0
+    assert (
+        "the autopilot's HEARTBEAT went missing 1 time(s) on --mavlink" in capsys.readouterr().err
+    )

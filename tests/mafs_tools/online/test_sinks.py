@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import itertools
 import logging
 import math
 import socket
@@ -93,6 +94,30 @@ def test_gps_input_reaches_a_mavlink_listener_on_loopback() -> None:
     for fix, message in zip(fixes, got, strict=True):
         assert abs(message.lat * 1e-7 - fix.lat) <= 1e-7
         assert abs(message.lon * 1e-7 - fix.lon) <= 1e-7
+
+
+def test_the_sink_sends_its_own_heartbeat_every_second() -> None:
+    """The companion's HEARTBEAT (an onboard controller, no autopilot) on the output link at
+    1 Hz from the start, whether fixes are sent or not, with the sink's ids."""
+    port = free_udp_port()
+    listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}")
+    sink = MavlinkSink(f"udpout:127.0.0.1:{port}", system_id=7, component_id=191)
+    beats, arrived, end = [], [], time.monotonic() + 3.4
+    try:
+        while time.monotonic() < end:
+            message = listener.recv_match(type="HEARTBEAT", blocking=True, timeout=0.1)
+            if message is not None:
+                beats.append(message)
+                arrived.append(time.monotonic())
+    finally:
+        sink.close()
+        listener.close()
+    assert 3 <= len(beats) <= 5 and len(beats) <= sink.heartbeats <= len(beats) + 1  # 0, 1, 2, 3 s
+    assert all(0.5 < b - a < 1.6 for a, b in itertools.pairwise(arrived))
+    for beat in beats:
+        assert (beat.type, beat.autopilot, beat.system_status) == (18, 8, 4)
+        assert (beat.base_mode, beat.custom_mode) == (0, 0)
+        assert (beat.get_srcSystem(), beat.get_srcComponent()) == (7, 191)
 
 
 def test_nmea_sentences_parse_with_valid_checksums() -> None:
@@ -364,7 +389,10 @@ def test_a_lost_mavlink_out_link_is_reported_and_reopened(
         sender.join(5)
         sink.close()
         autopilot.server.close()
-    assert first and second and all(m.get_type() == "GPS_INPUT" for m in first + second)
+    kinds = {m.get_type() for m in first + second}
+    assert kinds == {"GPS_INPUT", "HEARTBEAT"}  # the fixes, and the sink's own heartbeat
+    first, second = ([m for m in got if m.get_type() == "GPS_INPUT"] for got in (first, second))
+    assert first and second
     assert sink.link.losses >= 1 and sink.link.reopened >= 1 and sink.unsent > 0
     lats = [m.lat for m in first + second]
     assert lats == sorted(lats) and abs(second[0].lat * 1e-7 - 45.0) < 0.01
@@ -391,7 +419,7 @@ def test_a_serial_link_that_dies_is_reported_not_printed(
     finally:
         sink.close()
         os.close(device)
-    assert parsed is not None and parsed[0].get_type() == "GPS_INPUT"
+    assert parsed is not None and "GPS_INPUT" in [m.get_type() for m in parsed]
     assert sink.link.losses == 1 and sink.unsent == 3
     assert any("link lost" in r.getMessage() for r in caplog.records)
     assert capsys.readouterr().out == ""  # pymavlink's own "Device ... is dead" print: none
