@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 import numpy as np
@@ -115,6 +115,33 @@ def preset(name: str, overrides: Sequence[str] = ()) -> Configured[Disagreement]
 
 
 # ----------------------------------------------------------------------------- segmenter
+
+SEGMENTER_KNOBS: tuple[str, ...] = ("confusion_share", "boundary_jitter_m", "blur_px_per_100m")
+"""The segmenter's error knobs that :func:`with_segmenter_error` scales (the confused
+blobs keep their size, ``confusion_blob_m``)."""
+
+
+def with_segmenter_error(settings: Disagreement, error: float) -> Disagreement:
+    """``settings`` with every segmenter knob (:data:`SEGMENTER_KNOBS`) times ``error``:
+    0 a perfect segmenter, 1 ``settings`` as they are, 2 twice the confused area, boundary
+    jitter and blur. The world and the sensors are kept, so a route seed flies the same
+    flight over the same world at every ``error``; only its masks get worse.
+
+    On the Helsinki map at 200 m the ``paper`` preset's masks score about 0.91 mIoU at
+    0.5, 0.79 at 1, 0.61 at 2, 0.47 at 3 and 0.31 at 4.4 (three 4 km flights; the
+    ``segmentation-quality`` bench suite reports each level's measured mIoU).
+    """
+    if not (math.isfinite(error) and error >= 0):
+        raise ConfigError(f"a segmenter error is a finite scale >= 0, got {error}")
+    share = settings.confusion_share * error
+    if share >= 1:
+        raise ConfigError(
+            f"segmenter error {error:g} makes confusion_share {share:g} (the preset's "
+            f"{settings.confusion_share:g} x {error:g}), which must stay below 1: use a "
+            f"segmenter error below {1 / settings.confusion_share:g}"
+        )
+    return replace(settings, **{name: getattr(settings, name) * error for name in SEGMENTER_KNOBS})
+
 
 CONFUSED_WITH: dict[int, tuple[int, ...]] = {
     SemanticClass.GROUND: (SemanticClass.ROAD, SemanticClass.VEGETATION, SemanticClass.ROOF),
