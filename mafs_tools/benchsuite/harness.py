@@ -1,8 +1,13 @@
 """Run a suite: build the map once, simulate each route seed, localise each run of the grid.
 
-The grid is route seed x filter seed x method. Route seed ``r`` simulates its own flight;
-filter seed ``k`` of ``K`` runs the filter with seed ``r * K + k``, so with one filter
-seed per route the filter seed is the route seed, and every run of a grid has its own.
+The grid is route seed x filter seed x method, and for a quality sweep also segmenter
+error level x SWA's weighting. Route seed ``r`` simulates its own flight (the same flight
+at every level, with worse masks); filter seed ``k`` of ``K`` runs the filter with seed
+``r * K + k``, so with one filter seed per route the filter seed is the route seed, and
+every run of a level and weighting has its own. A ``measured`` run's class weights come
+from the confusion matrix of the level's validation flight (route seed
+:data:`~mafs_tools.benchsuite.suites.VALIDATION_SEED`, kept as ``validation.json`` beside
+the level's routes): the test flight's own true views are never read for an estimate.
 
 Each finished run is kept on disk (``WORK/SUITE/runs-<fingerprint>/<run>/run.json``,
 written last and atomically, beside its ``trajectory.csv``) and skipped on a rerun, so
@@ -26,29 +31,38 @@ from typing import Any
 
 import numpy as np
 
-from localization.run import localize_route
+from localization.measurement.swa import ChannelConfusion
+from localization.names import SemanticWeights
+from localization.run import localize_route, semantic_weights
 from localization.scored import Scored
 from localization.trajectory import trajectory_csv
-from localization.types import LocalizeResult, Method
-from mafs_tools.benchsuite.suites import Suite, suite_from_tree
+from localization.types import LocalizeOptions, LocalizeResult, Method
+from mafs_tools.benchsuite.suites import VALIDATION_SEED, Suite, suite_from_tree
 from mafs_tools.benchsuite.tables import FALSE_LOCK_M, Run
 from mafs_tools.camera import camera_preset
+from mafs_tools.classes import NUM_CLASSES, UAV_SCHEMA
+from mafs_tools.confusion import confusion_matrix, segmentation_scores
 from mafs_tools.data import HELSINKI_OSM, bundled_file
 from mafs_tools.dataset import RouteDir
 from mafs_tools.dataset.atomic import atomic_write_json, atomic_write_text, json_safe
+from mafs_tools.dataset.labels import read_label_png
 from mafs_tools.dataset.layout import MapLayout, RouteLayout, RunLayout
 from mafs_tools.dataset.manifest import MANIFEST_NAME
+from mafs_tools.dataset.simulation import read_simulation_record
 from mafs_tools.errors import InputError
+from mafs_tools.modelcard import Validation, read_validation, write_validation
 from mafs_tools.osm import build_map_dir
 from mafs_tools.parallel import run_tasks
-from mafs_tools.simulate.disagreement import preset
+from mafs_tools.simulate.disagreement import preset, with_segmenter_error
 from mafs_tools.simulate.route import SimulationConfig, simulate_route
 from mafs_tools.simulate.trajectory import FlightPlan
 
-GRID_KEYS = ("description", "seeds", "filter_seeds", "methods")
-"""Suite keys that size the grid (or only describe it): outside the fingerprint."""
+GRID_KEYS = ("description", "seeds", "filter_seeds", "methods", "segmenter_errors", "weightings")
+"""Suite keys that size the grid (or only describe it): outside the fingerprint (a run's
+key names its level and weighting)."""
 SUITE_FILE = "suite.json"
 RUN_FILE = "run.json"
+VALIDATION_FILE = "validation.json"
 
 
 @dataclass(frozen=True)
@@ -58,11 +72,17 @@ class RunSpec:
     method: Method
     route_seed: int
     filter_seed: int
+    segmenter_error: float | None = None
+    """The run's level of a quality sweep (None: the suite's preset as it is)."""
+    weighting: SemanticWeights | None = None
+    """SWA's class weights (None: the hand-set ones, and no confusion matrix)."""
 
     @property
     def key(self) -> str:
-        """The run's folder name."""
-        return f"{self.method}-r{self.route_seed:04d}-f{self.filter_seed:05d}"
+        """The run's folder name (``e2.5-measured-swa-r0003-f00009`` in a sweep)."""
+        level = "" if self.segmenter_error is None else f"e{self.segmenter_error:g}-"
+        weighting = "" if self.weighting is None else f"{self.weighting}-"
+        return f"{level}{weighting}{self.method}-r{self.route_seed:04d}-f{self.filter_seed:05d}"
 
 
 @dataclass(frozen=True)
@@ -79,6 +99,8 @@ class Task:
 class RunOutput:
     run: Run
     trajectory_csv: str
+    class_weights: dict[str, float] | None = None
+    """SWA's measured per-class weights the run used (None: the hand-set ones)."""
 
 
 def _tree(value: Any) -> Any:
@@ -112,13 +134,18 @@ def _locked(path: Path) -> Iterator[None]:
 
 
 def run_grid(suite: Suite) -> list[RunSpec]:
-    """Every run of ``suite``: route seeds x filter seeds x methods, in that order."""
+    """Every run of ``suite``: segmenter error levels x route seeds x filter seeds x
+    methods x weightings (SWA's only), in that order."""
     per_route = suite.filter_seeds
+    levels: tuple[float | None, ...] = suite.segmenter_errors or (None,)
+    weightings: tuple[SemanticWeights | None, ...] = suite.weightings or (None,)
     return [
-        RunSpec(method, route_seed, route_seed * per_route + k)
+        RunSpec(method, route_seed, route_seed * per_route + k, level, weighting)
+        for level in levels
         for route_seed in range(suite.seeds)
         for k in range(per_route)
         for method in suite.methods
+        for weighting in (weightings if method == "swa" else (None,))
     ]
 
 
@@ -163,8 +190,14 @@ def prepare_map(
     return map_dir
 
 
-def simulation_config(suite: Suite, seed: int) -> SimulationConfig:
-    """The simulated flight of ``suite`` for route seed ``seed``."""
+def simulation_config(
+    suite: Suite, seed: int, segmenter_error: float | None = None
+) -> SimulationConfig:
+    """The simulated flight of ``suite`` for route seed ``seed``, its masks at
+    ``segmenter_error`` (None: the preset's)."""
+    disagreement = preset(suite.preset).value
+    if segmenter_error is not None:
+        disagreement = with_segmenter_error(disagreement, segmenter_error)
     plan = FlightPlan(
         length_m=suite.length_m,
         rate_hz=suite.rate_hz,
@@ -174,26 +207,64 @@ def simulation_config(suite: Suite, seed: int) -> SimulationConfig:
     return SimulationConfig(
         plan=plan,
         preset=suite.preset,
-        disagreement=preset(suite.preset).value,
+        disagreement=disagreement,
         camera=camera_preset("mavic3e-wide"),
         frame_width=suite.frame_width,
         seed=seed,
     )
 
 
-def route_dir(work: Path, suite: Suite, seed: int) -> Path:
+def route_dir(work: Path, suite: Suite, seed: int, segmenter_error: float | None = None) -> Path:
     """The simulated flight of route seed ``seed`` (one folder per simulation setting)."""
-    spec = json.dumps(simulation_config(suite, 0).to_json(), sort_keys=True)
+    spec = json.dumps(simulation_config(suite, 0, segmenter_error).to_json(), sort_keys=True)
     digest = hashlib.sha256(f"{suite.map}{suite.zoom}{spec}".encode()).hexdigest()[:8]
     return work / suite.name / f"routes-{digest}" / f"seed{seed:04d}"
 
 
-def simulate(suite: Suite, map_dir: Path, out: Path, seed: int) -> RouteDir:
+def simulate(
+    suite: Suite, map_dir: Path, out: Path, seed: int, segmenter_error: float | None = None
+) -> RouteDir:
     """The route of ``seed`` at ``out``: simulated unless a finished one is there."""
     with _locked(out.parent / f".{out.name}.lock"):
         if not (out / MANIFEST_NAME).is_file():
-            simulate_route(map_dir, out, simulation_config(suite, seed), progress=False)
+            config = simulation_config(suite, seed, segmenter_error)
+            simulate_route(map_dir, out, config, progress=False)
     return RouteDir.open(out)
+
+
+def mask_validation(route: RouteDir) -> Validation:
+    """The route's segmenter masks (``labels/``) scored against its true views
+    (``labels_true/``) over every frame: what a model card's validation says of a model."""
+    matrix = np.zeros((NUM_CLASSES, NUM_CLASSES), dtype=np.int64)
+    for frame in route.frames.frame:
+        mask = read_label_png(route.layout.label_path(frame), UAV_SCHEMA)
+        truth = read_label_png(route.layout.true_label_path(frame), UAV_SCHEMA)
+        matrix += confusion_matrix(mask, truth)
+    scores = segmentation_scores(matrix)
+    return Validation(scores.miou, scores.iou, tuple(tuple(int(v) for v in row) for row in matrix))
+
+
+def level_validation(
+    work: Path, suite: Suite, map_dir: Path, segmenter_error: float | None
+) -> Validation:
+    """The validation of the segmenter at ``segmenter_error``: its masks on the level's
+    held-out flight (route seed ``VALIDATION_SEED``), measured once and kept as
+    ``validation.json`` beside the level's routes."""
+    out = route_dir(work, suite, VALIDATION_SEED, segmenter_error)
+    path = out.parent / VALIDATION_FILE
+    with _locked(out.parent / f".{VALIDATION_FILE}.lock"):
+        if not path.is_file():
+            route = simulate(suite, map_dir, out, VALIDATION_SEED, segmenter_error)
+            write_validation(path, mask_validation(route))
+    return read_validation(path)
+
+
+def mask_miou(route: RouteDir) -> float:
+    """The mIoU of ``route``'s masks against its true views, as its ``simulation.json``
+    records it (NaN for a route without it)."""
+    summary = read_simulation_record(route.layout.simulation_json).summary
+    value = summary.get("mask_miou")
+    return float(value) if isinstance(value, int | float) else math.nan
 
 
 def reconverge_frames(suite: Suite, scored: Scored) -> int:
@@ -211,9 +282,20 @@ def false_lock_frames(scored: Scored) -> int:
     return int(np.sum(scored.converged & (scored.error_m > FALSE_LOCK_M)))
 
 
-def localize(suite: Suite, route: RouteDir, spec: RunSpec) -> LocalizeResult:
-    """Localise ``route`` for one run of the grid."""
+def run_options(suite: Suite, spec: RunSpec) -> LocalizeOptions:
+    """The measurement options of one run of the grid: its method, seed and weighting."""
     options = replace(suite.localize, method=spec.method, seed=spec.filter_seed)
+    if spec.weighting is not None:
+        options = replace(options, semantic_weights=spec.weighting)
+    return options
+
+
+def localize(
+    suite: Suite, route: RouteDir, spec: RunSpec, confusion: ChannelConfusion | None = None
+) -> LocalizeResult:
+    """Localise ``route`` for one run of the grid; ``confusion``: the segmenter's
+    validation confusion that a ``measured`` run weighs SWA's classes by."""
+    options = run_options(suite, spec)
     config = suite.filter
     if suite.barometer_sigma_m is not None:
         # A simulated sensor reading (like the odometry columns): truth plus seeded error.
@@ -222,7 +304,7 @@ def localize(suite: Suite, route: RouteDir, spec: RunSpec) -> LocalizeResult:
         prior = float(route.frames.alt_m[0]) + error
         window = (max(1.0, prior - 2 * sigma), prior + 2 * sigma)
         config = replace(config, altitude=replace(config.altitude, range_m=window))
-    return localize_route(route, config, options, progress=False)
+    return localize_route(route, config, options, progress=False, confusion=confusion)
 
 
 def score_run(suite: Suite, route: RouteDir, spec: RunSpec, result: LocalizeResult) -> Run:
@@ -246,24 +328,39 @@ def score_run(suite: Suite, route: RouteDir, spec: RunSpec, result: LocalizeResu
         median_yaw_error_deg=m.median_yaw_error_deg,
         reconverge_frames=reconverge_frames(suite, scored),
         false_lock_frames=false_lock_frames(scored),
+        segmenter_error=1.0 if spec.segmenter_error is None else spec.segmenter_error,
+        semantic_weights=spec.weighting or "fixed",
+        mask_miou=mask_miou(route),
     )
 
 
 def execute(task: Task) -> RunOutput:
     """One run of the grid, from the map to the scored row (what a worker does)."""
-    suite, spec = task.suite, task.spec
+    suite, spec, level = task.suite, task.spec, task.spec.segmenter_error
     map_dir = prepare_map(task.work, suite.zoom, task.osm_file, suite.map)
-    route = simulate(suite, map_dir, route_dir(task.work, suite, spec.route_seed), spec.route_seed)
-    result = localize(suite, route, spec)
-    return RunOutput(score_run(suite, route, spec, result), trajectory_csv(result.estimates))
+    out = route_dir(task.work, suite, spec.route_seed, level)
+    route = simulate(suite, map_dir, out, spec.route_seed, level)
+    confusion = None
+    if spec.weighting == "measured":
+        matrix = level_validation(task.work, suite, map_dir, level).confusion_matrix
+        confusion = ChannelConfusion.from_uav_matrix(np.asarray(matrix))
+    result = localize(suite, route, spec, confusion)
+    weights = semantic_weights(run_options(suite, spec), confusion)
+    return RunOutput(
+        score_run(suite, route, spec, result),
+        trajectory_csv(result.estimates),
+        None if weights is None else {c.name.lower(): round(w, 4) for c, w in weights.items()},
+    )
 
 
 def store(folder: Path, spec: RunSpec, output: RunOutput) -> None:
-    """Keep a finished run: its trajectory, then (last, atomically) its ``run.json``."""
+    """Keep a finished run: its trajectory, then (last, atomically) its ``run.json`` (the
+    spec, the row and the measured class weights, if any)."""
     atomic_write_text(RunLayout(folder / spec.key).trajectory_csv, output.trajectory_csv)
-    atomic_write_json(
-        folder / spec.key / RUN_FILE, {"spec": asdict(spec), "run": json_safe(asdict(output.run))}
-    )
+    record = {"spec": asdict(spec), "run": json_safe(asdict(output.run))}
+    if output.class_weights is not None:
+        record["class_weights"] = output.class_weights
+    atomic_write_json(folder / spec.key / RUN_FILE, record)
 
 
 def finished(folder: Path) -> dict[str, Run]:

@@ -13,17 +13,23 @@ from pathlib import Path
 from typing import Annotated
 
 from localization.config import FilterConfig
+from localization.names import SemanticWeights
 from localization.types import LocalizeOptions, Method
 from mafs_tools.config import Configured, Range, Setting, build, check_ranges, flatten, read_yaml
 from mafs_tools.configs import config_file, config_names
 from mafs_tools.errors import ConfigError
+from mafs_tools.simulate.disagreement import preset, with_segmenter_error
 
 SUITE_NAMES: tuple[str, ...] = config_names("suites")
 MAX_SEEDS = 10_000
 """Most route seeds (each a simulated flight) a suite may ask for."""
 MAX_FILTER_SEEDS = 100
 MAX_RUNS = 100_000
-"""Most runs (route seeds x filter seeds x methods) in one suite's grid."""
+"""Most runs (route seeds x filter seeds x methods x levels x weightings) in one suite's
+grid."""
+VALIDATION_SEED = MAX_SEEDS
+"""The route seed of a level's validation flight (no test flight has it: route seeds are
+``0 .. seeds - 1``)."""
 
 
 @dataclass(frozen=True)
@@ -56,6 +62,17 @@ class Suite:
     """When set, an altitude prior from take-off height plus barometric relative height is
     simulated: the first frame's altitude plus a seeded error of this 1-sigma, +- 2 sigma,
     becomes the filter's altitude range."""
+    segmenter_errors: Annotated[tuple[float, ...], Range(0.0, 100.0)] = ()
+    """A sweep of mask quality, one grid axis: each level scales the preset's segmenter
+    knobs (:func:`~mafs_tools.simulate.disagreement.with_segmenter_error`: 0 a perfect
+    segmenter, 1 the preset's); the routes of one route seed fly the same flight at every
+    level. Empty: the preset as it is."""
+    weightings: tuple[SemanticWeights, ...] = ()
+    """SWA's class weights, one grid axis: ``measured`` from the confusion matrix of a
+    held-out validation flight at the run's level (route seed :data:`VALIDATION_SEED`,
+    what a model card's validation is to a trained model), or the hand-set ``fixed``
+    ones; the SWA runs only (the RGB methods have no class weights). Empty: the hand-set
+    weights (runs are given no confusion matrix)."""
     filter: FilterConfig = field(default_factory=FilterConfig)
     localize: LocalizeOptions = field(default_factory=LocalizeOptions)
     """Measurement options; ``method`` and ``seed`` are set per run of the grid."""
@@ -64,13 +81,21 @@ class Suite:
         check_ranges(self)
         if not self.methods:
             raise ConfigError("methods must name at least one method (e.g. swa,ncc)")
-        if len(set(self.methods)) != len(self.methods):
-            raise ConfigError(f"methods lists a method twice: {', '.join(self.methods)}")
-        runs = self.seeds * self.filter_seeds * len(self.methods)
+        for name in ("methods", "segmenter_errors", "weightings"):
+            values = getattr(self, name)
+            if len(set(values)) != len(values):
+                listed = ", ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in values)
+                raise ConfigError(f"{name} lists a value twice: {listed}")
+        if self.segmenter_errors:
+            settings = preset(self.preset).value
+            for error in self.segmenter_errors:  # a level past the preset's limit: now
+                with_segmenter_error(settings, error)
+        levels, weightings = max(1, len(self.segmenter_errors)), max(1, len(self.weightings))
+        runs = self.seeds * self.filter_seeds * len(self.methods) * levels * weightings
         if runs > MAX_RUNS:
             raise ConfigError(
-                f"seeds x filter_seeds x methods is {runs:,} runs, over {MAX_RUNS:,}: shrink "
-                "the grid (or run several suites)"
+                f"seeds x filter_seeds x methods x segmenter_errors x weightings is {runs:,} "
+                f"runs, over {MAX_RUNS:,}: shrink the grid (or run several suites)"
             )
 
 

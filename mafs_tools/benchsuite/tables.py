@@ -20,8 +20,9 @@ from pathlib import Path
 import numpy as np
 
 from mafs_tools import __version__
+from mafs_tools.benchsuite.figures import quality_figure
 from mafs_tools.benchsuite.suites import Suite
-from mafs_tools.dataset.atomic import atomic_write_text
+from mafs_tools.dataset.atomic import atomic_write_bytes, atomic_write_text
 from mafs_tools.errors import InputError
 
 
@@ -48,6 +49,14 @@ class Run:
     (-1: never; 0 for other suites)."""
     false_lock_frames: int = 0
     """Frames declared converged whose horizontal error is over ``FALSE_LOCK_M``."""
+    segmenter_error: float = 1.0
+    """The scale of the preset's segmenter knobs the route's masks were made at (1: the
+    preset as it is; a quality sweep's level)."""
+    semantic_weights: str = "fixed"
+    """SWA's class weights: ``measured`` (from the level's validation flight) or the
+    hand-set ``fixed`` ones."""
+    mask_miou: float = math.nan
+    """mIoU of the route's masks against its true views (its ``simulation.json``)."""
 
 
 FALSE_LOCK_M = 50.0
@@ -69,45 +78,114 @@ def _mean(values: list[float]) -> float:
 
 def summarise(runs: list[Run]) -> dict[str, dict[str, float]]:
     """Per method: mean over seeds of each Table II row, plus convergence statistics."""
-    table: dict[str, dict[str, float]] = {}
-    for method in dict.fromkeys(r.method for r in runs):
-        mine = [r for r in runs if r.method == method]
-        row = {key: _mean([getattr(r, key) * scale for r in mine]) for _, key, scale in ROWS}
-        converged = [r.fitting_frame for r in mine if r.fitting_frame >= 0]
-        row["converged_runs"] = len(converged) / len(mine)
-        row["converged_within_10_frames"] = float(
-            np.mean([0 <= r.fitting_frame < 10 for r in mine])
-        )
-        row["median_fitting_frame"] = float(np.median(converged)) if converged else float("nan")
-        row["median_alt_error_m"] = float(np.median([r.median_alt_error_m for r in mine]))
-        row["median_yaw_error_deg"] = float(np.median([r.median_yaw_error_deg for r in mine]))
-        row["worst_rmse_m"] = float(np.max([r.rmse_m for r in mine]))
-        back = [r.reconverge_frames for r in mine]
-        row["reconverged_within_15_frames"] = float(np.mean([0 <= b <= 15 for b in back]))
-        row["worst_recall_at_10"] = float(np.min([r.recall_at_10 for r in mine]))
-        row["false_lock_share"] = sum(r.false_lock_frames for r in mine) / max(
-            1, sum(r.frames for r in mine)
-        )
-        row["runs"] = float(len(mine))
-        table[method] = row
+    methods = dict.fromkeys(r.method for r in runs)
+    return {method: _summary([r for r in runs if r.method == method]) for method in methods}
+
+
+LevelKey = tuple[float, str, str]
+"""A quality sweep's group of runs: (segmenter error, SWA's weighting, method)."""
+
+
+def _level_key(run: Run) -> LevelKey:
+    return (run.segmenter_error, run.semantic_weights, run.method)
+
+
+def summarise_levels(runs: list[Run]) -> dict[LevelKey, dict[str, float]]:
+    """Per segmenter error level, weighting and method, in the runs' order: the
+    :func:`summarise` row, plus ``mask_miou``, the mean over its runs of their routes'
+    measured mask mIoU."""
+    table: dict[LevelKey, dict[str, float]] = {}
+    for key in dict.fromkeys(_level_key(r) for r in runs):
+        mine = [r for r in runs if _level_key(r) == key]
+        table[key] = {"mask_miou": _mean([r.mask_miou for r in mine]), **_summary(mine)}
     return table
+
+
+def _summary(mine: list[Run]) -> dict[str, float]:
+    """The summary row of one (non-empty) group of runs (see :func:`summarise`)."""
+    row = {key: _mean([getattr(r, key) * scale for r in mine]) for _, key, scale in ROWS}
+    converged = [r.fitting_frame for r in mine if r.fitting_frame >= 0]
+    row["converged_runs"] = len(converged) / len(mine)
+    row["converged_within_10_frames"] = float(np.mean([0 <= r.fitting_frame < 10 for r in mine]))
+    row["median_fitting_frame"] = float(np.median(converged)) if converged else float("nan")
+    row["median_alt_error_m"] = float(np.median([r.median_alt_error_m for r in mine]))
+    row["median_yaw_error_deg"] = float(np.median([r.median_yaw_error_deg for r in mine]))
+    row["worst_rmse_m"] = float(np.max([r.rmse_m for r in mine]))
+    back = [r.reconverge_frames for r in mine]
+    row["reconverged_within_15_frames"] = float(np.mean([0 <= b <= 15 for b in back]))
+    row["worst_recall_at_10"] = float(np.min([r.recall_at_10 for r in mine]))
+    row["false_lock_share"] = sum(r.false_lock_frames for r in mine) / max(
+        1, sum(r.frames for r in mine)
+    )
+    row["runs"] = float(len(mine))
+    return row
 
 
 def _fmt(value: float, digits: int = 2) -> str:
     return "-" if not math.isfinite(value) else f"{value:.{digits}f}"
 
 
+def is_sweep(suite: Suite) -> bool:
+    """Whether ``suite`` sweeps mask quality or SWA's weighting (a table row per level,
+    weighting and method, and a figure) rather than comparing methods (Table II)."""
+    return bool(suite.segmenter_errors or suite.weightings)
+
+
+def _grid_line(runs: list[Run]) -> str:
+    """``N seeds`` or ``N route seeds x K filter seeds`` of one group's runs."""
+    routes = len({r.seed for r in runs})
+    per_route = len(runs) // max(routes, 1)
+    return (
+        f"{routes} seeds" if per_route == 1 else f"{routes} route seeds x {per_route} filter seeds"
+    )
+
+
+SWEEP_COLUMNS = (
+    ("Recall@10 (%)", "recall_at_10", 1.0),
+    ("worst-run Recall@10 (%)", "worst_recall_at_10", 100.0),
+    ("median (m)", "median_m", 1.0),
+    ("RMSE (m)", "rmse_m", 1.0),
+    ("false-lock frames (%)", "false_lock_share", 100.0),
+    ("converged runs (%)", "converged_runs", 100.0),
+    ("median fitting frame", "median_fitting_frame", 1.0),
+)
+"""The columns of a quality sweep's table after the level, mIoU and weights (label,
+summary key, scale)."""
+
+
+def sweep_table(suite: Suite, runs: list[Run], figure: str | None = None) -> str:
+    """The Markdown of a quality sweep: one row per segmenter error level x weighting x
+    method, with the masks' measured mIoU; ``figure``: a picture to link below it."""
+    summary = summarise_levels(runs)
+    out = io.StringIO()
+    out.write(f"### `{suite.name}`: {suite.description}\n\n")
+    first = next(iter(summary))
+    grid = _grid_line([r for r in runs if _level_key(r) == first])
+    out.write(
+        f"{grid} per level and weighting; means over runs (errors after convergence; a run "
+        "that never converged counts 0 % Recall@10). *Mask mIoU*: measured, the mean over "
+        "the level's routes of their masks against their true views.\n\n"
+    )
+    labels = " | ".join(label for label, _, _ in SWEEP_COLUMNS)
+    out.write(f"| segmenter error | mask mIoU | weights | {labels} |\n")
+    out.write("|---|---|---|" + "---|" * len(SWEEP_COLUMNS) + "\n")
+    for (error, weighting, method), row in summary.items():
+        who = weighting if method == "swa" else method.upper()
+        cells = " | ".join(_fmt(row[key] * scale) for _, key, scale in SWEEP_COLUMNS)
+        out.write(f"| {error:g} | {_fmt(row['mask_miou'], 3)} | {who} | {cells} |\n")
+    if figure is not None:
+        alt = "Recall@10, false-lock frames and converged runs against the masks' mIoU"
+        out.write(f"\n![{alt}]({figure})\n")
+    return out.getvalue()
+
+
 def markdown_table(suite: Suite, runs: list[Run]) -> str:
+    """Table II of ``suite`` (one column per method) in Markdown."""
     summary = summarise(runs)
     methods = list(summary)
     out = io.StringIO()
     out.write(f"### `{suite.name}`: {suite.description}\n\n")
-    mine = [r for r in runs if r.method == methods[0]]
-    routes = len({r.seed for r in mine})
-    per_route = len(mine) // max(routes, 1)
-    grid = (
-        f"{routes} seeds" if per_route == 1 else f"{routes} route seeds x {per_route} filter seeds"
-    )
+    grid = _grid_line([r for r in runs if r.method == methods[0]])
     out.write(f"{grid}; means over runs (errors after convergence).\n\n")
     out.write(
         "| | " + " | ".join(m.upper() if m != "swa" else "**SWA-PF**" for m in methods) + " |\n"
@@ -148,10 +226,18 @@ def runs_csv(runs: list[Run]) -> str:
     return out.getvalue()
 
 
-def table_csv(runs: list[Run]) -> str:
-    summary = summarise(runs)
+def table_csv(suite: Suite, runs: list[Run]) -> str:
+    """The summary rows: per method, or for a sweep per level, weighting and method."""
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
+    if is_sweep(suite):
+        levels = summarise_levels(runs)
+        keys = list(next(iter(levels.values())))
+        writer.writerow(["segmenter_error", "semantic_weights", "method", *keys])
+        for group, row in levels.items():
+            writer.writerow([*group, *(row[k] for k in keys)])
+        return out.getvalue()
+    summary = summarise(runs)
     keys = list(next(iter(summary.values())))
     writer.writerow(["method", *keys])
     for method, row in summary.items():
@@ -178,12 +264,33 @@ def machine_line() -> str:
     )
 
 
-def write_results(out: Path, suite: Suite, runs: list[Run]) -> str:
-    """Write ``runs.csv``, ``table.csv`` and ``table.md`` under ``out``; returns the Markdown."""
-    markdown = markdown_table(suite, runs) + f"\n_{machine_line()}_\n"
+FIGURE_FILE = "quality.png"
+"""A sweep's figure in its results folder; beside a ``--doc`` it is
+``figures/SUITE.png``."""
+
+
+def write_results(out: Path, suite: Suite, runs: list[Run], doc: Path | None = None) -> str:
+    """Write ``runs.csv``, ``table.csv`` and ``table.md`` under ``out`` (and a sweep's
+    ``quality.png``); with ``doc``, regenerate the suite's section of that Markdown file
+    (a sweep's figure goes to ``figures/SUITE.png`` beside it). Returns the Markdown."""
+    line = f"\n_{machine_line()}_\n"
+    figure = None
+    if is_sweep(suite):
+        figure = quality_figure(f"mafs bench {suite.name}", summarise_levels(runs))
+        atomic_write_bytes(out / FIGURE_FILE, figure)
+        markdown = sweep_table(suite, runs, FIGURE_FILE) + line
+    else:
+        markdown = markdown_table(suite, runs) + line
     atomic_write_text(out / "runs.csv", runs_csv(runs))
-    atomic_write_text(out / "table.csv", table_csv(runs))
+    atomic_write_text(out / "table.csv", table_csv(suite, runs))
     atomic_write_text(out / "table.md", markdown)
+    if doc is not None:
+        text = markdown
+        if figure is not None:
+            link = f"figures/{suite.name}.png"
+            atomic_write_bytes(doc.parent / link, figure)
+            text = sweep_table(suite, runs, link) + line
+        update_document(doc, suite, text)
     return markdown
 
 

@@ -152,7 +152,7 @@ def run_bench(suite: str, args: BenchArgs, ctx: click.Context) -> None:
     """Configure ``suite``, run it, write its tables (and ``--doc``), print the Markdown."""
     from mafs_tools.benchsuite.harness import run_suite
     from mafs_tools.benchsuite.suites import load_suite
-    from mafs_tools.benchsuite.tables import check_document, update_document, write_results
+    from mafs_tools.benchsuite.tables import check_document, write_results
     from mafs_tools.config import Setting
 
     ctx.params["device"] = resolve_device(ctx.params["device"])
@@ -177,9 +177,8 @@ def run_bench(suite: str, args: BenchArgs, ctx: click.Context) -> None:
     )
     shard = args.shard
     default = "results" if shard is None else f"results-shard-{shard[0]}-of-{shard[1]}"
-    markdown = write_results(args.out or args.work / chosen.name / default, chosen, runs)
-    if args.doc is not None and shard is None:
-        update_document(args.doc, chosen, markdown)
+    out = args.out or args.work / chosen.name / default
+    markdown = write_results(out, chosen, runs, doc=args.doc if shard is None else None)
     click.echo(markdown)
 
 
@@ -196,12 +195,10 @@ def merge(folders: tuple[Path, ...], out: Path, doc: Path | None) -> None:
       mafs bench merge work-0 work-1 --out results --doc docs/benchmarks.md
     """
     from mafs_tools.benchsuite.harness import merge as merge_runs
-    from mafs_tools.benchsuite.tables import update_document, write_results
+    from mafs_tools.benchsuite.tables import write_results
 
     suite, runs = merge_runs(folders)
-    markdown = write_results(out, suite, runs)
-    if doc is not None:
-        update_document(doc, suite, markdown)
+    markdown = write_results(out, suite, runs, doc=doc)
     click.echo(markdown)
 
 

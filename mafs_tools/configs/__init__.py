@@ -49,6 +49,7 @@ _ORDER: dict[str, tuple[str, ...]] = {
         "repetitive-hard",
         "repetitive-free-altitude",
         "repetitive-barometer",
+        "segmentation-quality",
         "smoke",
     ),
 }
