@@ -4,26 +4,40 @@ from __future__ import annotations
 
 import csv
 import importlib.util
+import json
 import os
 import shutil
 from dataclasses import asdict
 from pathlib import Path
 
+import numpy as np
 import pytest
+from PIL import Image
 
+from localization.maps import MODEL_CLASSES
+from localization.measurement.swa import ChannelConfusion
+from localization.names import SemanticWeights
+from localization.observation import DEFAULT_CLASS_WEIGHTS
+from localization.trajectory import trajectory_csv
 from mafs_tools.benchsuite.harness import (
     RunSpec,
+    localize,
+    mask_miou,
+    mask_validation,
     prepare_map,
     route_dir,
     run_grid,
     run_suite,
     runs_dir,
+    simulate,
 )
-from mafs_tools.benchsuite.suites import SUITE_NAMES, load_suite
+from mafs_tools.benchsuite.suites import SUITE_NAMES, VALIDATION_SEED, Suite, load_suite
 from mafs_tools.benchsuite.tables import Run
 from mafs_tools.cli.main import main
 from mafs_tools.config import parse_set
 from mafs_tools.dataset import MapDir, RouteDir
+from mafs_tools.errors import ConfigError
+from mafs_tools.modelcard import read_validation
 
 TINY = [
     "--seeds", "1", "--methods", "swa",
@@ -42,7 +56,7 @@ def work(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_every_bundled_suite_loads_from_package_data() -> None:
     assert SUITE_NAMES == (
         "fixed200", "variable", "kidnap", "hard", "repetitive", "repetitive-hard",
-        "repetitive-free-altitude", "repetitive-barometer", "smoke",
+        "repetitive-free-altitude", "repetitive-barometer", "segmentation-quality", "smoke",
     )  # fmt: skip
     assert load_suite("hard").value.filter_seeds == 3  # every real suite: 3 filter seeds
     town = load_suite("repetitive-free-altitude").value
@@ -54,6 +68,10 @@ def test_every_bundled_suite_loads_from_package_data() -> None:
     assert fixed.filter.likelihood.scale is None  # each method's own likelihood scale
     assert load_suite("variable").value.altitude_m == (150.0, 500.0)
     assert load_suite("kidnap").value.kidnap_frame == 40
+    sweep = load_suite("segmentation-quality").value
+    assert (sweep.seeds, sweep.filter_seeds, sweep.preset) == (10, 3, "paper")
+    assert sweep.segmenter_errors == (0.5, 1.0, 1.45, 2.0, 2.35, 3.1, 4.5)
+    assert sweep.weightings == ("measured", "fixed")
 
 
 def test_grid_is_route_seeds_by_filter_seeds_by_methods() -> None:
@@ -217,3 +235,125 @@ def test_a_suite_runs_on_a_local_ray_instance(work: Path, tmp_path: Path, serial
     other = _copy_map(work, tmp_path)
     runs = run_suite(load_suite("smoke", GRID).value, other, progress=False, ray="local", jobs=2)
     assert _results(other, runs) == serial
+
+
+# ----------------------------------------------------------------------------- quality sweep
+
+SWEEP_SETS = [
+    "zoom=17", "length_m=300", "rate_hz=0.5", "frame_width=240", "filter.particles=300",
+    "filter.adaptive.min_particles=100", "filter.altitude.range_m=[150, 250]",
+    "segmenter_errors=[0.5, 2, 4]", "seeds=1", "filter_seeds=1",
+]  # fmt: skip
+"""The segmentation-quality suite at toy size: three levels, one flight each."""
+WEIGHTINGS: tuple[SemanticWeights, ...] = ("measured", "fixed")
+
+
+def _sweep_suite() -> Suite:
+    return load_suite("segmentation-quality", parse_set(SWEEP_SETS)).value
+
+
+@pytest.fixture(scope="module")
+def sweep(work: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """``mafs bench segmentation-quality`` at toy size with ``--doc``: (results, doc)."""
+    doc = tmp_path_factory.mktemp("doc") / "benchmarks.md"
+    sets = [part for item in SWEEP_SETS for part in ("--set", item)]
+    command = ["bench", "segmentation-quality", "--work", str(work), "--doc", str(doc)]
+    assert main([*command, "--quiet", *sets]) == 0
+    return work / "segmentation-quality" / "results", doc
+
+
+def test_a_sweep_grid_is_levels_by_routes_by_methods_by_swa_weightings() -> None:
+    suite = load_suite("segmentation-quality", parse_set(["seeds=2", "methods=[swa, ncc]"])).value
+    grid = run_grid(suite)
+    assert len(grid) == 7 * 2 * 3 * (2 + 1)  # levels x routes x filter seeds x (SWA x 2, NCC)
+    assert len({spec.key for spec in grid}) == len(grid)
+    assert {s.weighting for s in grid if s.method == "ncc"} == {None}
+    assert grid[:3] == [
+        RunSpec("swa", 0, 0, 0.5, "measured"), RunSpec("swa", 0, 0, 0.5, "fixed"),
+        RunSpec("ncc", 0, 0, 0.5, None),
+    ]  # fmt: skip
+    assert grid[0].key == "e0.5-measured-swa-r0000-f00000"
+    assert run_grid(load_suite("smoke").value)[0].key == "swa-r0000-f00000"  # plain: as before
+
+
+def test_the_quality_sweep_runs_through_the_cli_a_row_per_level_and_weighting(
+    sweep: tuple[Path, Path],
+) -> None:
+    results, doc = sweep
+    with open(results / "table.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert [(r["segmenter_error"], r["semantic_weights"], r["method"]) for r in rows] == [
+        (level, weighting, "swa") for level in ("0.5", "2.0", "4.0") for weighting in WEIGHTINGS
+    ]
+    for row in rows:
+        assert float(row["runs"]) == 1.0
+        assert 0.0 <= float(row["recall_at_10"]) <= 100.0
+        assert 0.0 <= float(row["worst_recall_at_10"]) <= 1.0
+        assert 0.0 <= float(row["false_lock_share"]) <= 1.0
+        assert float(row["converged_runs"]) in (0.0, 1.0)
+        assert 0.0 < float(row["mask_miou"]) < 1.0
+    miou = [float(r["mask_miou"]) for r in rows[::2]]
+    assert miou[0] > miou[1] > miou[2], miou  # a lower level measures a lower mIoU
+    assert [float(r["mask_miou"]) for r in rows[1::2]] == miou  # both weightings: same routes
+    with open(results / "runs.csv", newline="") as handle:
+        assert len(list(csv.DictReader(handle))) == 6
+    table = (results / "table.md").read_text()
+    assert table.count("| measured |") == 3 and table.count("| fixed |") == 3
+    assert f"| 4 | {miou[2]:.3f} | measured |" in table
+    figure = Image.open(results / "quality.png")
+    assert figure.format == "PNG" and figure.size[0] > 3 * figure.size[1] / 2
+    text = doc.read_text()
+    assert "](figures/segmentation-quality.png)" in text and "](quality.png)" not in text
+    beside = doc.parent / "figures" / "segmentation-quality.png"
+    assert beside.read_bytes() == (results / "quality.png").read_bytes()
+
+
+def test_the_weighting_switches_the_class_weights(work: Path, sweep: tuple[Path, Path]) -> None:
+    """A ``measured`` run weighs SWA's classes by the level's held-out validation flight, a
+    ``fixed`` one by the hand-set weights: on the same flight and filter seed they give
+    other estimates, and each reproduces bit for bit from the weights it names."""
+    suite = _sweep_suite()
+    folder = runs_dir(work, suite)
+    specs = {w: RunSpec("swa", 0, 0, 4.0, w) for w in WEIGHTINGS}
+    records = {w: json.loads((folder / s.key / "run.json").read_text()) for w, s in specs.items()}
+    tracks = {w: (folder / s.key / "trajectory.csv").read_text() for w, s in specs.items()}
+    assert [records[w]["run"]["semantic_weights"] for w in WEIGHTINGS] == list(WEIGHTINGS)
+    assert "class_weights" not in records["fixed"]
+    levels = route_dir(work, suite, VALIDATION_SEED, 4.0).parent
+    validation = read_validation(levels / "validation.json")
+    confusion = ChannelConfusion.from_uav_matrix(np.asarray(validation.confusion_matrix))
+    measured = {c.name.lower(): round(w, 4) for c, w in confusion.class_weights().items()}
+    assert records["measured"]["class_weights"] == measured
+    hand_set = {c.name.lower(): round(DEFAULT_CLASS_WEIGHTS.get(c, 1.0), 4) for c in MODEL_CLASSES}
+    assert measured != hand_set
+    route = RouteDir.open(route_dir(work, suite, 0, 4.0))
+    assert validation.confusion_matrix != mask_validation(route).confusion_matrix  # held out
+    assert tracks["measured"] != tracks["fixed"]
+    again = localize(suite, route, specs["measured"], confusion)
+    assert trajectory_csv(again.estimates) == tracks["measured"]
+    plain = localize(suite, route, RunSpec("swa", 0, 0, 4.0))  # no confusion matrix at all
+    assert trajectory_csv(plain.estimates) == tracks["fixed"]
+
+
+def test_the_bundled_levels_measure_from_about_0_9_down_to_0_3(work: Path) -> None:
+    """The suite's calibration: one short flight per bundled level, the same flight at
+    every level; each lower level's masks measure a lower mIoU."""
+    suite = load_suite("segmentation-quality", parse_set(["zoom=17", "length_m=400"])).value
+    map_dir = prepare_map(work, 17)
+    miou = [
+        mask_miou(simulate(suite, map_dir, route_dir(work, suite, 0, level), 0, level))
+        for level in suite.segmenter_errors
+    ]
+    assert miou == sorted(miou, reverse=True) and len(set(miou)) == len(miou), miou
+    assert 0.86 <= miou[0] <= 0.94 and 0.26 <= miou[-1] <= 0.36, miou
+
+
+def test_a_level_past_the_preset_is_refused_before_any_run(
+    work: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(ConfigError, match="segmenter_errors lists a value twice: 1, 1"):
+        load_suite("segmentation-quality", parse_set(["segmenter_errors=[1, 1]"]))
+    command = ["bench", "segmentation-quality", "--work", str(work), "--quiet"]
+    assert main([*command, "--set", "segmenter_errors=[0.5, 11]"]) == 2
+    err = capsys.readouterr().err
+    assert "segmenter error 11 makes confusion_share 1.1" in err and len(err.splitlines()) == 1
