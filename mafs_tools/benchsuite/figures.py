@@ -31,14 +31,15 @@ def quality_figure(
     lines = dict.fromkeys((weighting, method) for _, weighting, method in summary)
     fig, axes = plt.subplots(1, len(PANELS), figsize=(4.2 * len(PANELS), 3.6))
     for ax, (label, key, scale, target) in zip(axes, PANELS, strict=True):
-        for weighting, method in lines:
+        for index, (weighting, method) in enumerate(lines):
             points = sorted(
                 (row["mask_miou"], row[key] * scale)
                 for (_, w, m), row in summary.items()
                 if (w, m) == (weighting, method)
             )
             name = f"SWA-PF, {weighting} weights" if method == "swa" else method.upper()
-            ax.plot([p[0] for p in points], [p[1] for p in points], marker="o", label=name)
+            style = {"marker": "os^vD"[index % 5], "linestyle": ("-", "--", "-.", ":")[index % 4]}
+            ax.plot([p[0] for p in points], [p[1] for p in points], label=name, **style)
         if target is not None:
             ax.axhline(target, color="grey", linestyle="--", linewidth=1)
         ax.axvline(TARGET_MIOU, color="grey", linestyle=":", linewidth=1)
