@@ -3,8 +3,8 @@
 Written beside ``route/`` with ``"status": "incomplete"`` before the first frame and
 rewritten ``"complete"`` (with the frame count, the flight length and the measured mIoUs)
 at the end. Its one reader, :func:`read_simulation_record`, serves the simulator (resume
-the same settings, refuse others), ``mafs simulate --force`` and ``mafs check`` (report an
-interrupted simulation).
+the same settings, refuse others), ``mafs simulate --force``, ``mafs check`` (report an
+interrupted simulation) and ``mafs bench`` (each run's route's measured mask mIoU).
 """
 
 from __future__ import annotations
