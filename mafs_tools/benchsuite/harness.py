@@ -80,7 +80,7 @@ class RunSpec:
     @property
     def key(self) -> str:
         """The run's folder name (``e2.5-measured-swa-r0003-f00009`` in a sweep)."""
-        level = "" if self.segmenter_error is None else f"e{self.segmenter_error:g}-"
+        level = "" if self.segmenter_error is None else f"e{self.segmenter_error:.10g}-"
         weighting = "" if self.weighting is None else f"{self.weighting}-"
         return f"{level}{weighting}{self.method}-r{self.route_seed:04d}-f{self.filter_seed:05d}"
 
