@@ -2,12 +2,15 @@
 claimed accuracy is.
 
     python benchmarks/run_latency.py [--particles 20000] [--frames 60] [--rate 5]
+                                     [--model best.onnx --zoom 17 --frame-width 480]
 
 A ``--frames``-frame paper-preset flight at 200 m over the Helsinki zoom-19 map (320 px
 frames, ``--rate`` frames a second), replayed by ``mafs run``'s library loop
 (:func:`mafs_tools.online.session.run_session`) at 1x and 2x its real rate with a
 SegFormer-B0 ONNX model (512 x 512 input, weights trained one epoch: the time does not
-depend on them) segmenting every frame in the worker thread, ``--particles`` particles,
+depend on them; ``--model``: an exported model instead, e.g. the CPU recipe's, with the
+flight over the map it was trained on, ``--zoom``) segmenting every frame in the worker
+thread, ``--particles`` particles,
 a fixed count. Latency is from the frame's arrival to its fix being sent (p50/p95 over
 every frame after the first ``--settle`` fixes, whose global search is not real-time,
 and over all). Then the claimed horizontal accuracy is checked against the truth on
@@ -29,16 +32,20 @@ import numpy as np
 from _common import HELSINKI, report, run_mafs, work_dir
 
 
-def _flight(work: Path, seed: int, frames: int, rate: float, preset: str = "paper") -> Path:
-    map_dir = work / "z19" / "map"
+def _flight(
+    work: Path, seed: int, frames: int, rate: float, zoom: int = 19, width: int = 320
+) -> Path:
+    """A paper-preset flight at 200 m and 10 m/s over the Helsinki map at ``zoom``."""
+    map_dir = work / f"z{zoom}" / "map"
     if not (map_dir / "label.png").is_file():
-        run_mafs(["osm", str(HELSINKI), "--map", str(map_dir), "--zoom", "19", "--force"])
-    out = work / "z19" / f"run_{preset}_{seed}_{frames}_{rate:g}"
+        run_mafs(["osm", str(HELSINKI), "--map", str(map_dir), "--zoom", str(zoom), "--force"])
+    name = f"run_paper_{seed}_{frames}_{rate:g}" + ("" if width == 320 else f"_w{width}")
+    out = work / f"z{zoom}" / name
     if not (out / "manifest.json").is_file():
         length = 10.0 * frames / rate  # 10 m/s
         run_mafs(["simulate", str(map_dir), "--out", str(out), "--length", str(length),
-                  "--rate", str(rate), "--frame-width", "320", "--quiet", "--force",
-                  "--seed", str(seed), "--preset", preset, "--altitude", "200"])  # fmt: skip
+                  "--rate", str(rate), "--frame-width", str(width), "--quiet", "--force",
+                  "--seed", str(seed), "--preset", "paper", "--altitude", "200"])  # fmt: skip
     return out
 
 
@@ -83,6 +90,7 @@ def _latency(route: Path, particles: int, speed: float, model: Path | None, sett
     run, _ = run_session(_job(route, particles, speed, model), threading.Event(), progress=False)  # type: ignore[arg-type]
     steady = np.array(run.counters.latencies_s[settle:]) * 1000
     figures = summary(run)
+    errors = _fix_errors_m(route, run.fixes)
     return {
         "speed": speed,
         "masks": "model" if model is not None else "route masks (no segmentation)",
@@ -94,7 +102,25 @@ def _latency(route: Path, particles: int, speed: float, model: Path | None, sett
         "p50_ms_steady": round(float(np.median(steady)), 1) if len(steady) else None,
         "p95_ms_steady": round(float(np.quantile(steady, 0.95)), 1) if len(steady) else None,
         "valid_fixes": figures["valid_fixes"],
+        "valid_fix_error_m_median": round(float(np.median(errors)), 2) if len(errors) else None,
+        "valid_fix_error_m_max": round(float(np.max(errors)), 2) if len(errors) else None,
     }
+
+
+def _fix_errors_m(route: Path, fixes: list) -> np.ndarray:  # type: ignore[type-arg]
+    """True horizontal error of each valid fix, metres (scoring only, after the run)."""
+    from localization.scored import horizontal_errors_m
+    from mafs_tools.dataset import RouteDir
+
+    truth = RouteDir.open(route).frames
+    valid = [fix for fix in fixes if fix.valid]
+    if not valid:
+        return np.zeros(0)
+    index = np.array([fix.sequence for fix in valid])
+    return horizontal_errors_m(
+        lat=np.array([fix.lat for fix in valid]), lon=np.array([fix.lon for fix in valid]),
+        true_lat=truth.lat[index], true_lon=truth.lon[index],
+    )  # fmt: skip
 
 
 def _calibration(work: Path, seeds: int, frames: int, particles: int) -> dict:
@@ -136,10 +162,17 @@ def main() -> None:
     parser.add_argument("--rate", type=float, default=5.0)
     parser.add_argument("--settle", type=int, default=5)
     parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--model", type=Path, help="an exported ONNX model (default: a "
+                        "SegFormer-B0 at 512 x 512 trained one epoch here)")  # fmt: skip
+    parser.add_argument("--zoom", type=int, default=19, help="zoom of the flight's map")
+    parser.add_argument("--frame-width", type=int, default=320)
+    parser.add_argument("--skip-calibration", action="store_true")
     args = parser.parse_args()
     work = work_dir()
-    route = _flight(work, 7, args.frames, args.rate)
-    model = _model(work, _flight(work, 8, 4, 1.0))  # one batch: the weights do not matter
+    route = _flight(work, 7, args.frames, args.rate, args.zoom, args.frame_width)
+    # The default model: one batch of training, the weights do not change the time.
+    model = args.model or _model(work, _flight(work, 8, 4, 1.0))
+    from mafs_tools.modelcard import read_model_card
     from mafs_tools.online.session import run_session
 
     warm = _job(route, args.particles, None, model, frames=3)  # JIT and the map's fields
@@ -150,10 +183,14 @@ def main() -> None:
         "particles": args.particles,
         "frames": args.frames,
         "rate_hz": args.rate,
-        "model": "SegFormer-B0 ONNX, 512 x 512",
+        "zoom": args.zoom,
+        "frame_width": args.frame_width,
+        "model": str(model),
+        "model_input_px": list(read_model_card(model).input_size or ()),
         "runs": runs,
-        "calibration": _calibration(work, args.seeds, 40, 5000),
     }
+    if not args.skip_calibration:
+        results["calibration"] = _calibration(work, args.seeds, 40, 5000)
     report("run_latency", results)
 
 
