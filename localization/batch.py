@@ -12,10 +12,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from localization.config import FilterConfig
-from localization.measurement.swa import ChannelConfusion
+from localization.measurement.swa import validation_confusion
 from localization.plots import metrics_line
 from localization.run import localize_route, run_label, semantic_weights, write_outputs
 from localization.snapshots import ParticleRecorder, keeping_masks, write_snapshots
@@ -57,15 +55,15 @@ def run_job(job: RouteJob) -> dict[str, Any]:
         from mafs_tools.inference import Segmenter
 
         segmenter = Segmenter(job.model, device=job.options.device)
-        masks = keeping_masks(segmenter.route_masks(route), route.frames.frame, layout.masks_dir)
+        masks = keeping_masks(
+            segmenter.route_masks(route, soft=job.options.soft_masks),
+            route.frames.frame,
+            layout.masks_dir,
+        )
         validation = segmenter.card.validation
     elif job.options.method == "swa" and route.layout.labels_confusion_json.is_file():
         validation = read_validation(route.layout.labels_confusion_json)
-    confusion = (
-        ChannelConfusion.from_uav_matrix(np.asarray(validation.confusion_matrix))
-        if validation is not None
-        else None
-    )
+    confusion = validation_confusion(validation)
     recorder = ParticleRecorder(seed=job.options.seed) if job.save_particles else None
     result = localize_route(
         route,

@@ -4,6 +4,11 @@ The mask is sampled on a regular grid of about ``samples`` points (a quadrature 
 dense comparison over all view pixels). Each point carries its ground offset from the
 nadir point per metre of height, in the camera frame (``right``, ``forward``), its class
 channel and its weight: the class weight alpha times the centre weighting.
+
+A soft mask (:class:`~mafs_tools.masks.SoftMask`: the segmenter's class probabilities)
+gives a grid position one point per likely channel, each weighted by that channel's
+probability, so that the cost sums the *expected* distance of the position under the
+segmenter's posterior; a one-hot soft mask gives exactly the hard mask's points.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from localization.maps import MODEL_CLASSES, class_channel_lut
 from mafs_tools.camera import Camera
 from mafs_tools.classes import SemanticClass, uav_to_sat_lut
 from mafs_tools.errors import InputError
+from mafs_tools.masks import Mask, SoftMask, mask_ids
 
 DEFAULT_CLASS_WEIGHTS: dict[SemanticClass, float] = {
     SemanticClass.GROUND: 0.6,
@@ -29,6 +35,11 @@ DEFAULT_CLASS_WEIGHTS: dict[SemanticClass, float] = {
     SemanticClass.WATER: 1.0,
 }
 """alpha per satellite class: open ground is the least distinctive."""
+
+SOFT_MIN_SHARE = 0.1
+"""Smallest probability of a channel at a soft mask's grid position that gets its own
+point; smaller ones are dropped and the rest renormalised (a position then has at most
+9 points, in practice 1-2: the observation stays within ~1.5x of a hard mask's size)."""
 
 
 @dataclass(frozen=True)
@@ -93,48 +104,79 @@ def _geometry(
     return right, forward, centre_weights(x / width, y / height, centre_weight)
 
 
+def soft_channels(
+    probabilities: NDArray[np.float32], u: NDArray[np.float64], v: NDArray[np.float64]
+) -> tuple[NDArray[np.intp], NDArray[np.int64], NDArray[np.float64]]:
+    """The likely field channels at frame positions ``u``, ``v`` (0..1 across the width
+    and the height) of (C, h, w) ``mafs-uav`` class ``probabilities``: (M,) position
+    index, (M,) channel and (M,) share, the shares of each position summing to 1 over
+    its usable channels of probability >= :data:`SOFT_MIN_SHARE` (UAV classes that map
+    to one channel, roof and building, add up first). Positions with no such channel
+    have no entry."""
+    classes, height, width = probabilities.shape
+    rows = np.minimum((v * height).astype(np.intp), height - 1)
+    cols = np.minimum((u * width).astype(np.intp), width - 1)
+    sampled = probabilities[:, rows, cols].astype(np.float64)  # (C, K)
+    channel_of = class_channel_lut()[uav_to_sat_lut()[np.arange(classes)]]
+    per_channel = np.zeros((len(MODEL_CLASSES), len(u)))
+    for cls, channel in enumerate(channel_of):
+        if channel >= 0:
+            per_channel[channel] += sampled[cls]
+    per_channel = np.where(per_channel >= SOFT_MIN_SHARE, per_channel, 0.0).T  # (K, channels)
+    total = per_channel.sum(axis=1, keepdims=True)
+    per_channel = np.divide(per_channel, total, out=np.zeros_like(per_channel), where=total > 0)
+    point, channel = np.nonzero(per_channel)
+    return point, channel.astype(np.int64), per_channel[point, channel]
+
+
 def observation_from_mask(
-    mask: NDArray[np.uint8],
+    mask: Mask,
     camera: Camera,
     samples: int = 1024,
     class_weights: Mapping[SemanticClass, float] | None = None,
     centre_weight: float = 1.0,
     device: str | torch.device = "cpu",
 ) -> Observation:
-    """Sample points of a (H, W) UAV mask (``mafs-uav`` ids) seen by ``camera``."""
-    if mask.ndim != 2:
-        raise InputError(f"a UAV mask must be (H, W) class ids, got shape {mask.shape}")
-    height, width = mask.shape
+    """Sample points of a (H, W) UAV mask (``mafs-uav`` ids), or of a soft mask's class
+    probabilities (see the module), seen by ``camera``."""
+    ids = mask_ids(mask)
+    if ids.ndim != 2:
+        raise InputError(f"a UAV mask must be (H, W) class ids, got shape {ids.shape}")
+    height, width = ids.shape
     if abs(height / width - camera.aspect) > 0.02:
         raise InputError(
             f"mask of {width}x{height} px does not match the camera's "
             f"{camera.width}x{camera.height} aspect"
         )
     x, y = grid_points(width, height, samples)
-    ids = uav_to_sat_lut()[
-        mask[np.minimum(y.astype(int), height - 1), np.minimum(x.astype(int), width - 1)]
-    ]
-    channel = class_channel_lut()[ids]
+    if isinstance(mask, SoftMask):
+        point, channel, share = soft_channels(mask.probabilities, x / width, y / height)
+    else:
+        sat = uav_to_sat_lut()[
+            ids[np.minimum(y.astype(int), height - 1), np.minimum(x.astype(int), width - 1)]
+        ]
+        point, channel, share = np.arange(len(x)), class_channel_lut()[sat], np.ones(len(x))
     usable = channel >= 0
     right, forward, centre = _geometry(x, y, width, height, camera, centre_weight)
     weights = class_weights or DEFAULT_CLASS_WEIGHTS
     alpha = np.array([weights.get(c, 1.0) for c in MODEL_CLASSES])
-    w = np.where(usable, centre * alpha[np.maximum(channel, 0)], 0.0)
+    w = np.where(usable, centre[point] * alpha[np.maximum(channel, 0)] * share, 0.0)
     keep = usable & (w > 0)
     if not keep.any():
         raise InputError("the mask has no usable pixels (all ignore)")
     w = w[keep] / w[keep].sum()
+    point = point[keep]
 
     def tensor(values: NDArray[np.generic], dtype: torch.dtype) -> torch.Tensor:
         return torch.as_tensor(np.ascontiguousarray(values), dtype=dtype, device=device)
 
     return Observation(
-        tensor(right[keep], torch.float32),
-        tensor(forward[keep], torch.float32),
+        tensor(right[point], torch.float32),
+        tensor(forward[point], torch.float32),
         tensor(channel[keep], torch.int64),
         tensor(w, torch.float32),
         torch.empty(0, device=device),
-        float(keep.mean()),
+        len(np.unique(point)) / len(x),
     )
 
 

@@ -33,6 +33,7 @@ from localization.maps import SemanticMap
 from localization.motion import Odometry
 from localization.state import Measurement, YawPrior
 from localization.trajectory import FrameEstimate
+from mafs_tools.masks import Mask
 
 _log = logging.getLogger(__name__)
 
@@ -221,7 +222,8 @@ class Prepared:
     """A frame with what its measurement needs (a mask or a grey image)."""
 
     frame: CapturedFrame
-    data: NDArray[np.uint8]
+    data: Mask
+    """A mask (class ids or a soft mask) or, for an RGB method, a (H, W) grey image."""
 
 
 class OnlineLocalizer:
@@ -235,7 +237,7 @@ class OnlineLocalizer:
         self,
         pf: ParticleFilter,
         semantic_map: SemanticMap,
-        measure: Callable[[NDArray[np.uint8]], Measurement],
+        measure: Callable[[Mask], Measurement],
         yaw_prior_deg: float | None = None,
     ) -> None:
         self.pf = pf
@@ -317,7 +319,7 @@ def _feed(
 def _prepare(
     inbox: Mailbox[CapturedFrame],
     outbox: Mailbox[Prepared],
-    prepare: Callable[[CapturedFrame], NDArray[np.uint8]],
+    prepare: Callable[[CapturedFrame], Mask],
     stop: threading.Event,
     counts: list[int],
 ) -> None:
@@ -339,7 +341,7 @@ def _prepare(
 def run_online(
     source: FrameSource,
     motion: MotionSource,
-    prepare: Callable[[CapturedFrame], NDArray[np.uint8]],
+    prepare: Callable[[CapturedFrame], Mask],
     localizer: OnlineLocalizer,
     sinks: Sequence[FixSink],
     stop: threading.Event,

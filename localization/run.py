@@ -54,6 +54,7 @@ from mafs_tools.errors import (
     ModelError,
 )
 from mafs_tools.geo import Pose
+from mafs_tools.masks import Mask, mask_ids
 
 __all__ = [
     "check_prior",
@@ -204,7 +205,7 @@ def swa_measure(
     camera: Camera,
     options: LocalizeOptions,
     confusion: ChannelConfusion | None = None,
-) -> Callable[[NDArray[np.uint8]], Measurement]:
+) -> Callable[[Mask], Measurement]:
     """``UAV mask -> Measurement`` of SWA: the cost at ``options.samples`` mask points, the
     search cost and the structured search's view at ``options.search_samples``, the
     coarse cost at ``options.coarse_samples`` on the map's coarse field level (built
@@ -212,7 +213,7 @@ def swa_measure(
     (see :func:`semantic_weights`)."""
     weights = semantic_weights(options, confusion)
 
-    def observe(mask: NDArray[np.uint8], samples: int) -> Observation:
+    def observe(mask: Mask, samples: int) -> Observation:
         return observation_from_mask(
             mask,
             camera,
@@ -230,7 +231,7 @@ def swa_measure(
     def bind_coarse(obs: Observation) -> CostFunction:
         return lambda particles: level_costs(particles, obs, level())
 
-    def measure(mask: NDArray[np.uint8]) -> Measurement:
+    def measure(mask: Mask) -> Measurement:
         cost = bind(observe(mask, options.samples))
         coarse = None
         if options.coarse_samples > 0:
@@ -292,7 +293,7 @@ def _measurements(
         masks = route_masks(route)
     centre_class = None
     if config.init.method == "semantic":
-        first = masks(0)
+        first = mask_ids(masks(0))
         centre_class = int(uav_to_sat_lut()[first[first.shape[0] // 2, first.shape[1] // 2]])
     measurements = _swa_measurements(route, semantic_map, camera, options, masks, confusion)
     return measurements, centre_class

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 
 from mafs_tools.dataset.atomic import atomic_write_bytes
 from mafs_tools.errors import DatasetError
+from mafs_tools.masks import Mask, mask_ids
 
 if TYPE_CHECKING:  # torch-backed types: mafs report reads snapshots without importing torch
     from localization.maps import SemanticMap
@@ -130,21 +131,21 @@ def mask_sample_indices(frames: int, count: int = MASK_SAMPLES) -> set[int]:
 
 
 def keeping_masks(
-    masks: Callable[[int], NDArray[np.uint8]],
+    masks: Callable[[int], Mask],
     frames: Sequence[str],
     out: Path,
     count: int = MASK_SAMPLES,
-) -> Callable[[int], NDArray[np.uint8]]:
+) -> Callable[[int], Mask]:
     """Wrap a mask source so that the masks of :func:`mask_sample_indices` frames are also
     written to ``out/<frame stem>.png`` (the model's segmentation, shown by ``mafs report``)."""
     from mafs_tools.dataset.labels import write_label_png
 
     keep = mask_sample_indices(len(frames), count)
 
-    def read(index: int) -> NDArray[np.uint8]:
+    def read(index: int) -> Mask:
         mask = masks(index)
         if index in keep:
-            write_label_png(out / f"{Path(frames[index]).stem}.png", mask)
+            write_label_png(out / f"{Path(frames[index]).stem}.png", mask_ids(mask))
         return mask
 
     return read

@@ -21,9 +21,6 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Annotated
 
-import numpy as np
-from numpy.typing import NDArray
-
 from localization.config import FilterConfig
 from localization.maps import SemanticMap
 from localization.metrics import Metrics
@@ -32,9 +29,10 @@ from localization.scored import Scored
 from localization.trajectory import FrameEstimate
 from mafs_tools.config import NonNegative, Range
 from mafs_tools.geo import Pose
+from mafs_tools.masks import Mask
 
-MaskSource = Callable[[int], NDArray[np.uint8]]
-"""Frame index -> (H, W) uint8 UAV mask of that frame."""
+MaskSource = Callable[[int], Mask]
+"""Frame index -> that frame's UAV mask: (H, W) uint8 class ids or a soft mask."""
 
 
 @dataclass(frozen=True)
@@ -62,6 +60,11 @@ class LocalizeOptions:
     matrix when the run has one (``--model`` with a model card that carries it, or a
     route's ``labels/confusion.json``): a class the segmenter confuses weighs less; else,
     and with ``fixed``, the hand-set defaults."""
+    soft_masks: bool = False
+    """SWA on the segmenter's class probabilities (``--model`` runs): each mask point
+    costs its expected distance under the model's posterior instead of the distance of
+    its most likely class (:mod:`localization.observation`); routes' masks
+    (``--masks``) have no probabilities and are read as they are."""
     seed: Annotated[int, Range(0, 2**63 - 1)] = 0
     """Seed of every random generator of the run (numpy's and torch's: 0 .. 2**63 - 1)."""
     device: str = "cpu"

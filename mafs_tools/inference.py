@@ -28,6 +28,7 @@ from numpy.typing import NDArray
 from mafs_tools.classes import SCHEMA_CLASSES
 from mafs_tools.dataset import RouteDir
 from mafs_tools.errors import FormatError, MissingFileError, ModelError
+from mafs_tools.masks import Mask, SoftMask, softmax
 from mafs_tools.modelcard import ModelCard, card_path, read_model_card
 
 
@@ -39,15 +40,15 @@ class PrefetchingMasks:
     a daemon thread, so an interrupted run does not hang.
     """
 
-    def __init__(self, compute: Callable[[int], NDArray[np.uint8]], count: int) -> None:
+    def __init__(self, compute: Callable[[int], Mask], count: int) -> None:
         from concurrent.futures import ThreadPoolExecutor
 
         self._compute = compute
         self._count = count
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mafs-segment")
-        self._pending: dict[int, Future[NDArray[np.uint8]]] = {}
+        self._pending: dict[int, Future[Mask]] = {}
 
-    def __call__(self, index: int) -> NDArray[np.uint8]:
+    def __call__(self, index: int) -> Mask:
         future = self._pending.pop(index, None)
         for stale in self._pending.values():
             stale.cancel()
@@ -345,6 +346,19 @@ class Segmenter:
             )
         return masks
 
+    def soft_segment(self, images: list[NDArray[np.uint8]]) -> list[SoftMask]:
+        """Class probabilities (the logits' softmax, at the model's output size) and class
+        ids (their argmax, at each image's own size) per image."""
+        import cv2
+
+        soft = []
+        for image, logits in zip(images, self.logits(images), strict=True):
+            probabilities = softmax(np.asarray(logits, dtype=np.float32), axis=0)
+            ids = np.argmax(probabilities, axis=0).astype(np.uint8)
+            ids = cv2.resize(ids, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_NEAREST)
+            soft.append(SoftMask(ids, probabilities))
+        return soft
+
     def segment_tiled(
         self,
         image: NDArray[np.uint8],
@@ -402,9 +416,10 @@ class Segmenter:
         return np.argmax(probs[:, :height, :width], axis=0).astype(np.uint8)
 
     def route_masks(
-        self, route: RouteDir, prefetch: bool = True
-    ) -> Callable[[int], NDArray[np.uint8]]:
-        """Mask source for :func:`localization.run.localize_route`: segment frame ``i``.
+        self, route: RouteDir, prefetch: bool = True, soft: bool = False
+    ) -> Callable[[int], Mask]:
+        """Mask source for :func:`localization.run.localize_route`: segment frame ``i``
+        (``soft``: its :class:`~mafs_tools.masks.SoftMask`, else its class ids).
 
         ``prefetch``: when frame ``i`` is asked for, frame ``i + 1`` is read and segmented
         in a worker thread while the caller (the filter) works on ``i``; ONNX Runtime,
@@ -412,8 +427,9 @@ class Segmenter:
         max(segment, update) instead of their sum when there are cores for both.
         """
 
-        def segment(index: int) -> NDArray[np.uint8]:
-            return self.segment([route.read_frame(index)])[0]
+        def segment(index: int) -> Mask:
+            image = route.read_frame(index)
+            return self.soft_segment([image])[0] if soft else self.segment([image])[0]
 
         if not prefetch:
             return segment

@@ -41,6 +41,7 @@ from localization.observation import DEFAULT_CLASS_WEIGHTS, Observation
 from localization.state import Particles
 from mafs_tools.classes import SemanticClass, uav_to_sat_lut
 from mafs_tools.errors import InputError
+from mafs_tools.modelcard import Validation
 
 CHUNK = 512
 """Particles per batch of the torch path on CPU: keeps the (chunk, K) temporaries in cache."""
@@ -332,3 +333,11 @@ class ChannelConfusion:
             cls: base.get(cls, 1.0) * (float(precision[c]) if predicted[c] else 1.0)
             for c, cls in enumerate(MODEL_CLASSES)
         }
+
+
+def validation_confusion(validation: Validation | None) -> ChannelConfusion | None:
+    """The :class:`ChannelConfusion` of a segmenter's validation (its model card's, or a
+    route's ``labels/confusion.json``); None without one."""
+    if validation is None:
+        return None
+    return ChannelConfusion.from_uav_matrix(np.asarray(validation.confusion_matrix))

@@ -10,10 +10,9 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
-from numpy.typing import NDArray
 
 from localization.config import FilterConfig
 from localization.online import CapturedFrame, FixSink, FrameSource, MotionSource, OnlineRun
@@ -22,6 +21,7 @@ from mafs_tools.camera import Camera
 from mafs_tools.dataset import MapDir, RouteDir
 from mafs_tools.dataset.layout import RouteLayout, RunLayout
 from mafs_tools.errors import InputError
+from mafs_tools.masks import Mask
 from mafs_tools.online.sinks import LocalOrigin
 
 _log = logging.getLogger(__name__)
@@ -177,11 +177,9 @@ def open_inputs(job: OnlineJob) -> Inputs:
     return Inputs(frames, _motion(job, route), camera, map_dir, route)
 
 
-def preparer(
-    job: OnlineJob, route: RouteDir | None
-) -> Callable[[CapturedFrame], NDArray[np.uint8]]:
-    """What the worker thread does to a frame: read its route mask, segment it, or make
-    it grey (RGB methods)."""
+def preparer(job: OnlineJob, route: RouteDir | None) -> Callable[[CapturedFrame], Mask]:
+    """What the worker thread does to a frame: read its route mask, segment it (its class
+    ids, or with ``localize.soft_masks`` its soft mask), or make it grey (RGB methods)."""
     if job.options.method != "swa":
         from localization.measurement.baselines import frame_gray
 
@@ -194,6 +192,8 @@ def preparer(
 
     segmenter = Segmenter(job.model, device=job.options.device)
     segmenter.probe()
+    if job.options.soft_masks:
+        return lambda frame: segmenter.soft_segment([frame.image])[0]
     return lambda frame: segmenter.segment([frame.image])[0]
 
 
@@ -218,18 +218,24 @@ def build_localizer(job: OnlineJob, inputs: Inputs) -> Any:
     from localization.filter import ParticleFilter
     from localization.initial import PriorPose
     from localization.measurement.baselines import gray_measure
+    from localization.measurement.swa import validation_confusion
     from localization.online import OnlineLocalizer
     from localization.run import semantic_map_for, swa_measure
+    from mafs_tools.modelcard import read_model_card
 
     options = job.options
     config = job.config.with_likelihood_scale(options.method)
     semantic_map = semantic_map_for(inputs.map_dir, options)
     if options.method == "swa":
-        measure = swa_measure(semantic_map, inputs.camera, options)
+        confusion = None  # the model's validation confusion: measured class weights
+        if job.model is not None and not job.masks:
+            confusion = validation_confusion(read_model_card(job.model).validation)
+        measure = swa_measure(semantic_map, inputs.camera, options, confusion)
     else:
         nominal_alt_m = sum(config.altitude.range_m) / 2
-        measure = gray_measure(options.method, inputs.map_dir, semantic_map, inputs.camera,
-                               options, nominal_alt_m)  # fmt: skip
+        gray = gray_measure(options.method, inputs.map_dir, semantic_map, inputs.camera,
+                            options, nominal_alt_m)  # fmt: skip
+        measure = cast(Callable[[Mask], Any], gray)  # its preparer gives grey images
     if config.init.method == "semantic":
         raise InputError("--init semantic is for offline runs; use uniform, layered or prior")
     pf = ParticleFilter(config, semantic_map, seed=options.seed)

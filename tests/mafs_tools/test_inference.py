@@ -118,3 +118,34 @@ def test_a_model_that_fits_gives_the_argmax_of_its_logits(variant: str, onnx_mod
         )
         assert mask.shape == (40, 60) and np.array_equal(mask, expected)
     assert len(np.unique(np.concatenate([m.ravel() for m in masks]))) > 2
+
+
+@pytest.mark.parametrize("variant", ["good", "labelled"])
+def test_a_soft_segmentation_is_the_softmax_of_the_logits_and_its_argmax(
+    variant: str, onnx_model
+) -> None:
+    from mafs_tools.inference import Segmenter
+
+    segmenter = Segmenter(onnx_model(variant))
+    rng = np.random.default_rng(3)
+    images = [rng.integers(0, 256, (40, 60, 3), dtype=np.uint8) for _ in range(2)]
+    soft = segmenter.soft_segment(images)
+    hard = segmenter.segment(images)
+    for mask, ids, image in zip(soft, hard, images, strict=True):
+        logits = segmenter.logits([image])[0].astype(np.float64)
+        expected = np.exp(logits - logits.max(axis=0)) / np.exp(logits - logits.max(axis=0)).sum(0)
+        assert mask.probabilities.shape == (7, 32, 32) and mask.shape == (40, 60)
+        assert np.abs(mask.probabilities - expected).max() < 1e-5
+        assert np.array_equal(mask.ids, ids)  # the same argmax as the hard masks
+
+
+def test_a_routes_soft_mask_source_gives_soft_masks(shared_route, onnx_model) -> None:
+    from mafs_tools.dataset import RouteDir
+    from mafs_tools.inference import Segmenter
+    from mafs_tools.masks import SoftMask
+
+    route = RouteDir.open(shared_route)
+    segmenter = Segmenter(onnx_model("good"))
+    soft = segmenter.route_masks(route, prefetch=False, soft=True)(1)
+    hard = segmenter.route_masks(route, prefetch=False)(1)
+    assert isinstance(soft, SoftMask) and np.array_equal(soft.ids, hard)

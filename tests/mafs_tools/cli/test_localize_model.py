@@ -45,3 +45,32 @@ def test_a_model_that_fits_localises(tmp_path: Path, make_route, onnx_model) -> 
     args = ["localize", route, "--model", model, "--particles", "200", "--out", out, "--quiet"]
     assert main([str(a) for a in args]) == 0
     assert (out / "metrics.json").is_file() and len(list((out / "masks").iterdir())) > 0
+
+
+def test_soft_masks_run_on_the_models_probabilities(tmp_path: Path, make_route, onnx_model) -> None:
+    """``--set localize.soft_masks=true``: the run reads the model's class probabilities
+    (its kept masks are still the argmax, the same as a hard run's) and says so in the
+    settings it ran."""
+    from mafs_tools.cli.main import main
+
+    route, model = make_route("a", frames=3), onnx_model("good")
+    outs = {}
+    for soft in (False, True):
+        out = tmp_path / f"out-{soft}"
+        args = ["localize", route, "--model", model, "--particles", "200", "--out", out,
+                "--quiet", "--set", f"localize.soft_masks={str(soft).lower()}"]  # fmt: skip
+        assert main([str(a) for a in args]) == 0
+        outs[soft] = out
+    for name in ("masks",):
+        hard_masks = sorted(p.name for p in (outs[False] / name).iterdir())
+        assert hard_masks == sorted(p.name for p in (outs[True] / name).iterdir())
+        for mask in hard_masks:
+            assert (outs[False] / name / mask).read_bytes() == (
+                outs[True] / name / mask
+            ).read_bytes()
+    trajectories = [(outs[s] / "trajectory.csv").read_text() for s in (False, True)]
+    assert trajectories[0] != trajectories[1]  # the probabilities did reach the filter
+    ran = (outs[True] / "localize.yaml").read_text().splitlines()
+    assert [line.split()[:2] for line in ran if line.startswith("localize.soft_masks:")] == [
+        ["localize.soft_masks:", "true"]
+    ]
