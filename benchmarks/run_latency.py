@@ -87,7 +87,7 @@ def _latency(route: Path, particles: int, speed: float, model: Path | None, sett
     route's own masks, which time the filter alone."""
     from mafs_tools.online.session import run_session, summary
 
-    run, _ = run_session(_job(route, particles, speed, model), threading.Event(), progress=False)  # type: ignore[arg-type]
+    run, _, _ = run_session(_job(route, particles, speed, model), threading.Event(), progress=False)  # type: ignore[arg-type]
     steady = np.array(run.counters.latencies_s[settle:]) * 1000
     figures = summary(run)
     errors = _fix_errors_m(route, run.fixes)
@@ -133,7 +133,7 @@ def _calibration(work: Path, seeds: int, frames: int, particles: int) -> dict:
     for seed in range(1, seeds + 1):
         route = _flight(work, 100 + seed, frames, 1.0)
         job = _job(route, particles, None, None)
-        run, _ = run_session(job, threading.Event(), progress=False)  # type: ignore[arg-type]
+        run, _, _ = run_session(job, threading.Event(), progress=False)  # type: ignore[arg-type]
         truth = RouteDir.open(route).frames
         for fix in run.fixes:
             if not fix.valid:
