@@ -181,6 +181,18 @@ def onnx_signature(model: Path, session: Any, card: ModelCard) -> ModelSignature
     return ModelSignature(batch, classes or schema_class_count(card.schema))
 
 
+def soft_mask(logits: NDArray[np.float32], size: tuple[int, int]) -> SoftMask:
+    """(C, h, w) ``logits`` of one image as class probabilities (their softmax, at the
+    model's output size) and class ids (their argmax, nearest-resized to ``size``, the
+    image's (H, W))."""
+    import cv2
+
+    probabilities = softmax(np.asarray(logits, dtype=np.float32), axis=0)
+    ids = np.argmax(probabilities, axis=0).astype(np.uint8)
+    resized = cv2.resize(ids, (size[1], size[0]), interpolation=cv2.INTER_NEAREST)
+    return SoftMask(resized, probabilities)
+
+
 class Segmenter:
     """An ONNX Runtime session (``.onnx``) or TorchScript module (``.pt``) with the
     model's pre- and post-processing.
@@ -347,17 +359,11 @@ class Segmenter:
         return masks
 
     def soft_segment(self, images: list[NDArray[np.uint8]]) -> list[SoftMask]:
-        """Class probabilities (the logits' softmax, at the model's output size) and class
-        ids (their argmax, at each image's own size) per image."""
-        import cv2
-
-        soft = []
-        for image, logits in zip(images, self.logits(images), strict=True):
-            probabilities = softmax(np.asarray(logits, dtype=np.float32), axis=0)
-            ids = np.argmax(probabilities, axis=0).astype(np.uint8)
-            ids = cv2.resize(ids, (image.shape[1], image.shape[0]), interpolation=cv2.INTER_NEAREST)
-            soft.append(SoftMask(ids, probabilities))
-        return soft
+        """Each image's :func:`soft_mask`."""
+        logits = self.logits(images)
+        return [
+            soft_mask(scores, image.shape[:2]) for image, scores in zip(images, logits, strict=True)
+        ]
 
     def segment_tiled(
         self,

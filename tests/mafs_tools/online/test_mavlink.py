@@ -368,25 +368,34 @@ def flow_messages(duration_s: float, skipped: set[int], ranged: bool = True) -> 
 
 
 def test_optical_flow_over_loopback_gives_the_route_steps() -> None:
-    from pymavlink import mavutil
-
-    port = free_port()
-    motion = MavlinkMotion(f"udpin:127.0.0.1:{port}", clock="boot", wait_s=2.0,
-                           silence_s=60.0)  # fmt: skip
+    """Over TCP on loopback (lossless, as ArduPilot SITL's port 5760: a UDP burst of
+    1,200 messages can lose datagrams on a loaded machine, which is not what is tested)."""
     skipped = set(range(300, 306)) | {500, 777}
     messages = flow_messages(60.0, skipped)
-    sender = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1)
+    flows = sum(m.get_type() == "OPTICAL_FLOW_RAD" for m in messages)
+    autopilot, finished = TcpAutopilot(), threading.Event()
+
+    def serve() -> None:
+        client, _ = autopilot.server.accept()
+        with client:
+            client.sendall(b"".join(wire(message) for message in messages))
+            finished.wait(30)
+
+    served = threading.Thread(target=serve)
+    served.start()
+    motion = MavlinkMotion(f"tcp:127.0.0.1:{autopilot.port}", clock="boot", wait_s=5.0,
+                           silence_s=60.0)  # fmt: skip
     try:
-        for i, message in enumerate(messages):
-            sender.mav.send(message)
-            if i % 30 == 0:
-                time.sleep(0.002)  # no burst bigger than the socket's buffer
         frames = [frame(t) for t in np.arange(1.0, 59.5, 2.3)]
         steps = [motion.odometry(a, b) for a, b in itertools.pairwise(frames)]
+        deadline = time.monotonic() + 10  # the messages after the last frame
+        while motion.flow.used + motion.flow.quality_0 < flows and time.monotonic() < deadline:
+            time.sleep(0.01)
     finally:
-        sender.close()
+        finished.set()
+        served.join(15)
         motion.close()
-    flows = sum(m.get_type() == "OPTICAL_FLOW_RAD" for m in messages)
+        autopilot.server.close()
     assert motion.flow.quality_0 == len(skipped) and motion.flow.unusable == 0
     assert motion.flow.used == flows - len(skipped)
     for a, b, step in zip(frames, frames[1:], steps, strict=False):
