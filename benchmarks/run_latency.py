@@ -167,6 +167,7 @@ def main() -> None:
     parser.add_argument("--zoom", type=int, default=19, help="zoom of the flight's map")
     parser.add_argument("--frame-width", type=int, default=320)
     parser.add_argument("--skip-calibration", action="store_true")
+    parser.add_argument("--report", default="run_latency", help="results file name")
     args = parser.parse_args()
     work = work_dir()
     route = _flight(work, 7, args.frames, args.rate, args.zoom, args.frame_width)
@@ -191,7 +192,7 @@ def main() -> None:
     }
     if not args.skip_calibration:
         results["calibration"] = _calibration(work, args.seeds, 40, 5000)
-    report("run_latency", results)
+    report(args.report, results)
 
 
 if __name__ == "__main__":

@@ -183,8 +183,15 @@ def _variant(route: Path, out: Path, remask) -> Path:  # type: ignore[no-untyped
     return out
 
 
-def _localise(routes: list[Path]) -> dict[str, object]:
-    """SWA with fixed200's settings on each of ``routes`` (filter seed = route index)."""
+def _localise(
+    routes: list[Path], segmenter=None, soft: bool = False, weights: str = "measured"
+) -> dict[str, object]:  # type: ignore[no-untyped-def]
+    """SWA with fixed200's settings on each of ``routes`` (filter seed = route index): on
+    the routes' masks, or on ``segmenter``'s masks of their frames (``soft``: its class
+    probabilities; ``weights``: the class weights measured from its card's confusion
+    matrix, or fixed)."""
+    from localization.measurement.swa import validation_confusion
+    from localization.run import localize_route
     from mafs_tools.benchsuite import harness
     from mafs_tools.dataset import RouteDir
 
@@ -193,7 +200,17 @@ def _localise(routes: list[Path]) -> dict[str, object]:
     for seed, path in enumerate(routes):
         route = RouteDir.open(path)
         spec = harness.RunSpec("swa", seed, seed * suite.filter_seeds)
-        runs.append(harness.score_run(suite, route, spec, harness.localize(suite, route, spec)))
+        if segmenter is None:
+            result = harness.localize(suite, route, spec)
+        else:
+            options = replace(suite.localize, method="swa", seed=spec.filter_seed,
+                              soft_masks=soft, semantic_weights=weights)  # fmt: skip
+            result = localize_route(
+                route, suite.filter, options, progress=False,
+                masks=segmenter.route_masks(route, prefetch=False, soft=soft),
+                confusion=validation_confusion(segmenter.card.validation),
+            )  # fmt: skip
+        runs.append(harness.score_run(suite, route, spec, result))
     frames = sum(r.frames for r in runs)
     return {
         "rmse_m_median_of_runs": round(statistics.median(r.rmse_m for r in runs), 2),
@@ -257,8 +274,8 @@ def model_rows(
     work: Path, checkpoint: Path, calibration: Path, val: list[Path]
 ) -> list[dict[str, object]]:
     """Part 3: a trained model's fp32 and int8 exports: mIoU on the ``val`` routes' true
-    views, and the localisation of those routes on the model's masks of their frames beside
-    the same routes on the simulator's masks."""
+    views, and those routes localised on the model's masks (argmax or soft; class weights
+    measured from its card or fixed) beside the same routes on the simulator's masks."""
     import cv2
 
     from mafs_tools.dataset.labels import read_label_png
@@ -271,29 +288,31 @@ def model_rows(
     result = export(checkpoint, "onnx", out)
     int8 = export_int8(result, calibration)
     rows: list[dict[str, object]] = [{"masks": "simulator (paper preset)", **_localise(val)}]
+    variants = {
+        "fp32": [("argmax", "fixed"), ("argmax", "measured"), ("soft", "measured"),
+                 ("soft", "fixed")],
+        "int8": [("argmax", "measured")],
+    }  # fmt: skip
     for precision, path in (("fp32", out), ("int8", int8)):
         segmenter = Segmenter(path, threads=2)
-        pairs, variants = [], []
+        pairs = []
         for route in val:
             layout = RouteLayout.at(route)
-            predicted: dict[str, np.ndarray] = {}
             for true_path in sorted(layout.true_labels_dir.glob("*.png")):
                 image = cv2.imread(str(layout.frame_path(true_path.stem + ".jpg")))
                 ids = segmenter.segment([cv2.cvtColor(image, cv2.COLOR_BGR2RGB)])[0]
-                predicted[true_path.stem] = ids
                 pairs.append((ids, read_label_png(true_path)))
-            variants.append(
-                _variant(route, work / "model" / f"{route.name}-{precision}", predicted.__getitem__)
+        miou = _miou(pairs)
+        for masks, weights in variants[precision]:
+            rows.append(
+                {
+                    "masks": f"model {precision}, {masks}, {weights} weights",
+                    "input_px": list(segmenter.input_size or ()),
+                    "val_miou": miou,
+                    **_localise(val, segmenter, soft=masks == "soft", weights=weights),
+                }
             )
-        rows.append(
-            {
-                "masks": f"model {precision}",
-                "input_px": list(segmenter.input_size or ()),
-                "val_miou": _miou(pairs),
-                **_localise(variants),
-            }
-        )
-        print(precision, {k: v for k, v in rows[-1].items() if k != "runs"})
+            print(rows[-1]["masks"], {k: v for k, v in rows[-1].items() if k != "runs"}, flush=True)
     return rows
 
 
