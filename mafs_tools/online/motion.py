@@ -271,11 +271,17 @@ class TrackMotion:
 
     @property
     def last_time_s(self) -> float | None:
-        """The time of the latest position or height sample (None before any)."""
+        """The time of the latest horizontal sample, or of the latest height sample while
+        no horizontal source has any (None before any): what a step ending at a frame
+        waits for. Not the latest of any message: a height or heading sample past the
+        frame can arrive before the horizontal one that covers it (a flow interval ending
+        at the frame, say), and a step taken then would miss that interval."""
         with self._lock:
-            series = [*self._horizontal.values(), *self._height.values()]
-            times = [s.times[-1] for s in series if s.times]
-        return max(times) if times else None
+            for group in (self._horizontal.values(), self._height.values()):
+                times = [s.times[-1] for s in group if s.times]
+                if times:
+                    return max(times)
+        return None
 
     def heading_deg(self, frame: CapturedFrame) -> float | None:
         """The preferred heading source's heading at the frame's time (None before any)."""

@@ -383,7 +383,7 @@ def test_optical_flow_over_loopback_gives_the_route_steps() -> None:
 
     served = threading.Thread(target=serve)
     served.start()
-    motion = MavlinkMotion(f"tcp:127.0.0.1:{autopilot.port}", clock="boot", wait_s=5.0,
+    motion = MavlinkMotion(f"tcp:127.0.0.1:{autopilot.port}", clock="boot", wait_s=60.0,
                            silence_s=60.0)  # fmt: skip
     try:
         frames = [frame(t) for t in np.arange(1.0, 59.5, 2.3)]

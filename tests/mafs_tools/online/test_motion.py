@@ -200,3 +200,18 @@ def test_steps_in_any_order_and_forgotten_give_the_same_changes(
         previous = (time_s, now)
         kept.forget_before(time_s - KEEP_S)
         assert kept.at(time_s)[0] == pytest.approx(now, abs=1e-9)  # what a step asks again
+
+
+def test_a_step_waits_for_the_horizontal_source_not_for_any_sample() -> None:
+    """A height (or heading) sample past the frame may arrive before the flow interval
+    that covers it: the track's latest time is the horizontal source's, so a MAVLink step
+    waits for that interval instead of being taken without it."""
+    track = TrackMotion(horizontal=("flow",), height=("baro",), stepped=("flow",))
+    assert track.last_time_s is None
+    track.add_height(0.5, 100.0, "baro")
+    assert track.last_time_s == 0.5  # no horizontal sample yet: the height's
+    track.add_horizontal_step(0.0, 1.0, 0.0, 5.0, "flow")
+    track.add_height(2.0, 100.0, "baro")
+    assert track.last_time_s == 1.0  # the flow covers up to 1 s, whatever the height says
+    track.add_horizontal_step(1.0, 2.0, 0.0, 5.0, "flow")
+    assert track.last_time_s == 2.0
