@@ -315,6 +315,36 @@ def training_figure(logs: Sequence[TrainingLog]) -> bytes:
     return _png(fig)
 
 
+def confusion_figure(log: TrainingLog) -> bytes:
+    """The exported model's validation confusion matrix, each row (true class) as shares
+    of its pixels, with the IoU per class and the mIoU in the labels."""
+    from mafs_tools.classes import SemanticClass
+
+    if log.exported is None:
+        raise ValueError(f"{log.path}: no exported validation to draw")
+    plt = _pyplot()
+    matrix = np.asarray(log.exported.confusion_matrix, dtype=np.float64)
+    rows = matrix.sum(axis=1, keepdims=True)
+    shares = np.divide(matrix, rows, out=np.zeros_like(matrix), where=rows > 0)
+    names = [SemanticClass(c).name.lower() for c in range(len(matrix))]
+    ious = [f"{iou:.2f}" if iou is not None else "-" for iou in log.exported.class_iou]
+    fig, ax = plt.subplots(figsize=(5.6, 4.6))
+    image = ax.imshow(shares, cmap="Blues", vmin=0.0, vmax=1.0)
+    for (i, j), share in np.ndenumerate(shares):
+        if rows[i, 0] > 0:
+            colour = "white" if share > 0.6 else "black"
+            ax.text(j, i, f"{share:.2f}", ha="center", va="center", fontsize=7, color=colour)
+    ax.set_xticks(range(len(names)), names, rotation=45, ha="right", fontsize=8)
+    ax.set_yticks(range(len(names)), [f"{n} ({i})" for n, i in zip(names, ious, strict=True)],
+                  fontsize=8)  # fmt: skip
+    ax.set_xlabel("predicted class")
+    ax.set_ylabel("true class (IoU)")
+    epoch = f", epoch {log.exported.epoch}" if log.exported.epoch is not None else ""
+    ax.set_title(f"{plain(log.name)}: validation mIoU {log.exported.miou:.3f}{epoch}", fontsize=9)
+    fig.colorbar(image, ax=ax, fraction=0.046, label="share of the true class's pixels")
+    return _png(fig)
+
+
 # -- page
 
 
@@ -385,6 +415,7 @@ class ReportInputs:
     def files_and_folders(self) -> tuple[list[Path], list[Path]]:
         """Every file and folder the report reads (runs, their routes, training logs)."""
         files = [log.path for log in self.logs]
+        files += [log.card for log in self.logs if log.card is not None]
         folders: list[Path] = []
         for run in self.runs:
             run_files, run_folders = run.inputs()
@@ -470,6 +501,14 @@ def build_report(inputs: ReportInputs, title: str = "mafs report") -> str:
     if inputs.logs:
         parts.append("<h2>Training curves</h2>")
         parts.append(_img(training_figure(inputs.logs), "image/png", "training curves"))
+        for log in inputs.logs:
+            if log.exported is not None:
+                parts.append(
+                    f"<h3>{html.escape(log.name)}: the exported model's validation</h3>"
+                    f"<p>From {html.escape(str(log.card))}: the best epoch's confusion matrix "
+                    "(what <code>mafs localize --model</code> weighs the classes by).</p>"
+                )
+                parts.append(_img(confusion_figure(log), "image/png", "confusion matrix"))
     parts.append("<h2>The paper's Table II (MAFS-10, 200 m)</h2>")
     parts.append(paper_table())
     notes = [f"{r.path}: {n}" for r in runs for n in r.notes]

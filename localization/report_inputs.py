@@ -30,6 +30,7 @@ from mafs_tools.dataset import RouteDir
 from mafs_tools.dataset.layout import SNAPSHOT_FILE, TRAJECTORY_CSV, RunLayout
 from mafs_tools.dataset.manifest import MANIFEST_NAME
 from mafs_tools.errors import DatasetError, MissingFileError
+from mafs_tools.modelcard import Validation, read_model_card
 
 INTEGER_METRICS = ("frames", "fitting_frame")
 """Metrics that count frames; every other ``metrics.json`` metric is a real number."""
@@ -216,10 +217,34 @@ class TrainingLog:
     epoch: NDArray[np.int64]
     train_loss: NDArray[np.float64]
     validation: tuple[tuple[int, float], ...]
+    exported: Validation | None = None
+    """The best epoch's validation (confusion matrix, IoU per class) from the model card
+    that ``mafs export`` wrote beside the run's ``best.pt`` (:data:`EXPORTED_CARDS`);
+    None when the run was not exported."""
+    card: Path | None = None
+    """That card's path."""
+
+
+EXPORTED_CARDS = ("best.onnx.json", "best.torchscript.pt.json")
+"""The model cards ``mafs export RUN/best.pt`` writes beside the checkpoint, in the order
+the report looks for them."""
+
+
+def exported_validation(run_dir: Path) -> tuple[Validation | None, Path | None]:
+    """The validation of the first model card of :data:`EXPORTED_CARDS` in ``run_dir``
+    that carries one, and its path; (None, None) without one."""
+    for name in EXPORTED_CARDS:
+        card = run_dir / name
+        if card.is_file():
+            validation = read_model_card(card.with_name(card.name.removesuffix(".json"))).validation
+            if validation is not None:
+                return validation, card
+    return None, None
 
 
 def read_training_log(path: Path) -> TrainingLog:
-    """Parse and validate a ``mafs train`` ``log.csv``."""
+    """Parse and validate a ``mafs train`` ``log.csv`` (and the validation of the run's
+    exported model card, when there is one)."""
     rows = read_csv_rows(path, ("epoch", "train_loss"), "mafs train log.csv")
     epochs = _numbers(rows, "epoch", path)
     if not all(e.is_integer() and e >= 0 for e in epochs):
@@ -230,7 +255,8 @@ def read_training_log(path: Path) -> TrainingLog:
     if np.any(miou < 0) or np.any(miou > 1):
         raise DatasetError(f"{path}: val_miou must be a share in 0..1")
     pairs = tuple((int(epochs[i]), float(m)) for (i, _), m in zip(validated, miou, strict=True))
-    return TrainingLog(path.parent.name, path, epochs.astype(np.int64), loss, pairs)
+    exported, card = exported_validation(path.parent)
+    return TrainingLog(path.parent.name, path, epochs.astype(np.int64), loss, pairs, exported, card)
 
 
 @dataclass

@@ -151,3 +151,54 @@ def test_report_reads_files_without_importing_torch(runs: list[Path], tmp_path: 
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.split("\n")[-2] == "0 []", done.stdout + done.stderr
     assert out.stat().st_size > 0
+
+
+def _exported_card(train: Path, matrix: np.ndarray) -> Path:
+    """The card ``mafs export train/best.pt`` writes, with a validation of ``matrix``."""
+    from mafs_tools.confusion import mean_iou
+    from mafs_tools.modelcard import ModelCard, Validation, write_model_card
+
+    inter = np.diag(matrix).astype(float)
+    union = matrix.sum(0) + matrix.sum(1) - inter
+    iou = tuple(float(i / u) if u else None for i, u in zip(inter, union, strict=True))
+    validation = Validation(float(mean_iou(matrix)), iou, tuple(map(tuple, matrix.tolist())), 7)
+    return write_model_card(train / "best.onnx", ModelCard(file="best.onnx", validation=validation))
+
+
+def test_the_report_draws_the_exported_models_confusion_matrix(
+    runs: list[Path], tmp_path: Path
+) -> None:
+    from localization.report import confusion_figure
+    from localization.report_inputs import read_training_log
+
+    train = tmp_path / "train"
+    train.mkdir()
+    (train / "log.csv").write_text(
+        "epoch,stage,lr,train_loss,val_miou,val_pixel_accuracy,seconds\n1,all,1e-3,1.2,0.31,0.6,3\n"
+    )
+    matrix = np.diag([900, 500, 700, 800, 30, 400, 60]).astype(np.int64)
+    matrix[1, 5] = 300  # building read as roof
+    matrix[4, 2] = 90  # vehicles read as road
+    card = _exported_card(train, matrix)
+    log = read_training_log(train / "log.csv")
+    assert log.card == card and log.exported is not None
+    assert log.exported.confusion_matrix == tuple(map(tuple, matrix.tolist()))
+    assert log.exported.class_iou[4] == pytest.approx(30 / 120)
+    picture = Image.open(io.BytesIO(confusion_figure(log)))
+    assert picture.size[0] > 300 and picture.size[1] > 300
+    out = tmp_path / "report.html"
+    assert main(["report", *map(str, runs), "--train", str(train), "--out", str(out)]) == 0
+    page = Page()
+    page.feed(out.read_text(encoding="utf-8"))
+    assert len(page.images) == 7  # the six of a report with training curves, + the matrix
+    assert str(card) in out.read_text(encoding="utf-8")
+    # the card is one of the report's inputs: writing the report onto it is refused
+    assert main(["report", *map(str, runs), "--train", str(train), "--out", str(card)]) == 2
+
+
+def test_a_training_run_without_an_exported_card_has_no_matrix(tmp_path: Path) -> None:
+    from localization.report_inputs import read_training_log
+
+    (tmp_path / "log.csv").write_text("epoch,train_loss,val_miou\n1,1.0,0.2\n")
+    log = read_training_log(tmp_path / "log.csv")
+    assert log.exported is None and log.card is None
