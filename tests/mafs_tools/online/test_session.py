@@ -14,7 +14,9 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pynmea2
@@ -264,10 +266,14 @@ def _gap_to_offline(
     return online, reference, gap
 
 
-def test_mavlink_telemetry_gives_the_offline_trajectory(clean_route: Path, tmp_path: Path) -> None:
-    route = _strip_odometry(clean_route, tmp_path / "route")
+def _online_beside_offline(
+    route: Path, tmp_path: Path, send: Callable[[Path, int, threading.Event], threading.Thread]
+) -> tuple[list[dict[str, str]], list[dict[str, str]], np.ndarray, dict[str, Any]]:
+    """``mafs run`` of ``route``'s masks with MAVLink telemetry that ``send(route, port,
+    stop)`` sends, and ``mafs localize`` of the same route: both trajectories, their gap
+    (:func:`_gap_to_offline`) and the run's ``online.json``."""
     port, stop = free_udp_port(), threading.Event()
-    sender = _send_track(route, port, stop)
+    sender = send(route, port, stop)
     try:
         args = ["run", "--source", str(route), "--masks", "--speed", "max", *FILTER,
                 "--mavlink", f"udpin:127.0.0.1:{port}", "--mavlink-clock", "boot",
@@ -279,10 +285,15 @@ def test_mavlink_telemetry_gives_the_offline_trajectory(clean_route: Path, tmp_p
     offline = ["localize", str(route), "--masks", *FILTER, "--out", str(tmp_path / "offline")]
     assert main([*offline, "--quiet", "--no-plots"]) == 0
     online, reference, gap = _gap_to_offline(tmp_path)
+    return online, reference, gap, json.loads((tmp_path / "online" / "online.json").read_text())
+
+
+def test_mavlink_telemetry_gives_the_offline_trajectory(clean_route: Path, tmp_path: Path) -> None:
+    route = _strip_odometry(clean_route, tmp_path / "route")
+    online, reference, gap, summary = _online_beside_offline(route, tmp_path, _send_track)
     assert len(online) == len(reference) == 21
     # MAVLink carries float32 metres: the odometry differs by < 1 mm per step
     assert np.median(gap) < 0.5 and gap[-5:].max() < 2.0
-    summary = json.loads((tmp_path / "online" / "online.json").read_text())
     assert summary["mavlink_in_heartbeat_gaps"] == 0  # the autopilot was heard throughout
     assert [r["converged"] for r in online][-5:] == [r["converged"] for r in reference][-5:]
 
@@ -494,23 +505,10 @@ def test_optical_flow_telemetry_gives_the_offline_trajectory(
     """Only a flow sensor and a rangefinder: OPTICAL_FLOW_RAD is the horizontal step (the
     last source, taken when no position comes), and the run is the offline one's."""
     route = _strip_odometry(clean_route, tmp_path / "route")
-    port, stop = free_udp_port(), threading.Event()
-    sender = _send_flow_track(route, port, stop)
-    try:
-        args = ["run", "--source", str(route), "--masks", "--speed", "max", *FILTER,
-                "--mavlink", f"udpin:127.0.0.1:{port}", "--mavlink-clock", "boot",
-                "--out", str(tmp_path / "online"), "--quiet"]  # fmt: skip
-        assert main(args) == 0
-    finally:
-        stop.set()
-        sender.join(5)
-    offline = ["localize", str(route), "--masks", *FILTER, "--out", str(tmp_path / "offline")]
-    assert main([*offline, "--quiet", "--no-plots"]) == 0
-    online, reference, gap = _gap_to_offline(tmp_path)
+    online, reference, gap, summary = _online_beside_offline(route, tmp_path, _send_flow_track)
     assert len(online) == len(reference) == 21
     # float32 flow angles and distances: the steps differ by millimetres
     assert np.median(gap) < 0.5 and gap[-5:].max() < 2.0
-    summary = json.loads((tmp_path / "online" / "online.json").read_text())
     assert summary["mavlink_flow_used"] == 20 * 20  # 20 s at 20 Hz, each interval once
     assert summary["mavlink_flow_quality_0"] == summary["mavlink_flow_unusable"] == 0
 
