@@ -224,6 +224,17 @@ class RecoveryConfig:
     reseed_candidates: int = 4
     """Without a search cost, a recovery draws this many uniform candidates per fresh
     particle and keeps the best-fitting ones."""
+    altitude_ratio: float = 1.25
+    """After a recovery, a lock whose altitude is off the altitude the filter last held
+    (moved by the odometry's climb since) by more than this ratio either way is no fix:
+    the odometry rules it out, and the SWA cost of a noisy mask falls with the footprint
+    (a low altitude fits look-alikes), so a weak segmenter's wrong places sit low."""
+
+    def __post_init__(self) -> None:
+        if not self.altitude_ratio >= 1:
+            raise ConfigError(
+                f"recovery.altitude_ratio must be at least 1, got {self.altitude_ratio}"
+            )
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,10 @@ once one mode has held ``modes.converge_frames`` frames in a row, each found whe
 odometry predicted the previous one. The consistency monitor
 (:mod:`localization.consistency`) then compares the cost at the estimate with the
 recent locked frames and asks for a recovery after a sustained run of inconsistent ones.
-The filter reports a frame as converged when it is locked and consistent.
+The filter reports a frame as converged when it is locked and consistent. After a
+recovery, a lock at an altitude the odometry rules out (off the altitude last held, moved
+by the climb since, by more than ``recovery.altitude_ratio``) is refused: not converged,
+and not confirmed.
 """
 
 from __future__ import annotations
@@ -25,17 +28,19 @@ from localization.motion import Odometry
 class Verdict:
     """One frame judged: ``locked``: one mode held long enough; ``cost``: the observation
     cost at the estimate (NaN before the first lock); ``inconsistent``: that cost was far
-    above the recent locked frames'; ``recover``: start a recovery now."""
+    above the recent locked frames'; ``recover``: start a recovery now; ``astray``: a
+    lock after a recovery at an altitude the odometry rules out."""
 
     locked: bool
     cost: float
     inconsistent: bool
     recover: bool
+    astray: bool = False
 
     @property
     def converged(self) -> bool:
-        """Locked on one place and the view consistent with it."""
-        return self.locked and not self.inconsistent
+        """Locked on one place, the view consistent with it, at a possible altitude."""
+        return self.locked and not self.inconsistent and not self.astray
 
 
 @dataclass(frozen=True)
@@ -47,12 +52,22 @@ class PendingRecovery:
     held_start: int | None
 
 
+def altitude_astray(alt_m: float, held_alt_m: float | None, ratio: float) -> bool:
+    """Whether ``alt_m`` is off ``held_alt_m`` (both metres above the ground; None:
+    unknown, never astray) by more than ``ratio`` (>= 1) either way."""
+    if held_alt_m is None:
+        return False
+    low, high = sorted((max(alt_m, 1e-6), max(held_alt_m, 1e-6)))
+    return high > ratio * low
+
+
 class Convergence:
     """Convergence over the frames of one flight (see the module docstring)."""
 
     def __init__(self, config: FilterConfig, meters_per_pixel: float) -> None:
         self.modes = config.modes
         self.recovery_enabled = config.recovery.enabled
+        self.altitude_ratio = config.recovery.altitude_ratio
         self.recheck = config.search.recheck
         self.meters_per_pixel = meters_per_pixel
         self.monitor = ConsistencyMonitor(
@@ -69,6 +84,9 @@ class Convergence:
         """The frame where the current streak began."""
         self.previous: Estimate | None = None
         self.pending: PendingRecovery | None = None
+        self.held_alt_m: float | None = None
+        """The altitude of the last converged frame, moved by the odometry's climb since
+        (metres; None before the first)."""
 
     def judge(
         self, current: Estimate, odometry: Odometry | None, cost_at_estimate: Callable[[], float]
@@ -77,17 +95,27 @@ class Convergence:
         ``cost_at_estimate``: the view's cost at the estimate (asked only when the
         monitor needs it). A recovery is recorded here when recovery is enabled."""
         locked = self._follow(current, odometry)
-        self._confirm(locked)
+        if odometry is not None and self.held_alt_m is not None:
+            self.held_alt_m += odometry.dalt_m
+        astray = (
+            locked
+            and self.pending is not None
+            and altitude_astray(current.mode.alt, self.held_alt_m, self.altitude_ratio)
+        )
+        self._confirm(locked and not astray)
         cost = float("nan")
         inconsistent = recover = False
         if locked or self.monitor.reference() is not None:
             cost = cost_at_estimate()
-            inconsistent, recover = self.monitor.update(cost, locked)
+            inconsistent, recover = self.monitor.update(cost, locked and not astray)
         recover = recover and self.recovery_enabled
         if recover:
             self.pending = PendingRecovery(self.frame, self.lock_start if locked else None)
         self.frame += 1
-        return Verdict(locked, cost, inconsistent, recover)
+        verdict = Verdict(locked, cost, inconsistent, recover, astray)
+        if verdict.converged:
+            self.held_alt_m = current.mode.alt
+        return verdict
 
     def recheck_due(self, converged: bool, reseeded: bool) -> bool:
         """Whether a recheck for a far rival runs after the frame just judged. Converged:
