@@ -6,13 +6,13 @@ from __future__ import annotations
 import math
 
 from localization.config import FilterConfig, ModeConfig, RecheckConfig, SearchConfig
-from localization.convergence import Convergence
+from localization.convergence import Convergence, altitude_astray
 from localization.estimate import Estimate, Mode
 from localization.motion import Odometry
 
 
-def _at(col: float, row: float = 500.0, tight: bool = True) -> Estimate:
-    mode = Mode(col=col, row=row, alt=100.0, yaw=90.0, spread_m=2.0, mass=1.0)
+def _at(col: float, row: float = 500.0, tight: bool = True, alt: float = 100.0) -> Estimate:
+    mode = Mode(col=col, row=row, alt=alt, yaw=90.0, spread_m=2.0, mass=1.0)
     return Estimate(mode, converged=tight, modes=(mode,))
 
 
@@ -99,3 +99,42 @@ def test_a_disabled_recovery_never_asks_for_one() -> None:
     verdicts = [convergence.judge(_at(160.0 + 10 * k), EAST_10_M, lambda: 9.0) for k in range(3)]
     assert [v.inconsistent for v in verdicts] == [True, True, True]
     assert not any(v.recover for v in verdicts) and convergence.pending is None
+
+
+def _relock_after_a_recovery(alt_m: float, climb_m: float = 0.0) -> list[bool]:
+    """The run that false-locked on a real SegFormer's masks (s101, issue 20), at small
+    size: locked at 195 m with a cost of ~1; the masks worsen, so the cost at the right
+    pose rises ninefold and a recovery starts; the re-seed then locks 500 m away at
+    ``alt_m`` with a cost of 2, under the old reference's alarm (2.5 x 1). The odometry
+    climbs ``climb_m`` a frame. Returns the converged flag of the new lock's frames."""
+    convergence = Convergence(FilterConfig(modes=ModeConfig(converge_frames=3)), 1.0)
+    climb = Odometry(forward_m=10.0, dalt_m=climb_m)
+    alt = 195.0
+    for k in range(6):
+        convergence.judge(_at(100.0 + 10 * k, alt=alt), climb, lambda: 1.0)
+        alt += climb_m
+    for k in range(3):
+        convergence.judge(_at(160.0 + 10 * k, alt=alt), climb, lambda: 9.0)
+        alt += climb_m
+    assert convergence.pending is not None  # the recovery started
+    converged = []
+    for k in range(8):
+        estimate = _at(700.0 + 10 * k, alt=alt_m + k * climb_m)
+        converged.append(convergence.judge(estimate, climb, lambda: 2.0).converged)
+    return converged
+
+
+def test_a_lock_after_a_recovery_at_an_altitude_the_odometry_rules_out_is_no_fix() -> None:
+    # the real run's wrong place at 83 m (a small footprint fits a noisy mask's look-alikes)
+    assert _relock_after_a_recovery(83.0) == [False] * 8
+    # a kidnap: the same altitude elsewhere is confirmed once locked
+    assert _relock_after_a_recovery(190.0) == [False, False, True, True, True, True, True, True]
+    # the altitude held is moved by the odometry's climb: 195 m + 9 x 10 m climbed = 285 m
+    assert _relock_after_a_recovery(280.0, climb_m=10.0)[2:] == [True] * 6
+    assert _relock_after_a_recovery(190.0, climb_m=10.0) == [False] * 8
+
+
+def test_an_altitude_is_astray_beyond_the_ratio_either_way() -> None:
+    assert not altitude_astray(83.0, None, 1.25)  # nothing held yet
+    assert not altitude_astray(240.0, 200.0, 1.25) and not altitude_astray(160.0, 200.0, 1.25)
+    assert altitude_astray(251.0, 200.0, 1.25) and altitude_astray(159.0, 200.0, 1.25)
