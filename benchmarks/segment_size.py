@@ -26,7 +26,8 @@ localisation accuracy.
    routes localised (fixed200's filter settings) on the model's masks of their RGB frames,
    beside the same routes on the simulator's masks.
 
-Results: ``benchmarks/results/segment_size.json``.
+Results: ``benchmarks/results/segment_size.json`` (a part skipped with ``--skip-*`` keeps its last
+measured figures).
 Target (issue 24): <= 50 ms per frame at the default input with localisation accuracy
 unchanged.
 """
@@ -44,8 +45,10 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from _common import report, work_dir
+from _common import REPO, report, work_dir
 
+PARTS = ("speed", "localisation", "model")
+"""The results' parts, one per measurement (a run with --skip-* keeps the others' last)."""
 FRAME = (960, 540)
 """Width, height of the flights' frames, px (a 4K frame downscaled by 4)."""
 
@@ -342,6 +345,10 @@ def main() -> None:
             parser.error("--model needs --calibration")
         val = [Path(p) for p in args.val.split(",") if p]
         results["model"] = model_rows(args.work, args.model, args.calibration, val)
+    kept = REPO / "benchmarks" / "results" / "segment_size.json"
+    if kept.is_file():  # the parts skipped this time stay as the last run measured them
+        previous = json.loads(kept.read_text())
+        results = {k: v for k, v in previous.items() if k in PARTS} | results
     report("segment_size", results)
 
 

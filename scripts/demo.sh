@@ -6,7 +6,7 @@
 #   3. extract    the test flight's video back into a georeferenced route    (mafs extract)
 #   4. labels     EISeg annotations of training frames, from the simulator's true views
 #                 (mafs annotations from-route) -> a training set              (mafs annotations convert)
-#   5. model      SegFormer-B0, a short schedule, exported to ONNX           (mafs train, mafs export)
+#   5. model      SegFormer-B0 with the CPU recipe, exported to ONNX         (mafs train --recipe cpu, mafs export)
 #   6. check      every route built                                          (mafs check)
 #   7. localise   SWA-PF with the exported model, and the NCC baseline       (mafs localize)
 #   8. report     one HTML page of it all                                    (mafs report)
@@ -18,10 +18,11 @@ mafs=${MAFS:-.venv/bin/mafs}
 scale=${DEMO_SCALE:-full}
 if [ "$scale" = toy ]; then
     zoom=17; train_length=300; test_length=500; every_s=5; epochs=2; particles=2000
-    frame_width=320; train_set="--set input_size=128"
+    frame_width=320; train_set="--set input_size=128"; every_frame=2
 else
-    zoom=18; train_length=1200; test_length=2000; every_s=5; epochs=14; particles=5000
-    frame_width=480; train_set="--set input_size=256"
+    # the CPU recipe's own settings (192 px input, 16 epochs) on ~125 annotated frames
+    zoom=18; train_length=2500; test_length=2000; every_s=5; epochs=16; particles=5000
+    frame_width=480; train_set=""; every_frame=1
 fi
 map="$out/helsinki/map"
 mkdir -p "$out"
@@ -40,15 +41,14 @@ stage "3. mafs extract: the test flight's MP4 + SRT -> a route, a frame every $e
 "$mafs" extract "$out/helsinki/test-flight/video/flight.mp4" --out "$out/helsinki/200m" \
     --every-s "$every_s" --map "$map" --force --quiet
 
-stage "4. EISeg annotations of every 2nd training frame, then a training set"
-"$mafs" annotations from-route "$out/helsinki/train-flight" --every 2 --out "$out/annotated"
+stage "4. EISeg annotations of the training frames (every $every_frame), then a training set"
+"$mafs" annotations from-route "$out/helsinki/train-flight" --every "$every_frame" --out "$out/annotated"
 "$mafs" annotations convert "$out/annotated" --out "$out/dataset"
 
-stage "5. SegFormer-B0, $epochs epochs from scratch (the paper: 250 from ImageNet), exported to ONNX"
+stage "5. SegFormer-B0, the CPU recipe: $epochs epochs from scratch (the paper: 250 from ImageNet), exported to ONNX"
 # shellcheck disable=SC2086
-"$mafs" train segformer --data "$out/dataset" --out "$out/segformer" $train_set \
-    --set stages.0.epochs=1 --set stages.1.epochs="$epochs" --set stages.0.batch_size=8 \
-    --set val_every=1 --set amp=false --set workers=0
+"$mafs" train segformer --recipe cpu --data "$out/dataset" --out "$out/segformer" $train_set \
+    --set stages.0.epochs="$epochs" --set val_every=1
 "$mafs" export "$out/segformer/best.pt" --format onnx
 
 stage "6. mafs check on every route"
