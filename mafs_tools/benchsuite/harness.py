@@ -9,6 +9,15 @@ from the confusion matrix of the level's validation flight (route seed
 :data:`~mafs_tools.benchsuite.suites.VALIDATION_SEED`, kept as ``validation.json`` beside
 the level's routes): the test flight's own true views are never read for an estimate.
 
+A model suite (``masks`` naming ``model``) adds SWA's masks as a grid axis: the
+simulator's, or a SegFormer trained once for the suite's map by the CPU recipe on
+simulated training flights (route seeds from
+:data:`~mafs_tools.benchsuite.suites.FIRST_TRAINING_SEED`, validated on one more), kept
+under ``WORK/SUITE/model-<fingerprint of its training>/`` (complete once its
+``model.json`` is written, last): its argmax or its class probabilities, SWA's class
+weights measured from its model card's validation confusion matrix. The harness never
+imports the training code: the caller passes a :data:`ModelTrainer`.
+
 Each finished run is kept on disk (``WORK/SUITE/runs-<fingerprint>/<run>/run.json``,
 written last and atomically, beside its ``trajectory.csv``) and skipped on a rerun, so
 an interrupted suite resumes; the fingerprint covers every setting but the grid's size,
@@ -23,21 +32,32 @@ import fcntl
 import hashlib
 import json
 import math
-from collections.abc import Iterator, Sequence
+import shutil
+import time
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-from localization.measurement.swa import ChannelConfusion
+from localization.measurement.swa import ChannelConfusion, validation_confusion
 from localization.names import SemanticWeights
 from localization.run import localize_route, semantic_weights
 from localization.scored import Scored
 from localization.trajectory import trajectory_csv
-from localization.types import LocalizeOptions, LocalizeResult, Method
-from mafs_tools.benchsuite.suites import VALIDATION_SEED, Suite, suite_from_tree
+from localization.types import LocalizeOptions, LocalizeResult, MaskSource, Method
+from mafs_tools.benchsuite.suites import (
+    FIRST_TRAINING_SEED,
+    VALIDATION_SEED,
+    MaskKind,
+    Suite,
+    SuiteTraining,
+    model_training_suite,
+    suite_from_tree,
+)
 from mafs_tools.benchsuite.tables import FALSE_LOCK_M, Run
 from mafs_tools.camera import camera_preset
 from mafs_tools.classes import NUM_CLASSES, UAV_SCHEMA
@@ -50,19 +70,30 @@ from mafs_tools.dataset.layout import MapLayout, RouteLayout, RunLayout
 from mafs_tools.dataset.manifest import MANIFEST_NAME
 from mafs_tools.dataset.simulation import read_simulation_record
 from mafs_tools.errors import InputError
-from mafs_tools.modelcard import Validation, read_validation, write_validation
+from mafs_tools.masks import Mask, mask_ids
+from mafs_tools.modelcard import Validation, read_model_card, read_validation, write_validation
 from mafs_tools.osm import build_map_dir
 from mafs_tools.parallel import run_tasks
 from mafs_tools.simulate.disagreement import preset, with_segmenter_error
 from mafs_tools.simulate.route import SimulationConfig, simulate_route
 from mafs_tools.simulate.trajectory import FlightPlan
 
-GRID_KEYS = ("description", "seeds", "filter_seeds", "methods", "segmenter_errors", "weightings")
+GRID_KEYS = (
+    "description", "seeds", "filter_seeds", "methods", "segmenter_errors", "weightings", "masks",
+)  # fmt: skip
 """Suite keys that size the grid (or only describe it): outside the fingerprint (a run's
-key names its level and weighting)."""
+key names its level, weighting and masks)."""
 SUITE_FILE = "suite.json"
 RUN_FILE = "run.json"
 VALIDATION_FILE = "validation.json"
+MODEL_FILE = "best.onnx"
+"""A model suite's exported model in its model folder (its card beside it)."""
+MODEL_RECORD = "model.json"
+"""Written last, atomically, once the model folder holds a finished export."""
+ModelTrainer = Callable[[Path, Path, SuiteTraining, bool], Path]
+"""``(data, out, training, progress) -> out/best.onnx``: trains the CPU recipe at
+``training``'s sizes on the dataset folder ``data`` (``images/``, ``masks/``,
+``splits.json``) and exports it with its model card; resumes a run interrupted in ``out``."""
 
 
 @dataclass(frozen=True)
@@ -76,13 +107,23 @@ class RunSpec:
     """The run's level of a quality sweep (None: the suite's preset as it is)."""
     weighting: SemanticWeights | None = None
     """SWA's class weights (None: the hand-set ones, and no confusion matrix)."""
+    masks: MaskKind | None = None
+    """SWA's masks in a model suite (None: the route's, as ``simulator``)."""
 
     @property
     def key(self) -> str:
-        """The run's folder name (``e2.5-measured-swa-r0003-f00009`` in a sweep)."""
+        """The run's folder name (``e2.5-measured-swa-r0003-f00009`` in a sweep,
+        ``model-soft-swa-r0003-f00009`` in a model suite)."""
         level = "" if self.segmenter_error is None else f"e{self.segmenter_error:.10g}-"
         weighting = "" if self.weighting is None else f"{self.weighting}-"
-        return f"{level}{weighting}{self.method}-r{self.route_seed:04d}-f{self.filter_seed:05d}"
+        masks = "" if self.masks is None else f"{self.masks}-"
+        seeds = f"r{self.route_seed:04d}-f{self.filter_seed:05d}"
+        return f"{level}{weighting}{masks}{self.method}-{seeds}"
+
+    @property
+    def uses_model(self) -> bool:
+        """Whether SWA runs on the suite's trained model's masks."""
+        return self.masks is not None and self.masks != "simulator"
 
 
 @dataclass(frozen=True)
@@ -93,6 +134,8 @@ class Task:
     work: Path
     spec: RunSpec
     osm_file: Path | None = None
+    model: Path | None = None
+    """The suite's exported model (a model suite's ``model`` runs)."""
 
 
 @dataclass(frozen=True)
@@ -111,6 +154,8 @@ def fingerprint(suite: Suite) -> str:
     """12 hex digits of every setting that changes a run's result (not the grid's size)."""
     tree = {k: v for k, v in _tree(suite).items() if k not in GRID_KEYS}
     tree["localize"].pop("device", None)
+    if not trains_model(suite):  # as before the model suite: the same runs folders
+        tree.pop("training")
     text = json.dumps(tree, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
@@ -133,19 +178,26 @@ def _locked(path: Path) -> Iterator[None]:
             fcntl.flock(handle, fcntl.LOCK_UN)
 
 
+def trains_model(suite: Suite) -> bool:
+    """Whether ``suite``'s grid runs SWA on a model it trains."""
+    return any(kind != "simulator" for kind in suite.masks)
+
+
 def run_grid(suite: Suite) -> list[RunSpec]:
     """Every run of ``suite``: segmenter error levels x route seeds x filter seeds x
-    methods x weightings (SWA's only), in that order."""
+    methods x weightings x masks (SWA's only), in that order."""
     per_route = suite.filter_seeds
     levels: tuple[float | None, ...] = suite.segmenter_errors or (None,)
     weightings: tuple[SemanticWeights | None, ...] = suite.weightings or (None,)
+    kinds: tuple[MaskKind | None, ...] = suite.masks or (None,)
     return [
-        RunSpec(method, route_seed, route_seed * per_route + k, level, weighting)
+        RunSpec(method, route_seed, route_seed * per_route + k, level, weighting, masks)
         for level in levels
         for route_seed in range(suite.seeds)
         for k in range(per_route)
         for method in suite.methods
         for weighting in (weightings if method == "swa" else (None,))
+        for masks in (kinds if method == "swa" else (None,))
     ]
 
 
@@ -283,18 +335,27 @@ def false_lock_frames(scored: Scored) -> int:
 
 
 def run_options(suite: Suite, spec: RunSpec) -> LocalizeOptions:
-    """The measurement options of one run of the grid: its method, seed and weighting."""
+    """The measurement options of one run of the grid: its method, seed, weighting and,
+    on a model's masks, soft masks or not (its class weights measured)."""
     options = replace(suite.localize, method=spec.method, seed=spec.filter_seed)
     if spec.weighting is not None:
         options = replace(options, semantic_weights=spec.weighting)
+    if spec.uses_model:
+        soft = spec.masks == "model-soft"
+        options = replace(options, semantic_weights="measured", soft_masks=soft)
     return options
 
 
 def localize(
-    suite: Suite, route: RouteDir, spec: RunSpec, confusion: ChannelConfusion | None = None
+    suite: Suite,
+    route: RouteDir,
+    spec: RunSpec,
+    confusion: ChannelConfusion | None = None,
+    masks: MaskSource | None = None,
 ) -> LocalizeResult:
     """Localise ``route`` for one run of the grid; ``confusion``: the segmenter's
-    validation confusion that a ``measured`` run weighs SWA's classes by."""
+    validation confusion that a ``measured`` run weighs SWA's classes by; ``masks``: a
+    model's masks of the route's frames (None: the route's ``labels/``)."""
     options = run_options(suite, spec)
     config = suite.filter
     if suite.barometer_sigma_m is not None:
@@ -304,7 +365,7 @@ def localize(
         prior = float(route.frames.alt_m[0]) + error
         window = (max(1.0, prior - 2 * sigma), prior + 2 * sigma)
         config = replace(config, altitude=replace(config.altitude, range_m=window))
-    return localize_route(route, config, options, progress=False, confusion=confusion)
+    return localize_route(route, config, options, masks=masks, progress=False, confusion=confusion)
 
 
 def score_run(suite: Suite, route: RouteDir, spec: RunSpec, result: LocalizeResult) -> Run:
@@ -329,9 +390,63 @@ def score_run(suite: Suite, route: RouteDir, spec: RunSpec, result: LocalizeResu
         reconverge_frames=reconverge_frames(suite, scored),
         false_lock_frames=false_lock_frames(scored),
         segmenter_error=1.0 if spec.segmenter_error is None else spec.segmenter_error,
-        semantic_weights=spec.weighting or "fixed",
+        semantic_weights="measured" if spec.uses_model else spec.weighting or "fixed",
         mask_miou=mask_miou(route),
+        masks=spec.masks or "simulator",
     )
+
+
+def recording(masks: MaskSource, kept: dict[int, NDArray[np.uint8]]) -> MaskSource:
+    """``masks``, keeping each frame's class ids (a soft mask's argmax) in ``kept``."""
+
+    def read(index: int) -> Mask:
+        mask = masks(index)
+        kept[index] = mask_ids(mask)
+        return mask
+
+    return read
+
+
+def kept_masks_miou(route: RouteDir, kept: dict[int, NDArray[np.uint8]]) -> float:
+    """The mIoU of the masks ``kept`` (frame index -> class ids) against the route's true
+    views, scored after the run (the masks at the true views' size, nearest class)."""
+    import cv2
+
+    matrix = np.zeros((NUM_CLASSES, NUM_CLASSES), dtype=np.int64)
+    for index, ids in kept.items():
+        truth = read_label_png(route.layout.true_label_path(route.frames.frame[index]), UAV_SCHEMA)
+        if ids.shape != truth.shape:
+            size = truth.shape[::-1]
+            ids = np.asarray(cv2.resize(ids, size, interpolation=cv2.INTER_NEAREST), np.uint8)
+        matrix += confusion_matrix(ids, truth)
+    return segmentation_scores(matrix).miou
+
+
+def model_run(task: Task, route: RouteDir) -> RunOutput:
+    """A run on the suite's model's masks of ``route``'s frames (argmax or soft), SWA's
+    class weights measured from its card; the row records the masks' mIoU on this
+    flight (scored after the run) and the card's validation mIoU."""
+    from mafs_tools.inference import Segmenter
+
+    suite, spec = task.suite, task.spec
+    if task.model is None:
+        raise InputError(f"run {spec.key} needs the suite's model: prepare it first")
+    segmenter = Segmenter(task.model)
+    validation = segmenter.card.validation
+    if validation is None:
+        raise InputError(f"{task.model}: its model card has no validation; retrain the suite")
+    confusion = validation_confusion(validation)
+    kept: dict[int, NDArray[np.uint8]] = {}
+    source = segmenter.route_masks(route, prefetch=False, soft=spec.masks == "model-soft")
+    result = localize(suite, route, spec, confusion, recording(source, kept))
+    weights = semantic_weights(run_options(suite, spec), confusion) or {}
+    run = replace(
+        score_run(suite, route, spec, result),
+        mask_miou=kept_masks_miou(route, kept),
+        model_val_miou=validation.miou,
+    )
+    rounded = {c.name.lower(): round(w, 4) for c, w in weights.items()}
+    return RunOutput(run, trajectory_csv(result.estimates), rounded)
 
 
 def execute(task: Task) -> RunOutput:
@@ -340,6 +455,8 @@ def execute(task: Task) -> RunOutput:
     map_dir = prepare_map(task.work, suite.zoom, task.osm_file, suite.map)
     out = route_dir(task.work, suite, spec.route_seed, level)
     route = simulate(suite, map_dir, out, spec.route_seed, level)
+    if spec.uses_model:
+        return model_run(task, route)
     confusion = None
     if spec.weighting == "measured":
         matrix = level_validation(task.work, suite, map_dir, level).confusion_matrix
@@ -395,6 +512,69 @@ def select_shard(grid: Sequence[RunSpec], shard: tuple[int, int] | None) -> list
     return [spec for spec in grid if spec.route_seed % count == index]
 
 
+def model_fingerprint(suite: Suite) -> str:
+    """12 hex digits of every setting of ``suite``'s model: its training flights (map,
+    simulation) and the training's sizes."""
+    flights = simulation_config(model_training_suite(suite), 0).to_json()
+    tree = {"map": suite.map, "zoom": suite.zoom, "flights": flights,
+            "training": _tree(suite.training)}  # fmt: skip
+    return hashlib.sha256(json.dumps(tree, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def model_dir(work: Path, suite: Suite) -> Path:
+    """Where ``suite``'s model is trained and kept."""
+    return work / suite.name / f"model-{model_fingerprint(suite)}"
+
+
+def training_data(work: Path, suite: Suite, map_dir: Path, out: Path) -> dict[str, int]:
+    """A dataset folder at ``out`` (``images/``, ``masks/``, ``splits.json`` written
+    last) of ``suite``'s training flights and its validation flight, simulated once: each
+    frame with its true view (what an annotator would draw). Returns frames per split."""
+    flights = model_training_suite(suite)
+    seeds = [("train", flights, FIRST_TRAINING_SEED + i) for i in range(suite.training.flights)]
+    validation = replace(flights, length_m=suite.training.validation_length_m)
+    splits: dict[str, list[str]] = {"train": [], "val": []}
+    if (out / "splits.json").is_file():
+        splits = json.loads((out / "splits.json").read_text(encoding="utf-8"))
+        return {name: len(stems) for name, stems in splits.items()}
+    shutil.rmtree(out, ignore_errors=True)  # an interrupted copy
+    (out / "images").mkdir(parents=True)
+    (out / "masks").mkdir()
+    for split, settings, seed in [*seeds, ("val", validation, VALIDATION_SEED)]:
+        route = simulate(settings, map_dir, route_dir(work, settings, seed), seed)
+        for index, name in enumerate(route.frames.frame):
+            image = route.frame_path(index)
+            stem = f"s{seed:05d}-{Path(name).stem}"
+            shutil.copyfile(image, out / "images" / f"{stem}{image.suffix}")
+            shutil.copyfile(route.layout.true_label_path(name), out / "masks" / f"{stem}.png")
+            splits[split].append(stem)
+    atomic_write_json(out / "splits.json", splits)
+    return {name: len(stems) for name, stems in splits.items()}
+
+
+def prepare_model(
+    work: Path, suite: Suite, map_dir: Path, trainer: ModelTrainer, progress: bool = True
+) -> Path:
+    """``suite``'s exported model, trained once (an interrupted training resumes); its
+    ``model.json`` records the frames, the training's wall seconds and the val mIoU."""
+    folder = model_dir(work, suite)
+    with _locked(folder.parent / f".{folder.name}.lock"):
+        if not (folder / MODEL_RECORD).is_file():
+            frames = training_data(work, suite, map_dir, folder / "data")
+            start = time.perf_counter()
+            model = trainer(folder / "data", folder, suite.training, progress)
+            if model != folder / MODEL_FILE:
+                raise InputError(f"{model}: the trainer must write {folder / MODEL_FILE}")
+            validation = read_model_card(model).validation
+            record = {
+                "fingerprint": model_fingerprint(suite), "training": _tree(suite.training),
+                "frames": frames, "train_wall_s": round(time.perf_counter() - start, 1),
+                "val_miou": None if validation is None else validation.miou,
+            }  # fmt: skip
+            atomic_write_json(folder / MODEL_RECORD, record)
+    return folder / MODEL_FILE
+
+
 def run_suite(
     suite: Suite,
     work: Path,
@@ -403,9 +583,11 @@ def run_suite(
     jobs: int = 1,
     ray: str | None = None,
     shard: tuple[int, int] | None = None,
+    trainer: ModelTrainer | None = None,
 ) -> list[Run]:
     """Every run of the suite's grid (or of one shard), in grid order; finished runs on
-    disk are reused, the others run serially, on ``jobs`` processes or on Ray."""
+    disk are reused, the others run serially, on ``jobs`` processes or on Ray; a model
+    suite's model is trained first (by ``trainer``), once."""
     from tqdm import tqdm
 
     check_shard(suite, shard)  # before any folder is made
@@ -416,9 +598,15 @@ def run_suite(
     grid = select_shard(run_grid(suite), shard)
     done = finished(folder)
     todo = [spec for spec in grid if spec.key not in done]
-    if todo and ray is None and jobs == 1:
+    model = None
+    if any(spec.uses_model for spec in todo):
+        if trainer is None:
+            raise InputError(f"suite {suite.name} trains a model: pass a trainer")
+        map_dir = prepare_map(work, suite.zoom, osm_file, suite.map)
+        model = prepare_model(work, suite, map_dir, trainer, progress)
+    elif todo and ray is None and jobs == 1:
         prepare_map(work, suite.zoom, osm_file, suite.map)
-    tasks = [Task(suite, work, spec, osm_file) for spec in todo]
+    tasks = [Task(suite, work, spec, osm_file, model) for spec in todo]
     bar = tqdm(total=len(grid), initial=len(grid) - len(todo), desc=f"bench {suite.name}",
                unit="run", disable=not progress)  # fmt: skip
     for index, output in run_tasks(execute, tasks, jobs=jobs, ray=ray):

@@ -10,7 +10,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Literal, get_args
 
 from localization.config import FilterConfig
 from localization.names import SemanticWeights
@@ -29,7 +29,45 @@ MAX_RUNS = 100_000
 grid."""
 VALIDATION_SEED = MAX_SEEDS
 """The route seed of a level's validation flight (no test flight has it: route seeds are
-``0 .. seeds - 1``)."""
+``0 .. seeds - 1``), and of a model suite's validation flight."""
+FIRST_TRAINING_SEED = MAX_SEEDS + 1
+"""The route seed of a model suite's first training flight (the ``i``-th has
+``FIRST_TRAINING_SEED + i``: no test or validation flight has it)."""
+MaskKind = Literal["simulator", "model", "model-soft"]
+"""SWA's masks in a model suite: the simulated route's ``labels/`` (the simulator's
+segmenter at the suite's preset), the suite's trained model's argmax, or its class
+probabilities (soft masks)."""
+MASK_KINDS: tuple[MaskKind, ...] = get_args(MaskKind)
+
+
+@dataclass(frozen=True)
+class SuiteTraining:
+    """The model a suite trains for its map (``masks`` naming ``model``): the CPU recipe
+    (``mafs train segformer --recipe cpu``) on the labelled true views of ``flights``
+    simulated training flights (route seeds from :data:`FIRST_TRAINING_SEED`), validated
+    on one more (route seed :data:`VALIDATION_SEED`), exported to ONNX. The flights fly
+    the suite's map, preset, height and frame width. None: the recipe's value."""
+
+    flights: Annotated[int, Range(0, 1_000)] = 0
+    """Training flights (0: the suite trains no model)."""
+    length_m: Annotated[float, Range(1.0, 1_000_000.0, unit="m")] = 2500.0
+    rate_hz: Annotated[float, Range(0.0, 60.0, low_open=True, unit="Hz")] = 0.5
+    """0.5 Hz: a frame every 20 m at 10 m/s (the recipe's measurement: 2 x 2.5 km, 252 frames)."""
+    validation_length_m: Annotated[float, Range(1.0, 1_000_000.0, unit="m")] = 1200.0
+    epochs: Annotated[int | None, Range(1, 10_000)] = None
+    """Epochs of the recipe's one stage."""
+    input_size: Annotated[int | None, Range(32, 4096, unit="px")] = None
+    """The model's input side (frames are resized to it), a multiple of 32."""
+    batch_size: Annotated[int | None, Range(1, 4096)] = None
+
+    def overrides(self) -> tuple[str, ...]:
+        """The recipe's ``--set`` strings of the settings given here."""
+        given = {
+            "stages.0.epochs": self.epochs,
+            "input_size": self.input_size,
+            "stages.0.batch_size": self.batch_size,
+        }
+        return tuple(f"{key}={value}" for key, value in given.items() if value is not None)
 
 
 @dataclass(frozen=True)
@@ -73,6 +111,12 @@ class Suite:
     what a model card's validation is to a trained model), or the hand-set ``fixed``
     ones; the SWA runs only (the RGB methods have no class weights). Empty: the hand-set
     weights (runs are given no confusion matrix)."""
+    masks: tuple[MaskKind, ...] = ()
+    """SWA's masks, one grid axis (SWA's runs only): ``simulator``, ``model`` (the
+    suite's trained model's argmax) and ``model-soft`` (its class probabilities); the
+    model's runs weigh SWA's classes by its model card's validation confusion matrix.
+    Empty: the simulator's."""
+    training: SuiteTraining = field(default_factory=SuiteTraining)
     filter: FilterConfig = field(default_factory=FilterConfig)
     localize: LocalizeOptions = field(default_factory=LocalizeOptions)
     """Measurement options; ``method`` and ``seed`` are set per run of the grid."""
@@ -81,7 +125,7 @@ class Suite:
         check_ranges(self)
         if not self.methods:
             raise ConfigError("methods must name at least one method (e.g. swa,ncc)")
-        for name in ("methods", "segmenter_errors", "weightings"):
+        for name in ("methods", "segmenter_errors", "weightings", "masks"):
             values = getattr(self, name)
             if len(set(values)) != len(values):
                 listed = ", ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in values)
@@ -90,13 +134,43 @@ class Suite:
             settings = preset(self.preset).value
             for error in self.segmenter_errors:  # a level past the preset's limit: now
                 with_segmenter_error(settings, error)
+        self._check_model()
         levels, weightings = max(1, len(self.segmenter_errors)), max(1, len(self.weightings))
-        runs = self.seeds * self.filter_seeds * len(self.methods) * levels * weightings
+        masks = max(1, len(self.masks))
+        runs = self.seeds * self.filter_seeds * len(self.methods) * levels * weightings * masks
         if runs > MAX_RUNS:
             raise ConfigError(
-                f"seeds x filter_seeds x methods x segmenter_errors x weightings is {runs:,} "
+                f"seeds x filter_seeds x methods x segmenter_errors x weightings x masks is {runs:,} "
                 f"runs, over {MAX_RUNS:,}: shrink the grid (or run several suites)"
             )
+
+    def _check_model(self) -> None:
+        """A model's masks need a model to train; its runs need one map of masks."""
+        if not any(kind != "simulator" for kind in self.masks):
+            return
+        if self.training.flights < 1:
+            raise ConfigError(
+                "masks names the suite's model but training.flights is 0: set "
+                "training.flights (e.g. --set training.flights=2) or drop model from masks"
+            )
+        if self.segmenter_errors or self.weightings:
+            raise ConfigError(
+                "a model suite (masks naming model) sweeps no segmenter_errors or weightings: "
+                "its model's runs weigh classes by its model card; run them as two suites"
+            )
+        size = self.training.input_size
+        if size is not None and size % 32:
+            raise ConfigError(f"training.input_size must be a multiple of 32, got {size}")
+
+
+def model_training_suite(suite: Suite) -> Suite:
+    """The settings of ``suite``'s training and validation flights: its map, preset,
+    height and frame width at the training's length and frame rate, without a jump."""
+    return Suite(
+        name=suite.name, zoom=suite.zoom, preset=suite.preset, altitude_m=suite.altitude_m,
+        length_m=suite.training.length_m, rate_hz=suite.training.rate_hz,
+        frame_width=suite.frame_width, map=suite.map,
+    )  # fmt: skip
 
 
 def load_suite(

@@ -14,8 +14,10 @@ import math
 import platform
 import subprocess
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
@@ -56,10 +58,17 @@ class Run:
     """SWA's class weights: ``measured`` (from the level's validation flight) or the
     hand-set ``fixed`` ones."""
     mask_miou: float = math.nan
-    """mIoU of the route's masks against its true views (its ``simulation.json``)."""
+    """mIoU of the masks SWA ran on against the route's true views (the simulator's: its
+    ``simulation.json``; a model's: scored after the run)."""
+    masks: str = "simulator"
+    """SWA's masks: the route's (``simulator``), or the suite's model's (``model``: its
+    argmax, ``model-soft``: its class probabilities)."""
+    model_val_miou: float = math.nan
+    """The model's validation mIoU (its card's; NaN for runs without a model)."""
 
 
 FALSE_LOCK_M = 50.0
+K = TypeVar("K")
 
 
 ROWS = (
@@ -94,10 +103,33 @@ def summarise_levels(runs: list[Run]) -> dict[LevelKey, dict[str, float]]:
     """Per segmenter error level, weighting and method, in the runs' order: the
     :func:`summarise` row, plus ``mask_miou``, the mean over its runs of their routes'
     measured mask mIoU."""
-    table: dict[LevelKey, dict[str, float]] = {}
-    for key in dict.fromkeys(_level_key(r) for r in runs):
-        mine = [r for r in runs if _level_key(r) == key]
-        table[key] = {"mask_miou": _mean([r.mask_miou for r in mine]), **_summary(mine)}
+    return _summarise_groups(runs, _level_key)
+
+
+MasksKey = tuple[str, str, str]
+"""A model suite's group of runs: (SWA's masks, SWA's weighting, method)."""
+
+
+def _masks_key(run: Run) -> MasksKey:
+    return (run.masks, run.semantic_weights, run.method)
+
+
+def summarise_masks(runs: list[Run]) -> dict[MasksKey, dict[str, float]]:
+    """Per masks, weighting and method of a model suite, in the runs' order: the
+    :func:`summarise` row, plus ``mask_miou`` (the mean over its runs of their masks'
+    mIoU on the test flights) and ``model_val_miou`` (the model's validation mIoU)."""
+    return _summarise_groups(runs, _masks_key)
+
+
+def _summarise_groups(runs: list[Run], group: Callable[[Run], K]) -> dict[K, dict[str, float]]:
+    table: dict[K, dict[str, float]] = {}
+    for key in dict.fromkeys(group(r) for r in runs):
+        mine = [r for r in runs if group(r) == key]
+        table[key] = {
+            "mask_miou": _mean([r.mask_miou for r in mine]),
+            "model_val_miou": _mean([r.model_val_miou for r in mine]),
+            **_summary(mine),
+        }
     return table
 
 
@@ -179,6 +211,35 @@ def sweep_table(suite: Suite, runs: list[Run], figure: str | None = None) -> str
     return out.getvalue()
 
 
+def model_table(suite: Suite, runs: list[Run]) -> str:
+    """The Markdown of a model suite: one row per masks x weighting x method, with the
+    masks' mIoU on the test flights; the model's validation mIoU above it."""
+    summary = summarise_masks(runs)
+    out = io.StringIO()
+    out.write(f"### `{suite.name}`: {suite.description}\n\n")
+    first = next(iter(summary))
+    grid = _grid_line([r for r in runs if _masks_key(r) == first])
+    val = _mean([r.model_val_miou for r in runs])
+    t = suite.training
+    out.write(
+        f"{grid} per row; means over runs (errors after convergence; a run that never "
+        "converged counts 0 % Recall@10). The model: SegFormer-B0, the CPU recipe "
+        f"(`mafs train segformer --recipe cpu`) on {t.flights} simulated training flights "
+        f"of {t.length_m:g} m at {t.rate_hz:g} Hz (their true views), validated on one of "
+        f"{t.validation_length_m:g} m: **val mIoU {_fmt(val, 3)}**. *Mask mIoU*: the masks "
+        "SWA ran on against the test flights' true views (scored after the runs); a model's "
+        "runs weigh SWA's classes by its model card's confusion matrix (*measured*).\n\n"
+    )
+    labels = " | ".join(label for label, _, _ in SWEEP_COLUMNS)
+    out.write(f"| masks | mask mIoU | weights | {labels} |\n")
+    out.write("|---|---|---|" + "---|" * len(SWEEP_COLUMNS) + "\n")
+    for (masks, weighting, method), row in summary.items():
+        who = weighting if method == "swa" else method.upper()
+        cells = " | ".join(_fmt(row[key] * scale) for _, key, scale in SWEEP_COLUMNS)
+        out.write(f"| {masks} | {_fmt(row['mask_miou'], 3)} | {who} | {cells} |\n")
+    return out.getvalue()
+
+
 def markdown_table(suite: Suite, runs: list[Run]) -> str:
     """Table II of ``suite`` (one column per method) in Markdown."""
     summary = summarise(runs)
@@ -230,6 +291,13 @@ def table_csv(suite: Suite, runs: list[Run]) -> str:
     """The summary rows: per method, or for a sweep per level, weighting and method."""
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
+    if suite.masks:
+        groups = summarise_masks(runs)
+        keys = list(next(iter(groups.values())))
+        writer.writerow(["masks", "semantic_weights", "method", *keys])
+        for masks_key, row in groups.items():
+            writer.writerow([*masks_key, *(row[k] for k in keys)])
+        return out.getvalue()
     if is_sweep(suite):
         levels = summarise_levels(runs)
         keys = list(next(iter(levels.values())))
@@ -275,7 +343,9 @@ def write_results(out: Path, suite: Suite, runs: list[Run], doc: Path | None = N
     (a sweep's figure goes to ``figures/SUITE.png`` beside it). Returns the Markdown."""
     line = f"\n_{machine_line()}_\n"
     figure = None
-    if is_sweep(suite):
+    if suite.masks:
+        markdown = model_table(suite, runs) + line
+    elif is_sweep(suite):
         figure = quality_figure(f"mafs bench {suite.name}", summarise_levels(runs))
         atomic_write_bytes(out / FIGURE_FILE, figure)
         markdown = sweep_table(suite, runs, FIGURE_FILE) + line

@@ -9,7 +9,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import click
 
@@ -23,6 +23,9 @@ from mafs_tools.cli.options import (
 )
 from mafs_tools.cli.settings import given_options, setting_option, settings_options, show
 from mafs_tools.configs import config_names
+
+if TYPE_CHECKING:
+    from mafs_tools.benchsuite.suites import SuiteTraining
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -148,6 +151,14 @@ def _run_command(suite: str) -> click.Command:
     return run
 
 
+def train_suite_model(data: Path, out: Path, training: SuiteTraining, progress: bool) -> Path:
+    """The model suite's :data:`~mafs_tools.benchsuite.harness.ModelTrainer`: the CPU
+    recipe at the suite's ``training`` sizes, exported to ``out/best.onnx``."""
+    from training.train_export import train_and_export
+
+    return train_and_export(data, out, "cpu", training.overrides(), progress)
+
+
 def run_bench(suite: str, args: BenchArgs, ctx: click.Context) -> None:
     """Configure ``suite``, run it, write its tables (and ``--doc``), print the Markdown."""
     from mafs_tools.benchsuite.harness import run_suite
@@ -173,8 +184,9 @@ def run_bench(suite: str, args: BenchArgs, ctx: click.Context) -> None:
     if args.doc is not None and args.shard is None:
         check_document(args.doc, chosen)  # before the long run, not after it
     runs = run_suite(
-        chosen, args.work, progress=not args.quiet, jobs=args.jobs, ray=args.ray, shard=args.shard
-    )
+        chosen, args.work, progress=not args.quiet, jobs=args.jobs, ray=args.ray,
+        shard=args.shard, trainer=train_suite_model,
+    )  # fmt: skip
     shard = args.shard
     default = "results" if shard is None else f"results-shard-{shard[0]}-of-{shard[1]}"
     out = args.out or args.work / chosen.name / default
