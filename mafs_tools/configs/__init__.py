@@ -50,6 +50,7 @@ _ORDER: dict[str, tuple[str, ...]] = {
         "repetitive-free-altitude",
         "repetitive-barometer",
         "segmentation-quality",
+        "model",
         "smoke",
     ),
 }

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import importlib.util
 import json
+import math
 import os
 import shutil
 from dataclasses import asdict
@@ -56,7 +57,8 @@ def work(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_every_bundled_suite_loads_from_package_data() -> None:
     assert SUITE_NAMES == (
         "fixed200", "variable", "kidnap", "hard", "repetitive", "repetitive-hard",
-        "repetitive-free-altitude", "repetitive-barometer", "segmentation-quality", "smoke",
+        "repetitive-free-altitude", "repetitive-barometer", "segmentation-quality", "model",
+        "smoke",
     )  # fmt: skip
     assert load_suite("hard").value.filter_seeds == 3  # every real suite: 3 filter seeds
     town = load_suite("repetitive-free-altitude").value
@@ -72,6 +74,10 @@ def test_every_bundled_suite_loads_from_package_data() -> None:
     assert (sweep.seeds, sweep.filter_seeds, sweep.preset) == (10, 3, "paper")
     assert sweep.segmenter_errors == (0.5, 1.0, 1.45, 2.0, 2.35, 3.1, 4.5)
     assert sweep.weightings == ("measured", "fixed")
+    model = load_suite("model").value  # the recipe's epochs and input size, its data
+    assert model.masks == ("simulator", "model", "model-soft")
+    assert (model.seeds, model.filter_seeds, model.training.flights) == (10, 3, 2)
+    assert model.training.overrides() == ()
 
 
 def test_grid_is_route_seeds_by_filter_seeds_by_methods() -> None:
@@ -137,10 +143,15 @@ def _copy_map(work: Path, target: Path) -> Path:
     return target
 
 
+def _nan_none(value: object) -> object:
+    return None if isinstance(value, float) and math.isnan(value) else value
+
+
 def _results(work: Path, runs: list[Run]) -> tuple[list[tuple[object, ...]], dict[str, bytes]]:
-    """Each run's row without its wall-clock times, and each trajectory.csv's bytes."""
+    """Each run's row without its wall-clock times (NaN as None: NaN equals no NaN, not
+    even one from another process), and each trajectory.csv's bytes."""
     suite = load_suite("smoke", GRID).value
-    rows = [tuple(v for k, v in asdict(r).items() if k not in TIMES) for r in runs]
+    rows = [tuple(_nan_none(v) for k, v in asdict(r).items() if k not in TIMES) for r in runs]
     folder = runs_dir(work, suite)
     trajectories = {p.parent.name: p.read_bytes() for p in folder.glob("*/trajectory.csv")}
     return rows, trajectories
@@ -217,7 +228,7 @@ def test_shards_merge_into_the_unsharded_table(
     assert main(["bench", "merge", *map(str, shards), "--out", str(merged)]) == 0
     with open(merged / "runs.csv", newline="") as handle:
         rows = [tuple(v for k, v in r.items() if k not in TIMES) for r in csv.DictReader(handle)]
-    assert rows == [tuple(str(v) for v in row) for row in serial[0]]
+    assert rows == [tuple("nan" if v is None else str(v) for v in row) for row in serial[0]]
     capsys.readouterr()
     assert main(["bench", "merge", str(shards[0]), "--out", str(tmp_path / "half")]) == 2
     err = capsys.readouterr().err
