@@ -66,7 +66,7 @@ def test_demo_runs_the_whole_pipeline_at_toy_size(tmp_path: Path) -> None:
     assert stats["ignored_pixels"] == 0 and "building" in stats["pixels"]
     # 5: a trained, exported model; 6: check passed (the script is set -e).
     log = (out / "segformer" / "log.csv").read_text().splitlines()
-    assert log[0].startswith("epoch,") and len(log) == 4
+    assert log[0].startswith("epoch,") and len(log) == 3  # the CPU recipe: 1 stage, 2 epochs
     assert (out / "segformer" / "best.onnx").stat().st_size > 1_000_000
     assert "OK: 3 route directories" in done.stdout
     # 7: every run wrote its GIS files; the route-mask run converged near the truth.
@@ -81,9 +81,11 @@ def test_demo_runs_the_whole_pipeline_at_toy_size(tmp_path: Path) -> None:
     model = json.loads((out / "swa-model" / "metrics.json").read_text())
     assert model["model"].endswith("best.onnx")
     assert len(list((out / "swa-model" / "masks").glob("*.png"))) == 4
-    # 8: the report shows each run's metrics.json.
+    # 8: the report shows each run's metrics.json, and the model's confusion matrix.
     page = Cells()
-    page.feed((out / "report.html").read_text(encoding="utf-8"))
+    html_text = (out / "report.html").read_text(encoding="utf-8")
+    page.feed(html_text)
+    assert "the exported model's validation" in html_text
     runs = [
         json.loads((out / r / "metrics.json").read_text())
         for r in ("swa-model", "swa-masks", "ncc")
