@@ -510,7 +510,10 @@ def test_optical_flow_telemetry_gives_the_offline_trajectory(
     # float32 flow angles and distances: the steps differ by millimetres
     assert np.median(gap) < 0.5 and gap[-5:].max() < 2.0
     assert summary["mavlink_flow_used"] == 20 * 20  # 20 s at 20 Hz, each interval once
-    assert summary["mavlink_flow_quality_0"] == summary["mavlink_flow_unusable"] == 0
+    assert summary["mavlink_flow_quality_0"] == 0
+    # The run opens its link while the sender is mid-stream: a flow interval that arrives
+    # before the link's first ATTITUDE has no heading yet and is (rightly) unusable.
+    assert summary["mavlink_flow_unusable"] <= 1
 
 
 def test_an_autopilot_not_heard_is_in_the_run_summary(
