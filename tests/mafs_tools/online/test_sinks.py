@@ -6,6 +6,7 @@ from __future__ import annotations
 import itertools
 import logging
 import math
+import select
 import socket
 import threading
 import time
@@ -412,14 +413,20 @@ def test_a_serial_link_that_dies_is_reported_not_printed(
     sink = MavlinkSink(os.ttyname(device))
     try:
         sink.send(a_fix())
-        parsed = mavlink2.MAVLink(None).parse_buffer(os.read(controller, 1024))
+        parser, types = mavlink2.MAVLink(None), []
+        deadline = time.monotonic() + 5  # the 1 Hz HEARTBEAT may come first, alone
+        while "GPS_INPUT" not in types and time.monotonic() < deadline:
+            if select.select([controller], [], [], 0.2)[0]:
+                types += [
+                    m.get_type() for m in parser.parse_buffer(os.read(controller, 1024)) or []
+                ]
         os.close(controller)  # the cable is pulled
         for _ in range(3):
             sink.send(a_fix())
     finally:
         sink.close()
         os.close(device)
-    assert parsed is not None and "GPS_INPUT" in [m.get_type() for m in parsed]
+    assert "GPS_INPUT" in types
     assert sink.link.losses == 1 and sink.unsent == 3
     assert any("link lost" in r.getMessage() for r in caplog.records)
     assert capsys.readouterr().out == ""  # pymavlink's own "Device ... is dead" print: none
