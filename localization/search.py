@@ -98,6 +98,20 @@ def refine(
     """Each candidate moved downhill by random local search (see :class:`RefineSteps`),
     best first. A candidate far off a basin stays where it is; one inside it moves to the
     bottom, so a coarse candidate becomes comparable with a converged estimate."""
+    current = descend(ranked, cost, meters_per_pixel, alt_range, generator, steps)
+    return current.take(torch.argsort(current.costs, stable=True))
+
+
+def descend(
+    ranked: Ranked,
+    cost: CostFunction,
+    meters_per_pixel: float,
+    alt_range: tuple[float, float],
+    generator: torch.Generator,
+    steps: RefineSteps = RefineSteps(),
+) -> Ranked:
+    """:func:`refine` without the final sort: candidate i of the result descends from
+    candidate i of ``ranked`` (the order of a set of tracks is kept)."""
     current = ranked
     count = len(current)
     for round_index in range(steps.rounds if count else 0):
@@ -115,7 +129,7 @@ def refine(
         pool = Particles.concat([current.particles, spawned])
         index = choice * count + torch.arange(count, device=pool.device)
         current = Ranked(pool.take(index), options.gather(0, choice[None])[0])
-    return current.take(torch.argsort(current.costs, stable=True))
+    return current
 
 
 def scatter(
