@@ -330,6 +330,35 @@ class GridConfig:
 
 
 @dataclass(frozen=True)
+class SequenceConfig:
+    """Sequence matching for the first fix (``filter.search.sequence.*``,
+    :mod:`localization.sequence`): the structured search's peaks of the first frame (and
+    of a recovery) followed through the odometry, each under its own running cost; when
+    the sequence agrees on one place, the particles are seeded there."""
+
+    enabled: bool = True
+    frames: Annotated[int, Range(1, 10_000)] = 5
+    """Frames (the first included) before the sequence may agree."""
+    steady_frames: Annotated[int, Range(1, 10_000)] = 3
+    """The leading place must have led by ``margin`` this many frames in a row."""
+    margin: Annotated[float, Range(0.0, 10.0)] = 0.02
+    """In each of those frames, the leading track's mean cost must be this much lower
+    (relative) than that of the best track more than ``apart_m`` from it."""
+    apart_m: Annotated[float, Range(0.0, 10_000.0, unit="m")] = 30.0
+    """A rival place lies this far from the leading track (the suite's look-alike blocks
+    are 64-92 m apart; the true block's own tracks lie within a few metres)."""
+    frames_max: Annotated[int, Range(1, 10_000)] = 40
+    """Tracks followed this many frames without agreeing are begun again from the frame's
+    structured search (the true place may not have been among the first peaks)."""
+    spread_m: Annotated[float, Range(0.0, 100.0, unit="m")] = 2.0
+    """The seeded particles scatter by this around the agreed place (1 sigma,
+    horizontal metres; altitude 1.5x, yaw this many degrees)."""
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
+
+
+@dataclass(frozen=True)
 class SearchConfig:
     """The global search over the whole map (``filter.search.*``, :mod:`localization.search`
     for the ranking, :mod:`localization.moves` for the moves that use it)."""
@@ -342,6 +371,7 @@ class SearchConfig:
     explore: ExploreConfig = field(default_factory=ExploreConfig)
     recheck: RecheckConfig = field(default_factory=RecheckConfig)
     grid: GridConfig = field(default_factory=GridConfig)
+    sequence: SequenceConfig = field(default_factory=SequenceConfig)
 
     def __post_init__(self) -> None:
         _not_negative(self.candidates, "search.candidates")

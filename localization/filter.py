@@ -38,6 +38,7 @@ from localization.motion import (
 from localization.moves import AltitudeWindow, SearchMoves
 from localization.resampling import RESAMPLERS
 from localization.roughening import roughen
+from localization.sequence import SequenceMatcher
 from localization.state import CostFunction, Measurement, Particles
 from mafs_tools.errors import ConfigError
 
@@ -122,7 +123,7 @@ class ParticleFilter:
 
     State between frames: the ``particles``, the particle ``count`` the next resampling
     draws, the odometry's ``climb``, the ``convergence`` over the frames and the global
-    ``moves`` (which remember the recent views)."""
+    ``moves`` (which remember the recent views) and the first fix's ``sequence`` matching."""
 
     def __init__(self, config: FilterConfig, semantic_map: SemanticMap, seed: int = 0) -> None:
         if config.likelihood.scale is None:
@@ -142,6 +143,7 @@ class ParticleFilter:
         self.climb = Climb()
         self.convergence = Convergence(config, semantic_map.meters_per_pixel)
         self.moves = SearchMoves(config, semantic_map, self.generator)
+        self.sequence = SequenceMatcher(config.search.sequence, self.moves)
 
     def initialise(
         self, centre_class: int | None = None, prior: initial.PriorPose | None = None
@@ -178,6 +180,7 @@ class ParticleFilter:
         particles = self._start(self.particles, measurement)
         self.moves.remember(cost, odometry)
         particles = self._predict(particles, odometry, measurement.yaw_range())
+        particles = self.sequence.frame(particles, odometry, measurement, self.altitude_window())
         weighed = self._weigh(particles, measurement)
         weighed, current, mode_costs = self._find_modes(weighed, cost)
         cost_at_estimate = partial(
@@ -185,6 +188,7 @@ class ParticleFilter:
         )
         verdict = self.convergence.judge(current, odometry, cost_at_estimate)
         current = replace(current, converged=verdict.converged)
+        self.sequence.settle(verdict.converged)
         particles, reseeded = self._recover(weighed, verdict, measurement)
         particles, ess = self._resample(particles, current, reseeded)
         particles = self._explore(particles, current, measurement)
@@ -217,22 +221,19 @@ class ParticleFilter:
 
     def _start(self, particles: Particles, measurement: Measurement) -> Particles:
         """On the first frame, a uniform start becomes the best poses of a global search
-        (when the measurement has a search cost) or uniform draws within the compass
-        heading (when it has one); otherwise ``particles`` as they are."""
+        (when the measurement has a search cost; structured peaks begin the sequence
+        matching) or uniform draws in the compass heading; else ``particles`` as they are."""
         c = self.config
         first = self.convergence.frame == 0
         known = measurement.search is not None or measurement.heading is not None
         if first and c.init.method == "uniform" and known:
-            return self.moves.draw(
-                len(particles), measurement, c.search.candidates, self.altitude_window()
-            )
+            window = self.altitude_window()
+            particles = self.moves.draw(len(particles), measurement, c.search.candidates, window)
+            self.sequence.begin()
         return particles
 
     def _predict(
-        self,
-        particles: Particles,
-        odometry: Odometry | None,
-        yaw_range: tuple[float, float] | None,
+        self, particles: Particles, odometry: Odometry | None, yaw_range: tuple[float, float] | None
     ) -> Particles:
         """Move the particles by the odometry (with noise), then keep their altitudes in
         the flight-long window and their yaws in the compass heading's ``yaw_range``
@@ -306,6 +307,7 @@ class ParticleFilter:
             measurement,
             self.altitude_window(),
         )
+        self.sequence.begin()
         self.count = self.config.particles
         return particles, reseeded
 
@@ -341,8 +343,7 @@ class ParticleFilter:
     def _explore(
         self, particles: Particles, current: Estimate, measurement: Measurement
     ) -> Particles:
-        """While not converged, fresh particles over the whole map
-        (:meth:`localization.moves.SearchMoves.explore`)."""
+        """While not converged, fresh particles (:meth:`localization.moves.SearchMoves.explore`)."""
         if current.converged or self.config.search.explore.share <= 0:
             return particles
         return self.moves.explore(particles, measurement, self.altitude_window())

@@ -20,7 +20,7 @@ from functools import partial
 import torch
 
 from localization import initial, search
-from localization.config import FilterConfig
+from localization.config import FilterConfig, GridConfig
 from localization.correlation import MapCorrelator
 from localization.estimate import Estimate
 from localization.maps import SemanticMap
@@ -65,6 +65,8 @@ class SearchMoves:
         )
         self.correlator = MapCorrelator(semantic_map, config.search.grid)
         self.frames = 0
+        self.peaks: Ranked | None = None
+        """The latest :meth:`draw`'s structured peaks (None: it drew otherwise)."""
 
     def remember(self, cost: CostFunction, odometry: Odometry | None) -> None:
         """Keep this frame's cost function and the odometry into it (rechecks)."""
@@ -144,11 +146,13 @@ class SearchMoves:
         cost, or uniform ones without one (or when ``candidates`` are no more than
         ``count``)."""
         search_cost, yaws = measurement.search, measurement.yaw_range()
+        self.peaks = None
         if search_cost is None or not is_search(candidates, count):
             return initial.uniform(count, self.map, window, self.generator, yaw_range=yaws)
         if structured and self.structured(measurement):
             peaks = min(count, self.config.search.grid.peaks)
-            return self.around(self.correlate(measurement, window, peaks=peaks), count, window)
+            self.peaks = self.correlate(measurement, window, peaks=peaks)
+            return self.around(self.peaks, count, window)
         return self.rank(candidates, count, search_cost, window, yaws).particles
 
     def explore(
@@ -264,7 +268,7 @@ class SearchMoves:
         ranking."""
         settings = self.config.search.recheck
         if self.structured(measurement):
-            grid = self._recheck_grid(current, measurement, window)
+            grid = recheck_grid(self.config.search.grid, current, measurement, window)
             ranked = self.correlate(*grid, peaks=4 * settings.keep)
         elif measurement.search is not None:
             ranked = self.rank(
@@ -283,16 +287,16 @@ class SearchMoves:
             far &= gap * self.map.meters_per_pixel > reach_m
         return ranked.take(torch.nonzero(far).reshape(-1)[: settings.keep])
 
-    def _recheck_grid(
-        self, current: Estimate, measurement: Measurement, window: AltitudeWindow
-    ) -> tuple[Measurement, AltitudeWindow, tuple[float, float]]:
-        """The structured recheck's arguments: the altitudes within one coarse step of the
-        estimate's (inside ``window``) and the headings within
-        ``search.grid.recheck_yaw_deg`` of its (the compass's, when the frame has one)."""
-        grid = self.config.search.grid
-        alt, yaw = current.mode.alt, current.mode.yaw
-        low = min(max(window[0], alt / grid.alt_ratio), window[1])
-        high = max(min(window[1], alt * grid.alt_ratio), low)
-        span = grid.recheck_yaw_deg
-        heading = measurement.yaw_range()
-        return measurement, (low, high), (yaw - span, 2 * span) if heading is None else heading
+
+def recheck_grid(
+    grid: GridConfig, current: Estimate, measurement: Measurement, window: AltitudeWindow
+) -> tuple[Measurement, AltitudeWindow, tuple[float, float]]:
+    """The structured recheck's arguments: the altitudes within one coarse step of the
+    estimate's (inside ``window``) and the headings within ``grid.recheck_yaw_deg`` of
+    its (the compass's, when the frame has one)."""
+    alt, yaw = current.mode.alt, current.mode.yaw
+    low = min(max(window[0], alt / grid.alt_ratio), window[1])
+    high = max(min(window[1], alt * grid.alt_ratio), low)
+    span = grid.recheck_yaw_deg
+    heading = measurement.yaw_range()
+    return measurement, (low, high), (yaw - span, 2 * span) if heading is None else heading

@@ -1,0 +1,198 @@
+"""Sequence matching for the first fix (issue 22 item 3): the structured search's peaks
+followed through the odometry, a place declared when the sequence agrees.
+
+On a map of look-alike places (a suburb of near-identical blocks) one view fits several
+places equally well: on the ``repetitive`` suite the true block's peak ranks 10th-46th
+of 1,024 on the first frame, 6-19 % worse than the best look-alike. The particle filter
+weighs one frame at a time, and its resampling starves a peak that starts behind. Here
+every peak is a *track* that is kept whatever its cost: each frame it moves by the
+odometry (no noise), descends under the frame's full cost (a small local search, so the
+odometry's drift does not pull it off its place) and adds that cost to its sum. A wrong
+block fits the first views but not the sequence: after 5-12 frames the true track leads
+the best track elsewhere (``benchmarks/sequence_separation.py``, docs/benchmarks.md).
+
+Pure functions of tracks, a cost function and a generator; :class:`SequenceMatcher` holds
+one flight's tracks, says when the sequence agrees and seeds the filter's particles there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from localization.config import SequenceConfig
+from localization.motion import Odometry
+from localization.moves import SearchMoves
+from localization.search import Ranked, RefineSteps, descend, scatter
+from localization.state import CostFunction, Measurement, Particles
+
+FOLLOW_STEPS = RefineSteps(rounds=3, spawn=8, xy_m=2.0, alt_m=2.0, yaw_deg=1.0)
+"""Each frame's descent of a track: the odometry's error over one frame (3 % of a 50 m
+step plus 0.5 m, 0.5 deg of yaw on the ``paper`` preset) is well inside its reach."""
+
+
+def advance(particles: Particles, odometry: Odometry, meters_per_pixel: float) -> Particles:
+    """The poses one frame later, moved by ``odometry`` exactly (no noise): the
+    arithmetic of :func:`localization.motion.predict` without its noise, the inverse of
+    :func:`localization.search.retrace`."""
+    east, north = odometry.east_north(particles.yaw)
+    return particles.replace(
+        col=particles.col + east / meters_per_pixel,
+        row=particles.row - north / meters_per_pixel,
+        alt=particles.alt + odometry.dalt_m,
+        yaw=torch.remainder(particles.yaw + odometry.dyaw_deg, 360.0),
+    )
+
+
+@dataclass(frozen=True)
+class Tracks:
+    """M place hypotheses followed frame by frame: ``poses`` (M,) at the newest frame,
+    ``total`` (M,) float32 the sum of each one's costs over ``frames`` frames (the cost
+    function's units)."""
+
+    poses: Particles
+    total: torch.Tensor
+    frames: int
+
+    @classmethod
+    def start(cls, ranked: Ranked) -> Tracks:
+        """One track per pose of ``ranked`` (a search's peaks with their costs)."""
+        if len(ranked) == 0:
+            raise ValueError("sequence matching needs at least one peak")
+        return cls(ranked.particles, ranked.costs.clone(), 1)
+
+    def mean(self) -> torch.Tensor:
+        """(M,) mean cost per frame of every track."""
+        return self.total / self.frames
+
+    def gaps_px(self, track: int) -> torch.Tensor:
+        """(M,) horizontal distance (working pixels) of every track from ``track``."""
+        poses = self.poses
+        return torch.hypot(poses.col - poses.col[track], poses.row - poses.row[track])
+
+
+def follow(
+    tracks: Tracks,
+    odometry: Odometry,
+    cost: CostFunction,
+    meters_per_pixel: float,
+    window: tuple[float, float],
+    generator: torch.Generator,
+) -> Tracks:
+    """``tracks`` one frame on: moved by ``odometry`` (:func:`advance`), each descended
+    under ``cost`` (:data:`FOLLOW_STEPS`; altitudes in ``window``, metres) and its cost
+    there added to its sum."""
+    moved = advance(tracks.poses, odometry, meters_per_pixel)
+    moved = moved.replace(alt=moved.alt.clamp(*window))
+    ranked = descend(
+        Ranked(moved, cost(moved)), cost, meters_per_pixel, window, generator, FOLLOW_STEPS
+    )
+    return Tracks(ranked.particles, tracks.total + ranked.costs, tracks.frames + 1)
+
+
+def margin(tracks: Tracks, leader: int, apart_px: float, floor: float) -> float:
+    """How much better the ``leader`` track fits the sequence than the best track more
+    than ``apart_px`` working pixels from it: (rival - leader) / leader of their mean
+    costs, the leader's taken as at least ``floor`` (the filter's ``cost_floor``: two
+    near-perfect fits do not differ by a ratio); inf: no track that far."""
+    apart = tracks.gaps_px(leader) > apart_px
+    if not bool(apart.any()):
+        return float("inf")
+    mean = tracks.mean()
+    best = float(mean[leader])
+    return (float(mean[apart].min()) - best) / max(best, floor, 1e-9)
+
+
+@dataclass(frozen=True)
+class Lead:
+    """The place that leads the sequence by ``settings.margin``: ``track``, the leading
+    track's index (-1: none does), and ``frames``, in how many frames in a row it (or a
+    track within ``settings.apart_m`` of it: the same place) has led so."""
+
+    track: int = -1
+    frames: int = 0
+
+
+def lead(
+    previous: Lead, tracks: Tracks, settings: SequenceConfig, meters_per_pixel: float, floor: float
+) -> Lead:
+    """This frame's :class:`Lead` after ``previous``: the track of the lowest mean cost,
+    when it beats every track more than ``settings.apart_m`` from it by
+    ``settings.margin`` (:func:`margin`, costs taken as at least ``floor``)."""
+    apart_px = settings.apart_m / meters_per_pixel
+    leader = int(torch.argmin(tracks.total))
+    if margin(tracks, leader, apart_px, floor) < settings.margin:
+        return Lead()
+    same = previous.track >= 0 and float(tracks.gaps_px(leader)[previous.track]) <= apart_px
+    return Lead(leader, previous.frames + 1 if same else 1)
+
+
+def agreed(lead: Lead, tracks: Tracks, settings: SequenceConfig) -> bool:
+    """Whether the sequence agrees on ``lead``'s place: it has led by the margin for
+    ``settings.steady_frames`` frames in a row, and ``settings.frames`` frames have been
+    followed."""
+    return tracks.frames >= settings.frames and lead.frames >= settings.steady_frames
+
+
+class SequenceMatcher:
+    """One flight's sequence matching: tracks begun from the structured peaks of the
+    global ``moves``' latest draw (the first frame's, a recovery's), followed each frame
+    until the sequence agrees on a place, the filter converges, or
+    ``settings.frames_max`` frames pass (then begun again from a fresh structured
+    search)."""
+
+    def __init__(self, settings: SequenceConfig, moves: SearchMoves) -> None:
+        self.settings = settings
+        self.moves = moves
+        self.tracks: Tracks | None = None
+        self.lead = Lead()
+
+    def begin(self) -> None:
+        """Follow the peaks of the moves' latest draw from now on (none, or matching
+        disabled: stop)."""
+        peaks = self.moves.peaks
+        usable = self.settings.enabled and peaks is not None and len(peaks) > 0
+        self._start(peaks if usable else None)
+
+    def _start(self, peaks: Ranked | None) -> None:
+        self.tracks = None if peaks is None else Tracks.start(peaks)
+        self.lead = Lead() if self.tracks is None else self._lead(Lead(), self.tracks)
+
+    def _lead(self, previous: Lead, tracks: Tracks) -> Lead:
+        mpp, floor = self.moves.map.meters_per_pixel, self.moves.config.cost_floor
+        return lead(previous, tracks, self.settings, mpp, floor)
+
+    def settle(self, converged: bool) -> None:
+        """Drop the tracks once the filter has ``converged`` (a fix is held)."""
+        if converged:
+            self._start(None)
+
+    def frame(
+        self,
+        particles: Particles,
+        odometry: Odometry | None,
+        measurement: Measurement,
+        window: tuple[float, float],
+    ) -> Particles:
+        """Follow the tracks into this frame (``odometry`` into it; its full cost;
+        altitudes in ``window``, metres): when the sequence agrees (:func:`agreed`),
+        ``particles`` are replaced by as many equally weighted ones around the agreed
+        place (``settings.spread_m`` horizontally, 1.5x that in metres of altitude, that
+        many degrees of yaw) and the tracks stop; otherwise ``particles`` as they are."""
+        if self.tracks is None or odometry is None:
+            return particles
+        mpp = self.moves.map.meters_per_pixel
+        generator = self.moves.generator
+        tracks = follow(self.tracks, odometry, measurement.cost, mpp, window, generator)
+        self.tracks, self.lead = tracks, self._lead(self.lead, tracks)
+        if not agreed(self.lead, tracks, self.settings):
+            if tracks.frames >= self.settings.frames_max and self.moves.structured(measurement):
+                self._start(self.moves.correlate(measurement, window))
+            return particles
+        place = tracks.poses.take(torch.tensor([self.lead.track], device=tracks.poses.device))
+        self._start(None)
+        spread = self.settings.spread_m
+        sigma = (spread, 1.5 * spread, spread)
+        cloud = scatter(place, len(particles), sigma, mpp, window, generator)
+        return cloud.replace(log_w=torch.zeros(len(particles), device=cloud.device))
