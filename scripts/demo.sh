@@ -17,11 +17,11 @@ out=${1:-demo-output}
 mafs=${MAFS:-.venv/bin/mafs}
 scale=${DEMO_SCALE:-full}
 if [ "$scale" = toy ]; then
-    zoom=17; train_length=300; test_length=500; every_s=5; epochs=2; particles=2000
-    frame_width=320; train_set="--set input_size=128"; every_frame=2
+    zoom=17; train_length=300; test_length=500; every_s=5; particles=2000
+    frame_width=320; train_set="--set input_size=128 --set stages.0.epochs=2"; every_frame=2
 else
-    # the CPU recipe's own settings (192 px input, 16 epochs) on ~125 annotated frames
-    zoom=18; train_length=2500; test_length=2000; every_s=5; epochs=16; particles=5000
+    # the CPU recipe as it is (192 px input, 18 epochs) on ~125 annotated frames
+    zoom=18; train_length=2500; test_length=2000; every_s=5; particles=5000
     frame_width=480; train_set=""; every_frame=1
 fi
 map="$out/helsinki/map"
@@ -45,10 +45,10 @@ stage "4. EISeg annotations of the training frames (every $every_frame), then a 
 "$mafs" annotations from-route "$out/helsinki/train-flight" --every "$every_frame" --out "$out/annotated"
 "$mafs" annotations convert "$out/annotated" --out "$out/dataset"
 
-stage "5. SegFormer-B0, the CPU recipe: $epochs epochs from scratch (the paper: 250 from ImageNet), exported to ONNX"
+stage "5. SegFormer-B0, the CPU recipe from scratch (the paper: 250 epochs from ImageNet), exported to ONNX"
 # shellcheck disable=SC2086
 "$mafs" train segformer --recipe cpu --data "$out/dataset" --out "$out/segformer" $train_set \
-    --set stages.0.epochs="$epochs" --set val_every=1
+    --set val_every=1
 "$mafs" export "$out/segformer/best.pt" --format onnx
 
 stage "6. mafs check on every route"

@@ -1,10 +1,12 @@
 # SegFormer-B0 for UAV frames on 2 CPU cores, from random weights (no ImageNet file
 # needed): `mafs train segformer --recipe cpu`. Measured on ~250 simulated paper-preset
 # frames with a held-out flight for validation (docs/benchmarks.md, "CPU recipe"): small
-# input, one unfrozen stage (a random encoder has nothing to keep frozen), a 10x higher
-# learning rate than the paper's fine-tuning with a one-epoch warm-up, small batches (more
-# steps per minute), milder scale augmentation than the paper's 0.5-2.0 (frames of one
-# flight height), CE + Dice with median-frequency class weights.
+# input, one unfrozen stage (a random encoder has nothing to keep frozen), a 50x higher
+# learning rate than the paper's fine-tuning (5e-3: 1e-3 under-fitted, 8e-3 was unstable)
+# with a one-epoch warm-up, small batches (more steps per minute),
+# milder scale augmentation than the paper's 0.5-2.0 (frames of one flight height; widen
+# it when the flights to localise fly at other heights than the annotated ones), CE + Dice
+# with median-frequency class weights. 18 epochs of 252 frames: ~7.7 minutes of 2 cores.
 model: segformer
 num_classes: 7
 input_size: 192
@@ -14,8 +16,8 @@ scale_max: 1.5
 rotate_deg: 180.0
 schema: mafs-uav
 stages:
-  - {name: unfrozen, epochs: 16, batch_size: 4, freeze_encoder: false}
-lr: 1.0e-3
+  - {name: unfrozen, epochs: 18, batch_size: 4, freeze_encoder: false}
+lr: 5.0e-3
 weight_decay: 1.0e-2
 warmup_epochs: 1
 loss: ce+dice
