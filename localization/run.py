@@ -44,6 +44,7 @@ from mafs_tools.camera import Camera
 from mafs_tools.classes import SemanticClass, uav_to_sat_lut
 from mafs_tools.dataset import MapDir, RouteDir
 from mafs_tools.dataset.atomic import atomic_write_json, atomic_write_text
+from mafs_tools.dataset.frames import COMPASS_COLUMN
 from mafs_tools.dataset.layout import RunLayout
 from mafs_tools.errors import (
     ConfigError,
@@ -68,9 +69,6 @@ __all__ = [
 ]
 
 _log = logging.getLogger(__name__)
-
-COMPASS_COLUMN = "compass_yaw_deg"
-"""The telemetry column of the heading the drone reports (docs/dataset-format.md)."""
 
 METHOD_NAMES: dict[str, str] = {
     "swa": "SWA-PF",

@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 from mafs_tools.camera import Camera
 from mafs_tools.dataset import FrameTable
 from mafs_tools.dataset.atomic import atomic_write_bytes, atomic_write_json, encode_image
-from mafs_tools.dataset.frames import YAW_UNKNOWN
+from mafs_tools.dataset.frames import COMPASS_COLUMN, SENSOR_YAW_SOURCES, YAW_UNKNOWN
 from mafs_tools.dataset.guard import remove_previous_run, remove_stale_temp_files
 from mafs_tools.dataset.layout import RouteLayout
 from mafs_tools.dataset.plausible import MAX_ALTITUDE_M, altitude_problem, first_jump, jump_message
@@ -439,20 +439,35 @@ class ResumableFrameWriter:
         self.state_path.unlink(missing_ok=True)
 
 
+def compass_readings(yaw_deg: Sequence[float], sources: Sequence[str]) -> NDArray[np.float64]:
+    """(N,) the heading the aircraft reported at each frame (the ``compass_yaw_deg``
+    column: ``mafs localize``'s yaw prior), degrees: the yaw where it came from the
+    aircraft's own reading (a ``yaw_source`` of
+    :data:`~mafs_tools.dataset.frames.SENSOR_YAW_SOURCES`), NaN where it is a course over
+    the ground or unknown (a course is no compass)."""
+    yaw = np.asarray(yaw_deg, dtype=np.float64)
+    sensor = np.array([source in SENSOR_YAW_SOURCES for source in sources], dtype=bool)
+    return np.where(sensor, yaw, np.nan)
+
+
 def selected_frame_table(selected: Sequence[SelectedFrame], image_format: str) -> FrameTable:
-    """The ``telemetry.csv`` table of the kept frames."""
+    """The ``telemetry.csv`` table of the kept frames, with the reported heading as
+    ``compass_yaw_deg`` (:func:`compass_readings`)."""
+    yaw = [s.yaw_deg for s in selected]
+    sources = [s.yaw_source for s in selected]
     return FrameTable.build(
         frame=[s.name(image_format) for s in selected],
         time_s=[s.time_s for s in selected],
         lat=[s.lat for s in selected],
         lon=[s.lon for s in selected],
         alt_m=[s.alt_m for s in selected],
-        yaw_deg=[s.yaw_deg for s in selected],
+        yaw_deg=yaw,
         extra={
             "gimbal_yaw_deg": [s.gimbal_yaw_deg for s in selected],
             "video_frame": [float(s.video_frame) for s in selected],
             "laplacian_var": [s.laplacian_var for s in selected],
-            "yaw_source": [s.yaw_source for s in selected],
+            "yaw_source": sources,
+            COMPASS_COLUMN: compass_readings(yaw, sources),
         },
     )
 
@@ -818,7 +833,8 @@ def photo_frame_table(
 ) -> FrameTable:
     """The ``telemetry.csv`` table of the kept photos (frame = the photo's stem with the
     output format's suffix); a photo without a heading gets the course between its
-    neighbours (``yaw_source`` ``track``), else none (``unknown``)."""
+    neighbours (``yaw_source`` ``track``), else none (``unknown``); the headings the
+    images carry are its ``compass_yaw_deg`` (:func:`compass_readings`)."""
     heights = [_photo_height(meta, config) for meta in kept]
     lat = np.array([m.lat for m in kept])
     lon = np.array([m.lon for m in kept])
@@ -841,6 +857,7 @@ def photo_frame_table(
             "gps_alt_m": [m.gps_alt_m for m in kept],
             "gimbal_pitch_deg": [m.pitch_deg for m in kept],
             "yaw_source": sources,
+            COMPASS_COLUMN: compass_readings(yaw, list(sources)),
         },
     )
 

@@ -43,6 +43,13 @@ def is_bare_name(name: str) -> bool:
 REQUIRED_COLUMNS = ("frame", "time_s", "lat", "lon", "alt_m", "yaw_deg")
 ODOMETRY_COLUMNS = ("odom_forward_m", "odom_right_m", "odom_dyaw_deg", "odom_dalt_m")
 """Optional odometry into each frame from the previous one (docs/dataset-format.md)."""
+COMPASS_COLUMN = "compass_yaw_deg"
+"""Optional column: the heading the drone reports (its compass / attitude estimate, not a
+course derived from the GNSS track), degrees; the yaw prior of ``mafs localize``."""
+SENSOR_YAW_SOURCES = frozenset({"gimbal", "drone", "exif_direction"})
+"""``yaw_source`` values that are the aircraft's own heading reading (an SRT's ``gb_yaw``
+or ``drone_yaw``, a flight log's yaw, a photo's XMP yaw or EXIF image direction), so a
+``compass_yaw_deg``; ``track``, ``gps_track`` (courses over the ground) are not."""
 KIDNAPPED_COLUMN = "kidnapped"
 """Optional column: 1 on a row whose position was moved on purpose since the previous row
 (a simulated kidnapping, ``mafs simulate --kidnap-frame``); the speed limit does not apply

@@ -19,6 +19,7 @@ from localization.online import CapturedFrame, FixSink, FrameSource, MotionSourc
 from localization.types import LocalizeOptions
 from mafs_tools.camera import Camera
 from mafs_tools.dataset import MapDir, RouteDir
+from mafs_tools.dataset.frames import COMPASS_COLUMN
 from mafs_tools.dataset.layout import RouteLayout, RunLayout
 from mafs_tools.errors import InputError
 from mafs_tools.masks import Mask
@@ -132,7 +133,6 @@ def _motion(job: OnlineJob, route: RouteDir | None) -> MotionSource:
         return _track_motion(job.telemetry, job.time_offset_s)
     if route is not None:
         from localization.odometry import odometry_sequence
-        from localization.run import COMPASS_COLUMN
 
         compass = route.frames.extra.get(COMPASS_COLUMN)
         headings = None if compass is None else [float(h) for h in compass]

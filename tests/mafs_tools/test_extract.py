@@ -83,6 +83,8 @@ def test_extracted_frames_match_the_trajectory_and_the_crops(scene: dict, tmp_pa
     assert np.abs(angle_difference_deg(f.yaw_deg, yaw)).max() < 0.5
     np.testing.assert_allclose(f.alt_m, 40.0, atol=0.01)
     assert set(f.extra["yaw_source"]) == {"gimbal"}
+    # The SRT's gimbal heading is the aircraft's own reading: localize's compass prior.
+    np.testing.assert_allclose(f.extra["compass_yaw_deg"], f.yaw_deg, atol=1e-9)
     # Frame times are presentation times: multiples of 1/30 s, 0.5 s apart.
     np.testing.assert_allclose(np.diff(f.time_s), 0.5, atol=1 / FPS + 1e-6)
     later = scene["pose"](f.time_s + 0.1)
@@ -295,6 +297,7 @@ def test_flight_log_supplies_yaw_for_an_srt_without_it(scene: dict, tmp_path: Pa
     table2 = read_telemetry_csv(out2 / "route" / "telemetry.csv")
     expected = np.degrees(np.arctan2(70, -25 * 1.0)) % 360  # col +70 px/s, row +25 px/s
     assert set(table2.extra["yaw_source"]) <= {"track", "track-held"}
+    assert np.isnan(table2.extra["compass_yaw_deg"]).all()  # a course over the ground is no compass
     assert abs(((table2.yaw_deg[1:-1] - expected + 180) % 360) - 180).max() < 3
 
 

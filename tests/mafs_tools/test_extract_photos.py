@@ -217,6 +217,9 @@ def test_flight_yaw_then_image_direction_then_the_course(tmp_path: Path):
     assert [r["yaw_source"] for r in rows] == ["drone", "exif_direction", "track", "track"]
     assert float(rows[0]["yaw_deg"]) == pytest.approx(273.2)
     assert float(rows[1]["yaw_deg"]) == pytest.approx(12.5)
+    compass = [r["compass_yaw_deg"] for r in rows]  # the images' headings, not the courses
+    assert [float(c) for c in compass[:2]] == pytest.approx([273.2, 12.5])
+    assert compass[2:] == ["", ""]
     east, north = local_offsets_m(
         lon=np.array([lon0, lon0 + 0.0006]), lat=np.array([lat0 + 0.0003, lat0 + 0.0006]),
         lon0=lon0, lat0=lat0,
