@@ -337,6 +337,11 @@ class SequenceConfig:
     the sequence agrees on one place, the particles are seeded there."""
 
     enabled: bool = True
+    headed_only: bool = True
+    """Match only when the frame carries a compass heading (a yaw prior): without one the
+    look-alikes include every rotation of a place, and on the ``repetitive`` suite with the
+    yaw prior off (8 routes x 1) the 2 % margin declared a wrong block on one route for 19
+    frames, where the filter alone says "not converged"; false: match without a heading."""
     frames: Annotated[int, Range(1, 10_000)] = 5
     """Frames (the first included) before the sequence may agree."""
     steady_frames: Annotated[int, Range(1, 10_000)] = 3

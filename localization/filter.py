@@ -229,7 +229,7 @@ class ParticleFilter:
         if first and c.init.method == "uniform" and known:
             window = self.altitude_window()
             particles = self.moves.draw(len(particles), measurement, c.search.candidates, window)
-            self.sequence.begin()
+            self.sequence.begin(measurement.heading is not None)
         return particles
 
     def _predict(
@@ -307,7 +307,7 @@ class ParticleFilter:
             measurement,
             self.altitude_window(),
         )
-        self.sequence.begin()
+        self.sequence.begin(measurement.heading is not None)
         self.count = self.config.particles
         return particles, reseeded
 

@@ -148,11 +148,13 @@ class SequenceMatcher:
         self.tracks: Tracks | None = None
         self.lead = Lead()
 
-    def begin(self) -> None:
-        """Follow the peaks of the moves' latest draw from now on (none, or matching
-        disabled: stop)."""
+    def begin(self, headed: bool) -> None:
+        """Follow the peaks of the moves' latest draw from now on (none, matching disabled,
+        or no compass heading on the frame (``headed`` false) while ``settings.headed_only``:
+        stop)."""
         peaks = self.moves.peaks
-        usable = self.settings.enabled and peaks is not None and len(peaks) > 0
+        allowed = self.settings.enabled and (headed or not self.settings.headed_only)
+        usable = allowed and peaks is not None and len(peaks) > 0
         self._start(peaks if usable else None)
 
     def _start(self, peaks: Ranked | None) -> None:

@@ -6,6 +6,7 @@ its particles at the agreed place."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -29,7 +30,7 @@ from localization.motion import Odometry
 from localization.observation import Observation, frame_offsets, observation_from_mask
 from localization.search import Ranked, retrace
 from localization.sequence import Lead, Tracks, advance, agreed, follow, lead, margin
-from localization.state import CostFunction, Measurement, Particles
+from localization.state import CostFunction, Measurement, Particles, YawPrior
 from mafs_tools.camera import Camera
 from mafs_tools.errors import ConfigError
 from mafs_tools.geo import Bounds, MapGeoref
@@ -40,6 +41,8 @@ BLOCK = 48
 ALT = 45.0
 STEP_M = 12.0
 SETTINGS = SequenceConfig(frames=3, steady_frames=2, margin=0.02, apart_m=20.0)
+HEADING = YawPrior(90.0, 5.0)
+"""The compass heading of the flight (east), which the matching needs by default."""
 FLOOR = 0.1
 
 
@@ -204,7 +207,7 @@ def test_the_filter_seeds_its_particles_where_the_sequence_agrees() -> None:
         view, search_cost = _cost(smap, col, row, samples=128)
         _, cost = _cost(smap, col, row)
         odometry = None if frame == 0 else Odometry(forward_m=STEP_M)
-        result = pf.step(odometry, Measurement(cost, search_cost, view))
+        result = pf.step(odometry, Measurement(cost, search_cost, view, heading=HEADING))
         e = result.estimate.mode
         errors.append(math.hypot(e.col - col, e.row - row) * mpp)
         converged.append(result.estimate.converged)
@@ -217,15 +220,26 @@ def test_the_filter_seeds_its_particles_where_the_sequence_agrees() -> None:
     )  # never a wrong fix
 
 
-def test_sequence_matching_off_begins_no_tracks() -> None:
+@pytest.mark.parametrize(
+    ("settings", "heading", "follows"),
+    [
+        (SequenceConfig(enabled=False), HEADING, False),
+        (SETTINGS, None, False),  # no compass heading: no matching (headed_only)
+        (replace(SETTINGS, headed_only=False), None, True),
+        (SETTINGS, HEADING, True),
+    ],
+)
+def test_sequence_matching_begins_only_when_enabled_and_headed(
+    settings: SequenceConfig, heading: YawPrior | None, follows: bool
+) -> None:
     smap = _suburb()
-    pf = ParticleFilter(_config(SequenceConfig(enabled=False)), smap, seed=0)
+    pf = ParticleFilter(_config(settings), smap, seed=0)
     pf.initialise()
     col, row = _flight(smap, 1)[0]
     view, search_cost = _cost(smap, col, row, samples=128)
     _, cost = _cost(smap, col, row)
-    pf.step(None, Measurement(cost, search_cost, view))
-    assert pf.sequence.tracks is None
+    pf.step(None, Measurement(cost, search_cost, view, heading=heading))
+    assert (pf.sequence.tracks is not None) == follows
 
 
 def test_the_sequence_settings_are_checked() -> None:
