@@ -439,7 +439,9 @@ class ResumableFrameWriter:
         self.state_path.unlink(missing_ok=True)
 
 
-def compass_readings(yaw_deg: Sequence[float], sources: Sequence[str]) -> NDArray[np.float64]:
+def compass_readings(
+    yaw_deg: Sequence[float] | NDArray[np.float64], sources: Sequence[str]
+) -> NDArray[np.float64]:
     """(N,) the heading the aircraft reported at each frame (the ``compass_yaw_deg``
     column: ``mafs localize``'s yaw prior), degrees: the yaw where it came from the
     aircraft's own reading (a ``yaw_source`` of

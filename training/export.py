@@ -16,6 +16,7 @@ import math
 import warnings
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -66,7 +67,8 @@ def load_checkpoint(path: str | Path) -> tuple[torch.nn.Module, TrainConfig, Wei
     weights = open_weights(path)
     if weights.config is not None:
         try:
-            config = TrainConfig(**{**weights.config, "pretrained": None})
+            settings: dict[str, Any] = {**weights.config, "pretrained": None}
+            config = TrainConfig(**settings)
         except (TypeError, MafsError) as exc:
             raise CheckpointError(f"{path}: mafs checkpoint with a bad config ({exc})") from None
     else:

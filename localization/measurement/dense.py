@@ -29,7 +29,8 @@ def dense_swa_costs(
 
     view_height = max(1, round(view_width * mask.shape[0] / mask.shape[1]))
     size = (view_width, view_height)
-    ids = uav_to_sat_lut()[cv2.resize(mask, size, interpolation=cv2.INTER_NEAREST)]
+    resized = cv2.resize(mask, size, interpolation=cv2.INTER_NEAREST)
+    ids = uav_to_sat_lut()[np.asarray(resized, dtype=np.intp)]
     channel = class_channel_lut()[ids]
     u, v = np.meshgrid(
         (np.arange(view_width) + 0.5) / view_width, (np.arange(view_height) + 0.5) / view_height
@@ -78,7 +79,8 @@ def reference_loop_costs(
     import cv2
     import torch.nn.functional as F
 
-    ids = uav_to_sat_lut()[cv2.resize(mask, (resize, resize), interpolation=cv2.INTER_NEAREST)]
+    resized = cv2.resize(mask, (resize, resize), interpolation=cv2.INTER_NEAREST)
+    ids = uav_to_sat_lut()[np.asarray(resized, dtype=np.intp)]
     channel = class_channel_lut()[ids]
     onehot = torch.stack(
         [torch.from_numpy((channel == c).astype(np.float32)) for c in range(len(MODEL_CLASSES))]
