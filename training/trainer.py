@@ -144,6 +144,31 @@ def write_training_log(run_dir: Path, history: list[dict[str, Any]]) -> None:
     atomic_write_text(run_dir / TRAINING_LOG, buffer.getvalue())
 
 
+class ScalarBoard:
+    """Per-epoch scalars to TensorBoard (``folder``) when the ``tensorboard`` package is
+    installed; nothing otherwise."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        self._writer: SummaryWriter | None = None
+        self._checked = False
+
+    def write(self, row: dict[str, Any]) -> None:
+        """``train_loss``, ``val_miou``, ``val_pixel_accuracy`` and ``lr`` of a history row
+        (those it has), at step ``row["epoch"]``."""
+        if not self._checked:
+            self._checked = True
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError:
+                return
+            self._writer = SummaryWriter(str(self.folder))
+        if self._writer is not None:
+            for key in ("train_loss", "val_miou", "val_pixel_accuracy", "lr"):
+                if key in row:
+                    self._writer.add_scalar(key, row[key], row["epoch"])
+
+
 class Trainer:
     """Runs a :class:`TrainConfig` on a data folder, writing into ``run_dir``."""
 
@@ -160,8 +185,7 @@ class Trainer:
         self.run_dir = Path(run_dir)
         self.progress = progress
         """Show the per-epoch progress bar (``mafs train --quiet``: no bar)."""
-        self._board: SummaryWriter | None = None
-        self._board_checked = False
+        self._board = ScalarBoard(self.run_dir / "tensorboard")
         self.dist = _distributed()
         if device is None:
             device = f"cuda:{self.dist.local_rank}" if torch.cuda.is_available() else "cpu"
@@ -372,23 +396,9 @@ class Trainer:
                 self.history.append(row)
                 save_checkpoint(self.run_dir / "last.pt", self.state())
                 write_training_log(self.run_dir, self.history)
-                self._tensorboard(row)
+                self._board.write(row)
             if self.dist.world > 1:
                 import torch.distributed as dist
 
                 dist.barrier()
         return {"epochs": self.epoch, "best_miou": self.best, "history": self.history}
-
-    def _tensorboard(self, row: dict[str, Any]) -> None:
-        """Scalars to TensorBoard when the ``tensorboard`` package is installed."""
-        if not self._board_checked:
-            self._board_checked = True
-            try:
-                from torch.utils.tensorboard import SummaryWriter
-            except ImportError:
-                return
-            self._board = SummaryWriter(str(self.run_dir / "tensorboard"))
-        if self._board is not None:
-            for key in ("train_loss", "val_miou", "val_pixel_accuracy", "lr"):
-                if key in row:
-                    self._board.add_scalar(key, row[key], row["epoch"])
