@@ -85,6 +85,10 @@ class TrainConfig:
     """Largest batch that fits on the device; larger stage batches accumulate gradients
     (0: no limit)."""
     sync_bn: bool = False
+    ema_decay: float = 0.0
+    """Decay of the exponential moving average of the weights, per optimiser step, with a
+    warm-up (:mod:`training.ema`); validation, ``best.pt``/``last.pt`` and the export then
+    use the average. 0: no average (the training model itself), in [0, 1)."""
     pretrained: str | None = None
     """Path of initial weights (``mafs train --pretrained``): ImageNet weights (torchvision
     VGG16 or Hugging Face mit-b0), a mafs checkpoint, or the paper's released model
@@ -131,6 +135,8 @@ class TrainConfig:
             )
         if not 0 <= self.rotate_deg <= 180:
             raise ConfigError(f"rotate_deg must be in 0..180, got {self.rotate_deg}")
+        if not 0 <= self.ema_decay < 1:
+            raise ConfigError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
         for name in ("lr", "val_every"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")

@@ -4,6 +4,10 @@ One command for one CPU, one GPU or many: under ``torchrun`` (``WORLD_SIZE`` > 1
 model is wrapped in DistributedDataParallel, data is sharded by DistributedSampler, and
 rank 0 validates, logs and writes checkpoints.
 
+With ``ema_decay`` > 0 an exponential moving average of the weights (:mod:`training.ema`)
+follows every optimiser step; validation, the best epoch and the checkpoints' ``model`` are
+the average's, the training model's own weights are kept beside it for resume.
+
 A checkpoint holds the model, optimizer, scheduler, AMP scaler, epoch, best score,
 config and RNG state; data order and augmentation are seeded per epoch, so resuming
 from ``last.pt`` continues exactly as if the run had not stopped.
@@ -33,6 +37,7 @@ from mafs_tools.dataset.layout import TRAINING_LOG
 from mafs_tools.errors import CheckpointError
 from training.config import TrainConfig, dump
 from training.data import SegmentationDataset, class_weights, discover
+from training.ema import WeightAverage, checkpoint_weights, restore_weights
 from training.losses import segmentation_loss
 from training.metrics import scores, update_confusion
 from training.models.checkpoints import read_resume_checkpoint, save_checkpoint
@@ -194,6 +199,8 @@ class Trainer:
         self.train_set, self.val_set = datasets(config, data)
         model, self.pretrained_report = build_model_with_report(config, weights)
         self.model = _sync_batch_norm(config, model.to(self.device), self.dist, self.device)
+        self.average = WeightAverage(self.model, config.ema_decay) if config.ema_decay else None
+        """The weights' moving average (``ema_decay`` > 0), else None."""
         self.weights = (
             class_weights(self.train_set, config.num_classes).to(self.device)
             if config.class_weights
@@ -237,9 +244,15 @@ class Trainer:
 
     # -- checkpoints
 
+    @property
+    def evaluated(self) -> nn.Module:
+        """What validation, the checkpoints' ``model`` and so the export use: the moving
+        average when there is one, else the training model."""
+        return self.model if self.average is None else self.average.model
+
     def state(self) -> dict[str, Any]:
         return {
-            "model": self.model.state_dict(),
+            **checkpoint_weights(self.model, self.average),
             "optimizer": self.optimizer.state_dict(),
             "scheduler": self.scheduler.state_dict(),
             "scaler": self.scaler.state_dict(),
@@ -256,7 +269,7 @@ class Trainer:
         config = self.config
         state = read_resume_checkpoint(path, self.device, config.to_dict(), config.total_epochs)
         try:
-            self.model.load_state_dict(state["model"])
+            restore_weights(self.model, self.average, state)
             self.optimizer.load_state_dict(state["optimizer"])
             self.scheduler.load_state_dict(state["scheduler"])
             self.scaler.load_state_dict(state["scaler"])
@@ -329,6 +342,8 @@ class Trainer:
                 self.scaler.update()
                 self.optimizer.zero_grad(set_to_none=True)
                 self.scheduler.step()
+                if self.average is not None:
+                    self.average.update(self.model)
             total += loss.item() * len(images)
             count += len(images)
             bar.set_postfix(loss=f"{loss.item():.3f}")
@@ -337,13 +352,13 @@ class Trainer:
     @torch.no_grad()
     def confusion(self) -> NDArray[np.int64]:
         """(C, C) int64 pixel counts of the validation set, rows = truth, columns = the
-        model's argmax."""
-        self.model.eval()
+        :attr:`evaluated` model's argmax."""
+        model = self.evaluated.eval()
         matrix = np.zeros((self.config.num_classes, self.config.num_classes), dtype=np.int64)
         for images, masks in self._loader(
             self.val_set, max(1, self.config.stages[-1].batch_size), train=False
         ):
-            logits = self.model(images.to(self.device))
+            logits = model(images.to(self.device))
             matrix = update_confusion(matrix, logits.cpu(), masks)
         return matrix
 

@@ -239,6 +239,8 @@ CASES: dict[str, Callable[[Path], tuple[list[str], list[Path], str]]] = {
     "scale_min above scale_max": _set_case("scale_min=3", "scale_min"),
     "scale_min=0": _set_case("scale_min=0", "scale_min"),
     "rotate_deg=200": _set_case("rotate_deg=200", "rotate_deg"),
+    "ema_decay=1": _set_case("ema_decay=1", "ema_decay must be in [0, 1), got 1.0"),
+    "ema_decay=-0.5": _set_case("ema_decay=-0.5", "ema_decay must be in [0, 1), got -0.5"),
     "pretrained not a checkpoint": _pretrained_case,
 }
 

@@ -7,6 +7,9 @@
 # milder scale augmentation than the paper's 0.5-2.0 (frames of one flight height; widen
 # it when the flights to localise fly at other heights than the annotated ones), CE + Dice
 # with median-frequency class weights. 18 epochs of 252 frames: ~7.7 minutes of 2 cores.
+# ema_decay (per optimiser step, with a warm-up; 0 = off) would validate, keep and export a
+# moving average of the weights instead of the last step's, which swing between epochs:
+# off until a decay is measured.
 model: segformer
 num_classes: 7
 input_size: 192
@@ -27,4 +30,5 @@ seed: 0
 workers: 0        # 2 cores: a loader process would take the model's core
 amp: false
 max_device_batch: 0
+ema_decay: 0.0    # off; see the comment above
 pretrained: null
