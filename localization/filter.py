@@ -352,12 +352,14 @@ class ParticleFilter:
         self, particles: Particles, current: Estimate, reseeded: int, measurement: Measurement
     ) -> tuple[Particles, int]:
         """When one is due, the recheck for a far rival
-        (:meth:`localization.moves.SearchMoves.recheck`); returns the particles and the
-        count added."""
+        (:meth:`localization.moves.SearchMoves.recheck`), never at a place the sequence
+        matching has ruled out; returns the particles and the count added."""
         due = self.convergence.recheck_due(current.converged, bool(reseeded))
         if measurement.search is None or not due:
             return particles, 0
-        return self.moves.recheck(particles, current, measurement, self.altitude_window())
+        window = self.altitude_window()
+        ruled_out = partial(self.sequence.ruled_out, current, window)
+        return self.moves.recheck(particles, current, measurement, window, ruled_out)
 
     def _roughen(self, particles: Particles) -> Particles:
         c = self.config

@@ -48,7 +48,8 @@ def is_search(candidates: int, count: int) -> bool:
 
 class SearchMoves:
     """The global moves of one flight; ``recent`` keeps the latest frames' cost functions
-    and the odometry into each, for the recheck's comparison over several views."""
+    and the odometry into each, for the recheck's comparison over several views (and the
+    sequence matching's longer one)."""
 
     def __init__(
         self, config: FilterConfig, semantic_map: SemanticMap, generator: torch.Generator
@@ -61,7 +62,7 @@ class SearchMoves:
         self.map = semantic_map
         self.generator = generator
         self.recent: deque[tuple[CostFunction, Odometry | None]] = deque(
-            maxlen=max(1, config.search.recheck.history)
+            maxlen=max(1, config.search.recheck.history, config.search.sequence.backtrack_frames)
         )
         self.correlator = MapCorrelator(semantic_map, config.search.grid)
         self.frames = 0
@@ -222,13 +223,17 @@ class SearchMoves:
         current: Estimate,
         measurement: Measurement,
         window: AltitudeWindow,
+        ruled_out: Callable[[Particles], torch.Tensor] | None = None,
     ) -> tuple[Particles, int]:
         """Ask a global search for a place more than three DBSCAN radii from every mode
         that, once refined, fits the recent views at least as well
         (``search.recheck.ratio``) as the estimate refined the same way; add a cloud there
         holding ``modes.floor_share`` of the mass and of the particles. The modes then
         compete (no convergence is declared while both explain the view) and the views
-        to come decide. Returns the particles and the count added (0: no rival)."""
+        to come decide. ``ruled_out``: poses (M,) -> (M,) bool, which of the places that
+        fit as well longer evidence has ruled out (the sequence matching's,
+        :meth:`localization.sequence.SequenceMatcher.ruled_out`): never rivals. Returns
+        the particles and the count added (0: no rival)."""
         c = self.config
         mpp = self.map.meters_per_pixel
         search_cost = measurement.search
@@ -243,12 +248,16 @@ class SearchMoves:
         )
         held = pose_particles([current.mode], particles.device)
         held_refined = refine(Ranked(held, search_cost(held)), generator=self.generator)
-        recent = search.sequence_cost(list(self.recent), mpp)
+        recent = search.sequence_cost(list(self.recent)[-c.search.recheck.history :], mpp)
         rival_costs = recent(finalists.particles)
         held_cost = float(torch.min(recent(Particles.concat([held, held_refined.particles]))))
-        best = int(torch.argmin(rival_costs))
-        if not float(rival_costs[best]) <= c.search.recheck.ratio * max(held_cost, c.cost_floor):
+        rivals = rival_costs <= c.search.recheck.ratio * max(held_cost, c.cost_floor)
+        if ruled_out is not None and bool(rivals.any()):
+            index = torch.nonzero(rivals).reshape(-1)
+            rivals[index[ruled_out(finalists.particles.take(index))]] = False
+        if not bool(rivals.any()):
             return particles, 0
+        best = int(torch.argmin(torch.where(rivals, rival_costs, torch.inf)))
         count = max(10, round(c.modes.floor_share * len(particles)))
         rival = finalists.particles.take(torch.tensor([best], device=particles.device))
         cloud = search.scatter(rival, count, RIVAL_CLOUD_SIGMA, mpp, window, self.generator)

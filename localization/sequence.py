@@ -11,6 +11,13 @@ odometry's drift does not pull it off its place) and adds that cost to its sum. 
 block fits the first views but not the sequence: after 5-12 frames the true track leads
 the best track elsewhere (``benchmarks/sequence_separation.py``, docs/benchmarks.md).
 
+Once a place is held (the sequence agreed, or the filter converged while the tracks were
+followed), the filter's periodic recheck for a far rival does not bring back a look-alike
+that a longer sequence rules out (:meth:`SequenceMatcher.ruled_out`): the rival and the
+estimate are both followed back through the last frames (:func:`backtrack`), where the
+recheck's own few views cannot tell a suburb's look-alikes apart (they fit them within
+2-8 %).
+
 Pure functions of tracks, a cost function and a generator; :class:`SequenceMatcher` holds
 one flight's tracks, says when the sequence agrees and seeds the filter's particles there.
 """
@@ -22,9 +29,11 @@ from dataclasses import dataclass
 import torch
 
 from localization.config import SequenceConfig
+from localization.estimate import Estimate
+from localization.modes import pose_particles
 from localization.motion import Odometry
 from localization.moves import SearchMoves
-from localization.search import Ranked, RefineSteps, descend, scatter
+from localization.search import Ranked, RefineSteps, descend, retrace, scatter
 from localization.state import CostFunction, Measurement, Particles
 
 FOLLOW_STEPS = RefineSteps(rounds=3, spawn=8, xy_m=2.0, alt_m=2.0, yaw_deg=1.0)
@@ -91,6 +100,38 @@ def follow(
     return Tracks(ranked.particles, tracks.total + ranked.costs, tracks.frames + 1)
 
 
+def backtrack(
+    poses: Particles,
+    frames: list[tuple[CostFunction, Odometry | None]],
+    meters_per_pixel: float,
+    window: tuple[float, float],
+    generator: torch.Generator,
+) -> torch.Tensor:
+    """(M,) mean cost per frame of ``poses`` (M,) of the newest of ``frames`` followed
+    back through them: :func:`follow` run backwards, each older pose the newer one with
+    the odometry into it undone (:func:`localization.search.retrace`), descended under
+    that frame's cost (:data:`FOLLOW_STEPS`; altitudes in ``window``, metres).
+    ``frames``: oldest first, each frame's cost function and the odometry into it (None:
+    the flight's first frame, where the trace stops)."""
+    if not frames:
+        raise ValueError("a backtrack needs at least one frame")
+    total = torch.zeros(len(poses), device=poses.device)
+    used = 0
+    newer: Odometry | None = None
+    for cost, odometry in reversed(frames):
+        if newer is not None:
+            poses = retrace(poses, newer, meters_per_pixel)
+            poses = poses.replace(alt=poses.alt.clamp(*window))
+        ranked = descend(
+            Ranked(poses, cost(poses)), cost, meters_per_pixel, window, generator, FOLLOW_STEPS
+        )
+        poses, total, used = ranked.particles, total + ranked.costs, used + 1
+        if odometry is None:
+            break
+        newer = odometry
+    return total / used
+
+
 def margin(tracks: Tracks, leader: int, apart_px: float, floor: float) -> float:
     """How much better the ``leader`` track fits the sequence than the best track more
     than ``apart_px`` working pixels from it: (rival - leader) / leader of their mean
@@ -138,15 +179,17 @@ def agreed(lead: Lead, tracks: Tracks, settings: SequenceConfig) -> bool:
 class SequenceMatcher:
     """One flight's sequence matching: tracks begun from the structured peaks of the
     global ``moves``' latest draw (the first frame's, a recovery's), followed each frame
-    until the sequence agrees on a place, the filter converges, or
-    ``settings.frames_max`` frames pass (then begun again from a fresh structured
-    search)."""
+    until the sequence agrees on a place or the filter converges (then the place is
+    ``held`` until the next recovery), or ``settings.frames_max`` frames pass (then begun
+    again from a fresh structured search)."""
 
     def __init__(self, settings: SequenceConfig, moves: SearchMoves) -> None:
         self.settings = settings
         self.moves = moves
         self.tracks: Tracks | None = None
         self.lead = Lead()
+        self.held = False
+        """A place was found by the matching (or while it ran) since it last began."""
 
     def begin(self, headed: bool) -> None:
         """Follow the peaks of the moves' latest draw from now on (none, matching disabled,
@@ -156,6 +199,7 @@ class SequenceMatcher:
         allowed = self.settings.enabled and (headed or not self.settings.headed_only)
         usable = allowed and peaks is not None and len(peaks) > 0
         self._start(peaks if usable else None)
+        self.held = False
 
     def _start(self, peaks: Ranked | None) -> None:
         self.tracks = None if peaks is None else Tracks.start(peaks)
@@ -166,9 +210,30 @@ class SequenceMatcher:
         return lead(previous, tracks, self.settings, mpp, floor)
 
     def settle(self, converged: bool) -> None:
-        """Drop the tracks once the filter has ``converged`` (a fix is held)."""
-        if converged:
+        """Once the filter has ``converged`` while tracks are followed, the place is held
+        and the tracks are dropped."""
+        if converged and self.tracks is not None:
             self._start(None)
+            self.held = True
+
+    def ruled_out(
+        self, current: Estimate, window: tuple[float, float], poses: Particles
+    ) -> torch.Tensor:
+        """(M,) bool: which of ``poses`` (far places at the newest frame) a longer
+        sequence rules out while a place is held: followed back through the last
+        ``settings.backtrack_frames`` frames (:func:`backtrack`; altitudes in ``window``,
+        metres), their mean cost per frame trails that of the estimate ``current``
+        followed back the same way by ``settings.margin`` (relative, the estimate's
+        taken as at least the filter's ``cost_floor``). None ruled out otherwise."""
+        if not self.held or len(poses) == 0:
+            return torch.zeros(len(poses), dtype=torch.bool, device=poses.device)
+        moves = self.moves
+        frames = list(moves.recent)[-self.settings.backtrack_frames :]
+        held = pose_particles([current.mode], poses.device)
+        mpp = moves.map.meters_per_pixel
+        means = backtrack(Particles.concat([held, poses]), frames, mpp, window, moves.generator)
+        floor = max(float(means[0]), moves.config.cost_floor, 1e-9)
+        return (means[1:] - means[0]) / floor >= self.settings.margin
 
     def frame(
         self,
@@ -181,7 +246,8 @@ class SequenceMatcher:
         altitudes in ``window``, metres): when the sequence agrees (:func:`agreed`),
         ``particles`` are replaced by as many equally weighted ones around the agreed
         place (``settings.spread_m`` horizontally, 1.5x that in metres of altitude, that
-        many degrees of yaw) and the tracks stop; otherwise ``particles`` as they are."""
+        many degrees of yaw), the tracks stop and the place is held; otherwise
+        ``particles`` as they are."""
         if self.tracks is None or odometry is None:
             return particles
         mpp = self.moves.map.meters_per_pixel
@@ -194,6 +260,7 @@ class SequenceMatcher:
             return particles
         place = tracks.poses.take(torch.tensor([self.lead.track], device=tracks.poses.device))
         self._start(None)
+        self.held = True
         spread = self.settings.spread_m
         sigma = (spread, 1.5 * spread, spread)
         cloud = scatter(place, len(particles), sigma, mpp, window, generator)

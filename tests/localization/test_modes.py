@@ -28,13 +28,21 @@ from localization.consistency import (
     reference_cost,
     sustained,
 )
-from localization.estimate import Mode, cluster_modes, estimate, mode_ratio, single_mode
+from localization.estimate import (
+    Estimate,
+    Mode,
+    cluster_modes,
+    estimate,
+    mode_ratio,
+    single_mode,
+)
 from localization.filter import ParticleFilter, StepResult
 from localization.initial import PriorPose
 from localization.maps import SemanticMap
 from localization.measurement.swa import swa_costs
 from localization.modes import assign_modes
 from localization.motion import Odometry
+from localization.moves import SearchMoves
 from localization.observation import frame_offsets, observation_from_mask
 from localization.state import Measurement, Particles
 from mafs_tools.camera import Camera
@@ -359,3 +367,56 @@ def test_a_recheck_finds_the_true_place_when_the_filter_holds_its_twin(
         return
     assert rivals[3] > 0  # the recheck at the first declaration found the true place
     assert max(errors[-8:]) < 5.0 and all(converged[-8:])
+
+
+@pytest.mark.parametrize("ruled_out", [False, True])
+def test_a_recheck_never_brings_back_a_place_that_is_ruled_out(ruled_out: bool) -> None:
+    """Holding the twin of the true place over five views that show the left half's
+    channel, a recheck finds the true place and adds a cloud there; told that the true
+    place is ruled out (what the sequence matching says of a look-alike the whole flight
+    has ruled out), it adds nothing."""
+    smap, period = _twin_map()
+    mpp = smap.meters_per_pixel
+    config = FilterConfig(
+        particles=3000, altitude=AltitudeConfig(range_m=(55.0, 65.0))
+    ).with_likelihood_scale("swa")
+    generator = torch.Generator().manual_seed(0)
+    moves = SearchMoves(config, smap, generator)
+    col, row, step_m = 80.0, 120.0, 3.0
+    for frame in range(5):
+        if frame > 0:
+            row -= step_m / mpp
+        obs = observation_from_mask(_render(smap, col, row, 0.0), CAMERA, samples=512)
+        moves.remember(
+            lambda p, o=obs: swa_costs(p, o, smap), None if frame == 0 else Odometry(forward_m=3)
+        )
+    coarse = observation_from_mask(_render(smap, col, row, 0.0), CAMERA, samples=128)
+    measurement = Measurement(
+        lambda p: swa_costs(p, obs, smap), lambda p: swa_costs(p, coarse, smap)
+    )
+    twin = Mode(col=col + period, row=row, alt=ALT, yaw=0.0, spread_m=1.0, mass=1.0)
+    held = Particles(
+        torch.full((300,), col + period),
+        torch.full((300,), row),
+        torch.full((300,), ALT),
+        torch.zeros(300),
+        torch.zeros(300),
+    )
+
+    def near_truth(poses: Particles) -> torch.Tensor:
+        return torch.hypot(poses.col - col, poses.row - row) * mpp < 30.0
+
+    particles, added = moves.recheck(
+        held,
+        Estimate(twin, converged=True, modes=(twin,)),
+        measurement,
+        (55.0, 65.0),
+        near_truth if ruled_out else None,
+    )
+    if ruled_out:
+        assert added == 0 and len(particles) == 300
+        return
+    assert added > 0
+    cloud = particles.take(torch.arange(300, len(particles)))
+    gap_m = torch.hypot(cloud.col.mean() - col, cloud.row.mean() - row) * mpp
+    assert float(gap_m) < 10.0  # the rival cloud is at the true place

@@ -29,7 +29,16 @@ from localization.measurement.swa import swa_costs
 from localization.motion import Odometry
 from localization.observation import Observation, frame_offsets, observation_from_mask
 from localization.search import Ranked, retrace
-from localization.sequence import Lead, Tracks, advance, agreed, follow, lead, margin
+from localization.sequence import (
+    Lead,
+    Tracks,
+    advance,
+    agreed,
+    backtrack,
+    follow,
+    lead,
+    margin,
+)
 from localization.state import CostFunction, Measurement, Particles, YawPrior
 from mafs_tools.camera import Camera
 from mafs_tools.errors import ConfigError
@@ -213,11 +222,59 @@ def test_the_filter_seeds_its_particles_where_the_sequence_agrees() -> None:
         converged.append(result.estimate.converged)
         if frame == 0:
             assert pf.sequence.tracks is not None and pf.sequence.tracks.frames == 1
-    assert pf.sequence.tracks is None  # agreed (or converged): the tracks are dropped
+    assert pf.sequence.held and pf.sequence.tracks is None  # agreed: the place is held
+    # a recheck's far place one block north (no trees) is ruled out by the last frames;
+    # the truth, asked about while the estimate were on that block, is not
+    col, row = flight[-1]
+    truth, north = (
+        Particles(
+            torch.tensor([col]),
+            torch.tensor([r]),
+            torch.tensor([ALT]),
+            torch.tensor([90.0]),
+            torch.zeros(1),
+        )
+        for r in (row, row - BLOCK)
+    )
+    window = (40.0, 50.0)
+    assert pf.sequence.ruled_out(result.estimate, window, north).tolist() == [True]
+    wrong = replace(result.estimate, mode=replace(result.estimate.mode, row=row - BLOCK))
+    assert pf.sequence.ruled_out(wrong, window, truth).tolist() == [False]
+    fresh = ParticleFilter(_config(SETTINGS), smap, seed=0).sequence
+    assert not fresh.ruled_out(result.estimate, window, north).any()  # nothing held
     assert converged[-1] and errors[-1] < 3.0
     assert not any(
         c and e > 10.0 for c, e in zip(converged, errors, strict=True)
     )  # never a wrong fix
+
+
+def test_backtrack_tells_the_true_block_from_its_look_alike_over_the_frames() -> None:
+    """The true pose at the last of 6 frames and the same pose one block north (a block
+    without the flight's trees), followed back through the frames: the true one fits
+    every view, its look-alike is worse on average; one frame back is the frame's cost
+    after a descent, never above it."""
+    smap = _suburb()
+    mpp = smap.meters_per_pixel
+    flight = _flight(smap, 6)
+    frames = [
+        (_cost(smap, col, row)[1], None if i == 0 else Odometry(forward_m=STEP_M))
+        for i, (col, row) in enumerate(flight)
+    ]
+    col, row = flight[-1]
+    poses = Particles(
+        torch.tensor([col, col]),
+        torch.tensor([row, row - BLOCK]),  # the true pose and one block north
+        torch.full((2,), ALT),
+        torch.full((2,), 90.0),
+        torch.zeros(2),
+    )
+    generator = torch.Generator().manual_seed(0)
+    newest = backtrack(poses, frames[-1:], mpp, (40.0, 50.0), generator)
+    assert bool((newest <= frames[-1][0](poses) + 1e-6).all())
+    means = backtrack(poses, frames, mpp, (40.0, 50.0), generator)
+    assert float(means[0]) < 0.05 and float(means[1]) > float(means[0]) + 0.05
+    with pytest.raises(ValueError, match="at least one frame"):
+        backtrack(poses, [], mpp, (40.0, 50.0), generator)
 
 
 @pytest.mark.parametrize(
