@@ -360,11 +360,11 @@ class SequenceConfig:
     horizontal metres; altitude 1.5x, yaw this many degrees)."""
     backtrack_frames: Annotated[int, Range(1, 1_000)] = 20
     """Once a place is held (the sequence agreed, or the filter converged while tracks
-    were followed), a far place that a recheck finds to fit the recent views as well is
-    followed back through this many frames (:func:`localization.sequence.backtrack`) and
-    ruled out when it trails the estimate, followed back the same way, by ``margin``: the
-    recheck's own few views (``search.recheck.history``) cannot tell a suburb's
-    look-alikes apart."""
+    were followed), a far place that a recheck finds to fit the recent views as well as
+    the estimate, but no better, is followed back through this many frames
+    (:func:`localization.sequence.backtrack`) and ruled out when it trails the estimate,
+    followed back the same way, by ``margin``: the recheck's own few views
+    (``search.recheck.history``) cannot tell a suburb's look-alikes apart."""
 
     def __post_init__(self) -> None:
         check_ranges(self)

@@ -230,10 +230,12 @@ class SearchMoves:
         (``search.recheck.ratio``) as the estimate refined the same way; add a cloud there
         holding ``modes.floor_share`` of the mass and of the particles. The modes then
         compete (no convergence is declared while both explain the view) and the views
-        to come decide. ``ruled_out``: poses (M,) -> (M,) bool, which of the places that
-        fit as well longer evidence has ruled out (the sequence matching's,
-        :meth:`localization.sequence.SequenceMatcher.ruled_out`): never rivals. Returns
-        the particles and the count added (0: no rival)."""
+        to come decide. ``ruled_out``: poses (M,) -> (M,) bool, asked about the places
+        that fit the recent views as well but no better than the estimate: those that
+        longer evidence rules out (the sequence matching's,
+        :meth:`localization.sequence.SequenceMatcher.ruled_out`) are no rivals; a place
+        that fits better always is (a wrong fix must end). Returns the particles and the
+        count added (0: no rival)."""
         c = self.config
         mpp = self.map.meters_per_pixel
         search_cost = measurement.search
@@ -252,8 +254,9 @@ class SearchMoves:
         rival_costs = recent(finalists.particles)
         held_cost = float(torch.min(recent(Particles.concat([held, held_refined.particles]))))
         rivals = rival_costs <= c.search.recheck.ratio * max(held_cost, c.cost_floor)
-        if ruled_out is not None and bool(rivals.any()):
-            index = torch.nonzero(rivals).reshape(-1)
+        asked = rivals & (rival_costs >= held_cost)
+        if ruled_out is not None and bool(asked.any()):
+            index = torch.nonzero(asked).reshape(-1)
             rivals[index[ruled_out(finalists.particles.take(index))]] = False
         if not bool(rivals.any()):
             return particles, 0

@@ -369,54 +369,71 @@ def test_a_recheck_finds_the_true_place_when_the_filter_holds_its_twin(
     assert max(errors[-8:]) < 5.0 and all(converged[-8:])
 
 
-@pytest.mark.parametrize("ruled_out", [False, True])
-def test_a_recheck_never_brings_back_a_place_that_is_ruled_out(ruled_out: bool) -> None:
-    """Holding the twin of the true place over five views that show the left half's
-    channel, a recheck finds the true place and adds a cloud there; told that the true
-    place is ruled out (what the sequence matching says of a look-alike the whole flight
-    has ruled out), it adds nothing."""
+@pytest.mark.parametrize(
+    ("held_on_twin", "ruled_out", "added"),
+    [
+        (False, False, True),  # the twin fits the channel-less views as well: a rival
+        (False, True, False),  # ... unless longer evidence has ruled it out
+        (True, False, True),  # held on the twin, the true place fits better: a rival
+        (True, True, True),  # ... whatever the longer evidence says (a wrong fix ends)
+    ],
+)
+def test_a_recheck_asks_about_far_places_that_fit_no_better_than_the_estimate(
+    held_on_twin: bool, ruled_out: bool, added: bool
+) -> None:
+    """Five views north along the left half: before the channel comes into view (the
+    halves are exact twins) or with it in every view. The recheck finds the other half's
+    place; ``ruled_out`` (what the sequence matching says of a place the longer sequence
+    rules out) is asked only about places that fit the recent views no better than the
+    estimate, so it can keep a look-alike out but never hold a wrong fix."""
     smap, period = _twin_map()
     mpp = smap.meters_per_pixel
     config = FilterConfig(
         particles=3000, altitude=AltitudeConfig(range_m=(55.0, 65.0))
     ).with_likelihood_scale("swa")
-    generator = torch.Generator().manual_seed(0)
-    moves = SearchMoves(config, smap, generator)
-    col, row, step_m = 80.0, 120.0, 3.0
+    moves = SearchMoves(config, smap, torch.Generator().manual_seed(0))
+    col, step_m = 80.0, 3.0
+    row = 120.0 if held_on_twin else smap.labels.shape[0] - 45 / mpp
+    views = []
     for frame in range(5):
         if frame > 0:
             row -= step_m / mpp
-        obs = observation_from_mask(_render(smap, col, row, 0.0), CAMERA, samples=512)
+        view = _render(smap, col, row, 0.0)
+        assert (view == 6).any() == held_on_twin  # the channel in view or not
+        views.append(view)
+        obs = observation_from_mask(view, CAMERA, samples=512)
         moves.remember(
             lambda p, o=obs: swa_costs(p, o, smap), None if frame == 0 else Odometry(forward_m=3)
         )
-    coarse = observation_from_mask(_render(smap, col, row, 0.0), CAMERA, samples=128)
+    coarse = observation_from_mask(views[-1], CAMERA, samples=128)
     measurement = Measurement(
         lambda p: swa_costs(p, obs, smap), lambda p: swa_costs(p, coarse, smap)
     )
-    twin = Mode(col=col + period, row=row, alt=ALT, yaw=0.0, spread_m=1.0, mass=1.0)
+    held_col = col + period if held_on_twin else col
+    other_col = col if held_on_twin else col + period
+    mode = Mode(col=held_col, row=row, alt=ALT, yaw=0.0, spread_m=1.0, mass=1.0)
     held = Particles(
-        torch.full((300,), col + period),
+        torch.full((300,), held_col),
         torch.full((300,), row),
         torch.full((300,), ALT),
         torch.zeros(300),
         torch.zeros(300),
     )
 
-    def near_truth(poses: Particles) -> torch.Tensor:
-        return torch.hypot(poses.col - col, poses.row - row) * mpp < 30.0
+    def everything(poses: Particles) -> torch.Tensor:
+        return torch.ones(len(poses), dtype=torch.bool)
 
-    particles, added = moves.recheck(
+    particles, count = moves.recheck(
         held,
-        Estimate(twin, converged=True, modes=(twin,)),
+        Estimate(mode, converged=True, modes=(mode,)),
         measurement,
         (55.0, 65.0),
-        near_truth if ruled_out else None,
+        everything if ruled_out else None,
     )
-    if ruled_out:
-        assert added == 0 and len(particles) == 300
-        return
-    assert added > 0
-    cloud = particles.take(torch.arange(300, len(particles)))
-    gap_m = torch.hypot(cloud.col.mean() - col, cloud.row.mean() - row) * mpp
-    assert float(gap_m) < 10.0  # the rival cloud is at the true place
+    assert (count > 0) == added
+    if added:
+        cloud = particles.take(torch.arange(300, len(particles)))
+        gap_m = torch.hypot(cloud.col.mean() - other_col, cloud.row.mean() - row) * mpp
+        assert float(gap_m) < 10.0  # the rival cloud is at the other half's place
+    else:
+        assert len(particles) == 300
