@@ -119,11 +119,10 @@ class Weighed:
 
 
 class ParticleFilter:
-    """SWA-PF over a prepared semantic map. Reproducible from ``seed``.
-
-    State between frames: the ``particles``, the particle ``count`` the next resampling
-    draws, the odometry's ``climb``, the ``convergence`` over the frames and the global
-    ``moves`` (which remember the recent views) and the first fix's ``sequence`` matching."""
+    """SWA-PF over a prepared semantic map. Reproducible from ``seed``. State between
+    frames: the ``particles``, the particle ``count`` the next resampling draws, the
+    odometry's ``climb``, the ``convergence`` over the frames and the global ``moves``
+    (which remember the recent views) and the first fix's ``sequence`` matching."""
 
     def __init__(self, config: FilterConfig, semantic_map: SemanticMap, seed: int = 0) -> None:
         if config.likelihood.scale is None:

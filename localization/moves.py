@@ -230,12 +230,10 @@ class SearchMoves:
         (``search.recheck.ratio``) as the estimate refined the same way; add a cloud there
         holding ``modes.floor_share`` of the mass and of the particles. The modes then
         compete (no convergence is declared while both explain the view) and the views
-        to come decide. ``ruled_out``: poses (M,) -> (M,) bool, asked about the places
-        that fit the recent views as well but no better than the estimate: those that
-        longer evidence rules out (the sequence matching's,
-        :meth:`localization.sequence.SequenceMatcher.ruled_out`) are no rivals; a place
-        that fits better always is (a wrong fix must end). Returns the particles and the
-        count added (0: no rival)."""
+        to come decide. ``ruled_out`` (poses (M,) -> (M,) bool, the sequence matching's
+        :meth:`~localization.sequence.SequenceMatcher.ruled_out`) may strike places that
+        fit as well but no better than the estimate; one that fits better is always a
+        rival (a wrong fix must end). Returns the particles and the count added."""
         c = self.config
         mpp = self.map.meters_per_pixel
         search_cost = measurement.search
