@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any, Literal, get_args
 
 import yaml
 
-from mafs_tools.config import Configured, Setting, build, dataclass_fields, read_yaml
+from mafs_tools.config import Configured, Setting, build, dataclass_fields, flatten, read_yaml
 from mafs_tools.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -208,6 +208,16 @@ def configure(
     )
     given = [Setting("model", model, "MODEL argument")] if model is not None else []
     return build(TrainConfig, read_yaml(source), [*given, *options], overrides)
+
+
+def completed(saved: dict[str, Any], source: str) -> dict[str, Any]:
+    """A config as a checkpoint (``source``) holds it (``to_dict()``), written by this or
+    an earlier mafs: the keys added since at their defaults, so a run resumes across an
+    upgrade that added a setting; ``saved`` as it is when it does not make a config."""
+    try:
+        return build(TrainConfig, flatten(saved, source)).value.to_dict()
+    except (ConfigError, TypeError, ValueError):
+        return saved
 
 
 def load_config(

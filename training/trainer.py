@@ -35,7 +35,7 @@ from mafs_tools.confusion import SegmentationScores
 from mafs_tools.dataset.atomic import atomic_write_text
 from mafs_tools.dataset.layout import TRAINING_LOG
 from mafs_tools.errors import CheckpointError
-from training.config import TrainConfig, dump
+from training.config import TrainConfig, completed, dump
 from training.data import SegmentationDataset, class_weights, discover
 from training.ema import WeightAverage, checkpoint_weights, restore_weights
 from training.losses import segmentation_loss
@@ -267,7 +267,9 @@ class Trainer:
     def resume(self, path: str | Path) -> None:
         path = Path(path)
         config = self.config
-        state = read_resume_checkpoint(path, self.device, config.to_dict(), config.total_epochs)
+        state = read_resume_checkpoint(
+            path, self.device, config.to_dict(), config.total_epochs, completed
+        )
         try:
             restore_weights(self.model, self.average, state)
             self.optimizer.load_state_dict(state["optimizer"])

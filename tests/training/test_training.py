@@ -3,6 +3,7 @@ from __future__ import annotations
 import json
 import math
 import re
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -11,7 +12,7 @@ import pytest
 import torch
 
 from mafs_tools.cli.main import main
-from mafs_tools.errors import CheckpointError
+from mafs_tools.errors import CheckpointError, ConfigError
 from training.config import StageConfig, TrainConfig, load_config
 from training.losses import segmentation_loss
 from training.models import SegFormer, UNetVGG16
@@ -190,6 +191,29 @@ def test_resume_continues_exactly(paper_route: Path, tmp_path: Path) -> None:
     losses = [r["train_loss"] for r in straight.history]
     assert losses == [r["train_loss"] for r in resumed.history]
     assert all(np.isfinite(losses))
+
+
+def test_a_checkpoint_of_an_earlier_mafs_resumes_with_the_new_keys_at_their_defaults(
+    paper_route: Path, tmp_path: Path
+) -> None:
+    """A ``last.pt`` whose config lacks a key added since (here ``ema_decay``, as every
+    checkpoint written before it had) resumes when the new key is at its default, and is
+    refused when the run sets it otherwise."""
+    stages = [StageConfig("unfrozen", 2, 8, False)]
+    interrupted = Trainer(_tiny(stages), paper_route, tmp_path / "b", device="cpu")
+    interrupted.fit(stop_after=1)
+    last = tmp_path / "b" / "last.pt"
+    state = torch.load(last, weights_only=True)
+    del state["config"]["ema_decay"]
+    torch.save(state, last)
+    resumed = Trainer(_tiny(stages), paper_route, tmp_path / "b", device="cpu")
+    resumed.resume(last)
+    assert resumed.epoch == 1
+    other = Trainer(
+        replace(_tiny(stages), ema_decay=0.9), paper_route, tmp_path / "c", device="cpu"
+    )
+    with pytest.raises(ConfigError, match="another config"):
+        other.resume(last)
 
 
 def test_cli_trains_both_stages_and_gets_better(paper_route: Path, tmp_path: Path, capsys) -> None:

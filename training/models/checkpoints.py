@@ -256,15 +256,23 @@ def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
 
 
 def read_resume_checkpoint(
-    path: Path, map_location: str | torch.device, config: dict[str, Any], total_epochs: int
+    path: Path,
+    map_location: str | torch.device,
+    config: dict[str, Any],
+    total_epochs: int,
+    complete: Callable[[dict[str, Any], str], dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """The checkpoint ``path`` (:func:`read_checkpoint`) that a run of ``config`` (its
     ``to_dict()``) resumes from: it must exist, hold that config and an epoch within the
-    schedule's ``0..total_epochs``."""
+    schedule's ``0..total_epochs``. ``complete``: (saved config, ``path``) -> the saved
+    config with the keys it lacks at their defaults (:func:`training.config.completed`)."""
     if not path.is_file():
         raise InputError(f"{path}: no checkpoint to resume from")
     state = read_checkpoint(path, map_location)
-    if state["config"] != config:
+    saved = state["config"]
+    if complete is not None and isinstance(saved, dict):
+        saved = complete(saved, str(path))
+    if saved != config:
         raise ConfigError(f"{path}: was written with another config; resume with the same settings")
     epoch = state.get("epoch")
     if not isinstance(epoch, int) or isinstance(epoch, bool) or not 0 <= epoch <= total_epochs:
