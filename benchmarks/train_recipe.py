@@ -3,9 +3,11 @@ of training on 2 CPU cores, on ~250 simulated paper-preset frames, validated on 
 flights (other simulation seeds).
 
     python benchmarks/train_recipe.py NAME [--config FILE] [--set KEY=VALUE ...] [--minutes 8]
+        [--train-flights N]
 
 Data (made once, cached in the work folder): the bundled Helsinki extract as a zoom-17
-map, two 2.5 km training flights (seeds 1, 2; 0.5 frames/s: 252 frames) and two 1.2 km
+map, two 2.5 km training flights (seeds 1, 2; 0.5 frames/s: 252 frames; ``--train-flights
+N``: seeds 1..N, 126 frames each) and two 1.2 km
 validation flights (seeds 100, 101: 122 frames), all paper preset at 200 m; training reads
 ``labels_true/`` (what an annotator would draw). Minutes are the process's CPU seconds / 2
 (on a shared machine wall time says nothing), counted over the training epochs only;
@@ -25,24 +27,25 @@ from pathlib import Path
 
 from _common import REPO, report, run_mafs, work_dir
 
-TRAIN_SEEDS = (1, 2)
 VAL_SEEDS = (100, 101)
 
 
-def flights(work: Path) -> tuple[list[Path], list[Path]]:
-    """The training and validation flights (simulated once into ``work``)."""
+def flights(work: Path, train_flights: int = 2) -> tuple[list[Path], list[Path]]:
+    """The training flights (seeds 1..``train_flights``) and the validation flights
+    (simulated once into ``work``)."""
+    train_seeds = tuple(range(1, train_flights + 1))
     map_dir = work / "map"
     if not (map_dir / "label.png").is_file():
         pbf = REPO / "data" / "osm" / "Helsinki.osm.pbf"
         run_mafs(["osm", str(pbf), "--map", str(map_dir), "--zoom", "17", "--force"])
     routes = []
-    for seed, length in [*((s, 2500) for s in TRAIN_SEEDS), *((s, 1200) for s in VAL_SEEDS)]:
+    for seed, length in [*((s, 2500) for s in train_seeds), *((s, 1200) for s in VAL_SEEDS)]:
         route = work / f"s{seed}"
         if not (route / "manifest.json").is_file():
             args = ["simulate", str(map_dir), "--out", str(route), "--preset", "paper"]
             run_mafs([*args, "--seed", str(seed), "--length", str(length), "--rate", "0.5"])
         routes.append(route)
-    return routes[: len(TRAIN_SEEDS)], routes[len(TRAIN_SEEDS) :]
+    return routes[: len(train_seeds)], routes[len(train_seeds) :]
 
 
 def cpu_seconds() -> float:
@@ -57,6 +60,9 @@ def main() -> None:
     parser.add_argument("--set", action="append", default=[], dest="overrides")
     parser.add_argument("--minutes", type=float, default=8.0, help="2-core minutes to stop at")
     parser.add_argument("--work", type=Path, default=work_dir() / "train_recipe")
+    parser.add_argument(
+        "--train-flights", type=int, default=2, help="2.5 km training flights (126 frames each)"
+    )
     args = parser.parse_args()
     warnings.filterwarnings("ignore")
     import torch
@@ -66,7 +72,9 @@ def main() -> None:
     from training.data import _route_samples
 
     torch.set_num_threads(2)
-    train_routes, val_routes = flights(args.work)
+    if not 1 <= args.train_flights <= 99:
+        parser.error("--train-flights must be 1..99")
+    train_routes, val_routes = flights(args.work, args.train_flights)
     splits = {
         "train": [s for r in train_routes for s in _route_samples(r)],
         "val": [s for r in val_routes for s in _route_samples(r)],
