@@ -358,13 +358,15 @@ class SequenceConfig:
     spread_m: Annotated[float, Range(0.0, 100.0, unit="m")] = 2.0
     """The seeded particles scatter by this around the agreed place (1 sigma,
     horizontal metres; altitude 1.5x, yaw this many degrees)."""
-    backtrack_frames: Annotated[int, Range(1, 1_000)] = 20
-    """Once a place is held (the sequence agreed, or the filter converged while tracks
-    were followed), a far place that a recheck finds to fit the recent views as well as
-    the estimate, but no better, is followed back through this many frames
-    (:func:`localization.sequence.backtrack`) and ruled out when it trails the estimate,
-    followed back the same way, by ``margin``: the recheck's own few views
-    (``search.recheck.history``) cannot tell a suburb's look-alikes apart."""
+    backtrack_frames: Annotated[int, Range(0, 1_000)] = 0
+    """0: off (the default). Else, once a place is held (the sequence agreed, or the
+    filter converged while tracks were followed), a far place that a recheck finds to fit
+    the recent views as well as the estimate, but no better, is followed back through this
+    many frames (:func:`localization.sequence.backtrack`) and ruled out when it trails the
+    estimate, followed back the same way, by ``margin``. On the ``repetitive`` suite (8
+    routes x 1, 20 frames) the filter then declares the fix on 78.5 % of the frames instead
+    of 10.5 %, but at 10 routes x 3 it held a wrong block the sequence had agreed on for 19
+    frames instead of 2 (docs/benchmarks.md, issue 22): off until a fairer comparison."""
 
     def __post_init__(self) -> None:
         check_ranges(self)

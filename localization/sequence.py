@@ -11,12 +11,12 @@ odometry's drift does not pull it off its place) and adds that cost to its sum. 
 block fits the first views but not the sequence: after 5-12 frames the true track leads
 the best track elsewhere (``benchmarks/sequence_separation.py``, docs/benchmarks.md).
 
-Once a place is held (the sequence agreed, or the filter converged while the tracks were
-followed), the filter's periodic recheck for a far rival does not bring back a look-alike
-that a longer sequence rules out (:meth:`SequenceMatcher.ruled_out`): the rival and the
-estimate are both followed back through the last frames (:func:`backtrack`), where the
-recheck's own few views cannot tell a suburb's look-alikes apart (they fit them within
-2-8 %).
+Optionally (``backtrack_frames``, off by default), once a place is held (the sequence
+agreed, or the filter converged while the tracks were followed), the filter's periodic
+recheck for a far rival does not bring back a look-alike that a longer sequence rules out
+(:meth:`SequenceMatcher.ruled_out`): the rival and the estimate are both followed back
+through the last frames (:func:`backtrack`), where the recheck's own few views cannot tell
+a suburb's look-alikes apart (they fit them within 2-8 %).
 
 Pure functions of tracks, a cost function and a generator; :class:`SequenceMatcher` holds
 one flight's tracks, says when the sequence agrees and seeds the filter's particles there.
@@ -224,8 +224,9 @@ class SequenceMatcher:
         ``settings.backtrack_frames`` frames (:func:`backtrack`; altitudes in ``window``,
         metres), their mean cost per frame trails that of the estimate ``current``
         followed back the same way by ``settings.margin`` (relative, the estimate's
-        taken as at least the filter's ``cost_floor``). None ruled out otherwise."""
-        if not self.held or len(poses) == 0:
+        taken as at least the filter's ``cost_floor``). None ruled out otherwise, and
+        none while ``backtrack_frames`` is 0 (the default)."""
+        if not self.held or len(poses) == 0 or self.settings.backtrack_frames == 0:
             return torch.zeros(len(poses), dtype=torch.bool, device=poses.device)
         moves = self.moves
         frames = list(moves.recent)[-self.settings.backtrack_frames :]

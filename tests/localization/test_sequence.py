@@ -209,7 +209,7 @@ def test_the_filter_seeds_its_particles_where_the_sequence_agrees() -> None:
     smap = _suburb()
     mpp = smap.meters_per_pixel
     flight = _flight(smap, 8)
-    pf = ParticleFilter(_config(SETTINGS), smap, seed=0)
+    pf = ParticleFilter(_config(replace(SETTINGS, backtrack_frames=20)), smap, seed=0)
     pf.initialise()
     errors, converged = [], []
     for frame, (col, row) in enumerate(flight):
@@ -242,6 +242,8 @@ def test_the_filter_seeds_its_particles_where_the_sequence_agrees() -> None:
     assert pf.sequence.ruled_out(wrong, window, truth).tolist() == [False]
     fresh = ParticleFilter(_config(SETTINGS), smap, seed=0).sequence
     assert not fresh.ruled_out(result.estimate, window, north).any()  # nothing held
+    pf.sequence.settings = SETTINGS  # backtrack_frames 0, the default: nothing asked
+    assert not pf.sequence.ruled_out(result.estimate, window, north).any()
     assert converged[-1] and errors[-1] < 3.0
     assert not any(
         c and e > 10.0 for c, e in zip(converged, errors, strict=True)
