@@ -349,6 +349,13 @@ class SequenceConfig:
     margin: Annotated[float, Range(0.0, 10.0)] = 0.02
     """In each of those frames, the leading track's mean cost must be this much lower
     (relative) than that of the best track more than ``apart_m`` from it."""
+    lead_z: Annotated[float, Range(0.0, 100.0)] = 4.0
+    """... and by this many standard errors of the per-frame cost differences from the
+    best track elsewhere (a paired t statistic over the frames followed: a lead that noisy
+    masks give one frame and take the next is no agreement; 0: the margin alone). On the
+    suburb at 10 routes x 3, the margin alone declared wrong blocks on 9.1 % of the frames
+    at the hard preset (2, 3, 4, 5 standard errors: 2.4, 0.58, 0, 0 %) and 0.08 % at the
+    paper preset (Recall@10 87.3 %; with 4: 73.3 %, no false lock)."""
     apart_m: Annotated[float, Range(0.0, 10_000.0, unit="m")] = 30.0
     """A rival place lies this far from the leading track (the suite's look-alike blocks
     are 64-92 m apart; the true block's own tracks lie within a few metres)."""

@@ -57,23 +57,32 @@ def advance(particles: Particles, odometry: Odometry, meters_per_pixel: float) -
 @dataclass(frozen=True)
 class Tracks:
     """M place hypotheses followed frame by frame: ``poses`` (M,) at the newest frame,
-    ``total`` (M,) float32 the sum of each one's costs over ``frames`` frames (the cost
-    function's units)."""
+    ``costs`` (M, F) float32 each one's cost in each of the F frames followed, oldest
+    first (the cost function's units)."""
 
     poses: Particles
-    total: torch.Tensor
-    frames: int
+    costs: torch.Tensor
 
     @classmethod
     def start(cls, ranked: Ranked) -> Tracks:
         """One track per pose of ``ranked`` (a search's peaks with their costs)."""
         if len(ranked) == 0:
             raise ValueError("sequence matching needs at least one peak")
-        return cls(ranked.particles, ranked.costs.clone(), 1)
+        return cls(ranked.particles, ranked.costs.clone()[:, None])
+
+    @property
+    def frames(self) -> int:
+        """Frames followed."""
+        return int(self.costs.shape[1])
+
+    @property
+    def total(self) -> torch.Tensor:
+        """(M,) the sum of every track's costs."""
+        return self.costs.sum(dim=1)
 
     def mean(self) -> torch.Tensor:
         """(M,) mean cost per frame of every track."""
-        return self.total / self.frames
+        return self.costs.mean(dim=1)
 
     def gaps_px(self, track: int) -> torch.Tensor:
         """(M,) horizontal distance (working pixels) of every track from ``track``."""
@@ -97,7 +106,7 @@ def follow(
     ranked = descend(
         Ranked(moved, cost(moved)), cost, meters_per_pixel, window, generator, FOLLOW_STEPS
     )
-    return Tracks(ranked.particles, tracks.total + ranked.costs, tracks.frames + 1)
+    return Tracks(ranked.particles, torch.cat([tracks.costs, ranked.costs[:, None]], dim=1))
 
 
 def backtrack(
@@ -132,17 +141,41 @@ def backtrack(
     return total / used
 
 
-def margin(tracks: Tracks, leader: int, apart_px: float, floor: float) -> float:
-    """How much better the ``leader`` track fits the sequence than the best track more
-    than ``apart_px`` working pixels from it: (rival - leader) / leader of their mean
-    costs, the leader's taken as at least ``floor`` (the filter's ``cost_floor``: two
-    near-perfect fits do not differ by a ratio); inf: no track that far."""
+def rival(tracks: Tracks, leader: int, apart_px: float) -> int:
+    """The track of the lowest mean cost more than ``apart_px`` working pixels from the
+    ``leader`` track (-1: none that far)."""
     apart = tracks.gaps_px(leader) > apart_px
     if not bool(apart.any()):
+        return -1
+    return int(torch.argmin(torch.where(apart, tracks.mean(), torch.inf)))
+
+
+def margin(tracks: Tracks, leader: int, apart_px: float, floor: float) -> float:
+    """How much better the ``leader`` track fits the sequence than the best track more
+    than ``apart_px`` working pixels from it (:func:`rival`): (rival - leader) / leader
+    of their mean costs, the leader's taken as at least ``floor`` (the filter's
+    ``cost_floor``: two near-perfect fits do not differ by a ratio); inf: no track that
+    far."""
+    other = rival(tracks, leader, apart_px)
+    if other < 0:
         return float("inf")
     mean = tracks.mean()
     best = float(mean[leader])
-    return (float(mean[apart].min()) - best) / max(best, floor, 1e-9)
+    return (float(mean[other]) - best) / max(best, floor, 1e-9)
+
+
+def lead_z(tracks: Tracks, leader: int, other: int) -> float:
+    """How sure the ``leader`` track's lead over the ``other`` is: the paired t statistic
+    of their per-frame cost differences (other - leader), mean over standard error
+    (inf: fewer than two frames, or the same difference every frame)."""
+    difference = (tracks.costs[other] - tracks.costs[leader]).double()
+    if len(difference) < 2:
+        return float("inf")
+    spread = float(difference.std())
+    mean = float(difference.mean())
+    if spread == 0.0:
+        return float("inf") if mean > 0 else 0.0
+    return mean / (spread / len(difference) ** 0.5)
 
 
 @dataclass(frozen=True)
@@ -160,10 +193,14 @@ def lead(
 ) -> Lead:
     """This frame's :class:`Lead` after ``previous``: the track of the lowest mean cost,
     when it beats every track more than ``settings.apart_m`` from it by
-    ``settings.margin`` (:func:`margin`, costs taken as at least ``floor``)."""
+    ``settings.margin`` (:func:`margin`, costs taken as at least ``floor``) and the best
+    of them by ``settings.lead_z`` standard errors (:func:`lead_z`)."""
     apart_px = settings.apart_m / meters_per_pixel
     leader = int(torch.argmin(tracks.total))
     if margin(tracks, leader, apart_px, floor) < settings.margin:
+        return Lead()
+    other = rival(tracks, leader, apart_px)
+    if other >= 0 and lead_z(tracks, leader, other) < settings.lead_z:
         return Lead()
     same = previous.track >= 0 and float(tracks.gaps_px(leader)[previous.track]) <= apart_px
     return Lead(leader, previous.frames + 1 if same else 1)

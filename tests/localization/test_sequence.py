@@ -37,6 +37,7 @@ from localization.sequence import (
     backtrack,
     follow,
     lead,
+    lead_z,
     margin,
 )
 from localization.state import CostFunction, Measurement, Particles, YawPrior
@@ -49,7 +50,9 @@ VIEW = (160, 90)
 BLOCK = 48
 ALT = 45.0
 STEP_M = 12.0
-SETTINGS = SequenceConfig(frames=3, steady_frames=2, margin=0.02, apart_m=20.0)
+SETTINGS = SequenceConfig(frames=3, steady_frames=2, margin=0.02, apart_m=20.0, lead_z=0.0)
+"""The synthetic suburb's views are noise-free: the margin alone decides (the lead's
+statistic is tested on its own below)."""
 HEADING = YawPrior(90.0, 5.0)
 """The compass heading of the flight (east), which the matching needs by default."""
 FLOOR = 0.1
@@ -175,7 +178,27 @@ def _tracks(cols: list[float], totals: list[float], frames: int) -> Tracks:
     poses = Particles(
         torch.tensor(cols), torch.zeros(n), torch.full((n,), 100.0), torch.zeros(n), torch.zeros(n)
     )
-    return Tracks(poses, torch.tensor(totals), frames)
+    # every frame the same cost: the differences do not vary (a lead is sure)
+    return Tracks(poses, (torch.tensor(totals) / frames)[:, None].repeat(1, frames))
+
+
+def _costs(cols: list[float], costs: list[list[float]]) -> Tracks:
+    return replace(_tracks(cols, [0.0] * len(cols), 1), costs=torch.tensor(costs))
+
+
+def test_a_lead_that_noisy_views_give_and_take_is_no_lead() -> None:
+    settings = SequenceConfig(frames=3, steady_frames=1, margin=0.02, apart_m=30.0, lead_z=3.0)
+    leader = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0]
+    steady = [1.12, 1.08, 1.11, 1.09, 1.1, 1.1]  # 10 % behind in every frame
+    noisy = [1.5, 0.8, 1.4, 0.9, 1.3, 0.7]  # 10 % behind on average, ahead in three frames
+    tracks = _costs([0.0, 100.0], [leader, steady])
+    assert lead_z(tracks, 0, 1) > 10.0
+    assert lead(Lead(), tracks, settings, 1.0, FLOOR) == Lead(0, 1)
+    tracks = _costs([0.0, 100.0], [leader, noisy])
+    assert margin(tracks, 0, 30.0, FLOOR) == pytest.approx(0.1)  # the margin alone agrees
+    assert lead_z(tracks, 0, 1) == pytest.approx(0.1 / (0.34059 / 6**0.5), rel=1e-3)
+    assert lead(Lead(), tracks, settings, 1.0, FLOOR) == Lead()
+    assert lead(Lead(), tracks, replace(settings, lead_z=0.0), 1.0, FLOOR) == Lead(0, 1)
 
 
 def test_the_lead_counts_frames_in_a_row_of_one_place_by_the_margin() -> None:
