@@ -64,6 +64,8 @@ def main() -> None:
         "--train-flights", type=int, default=2, help="2.5 km training flights (126 frames each)"
     )
     args = parser.parse_args()
+    if not 1 <= args.train_flights <= 99:
+        parser.error("--train-flights must be 1..99")
     warnings.filterwarnings("ignore")
     import torch
 
@@ -72,8 +74,6 @@ def main() -> None:
     from training.data import _route_samples
 
     torch.set_num_threads(2)
-    if not 1 <= args.train_flights <= 99:
-        parser.error("--train-flights must be 1..99")
     train_routes, val_routes = flights(args.work, args.train_flights)
     splits = {
         "train": [s for r in train_routes for s in _route_samples(r)],

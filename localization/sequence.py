@@ -156,7 +156,11 @@ def margin(tracks: Tracks, leader: int, apart_px: float, floor: float) -> float:
     of their mean costs, the leader's taken as at least ``floor`` (the filter's
     ``cost_floor``: two near-perfect fits do not differ by a ratio); inf: no track that
     far."""
-    other = rival(tracks, leader, apart_px)
+    return _gap(tracks, leader, rival(tracks, leader, apart_px), floor)
+
+
+def _gap(tracks: Tracks, leader: int, other: int, floor: float) -> float:
+    """:func:`margin` against the track ``other`` (-1: none, inf)."""
     if other < 0:
         return float("inf")
     mean = tracks.mean()
@@ -197,9 +201,9 @@ def lead(
     of them by ``settings.lead_z`` standard errors (:func:`lead_z`)."""
     apart_px = settings.apart_m / meters_per_pixel
     leader = int(torch.argmin(tracks.total))
-    if margin(tracks, leader, apart_px, floor) < settings.margin:
-        return Lead()
     other = rival(tracks, leader, apart_px)
+    if _gap(tracks, leader, other, floor) < settings.margin:
+        return Lead()
     if other >= 0 and lead_z(tracks, leader, other) < settings.lead_z:
         return Lead()
     same = previous.track >= 0 and float(tracks.gaps_px(leader)[previous.track]) <= apart_px
