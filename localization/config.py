@@ -215,8 +215,10 @@ class RecoveryConfig:
     divergence_ratio: float = 2.5
     """A frame whose cost at the estimate is over this multiple of the running reference
     (median of the recent consistent locked frames) is inconsistent."""
-    divergence_frames: int = 3
-    """Consecutive inconsistent frames that start a recovery."""
+    divergence_frames: int = 2
+    """Consecutive inconsistent frames that start a recovery (2: the kidnap suite
+    re-converged 4-6 frames after the jump, against 5-11 with 3; a false alarm costs one
+    re-seed and a lock that confirms it)."""
     cooldown: int = 6
     """Frames after a recovery before the next may start (the search needs them)."""
     reseed_share: float = 0.5

@@ -9,7 +9,8 @@ recent locked frames and asks for a recovery after a sustained run of inconsiste
 The filter reports a frame as converged when it is locked and consistent. After a
 recovery, a lock at an altitude the odometry rules out (off the altitude last held, moved
 by the climb since, by more than ``recovery.altitude_ratio``) is refused: not converged,
-and not confirmed.
+and not confirmed; so until the recovery is confirmed its re-seed and the exploration
+search only the altitudes such a lock may hold (:meth:`Convergence.reachable`).
 """
 
 from __future__ import annotations
@@ -116,6 +117,18 @@ class Convergence:
         if verdict.converged:
             self.held_alt_m = current.mode.alt
         return verdict
+
+    def reachable(self, window: tuple[float, float]) -> tuple[float, float]:
+        """The altitudes (low, high) metres of ``window`` where a lock could be
+        confirmed: while a recovery is pending, those within ``recovery.altitude_ratio``
+        of the altitude last held (a recovery's searches look nowhere else); otherwise,
+        or when the two do not overlap, ``window`` itself."""
+        if self.pending is None or self.held_alt_m is None:
+            return window
+        held = max(self.held_alt_m, 1e-6)
+        low = max(window[0], held / self.altitude_ratio)
+        high = min(window[1], held * self.altitude_ratio)
+        return (low, high) if low < high else window
 
     def recheck_due(self, converged: bool, reseeded: bool) -> bool:
         """Whether a recheck for a far rival runs after the frame just judged. Converged:

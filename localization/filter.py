@@ -295,8 +295,8 @@ class ParticleFilter:
         self, weighed: Weighed, verdict: Verdict, measurement: Measurement
     ) -> tuple[Particles, int]:
         """When the verdict asks for it, add a recovery's fresh particles
-        (:meth:`localization.moves.SearchMoves.reseed`); returns the particles and the
-        count added."""
+        (:meth:`localization.moves.SearchMoves.reseed`) at the altitudes a lock could be
+        confirmed at; returns the particles and the count added."""
         if not verdict.recover:
             return weighed.particles, 0
         particles, reseeded = self.moves.reseed(
@@ -304,7 +304,7 @@ class ParticleFilter:
             weighed.log_w,
             lambda costs: weighed.beta * self._log_likelihood(costs),
             measurement,
-            self.altitude_window(),
+            self.convergence.reachable(self.altitude_window()),
         )
         self.sequence.begin(measurement.heading is not None)
         self.count = self.config.particles
@@ -342,17 +342,17 @@ class ParticleFilter:
     def _explore(
         self, particles: Particles, current: Estimate, measurement: Measurement
     ) -> Particles:
-        """While not converged, fresh particles (:meth:`localization.moves.SearchMoves.explore`)."""
-        if current.converged or self.config.search.explore.share <= 0:
-            return particles
-        return self.moves.explore(particles, measurement, self.altitude_window())
+        """While not converged, fresh particles (:meth:`localization.moves.SearchMoves.explore`)
+        at the altitudes a lock could be confirmed at (``Convergence.reachable``)."""
+        window = self.convergence.reachable(self.altitude_window())
+        explore = not current.converged and self.config.search.explore.share > 0
+        return self.moves.explore(particles, measurement, window) if explore else particles
 
     def _recheck(
         self, particles: Particles, current: Estimate, reseeded: int, measurement: Measurement
     ) -> tuple[Particles, int]:
-        """When one is due, the recheck for a far rival
-        (:meth:`localization.moves.SearchMoves.recheck`), never at a place the sequence
-        matching has ruled out; returns the particles and the count added."""
+        """When one is due, the recheck for a far rival (:meth:`SearchMoves.recheck`), never
+        where the sequence matching ruled a place out; returns the particles and the count."""
         due = self.convergence.recheck_due(current.converged, bool(reseeded))
         if measurement.search is None or not due:
             return particles, 0

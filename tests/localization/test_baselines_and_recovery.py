@@ -90,20 +90,16 @@ def test_every_baseline_tracks_a_clean_route_from_the_cli(
     assert metrics["median_m"] < BASELINE_MEDIAN_LIMIT_M[method]
 
 
-def test_kidnapped_uav_reconverges(helsinki_map: Path, tmp_path: Path) -> None:
-    out = tmp_path / "kidnap"
-    args = [
-        "simulate",
-        str(helsinki_map),
-        "--out",
-        str(out),
-        "--length",
-        "450",
-        "--frame-width",
-        "320",
-    ]
-    assert main([*args, "--kidnap-frame", "20", "--quiet", "--seed", "3"]) == 0
-    route = RouteDir.open(out)
+@pytest.fixture(scope="module")
+def kidnap_route(helsinki_map: Path, tmp_path_factory: pytest.TempPathFactory) -> RouteDir:
+    """450 m at 200 m with a 500 m jump at frame 20 that the odometry does not see."""
+    out = tmp_path_factory.mktemp("kidnap") / "route"
+    args = ["simulate", str(helsinki_map), "--out", str(out), "--length", "450", "--quiet"]
+    assert main([*args, "--frame-width", "320", "--kidnap-frame", "20", "--seed", "3"]) == 0
+    return RouteDir.open(out)
+
+
+def test_kidnapped_uav_reconverges(kidnap_route: RouteDir) -> None:
     # The divergence re-seeding alone (exploration off), so this tests that mechanism.
     config = FilterConfig(
         particles=4000,
@@ -111,15 +107,43 @@ def test_kidnapped_uav_reconverges(helsinki_map: Path, tmp_path: Path) -> None:
         altitude=AltitudeConfig(range_m=(150.0, 250.0)),
         search=SearchConfig(explore=ExploreConfig(share=0.0)),
     )
-    # Filter seeds 0-3 reconverged after 11, 11, 11 and 17 frames before the SWA kernel
-    # summed exactly; after it, after never (a lock 30 m off), 11, 11 and 17: seed 1.
-    result = localize_route(route, config, LocalizeOptions(seed=1), progress=False)
+    # Filter seeds 0-3 re-converge 4 frames after the jump (5 when a recovery waited for
+    # 3 inconsistent frames; 11-17 before the structured search).
+    result = localize_route(kidnap_route, config, LocalizeOptions(seed=1), progress=False)
     assert result.scored is not None
     errors = result.scored.error_m
     assert errors[15:20].max() < 10  # localised before the jump
     assert errors[20] > 400  # the jump: 500 m the odometry did not see
     back = [i for i in range(21, len(errors)) if result.estimates[i].converged and errors[i] < 10]
-    assert back and back[0] - 20 <= 15, errors[20:]
+    assert back and back[0] - 20 <= 5, errors[20:]
+
+
+def test_a_recovery_searches_only_near_the_altitude_it_held(kidnap_route: RouteDir) -> None:
+    # A wide altitude range and the default search (exploration on): while the recovery
+    # (at frame 21, the second inconsistent frame) waits for a lock, its re-seed and the
+    # exploration draw within recovery.altitude_ratio 1.25 of the altitude held before the
+    # jump. Before, 3-24 % of the particles of frames 22-24 lay outside (seeds 0-2).
+    config = FilterConfig(
+        particles=4000,
+        adaptive=AdaptiveConfig(min_particles=1000),
+        altitude=AltitudeConfig(range_m=(100.0, 300.0)),
+    )
+    altitudes: dict[int, np.ndarray] = {}
+
+    def keep(index: int, particles: Particles) -> None:
+        altitudes[index] = particles.alt.numpy().copy()
+
+    result = localize_route(
+        kidnap_route, config, LocalizeOptions(seed=0), progress=False, on_step=keep
+    )
+    assert result.scored is not None
+    errors = result.scored.error_m
+    back = [i for i in range(21, len(errors)) if result.estimates[i].converged and errors[i] < 10]
+    assert back and back[0] - 20 <= 5, errors[20:]
+    held = result.estimates[19].alt_m
+    for index in range(22, back[0] + 1):
+        outside = (altitudes[index] < held / 1.25) | (altitudes[index] > held * 1.25)
+        assert outside.mean() < 0.01, (index, outside.mean())
 
 
 class NearestColour(torch.nn.Module):

@@ -5,7 +5,15 @@ from __future__ import annotations
 
 import math
 
-from localization.config import FilterConfig, ModeConfig, RecheckConfig, SearchConfig
+import pytest
+
+from localization.config import (
+    FilterConfig,
+    ModeConfig,
+    RecheckConfig,
+    RecoveryConfig,
+    SearchConfig,
+)
 from localization.convergence import Convergence, altitude_astray
 from localization.estimate import Estimate, Mode
 from localization.motion import Odometry
@@ -73,8 +81,13 @@ def test_rechecks_come_at_the_first_lock_and_every_recheck_frames_after() -> Non
     assert not never.recheck_due(converged=True, reseeded=False)
 
 
+THREE_FRAMES = RecoveryConfig(divergence_frames=3)
+"""A recovery after three inconsistent frames in a row (the default asks for two)."""
+
+
 def test_a_recovery_waits_for_a_lock_that_holds_then_the_reference_restarts() -> None:
-    convergence = Convergence(FilterConfig(modes=ModeConfig(converge_frames=3)), 1.0)
+    config = FilterConfig(modes=ModeConfig(converge_frames=3), recovery=THREE_FRAMES)
+    convergence = Convergence(config, 1.0)
     for k in range(6):  # locked from frame 2; the reference fills with cost 1
         _judge(convergence, _at(100.0 + 10 * k))
     recovered = [convergence.judge(_at(160.0 + 10 * k), EAST_10_M, lambda: 9.0) for k in range(3)]
@@ -107,7 +120,8 @@ def _relock_after_a_recovery(alt_m: float, climb_m: float = 0.0) -> list[bool]:
     pose rises ninefold and a recovery starts; the re-seed then locks 500 m away at
     ``alt_m`` with a cost of 2, under the old reference's alarm (2.5 x 1). The odometry
     climbs ``climb_m`` a frame. Returns the converged flag of the new lock's frames."""
-    convergence = Convergence(FilterConfig(modes=ModeConfig(converge_frames=3)), 1.0)
+    config = FilterConfig(modes=ModeConfig(converge_frames=3), recovery=THREE_FRAMES)
+    convergence = Convergence(config, 1.0)
     climb = Odometry(forward_m=10.0, dalt_m=climb_m)
     alt = 195.0
     for k in range(6):
@@ -138,3 +152,30 @@ def test_an_altitude_is_astray_beyond_the_ratio_either_way() -> None:
     assert not altitude_astray(83.0, None, 1.25)  # nothing held yet
     assert not altitude_astray(240.0, 200.0, 1.25) and not altitude_astray(160.0, 200.0, 1.25)
     assert altitude_astray(251.0, 200.0, 1.25) and altitude_astray(159.0, 200.0, 1.25)
+
+
+def test_the_default_recovery_starts_after_two_inconsistent_frames() -> None:
+    convergence = Convergence(FilterConfig(modes=ModeConfig(converge_frames=3)), 1.0)
+    for k in range(6):
+        _judge(convergence, _at(100.0 + 10 * k))
+    verdicts = [convergence.judge(_at(160.0 + 10 * k), EAST_10_M, lambda: 9.0) for k in range(3)]
+    assert [v.recover for v in verdicts] == [False, True, False]  # then the cooldown
+
+
+def test_a_pending_recovery_searches_only_the_altitudes_a_lock_may_be_confirmed_at() -> None:
+    convergence = Convergence(FilterConfig(modes=ModeConfig(converge_frames=3)), 1.0)
+    window = (100.0, 300.0)
+    assert convergence.reachable(window) == window  # nothing held yet
+    climb = Odometry(forward_m=10.0, dalt_m=2.0)
+    for k in range(6):  # locked at 200 m, climbing 2 m a frame
+        convergence.judge(_at(100.0 + 10 * k, alt=200.0 + 2 * k), climb, lambda: 1.0)
+    assert convergence.reachable(window) == window  # locked, no recovery pending
+    while convergence.pending is None:  # a kidnap: the view no longer fits
+        convergence.judge(_at(700.0, alt=150.0), climb, lambda: 9.0)
+    held = 210.0 + 2 * 2  # the last lock's 210 m, moved by the two frames' climb
+    assert convergence.reachable(window) == pytest.approx((held / 1.25, held * 1.25))
+    assert convergence.reachable((100.0, 200.0)) == pytest.approx((held / 1.25, 200.0))
+    assert convergence.reachable((280.0, 300.0)) == (280.0, 300.0)  # no overlap: as it is
+    for k in range(3):  # a lock at the held altitude confirms the recovery
+        convergence.judge(_at(800.0 + 10 * k, alt=held), climb, lambda: 2.0)
+    assert convergence.pending is None and convergence.reachable(window) == window
