@@ -363,7 +363,9 @@ class SequenceConfig:
     are 64-92 m apart; the true block's own tracks lie within a few metres)."""
     frames_max: Annotated[int, Range(1, 10_000)] = 40
     """Tracks followed this many frames without agreeing are begun again from the frame's
-    structured search (the true place may not have been among the first peaks)."""
+    structured search (the true place may not have been among the first peaks), and the
+    place is undecided from then on: until the matching agrees or a recovery begins it
+    again, the filter's own lock is not declared converged."""
     spread_m: Annotated[float, Range(0.0, 100.0, unit="m")] = 2.0
     """The seeded particles scatter by this around the agreed place (1 sigma,
     horizontal metres; altitude 1.5x, yaw this many degrees)."""

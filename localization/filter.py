@@ -186,8 +186,8 @@ class ParticleFilter:
             _cost_at_estimate, current, mode_costs, cost, self.map.fields.device
         )
         verdict = self.convergence.judge(current, odometry, cost_at_estimate)
-        current = replace(current, converged=verdict.converged)
-        self.sequence.settle(verdict.converged)
+        current = replace(current, converged=verdict.converged and not self.sequence.undecided)
+        self.sequence.settle(current.converged)
         particles, reseeded = self._recover(weighed, verdict, measurement)
         particles, ess = self._resample(particles, current, reseeded)
         particles = self._explore(particles, current, measurement)

@@ -231,6 +231,9 @@ class SequenceMatcher:
         self.lead = Lead()
         self.held = False
         """A place was found by the matching (or while it ran) since it last began."""
+        self.undecided = False
+        """The tracks ran ``settings.frames_max`` frames without agreeing since the matching
+        last began: look-alikes fit as well, so only the matching may declare a place."""
 
     def begin(self, headed: bool) -> None:
         """Follow the peaks of the moves' latest draw from now on (none, matching disabled,
@@ -240,7 +243,7 @@ class SequenceMatcher:
         allowed = self.settings.enabled and (headed or not self.settings.headed_only)
         usable = allowed and peaks is not None and len(peaks) > 0
         self._start(peaks if usable else None)
-        self.held = False
+        self.held = self.undecided = False
 
     def _start(self, peaks: Ranked | None) -> None:
         self.tracks = None if peaks is None else Tracks.start(peaks)
@@ -299,10 +302,11 @@ class SequenceMatcher:
         if not agreed(self.lead, tracks, self.settings):
             if tracks.frames >= self.settings.frames_max and self.moves.structured(measurement):
                 self._start(self.moves.correlate(measurement, window))
+                self.undecided = True
             return particles
         place = tracks.poses.take(torch.tensor([self.lead.track], device=tracks.poses.device))
         self._start(None)
-        self.held = True
+        self.held, self.undecided = True, False
         spread = self.settings.spread_m
         sigma = (spread, 1.5 * spread, spread)
         cloud = scatter(place, len(particles), sigma, mpp, window, generator)

@@ -329,3 +329,41 @@ def test_the_sequence_settings_are_checked() -> None:
         SequenceConfig(margin=-0.1)
     with pytest.raises(ConfigError, match="steady_frames"):
         SequenceConfig(steady_frames=0)
+
+
+def _town() -> SemanticMap:
+    """The suburb's street grid with houses scattered at random: every place differs."""
+    rng = np.random.default_rng(3)
+    labels = _suburb().labels.copy()
+    for _ in range(400):
+        r, c = int(rng.integers(0, labels.shape[0] - 9)), int(rng.integers(0, labels.shape[1] - 9))
+        h, w = (int(v) for v in rng.integers(4, 9, 2))
+        labels[r : r + h, c : c + w] = rng.choice([1, 2, 3])
+    return _map(labels)
+
+
+def _fly_converged(settings: SequenceConfig, frames: int) -> tuple[list[bool], ParticleFilter]:
+    """The converged flag of each frame of the flight over :func:`_town`, and the filter."""
+    smap = _town()
+    pf = ParticleFilter(_config(settings), smap, seed=0)
+    pf.initialise()
+    converged = []
+    for frame, (col, row) in enumerate(_flight(smap, frames)):
+        view, search_cost = _cost(smap, col, row, samples=128)
+        _, cost = _cost(smap, col, row)
+        odometry = None if frame == 0 else Odometry(forward_m=STEP_M)
+        result = pf.step(odometry, Measurement(cost, search_cost, view, heading=HEADING))
+        converged.append(result.estimate.converged)
+    return converged, pf
+
+
+def test_after_frames_max_without_agreement_only_the_matching_declares_a_place() -> None:
+    # lead_z so high that the sequence never agrees: the filter's own lock declares...
+    never = replace(SETTINGS, lead_z=100.0, frames_max=40)
+    alone, _ = _fly_converged(never, 6)
+    assert alone[3:] == [True] * 3, alone
+    # ...unless the tracks ran frames_max frames undecided: look-alikes fit as well
+    undecided, pf = _fly_converged(replace(never, frames_max=1), 6)
+    assert pf.sequence.undecided and not any(undecided), undecided
+    pf.sequence.begin(True)  # a recovery begins the matching again
+    assert not pf.sequence.undecided
