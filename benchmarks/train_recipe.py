@@ -3,11 +3,12 @@ of training on 2 CPU cores, on ~250 simulated paper-preset frames, validated on 
 flights (other simulation seeds).
 
     python benchmarks/train_recipe.py NAME [--config FILE] [--set KEY=VALUE ...] [--minutes 8]
-        [--train-flights N]
+        [--train-flights N] [--rate FPS]
 
 Data (made once, cached in the work folder): the bundled Helsinki extract as a zoom-17
 map, two 2.5 km training flights (seeds 1, 2; 0.5 frames/s: 252 frames; ``--train-flights
-N``: seeds 1..N, 126 frames each) and two 1.2 km
+N``: seeds 1..N, 126 frames each; ``--rate FPS``: frames per second of the training flights,
+so 8 flights at 0.125 are the same 252 frames from four times as many places) and two 1.2 km
 validation flights (seeds 100, 101: 122 frames), all paper preset at 200 m; training reads
 ``labels_true/`` (what an annotator would draw). Minutes are the process's CPU seconds / 2
 (on a shared machine wall time says nothing), counted over the training epochs only;
@@ -30,20 +31,21 @@ from _common import REPO, report, run_mafs, work_dir
 VAL_SEEDS = (100, 101)
 
 
-def flights(work: Path, train_flights: int = 2) -> tuple[list[Path], list[Path]]:
-    """The training flights (seeds 1..``train_flights``) and the validation flights
-    (simulated once into ``work``)."""
+def flights(work: Path, train_flights: int = 2, rate: float = 0.5) -> tuple[list[Path], list[Path]]:
+    """The training flights (seeds 1..``train_flights``, ``rate`` frames/s) and the
+    validation flights (0.5 frames/s), simulated once into ``work``."""
     train_seeds = tuple(range(1, train_flights + 1))
     map_dir = work / "map"
     if not (map_dir / "label.png").is_file():
         pbf = REPO / "data" / "osm" / "Helsinki.osm.pbf"
         run_mafs(["osm", str(pbf), "--map", str(map_dir), "--zoom", "17", "--force"])
     routes = []
-    for seed, length in [*((s, 2500) for s in train_seeds), *((s, 1200) for s in VAL_SEEDS)]:
-        route = work / f"s{seed}"
+    plan = [*((s, 2500, rate) for s in train_seeds), *((s, 1200, 0.5) for s in VAL_SEEDS)]
+    for seed, length, fps in plan:
+        route = work / (f"s{seed}" if fps == 0.5 else f"s{seed}-r{fps:g}")
         if not (route / "manifest.json").is_file():
             args = ["simulate", str(map_dir), "--out", str(route), "--preset", "paper"]
-            run_mafs([*args, "--seed", str(seed), "--length", str(length), "--rate", "0.5"])
+            run_mafs([*args, "--seed", str(seed), "--length", str(length), "--rate", f"{fps:g}"])
         routes.append(route)
     return routes[: len(train_seeds)], routes[len(train_seeds) :]
 
@@ -63,9 +65,14 @@ def main() -> None:
     parser.add_argument(
         "--train-flights", type=int, default=2, help="2.5 km training flights (126 frames each)"
     )
+    parser.add_argument(
+        "--rate", type=float, default=0.5, help="frames per second of the training flights"
+    )
     args = parser.parse_args()
     if not 1 <= args.train_flights <= 99:
         parser.error("--train-flights must be 1..99")
+    if not 0.01 <= args.rate <= 5:
+        parser.error("--rate must be 0.01..5 frames per second")
     warnings.filterwarnings("ignore")
     import torch
 
@@ -74,7 +81,7 @@ def main() -> None:
     from training.data import _route_samples
 
     torch.set_num_threads(2)
-    train_routes, val_routes = flights(args.work, args.train_flights)
+    train_routes, val_routes = flights(args.work, args.train_flights, args.rate)
     splits = {
         "train": [s for r in train_routes for s in _route_samples(r)],
         "val": [s for r in val_routes for s in _route_samples(r)],

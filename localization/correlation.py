@@ -92,14 +92,13 @@ def _shifted_sums(
     for task in numba.prange(poses * rows):
         y = task // rows
         r = task % rows
-        line = out[y, r]
-        line[:] = 0.0
+        # A local row summed by whole-row array expressions, which numba vectorises (3.4x
+        # the element loop on ``out``'s row, and the same float32 sums in the same order).
+        line = np.zeros(cols, dtype=np.float32)
         for j in range(channel.shape[0]):
-            source = values[channel[j], pad + r + dy[y, j]]
             start = pad + dx[y, j]
-            w = weight[j]
-            for c in range(cols):
-                line[c] += w * source[start + c]
+            line += weight[j] * values[channel[j], pad + r + dy[y, j], start : start + cols]
+        out[y, r, :] = line
 
 
 def point_offsets(
