@@ -30,6 +30,8 @@ resized to ``input_size`` x ``input_size`` (``mafs segment`` and ``localize --mo
 UAV frames so); ``tile``, ``input_size`` crops at the image's own resolution (``mafs
 segment`` tiles a map so)."""
 SAMPLINGS: tuple[Sampling, ...] = get_args(Sampling)
+LOSS_PARTS = ("ce", "focal", "dice", "lovasz")
+"""The terms a ``loss`` sums, joined by ``+``."""
 RecipeName = Literal["paper", "cpu"]
 """The installed schedules (``training/configs/``): ``paper``, the paper's settings (512 px,
 ImageNet weights, 250 epochs on a GPU); ``cpu``, SegFormer-B0 from random weights in a few
@@ -75,6 +77,8 @@ class TrainConfig:
     weight_decay: float = 1e-2
     warmup_epochs: float = 0.0
     loss: str = "ce+dice"
+    """Terms of :data:`LOSS_PARTS` joined by ``+``: ``ce`` or ``focal`` (per pixel) plus
+    ``dice`` or ``lovasz`` (per class, the IoU's surrogates)."""
     class_weights: bool = True
     val_every: int = 1
     seed: int = 0
@@ -137,6 +141,12 @@ class TrainConfig:
             raise ConfigError(f"rotate_deg must be in 0..180, got {self.rotate_deg}")
         if not 0 <= self.ema_decay < 1:
             raise ConfigError(f"ema_decay must be in [0, 1), got {self.ema_decay}")
+        parts = self.loss.split("+")
+        if any(p not in LOSS_PARTS for p in parts) or len(set(parts)) != len(parts):
+            raise ConfigError(
+                f"loss must join distinct terms of {', '.join(LOSS_PARTS)} with '+' "
+                f"(e.g. ce+dice), got {self.loss!r}"
+            )
         for name in ("lr", "val_every"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"{name} must be positive, got {getattr(self, name)}")
