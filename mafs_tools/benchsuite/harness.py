@@ -16,7 +16,9 @@ simulated training flights (route seeds from
 under ``WORK/SUITE/model-<fingerprint of its training>/`` (complete once its
 ``model.json`` is written, last): its argmax or its class probabilities, SWA's class
 weights measured from its model card's validation confusion matrix. The harness never
-imports the training code: the caller passes a :data:`ModelTrainer`.
+imports the training code: the caller passes a :class:`ModelTrainer`, whose resolved
+training settings are part of the model's fingerprint and of its runs', so a changed
+recipe trains and runs again.
 
 Each finished run is kept on disk (``WORK/SUITE/runs-<fingerprint>/<run>/run.json``,
 written last and atomically, beside its ``trajectory.csv``) and skipped on a rerun, so
@@ -34,11 +36,11 @@ import json
 import math
 import shutil
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -90,10 +92,24 @@ MODEL_FILE = "best.onnx"
 """A model suite's exported model in its model folder (its card beside it)."""
 MODEL_RECORD = "model.json"
 """Written last, atomically, once the model folder holds a finished export."""
-ModelTrainer = Callable[[Path, Path, SuiteTraining, bool], Path]
-"""``(data, out, training, progress) -> out/best.onnx``: trains the CPU recipe at
-``training``'s sizes on the dataset folder ``data`` (``images/``, ``masks/``,
-``splits.json``) and exports it with its model card; resumes a run interrupted in ``out``."""
+Recipe = Mapping[str, Any]
+"""Every setting of a model suite's training as the trainer resolves it (the recipe file
+with the suite's overrides): JSON-like, part of the fingerprints."""
+
+
+class ModelTrainer(Protocol):
+    """Trains a model suite's model: the CLI's runs the CPU recipe
+    (``training.train_export.train_and_export``)."""
+
+    def __call__(self, data: Path, out: Path, training: SuiteTraining, progress: bool) -> Path:
+        """``out/best.onnx``: the recipe at ``training``'s sizes trained on the dataset
+        folder ``data`` (``images/``, ``masks/``, ``splits.json``) and exported with its
+        model card; resumes a run interrupted in ``out``."""
+        ...
+
+    def recipe(self, training: SuiteTraining) -> Recipe:
+        """The settings :meth:`__call__` trains with at ``training``'s sizes."""
+        ...
 
 
 @dataclass(frozen=True)
@@ -150,19 +166,28 @@ def _tree(value: Any) -> Any:
     return json.loads(json.dumps(asdict(value), default=list))
 
 
-def fingerprint(suite: Suite) -> str:
-    """12 hex digits of every setting that changes a run's result (not the grid's size)."""
+def fingerprint(suite: Suite, recipe: Recipe | None = None) -> str:
+    """12 hex digits of every setting that changes a run's result (not the grid's size);
+    for a suite that trains a model, also its trainer's ``recipe`` (required)."""
     tree = {k: v for k, v in _tree(suite).items() if k not in GRID_KEYS}
     tree["localize"].pop("device", None)
     if not trains_model(suite):  # as before the model suite: the same runs folders
         tree.pop("training")
+    else:
+        tree["recipe"] = _recipe_tree(suite, recipe)
     text = json.dumps(tree, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
-def runs_dir(work: Path, suite: Suite) -> Path:
-    """Where the finished runs of ``suite`` are kept."""
-    return work / suite.name / f"runs-{fingerprint(suite)}"
+def _recipe_tree(suite: Suite, recipe: Recipe | None) -> Any:
+    if recipe is None:
+        raise InputError(f"suite {suite.name} trains a model: pass its trainer's recipe")
+    return json.loads(json.dumps(recipe, sort_keys=True, default=list))
+
+
+def runs_dir(work: Path, suite: Suite, recipe: Recipe | None = None) -> Path:
+    """Where the finished runs of ``suite`` are kept (``recipe``: as :func:`fingerprint`)."""
+    return work / suite.name / f"runs-{fingerprint(suite, recipe)}"
 
 
 @contextmanager
@@ -512,18 +537,18 @@ def select_shard(grid: Sequence[RunSpec], shard: tuple[int, int] | None) -> list
     return [spec for spec in grid if spec.route_seed % count == index]
 
 
-def model_fingerprint(suite: Suite) -> str:
+def model_fingerprint(suite: Suite, recipe: Recipe) -> str:
     """12 hex digits of every setting of ``suite``'s model: its training flights (map,
-    simulation) and the training's sizes."""
+    simulation), the training's sizes and the trainer's ``recipe``."""
     flights = simulation_config(model_training_suite(suite), 0).to_json()
     tree = {"map": suite.map, "zoom": suite.zoom, "flights": flights,
-            "training": _tree(suite.training)}  # fmt: skip
+            "training": _tree(suite.training), "recipe": _recipe_tree(suite, recipe)}  # fmt: skip
     return hashlib.sha256(json.dumps(tree, sort_keys=True).encode()).hexdigest()[:12]
 
 
-def model_dir(work: Path, suite: Suite) -> Path:
-    """Where ``suite``'s model is trained and kept."""
-    return work / suite.name / f"model-{model_fingerprint(suite)}"
+def model_dir(work: Path, suite: Suite, recipe: Recipe) -> Path:
+    """Where ``suite``'s model is trained and kept (``recipe``: its trainer's)."""
+    return work / suite.name / f"model-{model_fingerprint(suite, recipe)}"
 
 
 def training_data(work: Path, suite: Suite, map_dir: Path, out: Path) -> dict[str, int]:
@@ -557,7 +582,8 @@ def prepare_model(
 ) -> Path:
     """``suite``'s exported model, trained once (an interrupted training resumes); its
     ``model.json`` records the frames, the training's wall seconds and the val mIoU."""
-    folder = model_dir(work, suite)
+    recipe = trainer.recipe(suite.training)
+    folder = model_dir(work, suite, recipe)
     with _locked(folder.parent / f".{folder.name}.lock"):
         if not (folder / MODEL_RECORD).is_file():
             frames = training_data(work, suite, map_dir, folder / "data")
@@ -567,7 +593,8 @@ def prepare_model(
                 raise InputError(f"{model}: the trainer must write {folder / MODEL_FILE}")
             validation = read_model_card(model).validation
             record = {
-                "fingerprint": model_fingerprint(suite), "training": _tree(suite.training),
+                "fingerprint": model_fingerprint(suite, recipe),
+                "training": _tree(suite.training), "recipe": _recipe_tree(suite, recipe),
                 "frames": frames, "train_wall_s": round(time.perf_counter() - start, 1),
                 "val_miou": None if validation is None else validation.miou,
             }  # fmt: skip
@@ -591,17 +618,21 @@ def run_suite(
     from tqdm import tqdm
 
     check_shard(suite, shard)  # before any folder is made
-    folder = runs_dir(work, suite)
+    recipe = None
+    if trains_model(suite):
+        if trainer is None:
+            raise InputError(f"suite {suite.name} trains a model: pass a trainer")
+        recipe = trainer.recipe(suite.training)
+    folder = runs_dir(work, suite, recipe)
     atomic_write_json(
-        folder / SUITE_FILE, {"fingerprint": fingerprint(suite), "suite": _tree(suite)}
+        folder / SUITE_FILE,
+        {"fingerprint": fingerprint(suite, recipe), "suite": _tree(suite), "recipe": recipe},
     )
     grid = select_shard(run_grid(suite), shard)
     done = finished(folder)
     todo = [spec for spec in grid if spec.key not in done]
     model = None
-    if any(spec.uses_model for spec in todo):
-        if trainer is None:
-            raise InputError(f"suite {suite.name} trains a model: pass a trainer")
+    if any(spec.uses_model for spec in todo) and trainer is not None:
         map_dir = prepare_map(work, suite.zoom, osm_file, suite.map)
         model = prepare_model(work, suite, map_dir, trainer, progress)
     elif todo and ray is None and jobs == 1:

@@ -151,12 +151,21 @@ def _run_command(suite: str) -> click.Command:
     return run
 
 
-def train_suite_model(data: Path, out: Path, training: SuiteTraining, progress: bool) -> Path:
-    """The model suite's :data:`~mafs_tools.benchsuite.harness.ModelTrainer`: the CPU
-    recipe at the suite's ``training`` sizes, exported to ``out/best.onnx``."""
-    from training.train_export import train_and_export
+class RecipeTrainer:
+    """The model suite's :class:`~mafs_tools.benchsuite.harness.ModelTrainer`: the CPU
+    recipe (``training/configs/segformer_b0_cpu.yaml``) at the suite's ``training``
+    sizes, exported to ``out/best.onnx``."""
 
-    return train_and_export(data, out, "cpu", training.overrides(), progress)
+    def __call__(self, data: Path, out: Path, training: SuiteTraining, progress: bool) -> Path:
+        from training.train_export import train_and_export
+
+        return train_and_export(data, out, "cpu", training.overrides(), progress)
+
+    def recipe(self, training: SuiteTraining) -> dict[str, Any]:
+        from training.config import load_config
+
+        config = load_config(None, training.overrides(), model="segformer", recipe="cpu")
+        return config.to_dict()
 
 
 def run_bench(suite: str, args: BenchArgs, ctx: click.Context) -> None:
@@ -185,7 +194,7 @@ def run_bench(suite: str, args: BenchArgs, ctx: click.Context) -> None:
         check_document(args.doc, chosen)  # before the long run, not after it
     runs = run_suite(
         chosen, args.work, progress=not args.quiet, jobs=args.jobs, ray=args.ray,
-        shard=args.shard, trainer=train_suite_model,
+        shard=args.shard, trainer=RecipeTrainer(),
     )  # fmt: skip
     shard = args.shard
     default = "results" if shard is None else f"results-shard-{shard[0]}-of-{shard[1]}"

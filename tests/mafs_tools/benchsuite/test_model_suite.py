@@ -30,9 +30,10 @@ from mafs_tools.benchsuite.suites import (
     SuiteTraining,
     load_suite,
 )
+from mafs_tools.cli.bench import RecipeTrainer
 from mafs_tools.cli.main import main
 from mafs_tools.config import parse_set
-from mafs_tools.errors import ConfigError
+from mafs_tools.errors import ConfigError, InputError
 from mafs_tools.modelcard import read_model_card
 from training.train_export import train_and_export
 
@@ -48,6 +49,11 @@ MASKS = ("simulator", "model", "model-soft")
 
 def _toy_suite(seeds: int = 1):  # type: ignore[no-untyped-def]
     return load_suite("model", parse_set([*TOY, f"seeds={seeds}", "filter_seeds=1"])).value
+
+
+def _model_dir(work: Path, suite) -> Path:  # type: ignore[no-untyped-def]
+    """The suite's model folder, as ``mafs bench`` names it (its recipe's settings)."""
+    return model_dir(work, suite, RecipeTrainer().recipe(suite.training))
 
 
 def _bench(work: Path, seeds: int, doc: Path | None = None) -> int:
@@ -97,8 +103,23 @@ def test_training_settings_change_no_other_suite_s_runs_folder() -> None:
     assert fingerprint(replace(smoke, training=SuiteTraining(flights=3))) == fingerprint(smoke)
     toy = _toy_suite()
     other = replace(toy, training=replace(toy.training, epochs=2))
-    assert fingerprint(other) != fingerprint(toy)
-    assert model_dir(Path("w"), other) != model_dir(Path("w"), toy)
+    recipe = RecipeTrainer().recipe
+    assert fingerprint(other, recipe(other.training)) != fingerprint(toy, recipe(toy.training))
+    assert _model_dir(Path("w"), other) != _model_dir(Path("w"), toy)
+    with pytest.raises(InputError, match="pass its trainer's recipe"):
+        fingerprint(toy)
+
+
+def test_a_changed_recipe_trains_and_runs_again() -> None:
+    """The recipe file's settings (not only the suite's overrides) are in both
+    fingerprints: a recipe with another learning rate is another model and other runs."""
+    toy = _toy_suite()
+    recipe = RecipeTrainer().recipe(toy.training)
+    assert recipe["stages"][0]["epochs"] == 1 and recipe["input_size"] == 64  # the overrides
+    changed = {**recipe, "lr": recipe["lr"] / 2}
+    assert model_dir(Path("w"), toy, changed) != model_dir(Path("w"), toy, recipe)
+    assert runs_dir(Path("w"), toy, changed) != runs_dir(Path("w"), toy, recipe)
+    assert model_dir(Path("w"), toy, dict(recipe)) == model_dir(Path("w"), toy, recipe)
 
 
 def test_the_suite_runs_through_the_cli_a_row_per_masks(bench: tuple[Path, Path]) -> None:
@@ -110,7 +131,7 @@ def test_the_suite_runs_through_the_cli_a_row_per_masks(bench: tuple[Path, Path]
         ("simulator", "fixed", "swa"), ("model", "measured", "swa"),
         ("model-soft", "measured", "swa"),
     ]  # fmt: skip
-    card = read_model_card(model_dir(work, _toy_suite()) / MODEL_FILE)
+    card = read_model_card(_model_dir(work, _toy_suite()) / MODEL_FILE)
     assert card.validation is not None and 0.0 < card.validation.miou < 1.0
     for row in rows:
         assert float(row["runs"]) == 1.0
@@ -126,7 +147,7 @@ def test_the_suite_runs_through_the_cli_a_row_per_masks(bench: tuple[Path, Path]
     assert f"**val mIoU {card.validation.miou:.3f}**" in table
     assert table.count("| measured |") == 2 and table.count("| simulator |") == 1
     assert table in doc.read_text()
-    record = json.loads((model_dir(work, _toy_suite()) / MODEL_RECORD).read_text())
+    record = json.loads((_model_dir(work, _toy_suite()) / MODEL_RECORD).read_text())
     assert record["frames"] == {"train": 16, "val": 9}  # 300 m and 150 m at 0.5 Hz
     assert record["val_miou"] == card.validation.miou
 
@@ -135,7 +156,7 @@ def test_the_model_trains_on_its_own_flights_held_out_from_the_tests(
     bench: tuple[Path, Path],
 ) -> None:
     work, _ = bench
-    data = model_dir(work, _toy_suite()) / "data"
+    data = _model_dir(work, _toy_suite()) / "data"
     splits = json.loads((data / "splits.json").read_text())
     assert {s.split("-")[0] for s in splits["train"]} == {f"s{FIRST_TRAINING_SEED:05d}"}
     assert {s.split("-")[0] for s in splits["val"]} == {f"s{VALIDATION_SEED:05d}"}
@@ -149,13 +170,13 @@ def test_the_model_card_s_confusion_weighs_the_model_s_runs(bench: tuple[Path, P
     confusion matrix; the simulator's run the hand-set ones (none recorded)."""
     work, _ = bench
     suite = _toy_suite()
-    card = read_model_card(model_dir(work, suite) / MODEL_FILE)
+    card = read_model_card(_model_dir(work, suite) / MODEL_FILE)
     assert card.validation is not None
     confusion = ChannelConfusion.from_uav_matrix(np.asarray(card.validation.confusion_matrix))
     measured = {c.name.lower(): round(w, 4) for c, w in confusion.class_weights().items()}
     hand_set = {c.name.lower(): round(DEFAULT_CLASS_WEIGHTS.get(c, 1.0), 4) for c in MODEL_CLASSES}
     assert measured != hand_set
-    folder = runs_dir(work, suite)
+    folder = runs_dir(work, suite, RecipeTrainer().recipe(suite.training))
     records = {
         m: json.loads((folder / f"{m}-swa-r0000-f00000" / "run.json").read_text()) for m in MASKS
     }
@@ -169,7 +190,7 @@ def test_a_second_run_reuses_the_model(bench: tuple[Path, Path]) -> None:
     """More route seeds on the same settings: new runs on the model trained before, whose
     checkpoint, export and record are untouched."""
     work, _ = bench
-    folder = model_dir(work, _toy_suite())
+    folder = _model_dir(work, _toy_suite())
     files = [folder / "run" / "best.pt", folder / MODEL_FILE, folder / MODEL_RECORD]
     before = [_stamp(path) for path in files]
     assert _bench(work, 2) == 0
@@ -188,7 +209,7 @@ def test_a_training_with_a_damaged_last_checkpoint_starts_afresh(
     (out / "run").mkdir(parents=True)
     (out / "run" / "last.pt").write_bytes(b"not a checkpoint")
     toy = ["input_size=64", "stages.0.epochs=1"]
-    path = train_and_export(model_dir(work, _toy_suite()) / "data", out, "cpu", toy, False)
+    path = train_and_export(_model_dir(work, _toy_suite()) / "data", out, "cpu", toy, False)
     assert path == out / MODEL_FILE
     card = read_model_card(path)
     assert card.validation is not None and card.input_size == (64, 64)
