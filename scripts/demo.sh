@@ -20,7 +20,7 @@ if [ "$scale" = toy ]; then
     zoom=17; train_length=300; test_length=500; every_s=5; particles=2000
     frame_width=320; train_set="--set input_size=128 --set stages.0.epochs=2"; every_frame=2
 else
-    # the CPU recipe as it is (192 px input, 18 epochs) on ~125 annotated frames
+    # the CPU recipe as it is (192 px input, 22 epochs) on ~125 annotated frames
     zoom=18; train_length=2500; test_length=2000; every_s=5; particles=5000
     frame_width=480; train_set=""; every_frame=1
 fi

@@ -6,7 +6,9 @@
 # with a one-epoch warm-up, small batches (more steps per minute),
 # milder scale augmentation than the paper's 0.5-2.0 (frames of one flight height; widen
 # it when the flights to localise fly at other heights than the annotated ones), CE + Dice
-# with median-frequency class weights. 18 epochs of 252 frames: ~7.7 minutes of 2 cores.
+# with median-frequency class weights. 22 epochs of 272 frames: ~8 minutes of 2 cores, val
+# mIoU 0.65-0.67 when the frames are spread over the area (one every ~150 m of flight);
+# 0.53-0.60 on 252 neighbouring frames of two flights (20 m apart): annotate many places.
 # ema_decay (per optimiser step, with a warm-up; 0 = off) would validate, keep and export a
 # moving average of the weights instead of the last step's, which swing between epochs:
 # off until a decay is measured.
@@ -19,7 +21,7 @@ scale_max: 1.5
 rotate_deg: 180.0
 schema: mafs-uav
 stages:
-  - {name: unfrozen, epochs: 18, batch_size: 4, freeze_encoder: false}
+  - {name: unfrozen, epochs: 22, batch_size: 4, freeze_encoder: false}
 lr: 5.0e-3
 weight_decay: 1.0e-2
 warmup_epochs: 1
