@@ -52,7 +52,9 @@ class SuiteTraining:
     """Training flights (0: the suite trains no model)."""
     length_m: Annotated[float, Range(1.0, 1_000_000.0, unit="m")] = 2500.0
     rate_hz: Annotated[float, Range(0.0, 60.0, low_open=True, unit="Hz")] = 0.5
-    """0.5 Hz: a frame every 20 m at 10 m/s (the recipe's measurement: 2 x 2.5 km, 252 frames)."""
+    """Frames per second of the training flights, and of the validation flight (0.5 Hz: a
+    frame every 20 m at 10 m/s; the model suite flies 16 flights at 0.0625 Hz, a frame
+    every 160 m, as the recipe was measured: frames from many places learn more)."""
     validation_length_m: Annotated[float, Range(1.0, 1_000_000.0, unit="m")] = 1200.0
     epochs: Annotated[int | None, Range(1, 10_000)] = None
     """Epochs of the recipe's one stage."""

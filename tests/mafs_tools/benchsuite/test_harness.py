@@ -76,7 +76,8 @@ def test_every_bundled_suite_loads_from_package_data() -> None:
     assert sweep.weightings == ("measured", "fixed")
     model = load_suite("model").value  # the recipe's epochs and input size, its data
     assert model.masks == ("simulator", "model", "model-soft")
-    assert (model.seeds, model.filter_seeds, model.training.flights) == (10, 3, 2)
+    assert (model.seeds, model.filter_seeds, model.training.flights) == (10, 3, 16)
+    assert (model.training.rate_hz, model.training.validation_length_m) == (0.0625, 10000.0)
     assert model.training.overrides() == ()
 
 

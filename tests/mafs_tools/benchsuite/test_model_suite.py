@@ -41,6 +41,7 @@ TOY = [
     "length_m=300", "frame_width=128", "zoom=17",
     "filter.particles=300", "filter.adaptive.min_particles=100",
     "training.flights=1", "training.length_m=300", "training.validation_length_m=150",
+    "training.rate_hz=0.5",
     "training.epochs=1", "training.input_size=64",
 ]  # fmt: skip
 """The model suite at toy size: one 300 m training flight (16 frames), 1 epoch at 64 px."""
