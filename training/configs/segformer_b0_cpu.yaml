@@ -9,6 +9,7 @@
 # with median-frequency class weights. 22 epochs of 272 frames: ~8 minutes of 2 cores, val
 # mIoU 0.65-0.67 when the frames are spread over the area (one every ~150 m of flight);
 # 0.53-0.60 on 252 neighbouring frames of two flights (20 m apart): annotate many places.
+# Given ~15 minutes, `--set input_size=256` reached 0.72 on the same frames.
 # ema_decay (per optimiser step, with a warm-up; 0 = off) would validate, keep and export a
 # moving average of the weights instead of the last step's, which swing between epochs:
 # off until a decay is measured.
