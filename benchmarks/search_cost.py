@@ -6,9 +6,9 @@
 
 The map is the generated suburb of ``mafs bench repetitive`` (look-alike blocks: the case
 the search is for), square ``--size-m`` metres at XYZ ``--zoom``; over it a paper-preset
-flight at 200 m (``mafs simulate``, 320 px frames, compass column included). Each repeat
-localises its first ``--frames`` frames from a uniform start (altitude window 150-250 m,
-``--particles`` fixed) four ways, alternated: the structured search with the compass prior
+flight at 200 m of ``--frames`` + 1 frames (``mafs simulate``, 320 px frames, compass
+column included). Each repeat localises it from a global start (altitude window 150-250 m,
+``--particles`` fixed) three ways, alternated: the structured search with the compass prior
 (the default for a route with a compass), without it (``yaw_prior_deg`` None: every yaw),
 and the uniform start of the search cost alone (``search_samples`` 0: no structured
 search), and reports per way the median over repeats of the first step's wall time (its

@@ -92,8 +92,8 @@ def _shifted_sums(
     for task in numba.prange(poses * rows):
         y = task // rows
         r = task % rows
-        # A local row summed by whole-row array expressions, which numba vectorises (3.4x
-        # the element loop on ``out``'s row, and the same float32 sums in the same order).
+        # A local row summed by whole-row array expressions, which numba vectorises (about
+        # 3.5x the element loop on ``out``'s row; the same float32 sums in the same order).
         line = np.zeros(cols, dtype=np.float32)
         for j in range(channel.shape[0]):
             start = pad + dx[y, j]

@@ -77,8 +77,8 @@ class TrainConfig:
     weight_decay: float = 1e-2
     warmup_epochs: float = 0.0
     loss: str = "ce+dice"
-    """Terms of :data:`LOSS_PARTS` joined by ``+``: ``ce`` or ``focal`` (per pixel) plus
-    ``dice`` or ``lovasz`` (per class, the IoU's surrogates)."""
+    """Distinct terms of :data:`LOSS_PARTS` joined by ``+``, summed: ``ce`` and ``focal``
+    per pixel, ``dice`` and ``lovasz`` per class (the IoU's surrogates); e.g. ``ce+dice``."""
     class_weights: bool = True
     val_every: int = 1
     seed: int = 0

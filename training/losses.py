@@ -24,10 +24,12 @@ def lovasz_softmax_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Ten
     """Lovasz-softmax loss (Berman et al., CVPR 2018) over the batch's valid pixels: the
     convex surrogate of 1 - IoU, averaged over the classes present in ``target``; for
     one-hot predictions it equals the mean of 1 - IoU. logits (N, C, H, W), target
-    (N, H, W); every class at once (a sort per class column)."""
+    (N, H, W); every class at once (a sort per class column). No labelled pixel: zero."""
     classes = logits.shape[1]
     labels = target.reshape(-1)
     valid = labels != IGNORE_INDEX
+    if not bool(valid.any()):
+        return logits.sum() * 0.0
     probs = torch.softmax(logits, dim=1).permute(0, 2, 3, 1).reshape(-1, classes)[valid]
     labels = labels[valid]
     foreground = F.one_hot(labels, classes).to(probs.dtype)  # (P, C)

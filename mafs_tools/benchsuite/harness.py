@@ -182,7 +182,7 @@ def fingerprint(suite: Suite, recipe: Recipe | None = None) -> str:
 def _recipe_tree(suite: Suite, recipe: Recipe | None) -> Any:
     if recipe is None:
         raise InputError(f"suite {suite.name} trains a model: pass its trainer's recipe")
-    return json.loads(json.dumps(recipe, sort_keys=True, default=list))
+    return json.loads(json.dumps(dict(recipe), sort_keys=True))
 
 
 def runs_dir(work: Path, suite: Suite, recipe: Recipe | None = None) -> Path:
@@ -626,7 +626,11 @@ def run_suite(
     folder = runs_dir(work, suite, recipe)
     atomic_write_json(
         folder / SUITE_FILE,
-        {"fingerprint": fingerprint(suite, recipe), "suite": _tree(suite), "recipe": recipe},
+        {
+            "fingerprint": fingerprint(suite, recipe),
+            "suite": _tree(suite),
+            "recipe": None if recipe is None else _recipe_tree(suite, recipe),
+        },
     )
     grid = select_shard(run_grid(suite), shard)
     done = finished(folder)

@@ -42,7 +42,7 @@ from training.config import MODEL_NAMES, RECIPE_NAMES
     help="Installed schedule when no --config: paper (segformer_b0_uav.yaml / "
     "unet_vgg16_sat.yaml: 512 px, ImageNet weights, 250 epochs, for a GPU) or cpu "
     "(segformer_b0_cpu.yaml: SegFormer-B0 from random weights, sized for 2 CPU cores: "
-    "192 px, 16 epochs at batch 4, ~7 minutes on 250 frames; docs/benchmarks.md).",
+    "192 px, 22 epochs at batch 4, ~8 minutes on 270 frames; docs/benchmarks.md).",
 )
 @settings_options("training setting, e.g. --set stages.0.epochs=2 --set input_size=256")
 @out_option("Run directory: best.pt, last.pt, log.csv, config.yaml.")

@@ -80,6 +80,7 @@ def test_ce_plus_lovasz_sums_its_terms_and_an_unlabelled_batch_is_zero() -> None
     assert float(total) == pytest.approx(float(parts))
     blank = torch.full_like(target, IGNORE_INDEX)
     assert float(segmentation_loss(logits, blank, "ce+lovasz")) == 0.0
+    assert float(lovasz_softmax_loss(logits, blank)) == 0.0  # not NaN
 
 
 @pytest.mark.parametrize("kind", ["ce+iou", "ce+ce", "", "dice+"])
