@@ -240,6 +240,13 @@ def load_config(
     return configure(path, overrides, model, recipe=recipe).value
 
 
+def segformer_recipe(recipe: str, overrides: Sequence[str] = ()) -> TrainConfig:
+    """SegFormer's installed schedule ``recipe`` with the ``KEY=VALUE`` ``overrides``:
+    what :func:`training.train_export.train_and_export` trains (and what ``mafs bench``
+    fingerprints a model suite's model by)."""
+    return load_config(None, overrides, model="segformer", recipe=recipe)
+
+
 def dump(config: TrainConfig) -> str:
     assert is_dataclass(config)
     return yaml.safe_dump(config.to_dict(), sort_keys=False)

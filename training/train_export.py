@@ -14,7 +14,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from mafs_tools.errors import MafsError
-from training.config import load_config
+from training.config import segformer_recipe
 from training.export import export
 from training.trainer import Trainer
 
@@ -32,7 +32,7 @@ def train_and_export(
     """Train SegFormer ``recipe`` (its YAML, then the ``KEY=VALUE`` ``overrides``) on the
     dataset folder ``data`` on the CPU, export ``best.pt`` to ``out/best.onnx`` (model
     card beside it, carrying the best epoch's validation confusion matrix); returns it."""
-    config = load_config(None, overrides, model="segformer", recipe=recipe)
+    config = segformer_recipe(recipe, overrides)
     run = out / RUN_FOLDER
     trainer = Trainer(config, data, run, device="cpu", progress=progress)
     if (run / "last.pt").is_file():

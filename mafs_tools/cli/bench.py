@@ -162,10 +162,9 @@ class RecipeTrainer:
         return train_and_export(data, out, "cpu", training.overrides(), progress)
 
     def recipe(self, training: SuiteTraining) -> dict[str, Any]:
-        from training.config import load_config
+        from training.config import segformer_recipe
 
-        config = load_config(None, training.overrides(), model="segformer", recipe="cpu")
-        return config.to_dict()
+        return segformer_recipe("cpu", training.overrides()).to_dict()
 
 
 def run_bench(suite: str, args: BenchArgs, ctx: click.Context) -> None:
