@@ -60,8 +60,8 @@ def segmentation_loss(
     kind: str = "ce+dice",
     weight: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """A sum of ``ce`` or ``focal`` and ``dice`` or ``lovasz`` (``ce+dice``, ``ce+lovasz``,
-    ``focal``, ...; :data:`training.config.LOSS_PARTS`). A batch without a labelled pixel
+    """The sum of ``kind``'s terms (:data:`training.config.LOSS_PARTS` joined by ``+``:
+    ``ce+dice``, ``ce+lovasz``, ``focal``, ...). A batch without a labelled pixel
     (all 255, e.g. a crop of padding) contributes zero, not NaN."""
     parts = kind.split("+")
     total = logits.sum() * 0.0

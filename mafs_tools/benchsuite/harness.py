@@ -578,11 +578,16 @@ def training_data(work: Path, suite: Suite, map_dir: Path, out: Path) -> dict[st
 
 
 def prepare_model(
-    work: Path, suite: Suite, map_dir: Path, trainer: ModelTrainer, progress: bool = True
+    work: Path,
+    suite: Suite,
+    map_dir: Path,
+    trainer: ModelTrainer,
+    recipe: Recipe,
+    progress: bool = True,
 ) -> Path:
-    """``suite``'s exported model, trained once (an interrupted training resumes); its
-    ``model.json`` records the frames, the training's wall seconds and the val mIoU."""
-    recipe = trainer.recipe(suite.training)
+    """``suite``'s exported model, trained once by ``trainer`` (whose ``recipe`` it is;
+    an interrupted training resumes); its ``model.json`` records the frames, the
+    training's wall seconds and the val mIoU."""
     folder = model_dir(work, suite, recipe)
     with _locked(folder.parent / f".{folder.name}.lock"):
         if not (folder / MODEL_RECORD).is_file():
@@ -594,7 +599,7 @@ def prepare_model(
             validation = read_model_card(model).validation
             record = {
                 "fingerprint": model_fingerprint(suite, recipe),
-                "training": _tree(suite.training), "recipe": _recipe_tree(suite, recipe),
+                "training": _tree(suite.training), "recipe": recipe,
                 "frames": frames, "train_wall_s": round(time.perf_counter() - start, 1),
                 "val_miou": None if validation is None else validation.miou,
             }  # fmt: skip
@@ -622,23 +627,23 @@ def run_suite(
     if trains_model(suite):
         if trainer is None:
             raise InputError(f"suite {suite.name} trains a model: pass a trainer")
-        recipe = trainer.recipe(suite.training)
+        recipe = _recipe_tree(suite, trainer.recipe(suite.training))  # resolved once
     folder = runs_dir(work, suite, recipe)
     atomic_write_json(
         folder / SUITE_FILE,
         {
             "fingerprint": fingerprint(suite, recipe),
             "suite": _tree(suite),
-            "recipe": None if recipe is None else _recipe_tree(suite, recipe),
+            "recipe": recipe,
         },
     )
     grid = select_shard(run_grid(suite), shard)
     done = finished(folder)
     todo = [spec for spec in grid if spec.key not in done]
     model = None
-    if any(spec.uses_model for spec in todo) and trainer is not None:
+    if any(spec.uses_model for spec in todo) and trainer is not None and recipe is not None:
         map_dir = prepare_map(work, suite.zoom, osm_file, suite.map)
-        model = prepare_model(work, suite, map_dir, trainer, progress)
+        model = prepare_model(work, suite, map_dir, trainer, recipe, progress)
     elif todo and ray is None and jobs == 1:
         prepare_map(work, suite.zoom, osm_file, suite.map)
     tasks = [Task(suite, work, spec, osm_file, model) for spec in todo]
