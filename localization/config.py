@@ -193,9 +193,10 @@ class ModeConfig:
     rival_share: float = 0.05
     """A second DBSCAN cluster holding this share of the mass is a competing mode: no
     convergence is declared while one exists."""
-    converge_frames: int = 3
+    converge_frames: Annotated[int, Range(1, 1_000)] = 3
     """Convergence is declared once a single tight mode has held this many consecutive
-    frames, each where the odometry predicts it."""
+    frames, each where the odometry predicts it, with a view that fits it in most of them
+    (or twice as many whatever the views cost; :mod:`localization.convergence`)."""
     floor_share: float = 0.1
     """While modes compete, every mode that still explains the view (see
     ``rival_cost_ratio``) holds at least this share of the mass, and resampling is done
@@ -204,6 +205,9 @@ class ModeConfig:
     rival_cost_ratio: float = 1.5
     """A mode explains the view while the cost at its centre is within this multiple of
     the best mode's."""
+
+    def __post_init__(self) -> None:
+        check_ranges(self)
 
 
 @dataclass(frozen=True)

@@ -46,6 +46,8 @@ class ConsistencyMonitor:
     (locked, consistent ones) and the last ``frames`` frames were all inconsistent. The
     reference survives recovery (a re-convergence onto a wrong place is caught as well);
     after a recovery the monitor waits ``cooldown`` frames before it may fire again.
+    ``alarm_cost``: the lowest cost of the frames that started the last recovery (None
+    before one, and after :meth:`restart`).
     """
 
     ratio: float = 2.5
@@ -56,10 +58,31 @@ class ConsistencyMonitor:
     cooldown: int = 6
     references: deque[float] = field(default_factory=deque)
     flags: deque[bool] = field(default_factory=deque)
+    costs: deque[float] = field(default_factory=deque)
+    """The costs of the frames ``flags`` judged."""
     wait: int = 0
+    alarm_cost: float | None = None
 
     def reference(self) -> float | None:
         return reference_cost(self.references) if len(self.references) else None
+
+    def judging(self) -> bool:
+        """Whether frames are judged: the reference has ``min_reference`` frames."""
+        return len(self.references) >= self.min_reference
+
+    def inconsistent(self, cost: float) -> bool:
+        """Whether ``cost`` at the estimate is inconsistent with the reference (False
+        while it is not :meth:`judging`); records nothing."""
+        return self.judging() and is_inconsistent(
+            cost, reference_cost(self.references), self.ratio, self.floor
+        )
+
+    def beats_alarm(self, cost: float) -> bool:
+        """Whether ``cost`` at the estimate fits far better than the frames that started
+        the last recovery: they would be inconsistent with it as the reference (False
+        before a recovery and after :meth:`restart`)."""
+        alarm = self.alarm_cost
+        return alarm is not None and is_inconsistent(alarm, cost, self.ratio, self.floor)
 
     def update(self, cost: float, locked: bool) -> tuple[bool, bool]:
         """Judge one frame's ``cost`` at the estimate; ``locked``: the filter holds a
@@ -71,29 +94,35 @@ class ConsistencyMonitor:
         """
         if self.wait > 0:
             self.wait -= 1
-        if len(self.references) < self.min_reference:
+        if not self.judging():
             if locked:
                 self._trust(cost)
             return False, False
-        bad = is_inconsistent(cost, reference_cost(self.references), self.ratio, self.floor)
+        bad = self.inconsistent(cost)
         self.flags.append(bad)
+        self.costs.append(cost)
         while len(self.flags) > self.frames:
             self.flags.popleft()
+            self.costs.popleft()
         if not bad:
             if locked:
                 self._trust(cost)
             return False, False
         if self.wait == 0 and sustained(self.flags, self.frames):
+            self.alarm_cost = min(self.costs)
             self.flags.clear()
+            self.costs.clear()
             self.wait = self.cooldown
             return True, True
         return True, False
 
     def restart(self) -> None:
-        """Forget the reference and the verdicts: the next locked frames set a new level
-        (after a global search confirmed the mode the filter holds)."""
+        """Forget the reference, the verdicts and the alarm: the next locked frames set a
+        new level (after a global search confirmed the mode the filter holds)."""
         self.references.clear()
         self.flags.clear()
+        self.costs.clear()
+        self.alarm_cost = None
 
     def _trust(self, cost: float) -> None:
         self.references.append(cost)

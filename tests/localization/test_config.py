@@ -10,6 +10,7 @@ from localization.config import (
     AltitudeConfig,
     FilterConfig,
     LikelihoodConfig,
+    ModeConfig,
     MotionNoise,
     ResamplingConfig,
 )
@@ -41,6 +42,7 @@ def test_an_unset_likelihood_scale_is_the_methods() -> None:
         (lambda: LikelihoodConfig(function="cubic"), "unknown likelihood 'cubic'"),  # type: ignore[arg-type]
         (lambda: ResamplingConfig(scheme="lucky"), "unknown resampler 'lucky'"),  # type: ignore[arg-type]
         (lambda: FilterConfig(particles=9), "the filter needs at least 10 particles"),
+        (lambda: ModeConfig(converge_frames=0), "converge_frames"),
     ],
 )
 def test_each_part_checks_its_values(make: Callable[[], object], message: str) -> None:

@@ -179,3 +179,79 @@ def test_a_pending_recovery_searches_only_the_altitudes_a_lock_may_be_confirmed_
     for k in range(3):  # a lock at the held altitude confirms the recovery
         convergence.judge(_at(800.0 + 10 * k, alt=held), climb, lambda: 2.0)
     assert convergence.pending is None and convergence.reachable(window) == window
+
+
+def test_only_frames_whose_view_fits_build_a_lock() -> None:
+    """The model suite's single-frame false locks (issue 22): a recovery re-seeds, a
+    look-alike leads for two frames whose view does not fit it (cost 9 against the
+    reference's 1) and a third that fits by chance; the three do not make a lock, nor
+    the next three (one fits); two of three do."""
+    convergence = Convergence(FilterConfig(modes=ModeConfig(converge_frames=3)), 1.0)
+    for k in range(6):
+        _judge(convergence, _at(100.0 + 10 * k))
+    alarm = [convergence.judge(_at(160.0 + 10 * k), EAST_10_M, lambda: 9.0) for k in range(2)]
+    assert [v.recover for v in alarm] == [False, True]
+    costs = [9.0, 9.0, 2.0, 9.0, 2.0, 2.0, 2.0]
+    verdicts = [
+        convergence.judge(_at(700.0 + 10 * k), EAST_10_M, lambda c=c: c)
+        for k, c in enumerate(costs)
+    ]
+    assert [v.locked for v in verdicts] == [False, False, False, False, True, True, True]
+    assert verdicts[4].converged and convergence.pending is None
+    assert convergence.lock_start == 10  # the first of the three frames of the lock
+    # a lock already held keeps through a frame that does not fit (not converged there)
+    held = convergence.judge(_at(770.0), EAST_10_M, lambda: 9.0)
+    assert held.locked and held.inconsistent and not held.converged
+
+
+def test_after_a_kidnap_a_place_that_fits_far_better_than_the_lost_one_builds_a_lock() -> None:
+    """New terrain whose views cost 4 against the old reference's 1 (inconsistent), where
+    the lost place cost 20: the place found fits far better than the one lost (20 > 2.5
+    x 4), so its frames count; one that fits only somewhat better (cost 9: the model
+    suite's look-alike at 7-8 against 15-22) does not."""
+
+    def relock(cost: float) -> list[bool]:
+        convergence = Convergence(FilterConfig(modes=ModeConfig(converge_frames=3)), 1.0)
+        for k in range(6):
+            _judge(convergence, _at(100.0 + 10 * k))
+        for k in range(2):
+            convergence.judge(_at(160.0 + 10 * k), EAST_10_M, lambda: 20.0)
+        assert convergence.monitor.alarm_cost == 20.0 and convergence.pending is not None
+        return [_judge(convergence, _at(700.0 + 10 * k), cost=cost)[0] for k in range(4)]
+
+    assert relock(4.0) == [False, False, True, True]
+    assert relock(9.0) == [False] * 4
+
+
+def test_one_view_that_does_not_fit_does_not_veto_a_lock() -> None:
+    """The kidnap suite's route 13: after the recovery the true place is found and fits
+    two frames; the third's view is a bad one (cost 4.1 against the reference's 1.6)."""
+    convergence = Convergence(FilterConfig(modes=ModeConfig(converge_frames=3)), 1.0)
+    for k in range(6):
+        _judge(convergence, _at(100.0 + 10 * k), cost=1.6)
+    for k in range(2):
+        convergence.judge(_at(160.0 + 10 * k), EAST_10_M, lambda: 7.0)
+    assert convergence.pending is not None
+    relock = [
+        _judge(convergence, _at(700.0 + 10 * k), cost=c) for k, c in enumerate((2.0, 1.8, 4.1))
+    ]
+    assert [locked for locked, _ in relock] == [False, False, True]
+    assert convergence.pending is None  # confirmed: the reference restarts from here
+
+
+def test_a_place_whose_views_stay_costly_locks_after_twice_the_frames() -> None:
+    """The masks worsen for good at the right place (cost 9 against the reference's 1):
+    the recovery fires, the re-seed's cloud breaks the lock for a frame, and the place's
+    views never fit the old reference, nor beat the alarm (their own cost). The mode held
+    for 2 x ``converge_frames`` frames locks and confirms the recovery all the same (a
+    second reader's case: without it the recovery never ended)."""
+    convergence = Convergence(FilterConfig(modes=ModeConfig(converge_frames=3)), 1.0)
+    for k in range(6):
+        _judge(convergence, _at(100.0 + 10 * k))
+    alarm = [convergence.judge(_at(160.0 + 10 * k), EAST_10_M, lambda: 9.0) for k in range(2)]
+    assert alarm[-1].recover
+    assert _judge(convergence, _at(180.0, tight=False), cost=9.0) == (False, False)
+    relock = [_judge(convergence, _at(190.0 + 10 * k), cost=9.0) for k in range(8)]
+    assert [locked for locked, _ in relock] == [False] * 5 + [True] * 3
+    assert [converged for _, converged in relock] == [False] * 5 + [True] * 3
+    assert convergence.pending is None and convergence.monitor.reference() == 9.0
